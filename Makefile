@@ -1,0 +1,38 @@
+# Every target that needs Python makes .venv first, so `make demo` / `make test`
+# work on a fresh machine.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+
+.PHONY: venv demo test test-host test-vcan lint compare clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[test]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+# Main job: see README "Quick start".
+demo: $(STAMP)
+	$(BIN)/ehss-rt demo --out out/demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+test-host: $(STAMP)
+	$(BIN)/python -m pytest -m "not vcan" tests
+
+# vcan suite: on a host with vcan0 it runs directly; otherwise inside a throwaway QEMU VM.
+test-vcan: $(STAMP)
+	bash tests/vcan/run-suite.sh
+
+test: lint test-host test-vcan
+
+compare: $(STAMP)
+	$(BIN)/ehss-rt compare --suite all --out out/compare
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

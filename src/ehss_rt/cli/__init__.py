@@ -1,0 +1,45 @@
+"""`ehss-rt ...`: the composition root, the one place that wires the core, drivers/ and
+sim_backend/ together. Each subcommand lives in its own module here, which registers
+itself with `add_parser(subparsers)` and runs through the function it sets as `func`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ehss_rt import __version__
+
+# Each module defines add_parser(subparsers) -> None.
+COMMAND_MODULES = ("study", "serve", "bench", "emulator", "demo")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="ehss-rt", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=__version__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name in COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(f"ehss_rt.cli.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"ehss_rt.cli.{name}":
+                continue  # not written yet
+            raise
+        mod.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from ehss_rt.config import ConfigError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as exc:
+        print(f"ehss-rt: config error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

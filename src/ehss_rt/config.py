@@ -1,0 +1,71 @@
+"""The one TOML configuration shared by `ehss-rt serve`, the offline studies and the CAN
+rig emulator. Each section's schema lives with the module that uses it; this module only
+assembles them and turns a validation failure into one message naming the key.
+
+A real rig changes ``[rig]``; ``[plant]``, ``[disturbance]`` and ``[sensor]`` describe the
+simulated "true" plant and are read only by simulated backends and studies.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from ehss_rt.channel.config import ChannelConfig
+from ehss_rt.controllers import ControllerConfig
+from ehss_rt.loop import LoopConfig
+from ehss_rt.model import HydraulicParams
+from ehss_rt.reference import ReferenceConfig
+from ehss_rt.rig import RigConfig
+from ehss_rt.scenario import DisturbanceConfig, PlantConfig, SensorConfig
+from ehss_rt.supervisor import SupervisorConfig
+
+
+class ConfigError(ValueError):
+    """A configuration file that cannot be used; the message names the key."""
+
+
+class Config(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    rig: RigConfig = Field(default_factory=RigConfig)
+    plant: PlantConfig = Field(default_factory=PlantConfig)  # the "true" simulated plant
+    nominal: HydraulicParams = Field(default_factory=HydraulicParams)  # controller's model
+    disturbance: DisturbanceConfig = Field(default_factory=DisturbanceConfig)
+    sensor: SensorConfig = Field(default_factory=SensorConfig)
+    controller: ControllerConfig = Field(default_factory=ControllerConfig)
+    reference: ReferenceConfig = Field(default_factory=ReferenceConfig)
+    loop: LoopConfig = Field(default_factory=LoopConfig)
+    supervisor: SupervisorConfig = Field(default_factory=SupervisorConfig)
+    channel: ChannelConfig = Field(default_factory=ChannelConfig)
+
+
+def _first_error(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    key = ".".join(str(p) for p in err["loc"]) or "<top>"
+    more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    return f"{key}: {err['msg']}{more}"
+
+
+def config_from_dict(data: dict[str, Any], source: str = "<config>") -> Config:
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(f"{source}: {_first_error(exc)}") from None
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Read and validate a TOML file; None gives the defaults (the simulated rig)."""
+    if path is None:
+        return Config()
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    return config_from_dict(data, str(p))

@@ -1,0 +1,11 @@
+"""The fixed-rate scheduler (owner: service work)."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict
+
+
+class LoopConfig(BaseModel):
+    """STUB: owner fills in the fields."""
+
+    model_config = ConfigDict(extra="forbid")

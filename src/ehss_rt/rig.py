@@ -1,0 +1,122 @@
+"""The Rig interface: what every backend (simulated plant, CAN driver, real hardware)
+implements, and the records that cross it once per period.
+
+A backend writes `open`, `read`, `write`, `safe_output` and `close`. Limits, timing and
+safety are not its business: the supervisor and the loop own those. Backends are found
+by name through the ``ehss_rt.rigs`` entry-point group, as python-can finds its
+interfaces, so the core never imports ``drivers/`` or ``sim_backend/``.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from typing import TYPE_CHECKING, Any, ClassVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+if TYPE_CHECKING:
+    from ehss_rt.config import Config
+
+ENTRY_POINT_GROUP = "ehss_rt.rigs"
+
+
+class RigError(Exception):
+    """A backend's I/O failed. The loop turns it into a latched fault."""
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(f"{code}: {message}")
+        self.code = code
+        self.message = message
+
+
+@dataclass(slots=True)
+class Measurement:
+    """One period's sample. A backend may return the same object every period, updated
+    in place (the loop copies what it keeps), so nothing is allocated per period."""
+
+    t: float = 0.0  # the rig's own timestamp [s]
+    seq: int = 0  # the rig's sample counter
+    x: float = 0.0  # piston position y [m]
+    p1: float = 0.0  # chamber pressures [Pa]
+    p2: float = 0.0
+    force: float = math.nan  # measured load force [N]; NaN when the rig has no load cell
+    fresh: bool = True  # False: the backend knows this sample is stale or missing
+    status: int = 0  # backend status bits (0 = all good); meaning is the backend's
+
+    def copy_from(self, other: Measurement) -> None:
+        self.t, self.seq, self.x = other.t, other.seq, other.x
+        self.p1, self.p2, self.force = other.p1, other.p2, other.force
+        self.fresh, self.status = other.fresh, other.status
+
+
+@dataclass(slots=True)
+class Command:
+    """One period's valve command."""
+
+    u: float = 0.0  # valve input [V], |u| <= u_max
+    enable: bool = False  # False: the valve drives its spool to the null position
+    seq: int = 0
+
+
+class RigConfig(BaseModel):
+    """``[rig]``: which backend, and that backend's own options (it validates them)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    backend: str = Field("sim", description="entry-point name in the ehss_rt.rigs group")
+    options: dict[str, Any] = Field(default_factory=dict)
+
+
+class Rig(ABC):
+    """A servo axis: valve in, position and pressures out."""
+
+    name: ClassVar[str] = "abstract"
+
+    @classmethod
+    @abstractmethod
+    def from_config(cls, config: Config) -> Rig:
+        """Build the backend from the whole service config (it reads what it needs)."""
+
+    @abstractmethod
+    def open(self) -> None:
+        """Bring the I/O up with the valve at null. Raise RigError on failure."""
+
+    @abstractmethod
+    def read(self) -> Measurement:
+        """Return this period's sample. Must not block longer than a period."""
+
+    @abstractmethod
+    def write(self, command: Command) -> None:
+        """Send this period's valve command."""
+
+    @abstractmethod
+    def safe_output(self) -> None:
+        """Drive the valve to its defined safe state (spool null, enable off) by itself."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Leave the valve at null and release the I/O. Safe to call twice."""
+
+    def stats(self) -> dict[str, Any]:
+        """Backend counters for health telemetry (frames, rejects, ...)."""
+        return {}
+
+
+def available_backends() -> list[str]:
+    return sorted(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
+
+
+def load_backend(name: str) -> type[Rig]:
+    """Find a Rig class by its entry-point name; unknown names are one clear error."""
+    found = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]
+    if not found:
+        raise ValueError(
+            f"rig.backend: unknown backend {name!r}; installed: {available_backends()}"
+        )
+    cls = found[0].load()
+    if not (isinstance(cls, type) and issubclass(cls, Rig)):
+        raise ValueError(f"rig.backend: {name!r} does not name a Rig subclass")
+    return cls
