@@ -36,3 +36,71 @@ class HydraulicParams(BaseModel):
     def natural_frequency(self) -> float:
         """Small-signal hydraulic natural frequency sqrt(4 beta_e A^2 / (Vt m)) [rad/s]."""
         return math.sqrt(4.0 * self.beta_e * self.A**2 / (self.Vt * self.m))
+
+
+# --- Nominal model functions of eq. (7), used by dsc / nn / proposed -------------------
+# The lumped uncertainties d1, d2, d3 and the unknown load force F_L are what the
+# controllers do NOT know, so the nominal f's below leave them out (d_i = 0, F_L = 0).
+
+
+def g2_nominal(p: HydraulicParams) -> float:
+    """g2 = 1/m, eq. (7)."""
+    return 1.0 / p.m
+
+
+def f2_nominal(p: HydraulicParams, x1: float, x2: float) -> float:
+    """f2 = -(K/m) x1 - (B/m) x2, eq. (7) with F_L = 0 and d2 = 0 (both unknown)."""
+    return (-p.K * x1 - p.B * x2) / p.m
+
+
+def f3_nominal(p: HydraulicParams, x2: float, x3: float) -> float:
+    """f3 = -(4 beta_e A^2/Vt) x2 - (4 beta_e Ctl/Vt) x3, eq. (7) with d3 = 0."""
+    return -4.0 * p.beta_e * p.A**2 / p.Vt * x2 - 4.0 * p.beta_e * p.Ctl / p.Vt * x3
+
+
+def g3_nominal(p: HydraulicParams, x3: float, sign_u: float, dp_min: float = 0.0) -> float:
+    """g3 = (4 beta_e Cd w Ksv A / Vt) sqrt((Ps - sign(u) x3/A) / rho), eq. (7).
+
+    The paper prints sqrt((Ps - sign(u) x3)/(rho A)), which mixes N with Pa; since
+    x3 = P_L A the valve pressure drop is Ps - sign(u) P_L = Ps - sign(u) x3/A, as in
+    eq. (2)/(3). The pressure drop is floored at `dp_min` (>= 0) so the root never sees
+    a negative argument (a load pressure beyond supply, e.g. from sensor noise).
+    """
+    dp = p.Ps - sign_u * x3 / p.A
+    if not dp > dp_min:  # also catches NaN
+        dp = dp_min
+    return 4.0 * p.beta_e * p.Cd * p.w * p.Ksv * p.A / p.Vt * math.sqrt(dp / p.rho)
+
+
+def velocity_max(p: HydraulicParams, u_max: float = 10.0) -> float:
+    """No-load piston speed at full valve opening, Cd w Ksv u_max sqrt(Ps/rho) / A [m/s]."""
+    return p.Cd * p.w * p.Ksv * u_max * math.sqrt(p.Ps / p.rho) / p.A
+
+
+def force_max(p: HydraulicParams) -> float:
+    """Largest hydraulic force, Ps A [N] (chamber pressures within [0, Ps])."""
+    return p.Ps * p.A
+
+
+class NominalCoeffs:
+    """The constants of eq. (7) computed once, so a controller's hot path multiplies
+    plain floats instead of re-deriving them from HydraulicParams every period.
+
+    f2 = -a21 x1 - a22 x2; g2 = c2; f3 = -a32 x2 - a33 x3;
+    g3 = kg3 * sqrt(max(Ps - sign(u) x3 * inv_A, dp_min)), kg3 includes 1/sqrt(rho).
+    """
+
+    __slots__ = ("Ps", "a21", "a22", "a32", "a33", "c2", "dp_min", "inv_A", "kg3")
+
+    def __init__(self, p: HydraulicParams, dp_min_frac: float = 0.01) -> None:
+        self.a21 = p.K / p.m
+        self.a22 = p.B / p.m
+        self.c2 = 1.0 / p.m
+        self.a32 = 4.0 * p.beta_e * p.A**2 / p.Vt
+        self.a33 = 4.0 * p.beta_e * p.Ctl / p.Vt
+        self.kg3 = 4.0 * p.beta_e * p.Cd * p.w * p.Ksv * p.A / p.Vt / math.sqrt(p.rho)
+        self.Ps = p.Ps
+        self.inv_A = 1.0 / p.A
+        # Floor of the valve pressure drop when a controller divides by g3: 1 % of Ps
+        # keeps 1/g3 finite (the saturation then limits u) near a stalled chamber.
+        self.dp_min = dp_min_frac * p.Ps

@@ -1,11 +1,134 @@
-"""Controllers registry and [controller] config (owner: controllers work)."""
+"""Controllers registry and the ``[controller]`` config section.
+
+    from ehss_rt.controllers import make_controller
+    ctrl = make_controller("proposed", config, dt=0.001)
+    u = ctrl.step(state, ref)
+
+Names: pid, pid-tuned, dsc, dsc-tuned, nn, proposed. The ``-tuned`` variants take their
+gains from package data ``ehss_rt/data/tuned_gains.json`` (written by ``ehss-rt tune``:
+``{"pid": {...}, "dsc": {...}, "command": "...", "objective": ...}``); while that file
+is missing or unusable they fall back to the paper's gains, and say so in
+``controller.gains_source``.
+"""
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict
+import json
+from importlib import resources
+from typing import TYPE_CHECKING, Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from ehss_rt.controllers.base import Controller
+from ehss_rt.controllers.dsc import DSC, DSCGains
+from ehss_rt.controllers.pid import PID, PIDGains
+
+if TYPE_CHECKING:
+    from ehss_rt.config import Config
+
+TUNED_GAINS_FILE = "tuned_gains.json"
+
+
+class PIDTuned(PID):
+    """PID (47) with gains found by `ehss-rt tune` on the SIL model."""
+
+    name = "pid-tuned"
+
+
+class DSCTuned(DSC):
+    """DSC backstepping (48) with gains found by `ehss-rt tune` on the SIL model."""
+
+    name = "dsc-tuned"
+
+
+REGISTRY: dict[str, type[Controller]] = {
+    "pid": PID,
+    "pid-tuned": PIDTuned,
+    "dsc": DSC,
+    "dsc-tuned": DSCTuned,
+}
+
+# the [controller.<section>] each name reads its gains from
+_SECTION = {"pid": "pid", "dsc": "dsc"}
+# tuned variants: the key in tuned_gains.json and the base section
+_TUNED = {"pid-tuned": "pid", "dsc-tuned": "dsc"}
 
 
 class ControllerConfig(BaseModel):
-    """STUB: owner fills in the fields."""
+    """``[controller]``: which law, the valve limit, the observer and one gains section
+    per law (``[controller.pid]``, ``[controller.dsc]``, ...)."""
 
     model_config = ConfigDict(extra="forbid")
+
+    name: str = Field("pid", description="one of: " + ", ".join(REGISTRY))
+    u_max: float = Field(10.0, gt=0.0, le=10.0, description="valve command limit [V]")
+    observer_bandwidth: float = Field(
+        200.0, gt=0.0, le=2000.0, description="velocity observer poles [rad/s]"
+    )
+    pid: PIDGains = Field(default_factory=PIDGains)
+    dsc: DSCGains = Field(default_factory=DSCGains)
+
+    @field_validator("name")
+    @classmethod
+    def _known(cls, v: str) -> str:
+        if v not in REGISTRY:
+            raise ValueError(f"unknown controller {v!r}; known: {', '.join(REGISTRY)}")
+        return v
+
+
+def gains_model(name: str) -> type[BaseModel]:
+    """The pydantic model (with bounds) a `set_gains` request for `name` must satisfy."""
+    try:
+        return REGISTRY[name].Gains
+    except KeyError:
+        raise ValueError(f"unknown controller {name!r}; known: {', '.join(REGISTRY)}") from None
+
+
+def load_tuned_gains(key: str) -> tuple[dict[str, Any] | None, str]:
+    """(gains dict or None, description of the source) from tuned_gains.json."""
+    try:
+        text = resources.files("ehss_rt").joinpath("data", TUNED_GAINS_FILE).read_text()
+    except (FileNotFoundError, OSError):
+        return None, f"paper (no ehss_rt/data/{TUNED_GAINS_FILE}; run `ehss-rt tune`)"
+    try:
+        data = json.loads(text)
+        gains = data[key]
+        if not isinstance(gains, dict):
+            raise TypeError(f"{key} is not an object")
+    except (ValueError, KeyError, TypeError) as exc:
+        return None, f"paper ({TUNED_GAINS_FILE} unusable: {exc})"
+    cmd = data.get("command", "?")
+    return gains, f"tuned ({TUNED_GAINS_FILE}, made by: {cmd})"
+
+
+def make_controller(name: str, config: Config, dt: float) -> Controller:
+    """Build controller `name` from the config's nominal model and gains sections."""
+    cfg = config.controller
+    if name not in REGISTRY:
+        raise ValueError(f"unknown controller {name!r}; known: {', '.join(REGISTRY)}")
+    cls = REGISTRY[name]
+    if name in _TUNED:
+        key = _TUNED[name]
+        tuned, source = load_tuned_gains(key)
+        gains = cls.Gains()  # the paper's gains unless the tuned ones validate
+        if tuned is not None:
+            try:
+                gains = cls.Gains.model_validate(tuned)
+            except ValidationError as exc:
+                source = f"paper ({TUNED_GAINS_FILE} [{key}] out of bounds: {exc.errors()[0]})"
+    else:
+        gains = getattr(cfg, _SECTION[name])
+        source = f"config [controller.{_SECTION[name]}]"
+    ctrl = cls(gains, config.nominal, dt, cfg.u_max)  # type: ignore[call-arg]
+    ctrl.gains_source = source  # type: ignore[attr-defined]
+    return ctrl
+
+
+__all__ = [
+    "REGISTRY",
+    "Controller",
+    "ControllerConfig",
+    "gains_model",
+    "load_tuned_gains",
+    "make_controller",
+]

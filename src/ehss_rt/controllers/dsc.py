@@ -1,0 +1,127 @@
+"""Backstepping with dynamic surface control, the paper's baseline eq. (48).
+
+The paper prints only the last line, u = -(k3 z3 + f3 + g2 z2 + S2/tau2)/g3. Written out
+with the paper's own steps (12)-(14), (22)-(24), (32) on the nominal model (7), without
+the NN terms, compensation signals and prediction models of the proposed design:
+
+    e1  = x1 - x1d                                            (12)
+    x2d = -k1 e1 + x1d'                                       (13) without W1_hat
+    alpha2 x2c' + x2c = x2d                                   (14)
+    e2  = x2 - x2c                                            (22)
+    x3d = (-k2 e2 - g1 e1 + x2c' - f2_nom) / g2               (23) without W2_hat
+    alpha3 x3c' + x3c = x3d                                   (24)
+    e3  = x3 - x3c                                            (32)
+    u   = (-k3 e3 - g2 e2 + x3c' - f3_nom) / g3               (48); S2/tau2 is x3c'
+
+g1 = 1; f2_nom, f3_nom, g2, g3 from eq. (7) with the nominal parameters (F_L = 0,
+d_i = 0). V = (e1^2 + e2^2 + e3^2)/2 gives V' = -sum k_i e_i^2 + (filter errors).
+g3 > 0 for every sign, so sign(u) = sign(numerator) resolves g3's sign(u) exactly.
+The filters are integrated by explicit Euler at dt (alpha > dt/2 is enforced).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from ehss_rt.controllers.base import Controller
+from ehss_rt.controllers.common import check_filter_constant, merge_gains
+from ehss_rt.model import HydraulicParams, NominalCoeffs
+from ehss_rt.signals import RefSample, State
+
+
+class DSCGains(BaseModel):
+    """Defaults: the proposed controller's k_i and alpha_i (the paper gives none for its
+    backstepping baseline), so the comparison isolates what the NN parts add."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    k1: float = Field(40.0, gt=0.0, le=1e4, description="step-1 gain [1/s]")
+    k2: float = Field(40.0, gt=0.0, le=1e4, description="step-2 gain [1/s]")
+    k3: float = Field(40.0, gt=0.0, le=1e4, description="step-3 gain [1/s]")
+    alpha2: float = Field(0.002, gt=0.0, le=1.0, description="filter (14) time constant [s]")
+    alpha3: float = Field(0.002, gt=0.0, le=1.0, description="filter (24) time constant [s]")
+
+
+class DSC(Controller):
+    """eq. (48). State: x2c, x3c (the command filters (14), (24))."""
+
+    name: ClassVar[str] = "dsc"
+    Gains: ClassVar[type[BaseModel]] = DSCGains
+
+    def __init__(
+        self, gains: DSCGains, nominal: HydraulicParams, dt: float, u_max: float = 10.0
+    ) -> None:
+        super().__init__(dt, u_max)
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        self.nominal = nominal
+        self.gains_source = "given"
+        self.nom = NominalCoeffs(nominal)
+        self._apply(DSCGains.model_validate(gains))
+        self.x2c = 0.0
+        self.x3c = 0.0
+        self._started = False
+
+    def _apply(self, g: DSCGains) -> None:
+        check_filter_constant("alpha2", g.alpha2, self.dt)
+        check_filter_constant("alpha3", g.alpha3, self.dt)
+        self.gains = g
+        self.k1, self.k2, self.k3 = g.k1, g.k2, g.k3
+        self.inv_alpha2 = 1.0 / g.alpha2
+        self.inv_alpha3 = 1.0 / g.alpha3
+
+    def set_gains(self, gains: BaseModel | dict) -> None:
+        """Bounded by DSCGains; the filter states are kept, so a new k_i reaches u
+        through the filters (14)/(24) rather than as a step in the virtual controls."""
+        self._apply(merge_gains(self.gains, gains))
+
+    def _reset(self, s: State, r: RefSample, u0: float) -> None:
+        """Filters start at the current virtual controls, x2c = x2d, x3c = x3d (the
+        paper's x2c(0) = x2d(0), x3c(0) = x3d(0)), so x2c' = x3c' = 0 at the first step.
+        u0 is not used: the law has no integrator to preload."""
+        n = self.nom
+        x1, x2 = s.x1, s.x2
+        e1 = x1 - r.xd
+        x2d = -self.k1 * e1 + r.xd1
+        e2 = x2 - x2d
+        f2 = -n.a21 * x1 - n.a22 * x2
+        x3d = (-self.k2 * e2 - e1 - f2) / n.c2
+        if math.isfinite(x2d + x3d):
+            self.x2c, self.x3c = x2d, x3d
+        else:
+            self.x2c = self.x3c = 0.0
+        self._started = True
+
+    def _step(self, s: State, r: RefSample) -> float:
+        if not self._started:
+            self._reset(s, r, 0.0)
+        n = self.nom
+        x1 = s.x1
+        x2 = s.x2
+        x3 = s.x3
+        x2c = self.x2c
+        x3c = self.x3c
+        c2 = n.c2
+        e1 = x1 - r.xd  # (12)
+        x2d = -self.k1 * e1 + r.xd1  # (13), no NN term
+        x2c_dot = (x2d - x2c) * self.inv_alpha2  # (14)
+        e2 = x2 - x2c  # (22)
+        f2 = -n.a21 * x1 - n.a22 * x2  # (7), nominal
+        x3d = (-self.k2 * e2 - e1 + x2c_dot - f2) / c2  # (23), g1 = 1
+        x3c_dot = (x3d - x3c) * self.inv_alpha3  # (24)
+        e3 = x3 - x3c  # (32)
+        f3 = -n.a32 * x2 - n.a33 * x3  # (7), nominal
+        num = -self.k3 * e3 - c2 * e2 + x3c_dot - f3
+        # g3 > 0 for either sign, so sign(u) = sign(num); pressure drop floored at dp_min
+        dp = n.Ps - x3 * n.inv_A if num > 0.0 else n.Ps + x3 * n.inv_A
+        if not dp > n.dp_min:
+            dp = n.dp_min
+        u = num / (n.kg3 * math.sqrt(dp))  # (48)
+        if u - u == 0.0:  # finite: commit the Euler steps of (14), (24)
+            dt = self.dt
+            self.x2c = x2c + dt * x2c_dot
+            self.x3c = x3c + dt * x3c_dot
+        return u

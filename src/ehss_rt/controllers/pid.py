@@ -1,0 +1,118 @@
+"""PID of the paper's eq. (47), with anti-windup and a filtered derivative.
+
+    u = kp e + ki * integral(e) dt + kd * de/dt,    e = x1d - x1   [m]
+
+Sign convention: e = x1d - x1 (the paper writes e1, but its eq. (12) defines
+e1 = x1 - x1d; with that sign positive gains would push the piston away from the
+reference). A positive u opens the valve towards chamber 1 (eq. (1)-(3): x_v = Ksv u,
+P_L rises, x3 = P_L A pushes +x1), so e > 0 must give u > 0.
+
+Discretisation at the fixed period dt:
+- integral: explicit (forward) rectangle, I_k = I_{k-1} + e_k dt, with conditional
+  integration as anti-windup: the step's integration is discarded when the unsaturated
+  output exceeds u_max and e would push it further out (e u > 0);
+- derivative: first-order low-pass D(s) = s / (Tf s + 1) on e, Tf = 1/(2 pi fc),
+  discretised by backward Euler, D_k = (Tf D_{k-1} + e_k - e_{k-1}) / (Tf + dt), which is
+  stable for every Tf >= 0. Default cutoff fc = 50 Hz: ten times below Nyquist at 1 kHz,
+  far above the loop's bandwidth (a few Hz), so it only removes sensor noise.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from ehss_rt.controllers.base import Controller
+from ehss_rt.controllers.common import merge_gains
+from ehss_rt.model import HydraulicParams
+from ehss_rt.signals import RefSample, State
+
+
+class PIDGains(BaseModel):
+    """Gains of eq. (47); defaults are the paper's (Section 4). Units: V/m, V/(m s), V s/m."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kp: float = Field(2000.0, ge=0.0, le=1e5, description="proportional gain [V/m]")
+    ki: float = Field(500.0, ge=0.0, le=1e6, description="integral gain [V/(m s)]")
+    kd: float = Field(0.5, ge=0.0, le=1e3, description="derivative gain [V s/m]")
+    d_cutoff_hz: float = Field(
+        50.0, gt=0.0, le=1e4, description="first-order derivative filter cutoff [Hz]"
+    )
+
+
+class PID(Controller):
+    """eq. (47). State: I (integral of e [m s]), D (filtered de/dt [m/s]), e_prev [m]."""
+
+    name: ClassVar[str] = "pid"
+    Gains: ClassVar[type[BaseModel]] = PIDGains
+
+    def __init__(
+        self, gains: PIDGains, nominal: HydraulicParams, dt: float, u_max: float = 10.0
+    ) -> None:
+        super().__init__(dt, u_max)
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        self.nominal = nominal  # unused by PID; kept for a uniform constructor
+        self.gains_source = "given"
+        self._apply(PIDGains.model_validate(gains))
+        self.I = 0.0
+        self.D = 0.0
+        self.e_prev = 0.0
+        self._started = False
+
+    def _apply(self, g: PIDGains) -> None:
+        self.gains = g
+        self.kp, self.ki, self.kd = g.kp, g.ki, g.kd
+        self.Tf = 1.0 / (2.0 * math.pi * g.d_cutoff_hz)
+        self.inv_Tf_dt = 1.0 / (self.Tf + self.dt)
+
+    def set_gains(self, gains: BaseModel | dict) -> None:
+        """New gains (a full PIDGains or a partial dict), bounded by PIDGains, applied
+        without a bump: the integrator is re-preloaded so the output at the current
+        error is unchanged (possible only if the new ki > 0)."""
+        new = merge_gains(self.gains, gains)
+        u_old = self.kp * self.e_prev + self.ki * self.I + self.kd * self.D
+        self._apply(new)
+        if self._started and self.ki > 0.0:
+            self.I = (u_old - self.kp * self.e_prev - self.kd * self.D) / self.ki
+
+    def _reset(self, s: State, r: RefSample, u0: float) -> None:
+        """Bumpless: D = 0, e_prev = current e, and I preloaded so that a step at the same
+        (s, r) returns u0: u = kp e + ki (I + e dt) = u0."""
+        e = r.xd - s.x1
+        if not math.isfinite(e):
+            e = 0.0
+        self.e_prev = e
+        self.D = 0.0
+        if self.ki > 0.0 and math.isfinite(u0):
+            self.I = (u0 - self.kp * e) / self.ki - e * self.dt
+        else:
+            self.I = 0.0
+        self._started = True
+
+    def _step(self, s: State, r: RefSample) -> float:
+        e = r.xd - s.x1
+        if not self._started:  # first call without reset(): start from I = 0, no kick
+            self.e_prev = e if e - e == 0.0 else 0.0
+            self._started = True
+        kp = self.kp
+        ki = self.ki
+        dt = self.dt
+        D = (self.Tf * self.D + e - self.e_prev) * self.inv_Tf_dt
+        I_new = self.I + e * dt
+        pd = kp * e + self.kd * D
+        u = pd + ki * I_new
+        um = self.u_max
+        if (u > um or u < -um) and e * u > 0.0:
+            # anti-windup (conditional integration): keep the old integral
+            I_new = self.I
+            u = pd + ki * I_new
+        if u - u == 0.0:  # finite: commit; a NaN/inf sample leaves the state untouched
+            self.I = I_new
+            self.D = D
+            self.e_prev = e
+        return u
+
