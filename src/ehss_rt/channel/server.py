@@ -1,0 +1,461 @@
+"""The service side of the host link: a ROUTER socket for requests and a PUB socket for
+telemetry, each on its own thread (never the loop thread).
+
+Every request gets exactly one reply: ``ok`` with data, or ``error`` with a code and a
+message. One client at a time holds the claim and may command; the others may only read.
+A commander that stays silent for ``heartbeat_timeout_s`` loses the claim and the axis is
+told to hold, as a real rig must when its host PC dies. Validation happens here, before a
+request reaches the service, so a bad request changes nothing on the rig.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import zmq
+import zmq.auth
+from zmq.utils.monitor import recv_monitor_message
+
+from ehss_rt import __version__
+from ehss_rt.channel import messages as m
+from ehss_rt.channel.codec import CodecError, decode, encode
+from ehss_rt.channel.config import ChannelConfig
+
+log = logging.getLogger(__name__)
+
+# Requests that go to the service as service.call(op, args) when the claim is held.
+SERVICE_OPS = {
+    "activate", "deactivate", "select_controller", "set_gains", "load_trajectory",
+    "start", "stop", "hold", "reset", "stream_setpoints",
+}
+CLIENT_TTL_S = 10.0  # a client not heard from for this long is no longer counted
+MAX_TRACKED_CLIENTS = 256
+
+
+class _Counters:
+    """Plain ints, written by one thread each; reads under the GIL are consistent enough."""
+
+    def __init__(self) -> None:
+        self.requests = 0
+        self.ok = 0
+        self.rejected: Counter[str] = Counter()
+        self.disconnects = 0  # includes peers dropped for an oversized message
+        self.auth_failures = 0
+        self.claims = 0
+        self.claims_lost = 0
+        self.telemetry_messages = 0
+        self.telemetry_samples = 0
+        self.server_dropped = 0  # samples overwritten in the ring before we read them
+        self.health_messages = 0
+
+    def snapshot(self) -> dict[str, Any]:
+        rej = dict(self.rejected)
+        return {
+            "requests": self.requests, "ok": self.ok,
+            "rejected": sum(rej.values()), "rejected_by_code": rej,
+            "disconnects": self.disconnects, "auth_failures": self.auth_failures,
+            "claims": self.claims, "claims_lost": self.claims_lost,
+            "telemetry_messages": self.telemetry_messages,
+            "telemetry_samples": self.telemetry_samples,
+            "telemetry_server_dropped": self.server_dropped,
+            "health_messages": self.health_messages,
+        }
+
+
+class ChannelServer:
+    """Host link for one Service. ``start()`` binds (raising on failure) and starts the
+    command and telemetry threads; ``stop()`` joins them and closes the sockets."""
+
+    def __init__(self, service: Any, config: ChannelConfig, context: zmq.Context | None = None):
+        self.service = service
+        self.cfg = config
+        self.ctx = context or zmq.Context.instance()
+        self.counters = _Counters()
+        self._running = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._auth: Any = None
+        self._commander: bytes | None = None
+        self._commander_seen = 0.0
+        self._clients: dict[bytes, tuple[float, str]] = {}
+        self._t0 = time.monotonic()
+        self._router: zmq.Socket | None = None
+        self._pub: zmq.Socket | None = None
+        self.command_endpoint = ""
+        self.telemetry_endpoint = ""
+
+    # ----------------------------------------------------------------- lifecycle
+
+    def _secure(self, sock: zmq.Socket) -> None:
+        if not self.cfg.curve:
+            return
+        pub, sec = zmq.auth.load_certificate(self.cfg.curve_server_secret)
+        if sec is None:
+            raise ValueError(f"channel.curve_server_secret: {self.cfg.curve_server_secret} "
+                             "holds no secret key")
+        sock.curve_publickey, sock.curve_secretkey = pub, sec
+        sock.curve_server = True
+
+    def start(self) -> None:
+        if self.cfg.curve:
+            from zmq.auth.thread import ThreadAuthenticator
+
+            allow = Path(self.cfg.curve_allow_dir)
+            if not allow.is_dir():
+                raise ValueError(f"channel.curve_allow_dir: {allow} is not a directory")
+            self._auth = ThreadAuthenticator(self.ctx, log=logging.getLogger("ehss_rt.auth"))
+            self._auth.start()
+            self._auth.configure_curve(domain="*", location=str(allow))
+        router = self.ctx.socket(zmq.ROUTER)
+        router.linger = 0
+        router.setsockopt(zmq.MAXMSGSIZE, self.cfg.max_message_bytes)
+        router.setsockopt(zmq.SNDHWM, 1000)
+        self._secure(router)
+        pub = self.ctx.socket(zmq.PUB)
+        pub.linger = 0
+        pub.setsockopt(zmq.SNDHWM, self.cfg.pub_hwm)
+        pub.setsockopt(zmq.MAXMSGSIZE, 4096)  # a subscriber only ever sends subscriptions
+        self._secure(pub)
+        try:
+            router.bind(self.cfg.command_endpoint)
+            pub.bind(self.cfg.telemetry_endpoint)
+        except zmq.ZMQError as exc:
+            router.close()
+            pub.close()
+            self._stop_auth()
+            raise OSError(f"channel: cannot bind {self.cfg.command_endpoint} / "
+                          f"{self.cfg.telemetry_endpoint}: {exc}") from None
+        self.command_endpoint = router.getsockopt_string(zmq.LAST_ENDPOINT)
+        self.telemetry_endpoint = pub.getsockopt_string(zmq.LAST_ENDPOINT)
+        self._router, self._pub = router, pub
+        self._running.set()
+        for target, name in ((self._command_thread, "ehss-channel-cmd"),
+                             (self._telemetry_thread, "ehss-channel-tlm")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+        log.info("channel: commands on %s, telemetry on %s%s", self.command_endpoint,
+                 self.telemetry_endpoint, " (CURVE)" if self.cfg.curve else "")
+
+    def _stop_auth(self) -> None:
+        if self._auth is not None:
+            with contextlib.suppress(Exception):
+                self._auth.stop()
+            self._auth = None
+
+    def stop(self) -> None:
+        self._running.clear()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        self._threads.clear()
+        self._stop_auth()
+
+    def __enter__(self) -> ChannelServer:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ----------------------------------------------------------------- commands
+
+    def _command_thread(self) -> None:
+        router = self._router
+        assert router is not None
+        monitor = router.get_monitor_socket(
+            zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+            | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
+        )
+        poller = zmq.Poller()
+        poller.register(router, zmq.POLLIN)
+        poller.register(monitor, zmq.POLLIN)
+        try:
+            while self._running.is_set():
+                events = dict(poller.poll(50))
+                if router in events:
+                    for _ in range(100):  # drain a burst, then look at the rest
+                        try:
+                            frames = router.recv_multipart(zmq.NOBLOCK, copy=True)
+                        except zmq.Again:
+                            break
+                        self._on_frames(router, frames)
+                if monitor in events:
+                    self._on_monitor(monitor)
+                self._check_claim()
+        except Exception:  # never let the thread die silently; the loop keeps running
+            log.exception("channel: command thread failed")
+        finally:
+            with contextlib.suppress(Exception):
+                router.disable_monitor()
+            monitor.close(linger=0)
+            router.close(linger=0)
+            self._router = None
+
+    def _on_monitor(self, monitor: zmq.Socket) -> None:
+        while True:
+            try:
+                ev = recv_monitor_message(monitor, zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            if ev["event"] == zmq.EVENT_DISCONNECTED:
+                self.counters.disconnects += 1
+            elif ev["event"] == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
+                self.counters.auth_failures += 1
+                self.counters.rejected["auth"] += 1
+            elif ev["event"] == zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL:
+                self.counters.rejected["handshake"] += 1
+
+    def _on_frames(self, router: zmq.Socket, frames: list[bytes]) -> None:
+        ident = frames[0]
+        self.counters.requests += 1
+        try:
+            if len(frames) != 2:
+                raise m.MessageError(
+                    "bad_envelope", f"expected one frame per message, got {len(frames) - 1}"
+                )
+            reply = self._handle(ident, frames[1])
+            self.counters.ok += 1
+        except m.MessageError as exc:
+            self.counters.rejected[exc.code] += 1
+            reply = {"v": m.PROTOCOL_VERSION, "id": exc.req_id, "type": "error",
+                     "re": exc.re, "code": exc.code, "message": exc.message}
+        except Exception as exc:  # a server bug must still produce one reply
+            log.exception("channel: internal error")
+            self.counters.rejected["internal"] += 1
+            reply = {"v": m.PROTOCOL_VERSION, "id": None, "type": "error", "re": None,
+                     "code": "internal", "message": f"{type(exc).__name__}: {exc}"}
+        # Peer gone or its queue full: it times out on its side; we never wedge.
+        with contextlib.suppress(zmq.ZMQError):
+            router.send_multipart([ident, encode(reply)], zmq.NOBLOCK)
+
+    def _handle(self, ident: bytes, payload: bytes) -> dict[str, Any]:
+        try:
+            obj = decode(payload, self.cfg.max_message_bytes)
+        except CodecError as exc:
+            raise m.MessageError("bad_msgpack", str(exc)) from None
+        req = m.parse_request(obj)
+        now = time.monotonic()
+        self._touch_client(ident, now, getattr(req, "client", None))
+        if ident == self._commander:
+            self._commander_seen = now  # any message from the commander keeps the claim
+        try:
+            data = self._dispatch(ident, req)
+        except m.MessageError as exc:
+            exc.req_id, exc.re = req.id, req.type
+            raise
+        return {"v": m.PROTOCOL_VERSION, "id": req.id, "type": "ok", "re": req.type,
+                "data": data}
+
+    def _touch_client(self, ident: bytes, now: float, name: str | None) -> None:
+        old = self._clients.get(ident)
+        self._clients[ident] = (now, name if name is not None else (old[1] if old else ""))
+        if len(self._clients) > MAX_TRACKED_CLIENTS:
+            oldest = min(self._clients, key=lambda k: self._clients[k][0])
+            del self._clients[oldest]
+
+    def _dispatch(self, ident: bytes, req: m._Request) -> dict[str, Any]:
+        t = req.type
+        if t == "hello":
+            return self._hello(ident)
+        if t == "status":
+            st = dict(self.service.status())
+            st["channel"] = self._claim_info(ident)
+            return st
+        if t == "health":
+            return self.health()
+        if t == "claim":
+            return self._claim(ident)
+        if t == "release":
+            self._require_claim(ident)
+            self._lose_claim(hold=False)
+            return {"released": True}
+        if t == "heartbeat":
+            self._require_claim(ident)
+            self._service("heartbeat", None)
+            return {"claimed": True, "heartbeat_timeout_s": self.cfg.heartbeat_timeout_s}
+        if t in SERVICE_OPS:
+            self._require_claim(ident)
+            args = m.request_args(req)
+            if t == "set_gains":
+                args["gains"] = self._validated_gains(args["controller"], args["gains"])
+            return self._service(t, args or None)
+        raise m.MessageError("unknown_type", f"unknown request type {t!r}")
+
+    # ----------------------------------------------------------------- the claim
+
+    def _claim_info(self, ident: bytes) -> dict[str, Any]:
+        return {"claimed": self._commander is not None, "you_hold_claim": ident == self._commander,
+                "heartbeat_timeout_s": self.cfg.heartbeat_timeout_s}
+
+    def _claim(self, ident: bytes) -> dict[str, Any]:
+        if self._commander is not None and self._commander != ident:
+            name = self._clients.get(self._commander, (0.0, ""))[1] or "another client"
+            raise m.MessageError("claimed_by_other", f"the claim is held by {name}; "
+                                 "commands from you are refused until it is released or lost")
+        if self._commander is None:
+            self.counters.claims += 1
+        self._commander = ident
+        self._commander_seen = time.monotonic()
+        # Backup watchdog in the loop itself: if this thread dies, the loop still holds.
+        with contextlib.suppress(Exception):
+            self.service.call("set_host_watchdog",
+                              {"timeout_s": 2.0 * self.cfg.heartbeat_timeout_s},
+                              timeout=self.cfg.request_timeout_s)
+        return {"claimed": True, "heartbeat_timeout_s": self.cfg.heartbeat_timeout_s}
+
+    def _require_claim(self, ident: bytes) -> None:
+        if self._commander != ident:
+            who = "another client" if self._commander is not None else "nobody"
+            raise m.MessageError("not_claimed", f"this client does not hold the claim "
+                                 f"({who} does); send 'claim' first")
+
+    def _lose_claim(self, hold: bool) -> None:
+        self._commander = None
+        with contextlib.suppress(Exception):
+            self.service.call("set_host_watchdog", {"timeout_s": None},
+                              timeout=self.cfg.request_timeout_s)
+        if hold:
+            # Only an active axis can hold; any other state is already safe.
+            with contextlib.suppress(Exception):
+                self.service.call("hold", None, timeout=self.cfg.request_timeout_s)
+
+    def _check_claim(self) -> None:
+        if self._commander is None:
+            return
+        if time.monotonic() - self._commander_seen > self.cfg.heartbeat_timeout_s:
+            log.warning("channel: commander silent for %.2f s: claim lost, holding",
+                        self.cfg.heartbeat_timeout_s)
+            self.counters.claims_lost += 1
+            self._lose_claim(hold=True)
+
+    # ----------------------------------------------------------------- helpers
+
+    def _validated_gains(self, controller: str, gains: dict[str, float]) -> dict[str, float]:
+        try:
+            from ehss_rt.controllers import gains_model
+        except ImportError:  # controllers not installed: the service validates alone
+            return gains
+        try:
+            model = gains_model(controller)
+        except (KeyError, ValueError) as exc:
+            raise m.MessageError("unknown_controller", str(exc).strip("'\"")) from None
+        try:
+            return model.model_validate(gains).model_dump()
+        except Exception as exc:
+            errs = getattr(exc, "errors", None)
+            if callable(errs):
+                e = errs()[0]
+                key = ".".join(str(p) for p in e["loc"])
+                msg = f"{controller} gain {key!r}: {e['msg']}"
+            else:
+                msg = str(exc)
+            raise m.MessageError("gains_out_of_bounds", msg) from None
+
+    def _service(self, op: str, args: dict[str, Any] | None) -> dict[str, Any]:
+        from ehss_rt.service import ServiceError
+
+        try:
+            data = self.service.call(op, args, timeout=self.cfg.request_timeout_s)
+        except ServiceError as exc:
+            raise m.MessageError(exc.code, exc.message) from None
+        except TimeoutError:
+            raise m.MessageError("timeout", f"the loop did not take {op!r} within "
+                                 f"{self.cfg.request_timeout_s} s") from None
+        return dict(data or {})
+
+    def _hello(self, ident: bytes) -> dict[str, Any]:
+        from ehss_rt.telemetry import TelemetryRing
+
+        info: dict[str, Any] = {
+            "server": "ehss-rt", "version": __version__, "protocol": m.PROTOCOL_VERSION,
+            "telemetry_fields": list(TelemetryRing.FIELDS),
+            "telemetry_period_s": self.cfg.telemetry_period_s,
+            "heartbeat_timeout_s": self.cfg.heartbeat_timeout_s,
+            "max_message_bytes": self.cfg.max_message_bytes,
+            "curve": self.cfg.curve,
+            "requests": sorted(m.REQUEST_MODELS),
+        }
+        info.update(_telemetry_tables())
+        info["channel"] = self._claim_info(ident)
+        return info
+
+    # ----------------------------------------------------------------- telemetry
+
+    def health(self) -> dict[str, Any]:
+        now = time.monotonic()
+        clients = [v for v in self._clients.values() if now - v[0] < CLIENT_TTL_S]
+        commander = self._clients.get(self._commander, (0.0, "?"))[1] if self._commander else None
+        try:
+            svc = dict(self.service.health())
+        except Exception as exc:  # health must never take the channel down
+            svc = {"error": f"{type(exc).__name__}: {exc}"}
+        svc["channel"] = {**self.counters.snapshot(), "clients": len(clients),
+                          "commander": commander, "uptime_s": round(now - self._t0, 3)}
+        return svc
+
+    def _telemetry_thread(self) -> None:
+        pub = self._pub
+        assert pub is not None
+        ring = self.service.telemetry
+        period = self.cfg.telemetry_period_s
+        nxt = ring.head  # publish from now on; history is not replayed
+        next_tick = time.monotonic() + period
+        next_health = time.monotonic() + self.cfg.health_period_s
+        try:
+            while self._running.is_set():
+                delay = next_tick - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                next_tick += period
+                if next_tick < time.monotonic():  # fell behind: re-phase, no burst
+                    next_tick = time.monotonic() + period
+                nxt = self._publish_batches(pub, ring, nxt)
+                if time.monotonic() >= next_health:
+                    next_health += self.cfg.health_period_s
+                    self._publish(pub, b"health", {"v": m.PROTOCOL_VERSION, "type": "health",
+                                                   "t": time.time(), **self.health()})
+                    self.counters.health_messages += 1
+        except Exception:
+            log.exception("channel: telemetry thread failed")
+        finally:
+            pub.close(linger=0)
+            self._pub = None
+
+    def _publish_batches(self, pub: zmq.Socket, ring: Any, nxt: int) -> int:
+        for _ in range(1000):  # bounded: at most 1000 messages per tick
+            cols, new = ring.read(nxt, self.cfg.telemetry_batch_max)
+            seqs = cols.get("seq") or []
+            if not seqs:
+                return new
+            if seqs[0] != nxt:
+                self.counters.server_dropped += max(0, seqs[0] - nxt)
+            self._publish(pub, b"telemetry", {"v": m.PROTOCOL_VERSION, "type": "telemetry",
+                                              "seq0": seqs[0], "n": len(seqs), "cols": cols})
+            self.counters.telemetry_messages += 1
+            self.counters.telemetry_samples += len(seqs)
+            nxt = new
+        return nxt
+
+    @staticmethod
+    def _publish(pub: zmq.Socket, topic: bytes, msg: dict[str, Any]) -> None:
+        with contextlib.suppress(zmq.Again):
+            pub.send_multipart([topic, encode(msg)], zmq.NOBLOCK)
+
+
+def _telemetry_tables() -> dict[str, Any]:
+    """The small-int tables of telemetry (state, fault, controller), if the ring has them."""
+    import ehss_rt.telemetry as tm
+
+    out: dict[str, Any] = {}
+    for attr in ("STATE_NAMES", "FAULT_CODES", "CONTROLLER_NAMES"):
+        val = getattr(tm, attr, None)
+        if val is not None:
+            # str keys: msgpack maps with int keys are refused by strict decoders (ours too)
+            out[attr.lower()] = ({str(k): v for k, v in val.items()} if isinstance(val, dict)
+                                 else list(val))
+    return out
