@@ -1,0 +1,424 @@
+"""``CanRig``: the Rig backend over any python-can Bus (entry point ``can``).
+
+One period (CANopen-style synchronous cycle):
+
+1. ``read()`` drains what arrived since the last period (late frames, heartbeats, EMCY),
+   sends SYNC with the next rolling counter, and waits up to ``response_timeout`` of a
+   period for the sensor frames that carry that counter: they were sampled at SYNC.
+2. The loop runs the controller.
+3. ``write()`` sends the valve setpoint with the same counter; the valve applies it at
+   the next SYNC (synchronous RPDO), so actuation is on the SYNC grid whatever the
+   compute jitter was. Measured-to-applied delay: one period.
+
+Freshness: a sample is fresh only when every sensor frame of this period came with this
+period's counter, once. Missing, late (an older counter), repeated and out-of-order
+frames make the period stale (``Measurement.fresh = False``); ``stale_limit`` stale periods
+in a row, ``reject_limit`` rejected frames within ``reject_window`` periods, bus errors,
+bus-off, a lost heartbeat and an EMCY from the valve or sensor raise ``RigError`` once, at
+onset (the loop latches it as a fault). Persistent conditions also keep the sample
+stale and set driver status bits, so a reset while they last faults again. Nothing else
+raises out of ``read``/``write``: every bus exception becomes a counted error.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections import deque
+from typing import Any, ClassVar
+
+import can
+
+from ehss_drivers import frames as F
+from ehss_drivers.bus import open_bus
+from ehss_drivers.options import CanRigOptions, parse_options
+from ehss_rt.loop import Histogram
+from ehss_rt.rig import Command, Measurement, Rig, RigError
+
+# Driver status bits in Measurement.status (the sensor's own 8 bits sit below).
+ST_STALE = 0x100
+ST_REJECTS = 0x200
+ST_BUS_ERROR = 0x400
+ST_BUS_OFF = 0x800
+ST_HEARTBEAT_LOST = 0x1000
+ST_EMCY = 0x2000
+ST_NMT = 0x4000
+
+# SocketCAN error-frame class bits (linux/can/error.h), in the error frame's CAN ID.
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_RESTARTED = 0x100
+
+_BIT = {F.POSITION: 1, F.PRESSURE: 2, F.FORCE: 4}
+
+
+class CanRig(Rig):
+    name: ClassVar[str] = "can"
+
+    def __init__(self, opts: CanRigOptions, rate_hz: float = 1000.0) -> None:
+        self.opts = opts
+        self.rate_hz = rate_hz
+        self.period = 1.0 / rate_hz
+        self.codec = F.FrameCodec(opts.nodes.controller, opts.nodes.valve, opts.nodes.sensor)
+        self._own_ids = {
+            self.codec.sync_id,
+            self.codec.setpoint_id,
+            self.codec.ids["heartbeat_controller"],
+            self.codec.ids["emcy_controller"],
+        }
+        self._need = _BIT[F.POSITION] | _BIT[F.PRESSURE] | (_BIT[F.FORCE] if opts.use_force else 0)
+        self._timeout = opts.response_timeout * self.period
+        self._pct_per_volt = 100.0 / opts.u_full_scale
+        self.bus: can.BusABC | None = None
+        self._meas = Measurement(fresh=False)
+        self.rtt_us = Histogram(max_us=100_000.0, bin_us=1.0)
+        self._reset_state()
+
+    @classmethod
+    def from_config(cls, config: Any) -> CanRig:
+        opts = parse_options(config.rig.options)
+        return cls(opts, rate_hz=float(getattr(config.loop, "rate_hz", 1000.0)))
+
+    def _reset_state(self) -> None:
+        self.counter = 0  # rolling SYNC counter of the current period
+        self.periods = 0
+        self._got = 0
+        self._suspect = False
+        self._x = self._p1 = self._p2 = 0.0
+        self._force = math.nan
+        self._sensor_status = 0
+        self._consecutive_stale = 0
+        self._rejects: deque[int] = deque(maxlen=self.opts.reject_limit)
+        self._bus_errors: deque[int] = deque(maxlen=self.opts.bus_error_limit)
+        self._pending: list[tuple[str, str]] = []  # (code, message) raised at end of read
+        self._active: set[str] = set()  # persistent conditions (edge-raised once)
+        self._emcy: dict[str, int] = {}
+        self._nmt: dict[str, int] = {}
+        self._bus_off = False
+        now = time.perf_counter()
+        self._t0 = now
+        self._last_hb = {"valve": now, "sensor": now}
+        self._next_own_hb = now
+        self._closed = False
+        self.count: dict[str, int] = {
+            "syncs": 0,
+            "frames_tx": 0,
+            "frames_rx": 0,
+            "fresh_periods": 0,
+            "stale_periods": 0,
+            "frames_missing": 0,
+            "late": 0,
+            "own_echo": 0,
+            "unknown_ids": 0,
+            "rejected_length": 0,
+            "rejected_decode": 0,
+            "rejected_range": 0,
+            "rejected_counter": 0,
+            "rejected_repeated": 0,
+            "tx_errors": 0,
+            "error_frames": 0,
+            "bus_off": 0,
+            "heartbeats_rx": 0,
+            "emcy_rx": 0,
+            "faults": 0,
+        }
+
+    # ------------------------------------------------------------------ lifecycle
+    def open(self) -> None:
+        self._reset_state()
+        self.bus = open_bus(self.opts)
+        self._send(self.codec.heartbeat("controller", F.NMT_BOOTUP))
+        self._send(self.codec.setpoint(0.0, False, 0))  # valve at null before anything
+        self._drain()
+        now = time.perf_counter()
+        self._last_hb = {"valve": now, "sensor": now}  # grace: one timeout from open
+
+    def close(self) -> None:
+        if self.bus is None or self._closed:
+            return
+        self._closed = True
+        self.safe_output()
+        self._send(self.codec.heartbeat("controller", F.NMT_STOPPED))
+        with contextlib.suppress(Exception):  # closing must not raise
+            self.bus.shutdown()
+
+    def safe_output(self) -> None:
+        """Null setpoint, enable off; best effort (errors are counted, never raised)."""
+        if self.bus is not None:
+            self._send(self.codec.setpoint(0.0, False, self.counter))
+
+    # ------------------------------------------------------------------ per period
+    def read(self) -> Measurement:
+        if self.bus is None or self._closed:
+            raise RigError("not_open", "CanRig.read before open()")
+        try:
+            self._drain()
+            self.counter = (self.counter + 1) % F.COUNTER_MODULO
+            self.periods += 1
+            self._got = 0
+            self._suspect = False
+            self._sensor_status = 0
+            t_sync = time.perf_counter()
+            self._send(self.codec.sync(self.counter))
+            self.count["syncs"] += 1
+            deadline = t_sync + self._timeout
+            recv = self.bus.recv
+            while self._got != self._need:
+                remaining = deadline - time.perf_counter()
+                if remaining <= 0.0:
+                    break
+                msg = recv(remaining)
+                if msg is not None:
+                    self._handle(msg)
+            t_done = time.perf_counter()
+            self._own_heartbeat(t_done)
+            self._fill(t_sync, t_done)
+            self._check_conditions(t_done)
+        except RigError:
+            raise
+        except Exception as exc:  # a bus fault must never escape as a crash
+            self._meas.fresh = False
+            self._bus_error(f"read: {type(exc).__name__}: {exc}")
+        if self._pending:
+            code, message = self._pending[0]
+            self._pending.clear()
+            self.count["faults"] += 1
+            raise RigError(code, message)
+        return self._meas
+
+    def write(self, command: Command) -> None:
+        if self.bus is None or self._closed:
+            return
+        u = command.u
+        if command.enable and math.isfinite(u):
+            msg = self.codec.setpoint(u * self._pct_per_volt, True, self.counter)
+        else:
+            msg = self.codec.setpoint(0.0, False, self.counter)  # NaN never reaches the valve
+        self._send(msg)
+        if self._pending:
+            code, message = self._pending[0]
+            self._pending.clear()
+            self.count["faults"] += 1
+            raise RigError(code, message)
+
+    # ------------------------------------------------------------------ internals
+    def _fill(self, t_sync: float, t_done: float) -> None:
+        m = self._meas
+        m.t = t_sync - self._t0
+        complete = self._got == self._need and not self._suspect
+        if complete:
+            m.seq = self.periods  # a stale period keeps the last sample's seq
+            m.x, m.p1, m.p2 = self._x, self._p1, self._p2
+            m.force = self._force if self.opts.use_force else math.nan
+            self.rtt_us.add((t_done - t_sync) * 1e6)
+            self.count["fresh_periods"] += 1
+            self._consecutive_stale = 0
+            self._active.discard("stale")
+        else:
+            self.count["stale_periods"] += 1
+            missing = self._need & ~self._got
+            self.count["frames_missing"] += bin(missing).count("1")
+            self._consecutive_stale += 1
+            if self._consecutive_stale >= self.opts.stale_limit:
+                self._raise_once(
+                    "stale",
+                    f"{self._consecutive_stale} stale periods in a row (stale_limit "
+                    f"{self.opts.stale_limit}); last missing sensor frames: "
+                    f"{self._missing_names(missing)}",
+                )
+        status = self._sensor_status
+        if self._consecutive_stale >= self.opts.stale_limit:
+            status |= ST_STALE
+        blocking = False
+        if self._bus_off:
+            status |= ST_BUS_OFF
+            blocking = True
+        if any(k.startswith("heartbeat_lost") for k in self._active):
+            status |= ST_HEARTBEAT_LOST
+            blocking = True
+        if self._emcy:
+            status |= ST_EMCY
+            blocking = True
+        if self._nmt:
+            status |= ST_NMT
+            blocking = True
+        if "rejects" in self._active:
+            status |= ST_REJECTS
+        if "bus_error" in self._active:
+            status |= ST_BUS_ERROR
+        m.status = status
+        m.fresh = complete and not blocking
+
+    def _missing_names(self, missing: int) -> str:
+        names = [k for k, b in _BIT.items() if missing & b]
+        return ", ".join(names) if names else "none (repeated/suspect frame)"
+
+    def _check_conditions(self, now: float) -> None:
+        hb_to = self.opts.heartbeat_timeout_s
+        if hb_to > 0.0:
+            for role, last in self._last_hb.items():
+                key = f"heartbeat_lost_{role}"
+                if now - last > hb_to:
+                    self._raise_once(key, f"no {role} heartbeat for {now - last:.3f} s "
+                                     f"(heartbeat_timeout_s {hb_to})")
+                else:
+                    self._active.discard(key)
+        k = self.periods
+        if self._rejects and len(self._rejects) == self._rejects.maxlen:
+            if k - self._rejects[0] < self.opts.reject_window:
+                self._rejects.clear()
+                self._active.add("rejects")
+                self._queue("rejects", f"{self.opts.reject_limit} frames rejected within "
+                            f"{self.opts.reject_window} periods: {self._reject_summary()}")
+        elif "rejects" in self._active and (not self._rejects or
+                                             k - self._rejects[-1] >= self.opts.reject_window):
+            self._active.discard("rejects")
+        if self._bus_errors and len(self._bus_errors) == self._bus_errors.maxlen:
+            if k - self._bus_errors[0] < self.opts.reject_window:
+                self._bus_errors.clear()
+                self._active.add("bus_error")
+                self._queue("bus_error", f"{self.opts.bus_error_limit} bus errors within "
+                            f"{self.opts.reject_window} periods")
+        elif "bus_error" in self._active and (not self._bus_errors or
+                                               k - self._bus_errors[-1] >= self.opts.reject_window):
+            self._active.discard("bus_error")
+
+    def _reject_summary(self) -> str:
+        return ", ".join(
+            f"{k[9:]} {v}" for k, v in self.count.items() if k.startswith("rejected_") and v
+        )
+
+    def _raise_once(self, key: str, message: str) -> None:
+        if key not in self._active:
+            self._active.add(key)
+            self._queue(key, message)
+
+    def _queue(self, code: str, message: str) -> None:
+        self._pending.append((code, message))
+
+    def _drain(self) -> None:
+        recv = self.bus.recv  # type: ignore[union-attr]
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                return
+            self._handle(msg)
+
+    def _send(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg, timeout=self._timeout)  # type: ignore[union-attr]
+            self.count["frames_tx"] += 1
+        except Exception as exc:  # CanError, OSError(ENOBUFS/ENETDOWN), ...
+            self.count["tx_errors"] += 1
+            self._bus_error(f"send 0x{msg.arbitration_id:03X}: {exc}")
+
+    def _bus_error(self, detail: str) -> None:
+        self._bus_errors.append(self.periods)
+        self.last_bus_error = detail
+
+    def _own_heartbeat(self, now: float) -> None:
+        if now >= self._next_own_hb:
+            self._next_own_hb = now + self.opts.heartbeat_period_s
+            self._send(self.codec.heartbeat("controller", F.NMT_OPERATIONAL))
+
+    def _reject(self, reason: str) -> None:
+        self.count[f"rejected_{reason}"] += 1
+        self._rejects.append(self.periods)
+
+    def _handle(self, msg: can.Message) -> None:
+        self.count["frames_rx"] += 1
+        if msg.is_error_frame:
+            self._error_frame(msg)
+            return
+        if msg.arbitration_id in self._own_ids and not msg.is_extended_id:
+            self.count["own_echo"] += 1  # udp_multicast hears its own frames
+            return
+        try:
+            d = self.codec.decode(msg)
+        except F.FrameError as exc:
+            self._reject(exc.reason)  # the period's own frame may still come and be used
+            return
+        if d is None:
+            self.count["unknown_ids"] += 1
+            return
+        kind = d.kind
+        bit = _BIT.get(kind)
+        if bit is not None:
+            self._sensor_frame(d, bit)
+        elif kind == F.HEARTBEAT:
+            self._heartbeat(d)
+        elif kind == F.EMCY:
+            self._emergency(d)
+        # a SYNC or setpoint from another master would land here: ignored (own IDs above)
+
+    def _sensor_frame(self, d: F.Decoded, bit: int) -> None:
+        c = F.counter_of(d)
+        if c != self.counter:
+            age = (self.counter - c) % F.COUNTER_MODULO  # type: ignore[operator]
+            if 0 < age <= self.opts.late_window:
+                self.count["late"] += 1  # answer to an earlier SYNC: this period stays stale
+            else:
+                self._reject("counter")  # a counter we never sent recently: out of order
+            return
+        if self._got & bit:
+            self._reject("repeated")  # two answers to one SYNC: which one is true?
+            self._suspect = True
+            return
+        v = d.values
+        if bit == 1:
+            self._x = v["Position"] * 1e-3
+        elif bit == 2:
+            self._p1 = v["P1"] * 1e6
+            self._p2 = v["P2"] * 1e6
+        else:
+            self._force = v["Force"]
+        self._sensor_status |= F.status_of(d)
+        self._got |= bit
+
+    def _heartbeat(self, d: F.Decoded) -> None:
+        if d.role == "controller":
+            return
+        self.count["heartbeats_rx"] += 1
+        self._last_hb[d.role] = time.perf_counter()
+        state = int(d.values["NmtState"])
+        if state == F.NMT_STOPPED:
+            if d.role not in self._nmt:
+                self._queue(f"nmt_{d.role}", f"{d.role} node reports NMT state stopped")
+            self._nmt[d.role] = state
+        else:
+            self._nmt.pop(d.role, None)
+
+    def _emergency(self, d: F.Decoded) -> None:
+        if d.role == "controller":
+            return
+        self.count["emcy_rx"] += 1
+        code = int(d.values["ErrorCode"])
+        if code == F.EMCY_NO_ERROR:
+            self._emcy.pop(d.role, None)  # the node reset its error
+            return
+        if d.role not in self._emcy:
+            self._queue(f"emcy_{d.role}", f"{d.role} node emergency 0x{code:04X} "
+                        f"(register 0x{int(d.values['ErrorRegister']):02X})")
+        self._emcy[d.role] = code
+
+    def _error_frame(self, msg: can.Message) -> None:
+        self.count["error_frames"] += 1
+        err = msg.arbitration_id
+        if err & CAN_ERR_BUSOFF:
+            self.count["bus_off"] += 1
+            if not self._bus_off:
+                self._queue("bus_off", "CAN controller is bus-off")
+            self._bus_off = True
+        elif err & CAN_ERR_RESTARTED:
+            self._bus_off = False
+        else:
+            self._bus_error(f"error frame 0x{err:08X}")
+
+    # ------------------------------------------------------------------ telemetry
+    def stats(self) -> dict[str, Any]:
+        d: dict[str, Any] = dict(self.count)
+        d["periods"] = self.periods
+        d["period_rtt_us"] = self.rtt_us.summary((50.0, 99.0))
+        d["conditions"] = sorted(self._active | {f"emcy_{r}" for r in self._emcy})
+        d["bus"] = f"{self.opts.interface}:{self.opts.channel}"
+        return d

@@ -1,0 +1,128 @@
+"""`ehss-rt rig-emulator --config FILE [fault flags]`: the simulated plant behind the CAN
+frames, in its own process, on the bus named by ``[rig.options]`` (the service's own
+config: both ends read the same bus and node ids).
+
+Fault flags override ``[rig.options.emulator.faults]``:
+  --drop 0.01 --delay-s 0.002 --freeze position --faults-after-s 2
+  --stop-heartbeat-after-s 5 --die-after-s 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from typing import Any
+
+import can
+from ehss_drivers.bus import open_bus
+from ehss_drivers.frames import FrameCodec
+from ehss_drivers.options import parse_options
+from ehss_sim.can_emulator import CanEmulator, EmulatorOptions
+from ehss_sim.plant import Plant
+from pydantic import ValidationError
+
+from ehss_rt.config import Config, ConfigError, load_config
+from ehss_rt.rig import RigError
+
+_FAULT_FLAGS = {
+    "drop": "drop_fraction",
+    "delay_s": "delay_s",
+    "freeze": "freeze",
+    "faults_after_s": "faults_after_s",
+    "stop_heartbeat_after_s": "stop_heartbeat_after_s",
+    "die_after_s": "die_after_s",
+}
+
+
+def emulator_options(
+    config: Config, fault_overrides: dict[str, Any] | None = None
+) -> EmulatorOptions:
+    opts = parse_options(config.rig.options)
+    data = dict(opts.emulator)
+    if fault_overrides:
+        data["faults"] = {**data.get("faults", {}), **fault_overrides}
+    try:
+        return EmulatorOptions.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = ".".join(str(p) for p in err["loc"])
+        raise ConfigError(f"rig.options.emulator.{key}: {err['msg']}") from None
+
+
+def make_emulator(
+    config: Config,
+    fault_overrides: dict[str, Any] | None = None,
+    bus: can.BusABC | None = None,
+) -> CanEmulator:
+    """Wire plant + codec + bus from the service config (the composition root's job)."""
+    if config.rig.backend != "can":
+        raise ConfigError(f"rig.backend: the rig emulator needs backend 'can', got "
+                          f"{config.rig.backend!r}")
+    opts = parse_options(config.rig.options)
+    eopts = emulator_options(config, fault_overrides)
+    codec = FrameCodec(opts.nodes.controller, opts.nodes.valve, opts.nodes.sensor)
+    plant = Plant(config.plant, config.disturbance, config.sensor, seed=eopts.seed)
+    if bus is None:
+        bus = open_bus(opts)
+    return CanEmulator(
+        bus,
+        codec,
+        plant,
+        eopts,
+        period=config.loop.period,
+        use_force=opts.use_force,
+        u_full_scale=opts.u_full_scale,
+    )
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "rig-emulator", help="simulated plant behind the CAN frames (valve + sensor nodes)"
+    )
+    p.add_argument("--config", required=True, help="the service's TOML config ([rig] backend can)")
+    p.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    p.add_argument("--stats", action="store_true", help="print a JSON line of counters at exit")
+    g = p.add_argument_group("fault injection (override [rig.options.emulator.faults])")
+    g.add_argument("--drop", type=float, help="drop this fraction of frames (0..1)")
+    g.add_argument("--delay-s", type=float, help="send the sensor frames this late [s]")
+    g.add_argument("--freeze", action="append", choices=["position", "p1", "p2", "force"],
+                   help="freeze this sensor value (repeatable)")
+    g.add_argument("--faults-after-s", type=float, help="drop/delay/freeze start after [s]")
+    g.add_argument("--stop-heartbeat-after-s", type=float, help="stop heartbeats after [s]")
+    g.add_argument("--die-after-s", type=float, help="exit abruptly after [s]")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    overrides = {
+        key: getattr(args, flag) for flag, key in _FAULT_FLAGS.items()
+        if getattr(args, flag) is not None
+    }
+    try:
+        emu = make_emulator(config, overrides)
+    except RigError as exc:
+        print(f"ehss-rt rig-emulator: {exc.message}", file=sys.stderr)
+        return 2
+    opts = parse_options(config.rig.options)
+
+    def _stop(signum: int, frame: object) -> None:
+        emu.stop()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    print(
+        f"rig-emulator: ready on {opts.interface}:{opts.channel} (valve node "
+        f"{opts.nodes.valve}, sensor node {opts.nodes.sensor}, time {emu.opts.time})",
+        file=sys.stderr,
+        flush=True,
+    )
+    try:
+        emu.run(args.seconds)
+    finally:
+        emu.bus.shutdown()
+    if args.stats:
+        print(json.dumps(emu.stats()), flush=True)
+    return 0
