@@ -1,11 +1,260 @@
-"""Lifecycle, limits, watchdogs, latched faults (owner: service work)."""
+"""Lifecycle, limits, watchdogs, latched faults and the safe output.
+
+Lifecycle (ros2_control's states, without its dead end)::
+
+    unconfigured --start--> inactive (I/O up, valve null) --activate--> active
+    active --deactivate--> inactive (valve null: the last command is NOT left applied)
+    any --fault--> fault (latched, safe output) --reset--> inactive
+    any --stop--> shutdown
+
+A fault latches, as on a CiA 408 valve or a LinuxCNC/Mesa watchdog: it drives the output
+to the configured safe state and only an explicit `reset` clears it (activating from
+fault is refused). Every fault has a code (FAULT_CODES), a message and the period it
+happened in.
+
+Fault reactions (CiA 408 FAULT_DISABLED / FAULT_HOLD):
+- ``null``: `rig.safe_output()` at once, then the valve command 0 with enable off;
+- ``hold``: closed-loop hold of the last good position with a simple PD hold law
+  u = hold_kp (x_hold - x1) - hold_kd x2 (not the active controller: it may be the very
+  thing that failed). Faults whose measurement or rig I/O is untrustworthy (rig_read,
+  rig_write, stale, nonfinite_measurement, out_of_range, rig_status, internal) degrade a
+  hold to null, and so does any later bad measurement while holding.
+
+Host heartbeat: when a watchdog is armed (config or `set_host_watchdog`) and no heartbeat
+arrives for `timeout` seconds of loop time while ACTIVE, the fault `host_heartbeat`
+latches with `heartbeat_reaction` (default hold): the axis holds position and stays held
+until a `reset`; a late heartbeat does not resume motion by itself.
+"""
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict
+import math
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from ehss_rt.rig import Measurement
+from ehss_rt.telemetry import (
+    FAULT,
+    FAULT_CODES,
+    FAULT_INDEX,
+    INACTIVE,
+    STATE_NAMES,
+    UNCONFIGURED,
+)
+
+F_RIG_READ = FAULT_INDEX["rig_read"]
+F_RIG_WRITE = FAULT_INDEX["rig_write"]
+F_STALE = FAULT_INDEX["stale"]
+F_NONFINITE = FAULT_INDEX["nonfinite_measurement"]
+F_RANGE = FAULT_INDEX["out_of_range"]
+F_CONTROLLER = FAULT_INDEX["controller_nonfinite"]
+F_OVERRUNS = FAULT_INDEX["overruns"]
+F_HEARTBEAT = FAULT_INDEX["host_heartbeat"]
+F_STATUS = FAULT_INDEX["rig_status"]
+F_VELOCITY = FAULT_INDEX["velocity"]
+F_INTERNAL = FAULT_INDEX["internal"]
+
+# faults after which the measurement or the rig cannot be trusted to close a hold loop
+_NULL_ONLY = frozenset(
+    (F_RIG_READ, F_RIG_WRITE, F_STALE, F_NONFINITE, F_RANGE, F_STATUS, F_INTERNAL)
+)
 
 
 class SupervisorConfig(BaseModel):
-    """STUB: owner fills in the fields."""
+    """``[supervisor]``: limits, watchdogs and the fault reaction."""
 
     model_config = ConfigDict(extra="forbid")
+
+    # working range: trajectories must stay inside; a measured x beyond it by more than
+    # stroke_margin is an out_of_range fault (the plant's end stops are at +-0.15 m)
+    stroke_min: float = Field(-0.1, ge=-10.0, le=10.0, description="lower stroke limit [m]")
+    stroke_max: float = Field(0.1, ge=-10.0, le=10.0, description="upper stroke limit [m]")
+    stroke_margin: float = Field(
+        0.01, ge=0.0, le=1.0, description="measured x may exceed the stroke by this [m]"
+    )
+    velocity_max: float = Field(
+        0.08, gt=0.0, le=10.0, description="largest trajectory velocity accepted [m/s]"
+    )
+    accel_max: float = Field(
+        10.0, gt=0.0, le=1000.0, description="largest trajectory acceleration [m/s^2]"
+    )
+    velocity_trip: float = Field(
+        0.3, gt=0.0, le=100.0, description="estimated |x2| beyond this while active: fault"
+    )
+    pressure_min: float = Field(-1e6, ge=-1e8, le=1e9, description="lowest valid p1, p2 [Pa]")
+    pressure_max: float = Field(23e6, gt=0.0, le=1e9, description="highest valid p1, p2 [Pa]")
+    u_max: float = Field(10.0, gt=0.0, le=10.0, description="|u| limit on every command [V]")
+    slew_v_per_s: float = Field(
+        20000.0, gt=0.0, le=1e7, description="command slew limit [V/s] (20 V/ms: full range)"
+    )
+    max_stale_periods: int = Field(
+        3, ge=0, le=10000, description="stale/missing samples in a row tolerated"
+    )
+    host_heartbeat_timeout_s: float = Field(
+        0.0, ge=0.0, le=3600.0, description="host watchdog armed at start; 0 = off"
+    )
+    fault_reaction: Literal["null", "hold"] = Field("null", description="safe output on fault")
+    heartbeat_reaction: Literal["null", "hold"] = Field(
+        "hold", description="reaction to a lost host heartbeat"
+    )
+    hold_kp: float = Field(2000.0, ge=0.0, le=1e6, description="hold law gain [V/m]")
+    hold_kd: float = Field(0.0, ge=0.0, le=1e4, description="hold law damping [V s/m]")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> SupervisorConfig:
+        if not self.stroke_min < self.stroke_max:
+            raise ValueError(
+                f"stroke_min ({self.stroke_min}) must be below stroke_max ({self.stroke_max})"
+            )
+        if not self.pressure_min < self.pressure_max:
+            raise ValueError(
+                f"pressure_min ({self.pressure_min}) must be below pressure_max "
+                f"({self.pressure_max})"
+            )
+        return self
+
+
+class Supervisor:
+    """State, latched fault and per-command limits. Loop thread only, except the plain
+    attributes other threads may read for status."""
+
+    def __init__(self, cfg: SupervisorConfig, period: float) -> None:
+        self.cfg = cfg
+        self.period = period
+        self.state = UNCONFIGURED
+        self.fault_code = 0
+        self.fault_message = ""
+        self.fault_period = -1
+        self.fault_t = 0.0
+        self.faults = 0  # latched faults so far
+        self.fault_counts = [0] * len(FAULT_CODES)
+        self.suppressed = 0  # fault conditions seen while already latched
+        self.holding = False  # latched fault with reaction hold still holding
+        self.x_hold = 0.0
+        self.u_last = 0.0  # last command written (for slew and bumpless switches)
+        self.slew_step = cfg.slew_v_per_s * period
+        self.u_max = cfg.u_max
+        self.stale = 0
+        self.last_seq = -1
+        self.x_lo = cfg.stroke_min - cfg.stroke_margin
+        self.x_hi = cfg.stroke_max + cfg.stroke_margin
+        self.p_lo, self.p_hi = cfg.pressure_min, cfg.pressure_max
+        # host watchdog, in loop time
+        self.hb_timeout = cfg.host_heartbeat_timeout_s
+        self.hb_last = 0.0
+
+    @property
+    def state_name(self) -> str:
+        return STATE_NAMES[self.state]
+
+    # --- faults ------------------------------------------------------------------------
+    def trip(self, code: int, message: str, k: int, t: float, x_good: float) -> bool:
+        """Latch a fault (first one wins). Returns True if it is new. `x_good`: last good
+        position, the hold target."""
+        if self.state == FAULT:
+            self.suppressed += 1
+            return False
+        self.state = FAULT
+        self.fault_code = code
+        self.fault_message = message
+        self.fault_period = k
+        self.fault_t = t
+        self.faults += 1
+        self.fault_counts[code] += 1
+        reaction = self.cfg.heartbeat_reaction if code == F_HEARTBEAT else self.cfg.fault_reaction
+        self.holding = reaction == "hold" and code not in _NULL_ONLY
+        self.x_hold = x_good
+        return True
+
+    def clear(self) -> None:
+        self.state = INACTIVE
+        self.fault_code = 0
+        self.fault_message = ""
+        self.fault_period = -1
+        self.holding = False
+        self.stale = 0
+
+    def fault_dict(self) -> dict | None:
+        if self.state != FAULT:
+            return None
+        return {
+            "code": FAULT_CODES[self.fault_code],
+            "message": self.fault_message,
+            "period": self.fault_period,
+            "t": self.fault_t,
+            "reaction": "hold" if self.holding else "null",
+        }
+
+    # --- watchdogs -----------------------------------------------------------------------
+    def check(self, m: Measurement) -> int:
+        """0 if `m` is usable, else the fault code (the caller trips it with a message
+        from `describe`). Freshness: a sample flagged stale or with the previous seq is
+        tolerated `max_stale_periods` times in a row."""
+        x, p1, p2 = m.x, m.p1, m.p2
+        if x - x != 0.0 or p1 - p1 != 0.0 or p2 - p2 != 0.0:  # NaN or inf
+            return F_NONFINITE
+        if m.status:
+            return F_STATUS
+        if not m.fresh or m.seq == self.last_seq:
+            self.stale += 1
+            if self.stale > self.cfg.max_stale_periods:
+                return F_STALE
+        else:
+            self.stale = 0
+        self.last_seq = m.seq
+        if not self.x_lo <= x <= self.x_hi:
+            return F_RANGE
+        if not (self.p_lo <= p1 <= self.p_hi and self.p_lo <= p2 <= self.p_hi):
+            return F_RANGE
+        return 0
+
+    def describe(self, code: int, m: Measurement) -> str:
+        """The message of a measurement fault (built only when it trips)."""
+        if code == F_NONFINITE:
+            return f"non-finite measurement: x={m.x}, p1={m.p1}, p2={m.p2}"
+        if code == F_STATUS:
+            return f"rig status bits 0x{m.status:x}"
+        if code == F_STALE:
+            return (
+                f"no fresh measurement for {self.stale} periods "
+                f"(max_stale_periods={self.cfg.max_stale_periods}, seq={m.seq})"
+            )
+        if code == F_RANGE:
+            if not self.x_lo <= m.x <= self.x_hi:
+                return (
+                    f"position x={m.x:.6g} m outside [{self.x_lo:.6g}, {self.x_hi:.6g}] "
+                    "(stroke +- stroke_margin)"
+                )
+            return (
+                f"pressure p1={m.p1:.6g} Pa, p2={m.p2:.6g} Pa outside "
+                f"[{self.p_lo:.6g}, {self.p_hi:.6g}]"
+            )
+        return FAULT_CODES[code]
+
+    def heartbeat_expired(self, t: float) -> bool:
+        return self.hb_timeout > 0.0 and t - self.hb_last > self.hb_timeout
+
+    # --- output ----------------------------------------------------------------------------
+    def limit(self, u: float) -> float:
+        """|u| <= u_max and |u - u_last| <= slew * period, applied to every command."""
+        um = self.u_max
+        if u > um:
+            u = um
+        elif u < -um:
+            u = -um
+        last, step = self.u_last, self.slew_step
+        if u > last + step:
+            u = last + step
+        elif u < last - step:
+            u = last - step
+        self.u_last = u
+        return u
+
+    def hold_u(self, x1: float, x2: float) -> float:
+        """The hold law: PD on the last good position (bounded by `limit` afterwards)."""
+        u = self.cfg.hold_kp * (self.x_hold - x1) - self.cfg.hold_kd * x2
+        return u if math.isfinite(u) else 0.0
+
+
+__all__ = ["STATE_NAMES", "Supervisor", "SupervisorConfig"]

@@ -1,0 +1,148 @@
+"""The in-process simulated rig: the plant of ehss_sim.plant behind the Rig interface.
+
+Two modes (``[rig.options] mode``):
+
+- ``lockstep``: the plant advances exactly one loop period per `write`, with the command
+  just written held over it (zero-order hold). Deterministic; used by tests and fast runs.
+- ``realtime``: the plant integrates wall-clock time, as a real rig does. Each `read`
+  first advances the plant from the previous read to now with the command that was
+  last written held, so a late period shows up in the physics (a longer interval with
+  the old command). Long gaps are integrated in steps of at most one period, capped at
+  `max_gap_s` (a debugger pause does not make the next read take seconds).
+- ``auto`` (default): the loop's mode (``[loop] mode``).
+
+Time spent integrating and sampling the plant is kept in `plant_s` (seconds, the last
+read + write), so the service can report it apart from the controller's compute time:
+on a real rig the physics costs the controller nothing.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from ehss_rt.rig import Command, Measurement, Rig, RigError
+from ehss_sim.plant import Plant
+
+if TYPE_CHECKING:
+    from ehss_rt.config import Config
+
+
+class SimRigOptions(BaseModel):
+    """``[rig.options]`` for backend = "sim"."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    mode: Literal["auto", "lockstep", "realtime"] = Field(
+        "auto", description="auto follows [loop] mode"
+    )
+    seed: int = Field(0, ge=0, description="plant noise seed")
+    y0: float = Field(0.0, ge=-10.0, le=10.0, description="initial piston position [m]")
+    max_gap_s: float = Field(
+        0.5, gt=0.0, le=60.0, description="realtime: longest wall-clock gap integrated [s]"
+    )
+
+
+class SimRig(Rig):
+    name = "sim"
+
+    def __init__(
+        self,
+        plant: Plant,
+        period: float,
+        mode: Literal["lockstep", "realtime"] = "lockstep",
+        y0: float = 0.0,
+        max_gap_s: float = 0.5,
+    ) -> None:
+        self.plant = plant
+        self.period = period
+        self.mode = mode
+        self.y0 = y0
+        self.max_gap_s = max_gap_s
+        self._m = Measurement()
+        self._u = 0.0  # the command the valve currently holds
+        self._open = False
+        self._t_last = 0.0
+        self.plant_s = 0.0
+        self.reads = 0
+        self.writes = 0
+        self.safe_outputs = 0
+        self.gaps_capped = 0
+        self.max_gap = 0.0
+
+    @classmethod
+    def from_config(cls, config: Config) -> SimRig:
+        from ehss_rt.config import ConfigError
+
+        try:
+            opts = SimRigOptions.model_validate(config.rig.options)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            key = ".".join(str(p) for p in err["loc"])
+            raise ConfigError(f"rig.options.{key}: {err['msg']}") from None
+        mode = config.loop.mode if opts.mode == "auto" else opts.mode
+        plant = Plant(config.plant, config.disturbance, config.sensor, seed=opts.seed)
+        return cls(plant, config.loop.period, mode, opts.y0, opts.max_gap_s)
+
+    def open(self) -> None:
+        self.plant.reset(self.y0)
+        self._u = 0.0
+        self._t_last = time.perf_counter()
+        self._open = True
+
+    def read(self) -> Measurement:
+        if not self._open:
+            raise RigError("not_open", "sim rig read before open()")
+        c = time.perf_counter()
+        if self.mode == "realtime":
+            gap = c - self._t_last
+            self._t_last = c
+            if gap > self.max_gap:
+                self.max_gap = gap
+            if gap > self.max_gap_s:
+                gap = self.max_gap_s
+                self.gaps_capped += 1
+            p, u, h = self.plant, self._u, self.period
+            while gap > 1.5 * h:  # long gaps in steps of one period
+                p.step(u, h)
+                gap -= h
+            if gap > 0.0:
+                p.step(u, gap)
+        self.plant.measure(self._m)
+        self.reads += 1
+        self.plant_s = time.perf_counter() - c
+        return self._m
+
+    def write(self, command: Command) -> None:
+        if not self._open:
+            raise RigError("not_open", "sim rig write before open()")
+        u = command.u if command.enable else 0.0
+        self._u = u
+        self.writes += 1
+        if self.mode == "lockstep":
+            c = time.perf_counter()
+            self.plant.step(u, self.period)
+            self.plant_s += time.perf_counter() - c
+
+    def safe_output(self) -> None:
+        # the valve's own null: spool centred regardless of what the loop does next
+        self._u = 0.0
+        self.safe_outputs += 1
+
+    def close(self) -> None:
+        self._u = 0.0
+        self._open = False
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "backend": "sim",
+            "mode": self.mode,
+            "reads": self.reads,
+            "writes": self.writes,
+            "safe_outputs": self.safe_outputs,
+            "plant_t": self.plant.t,
+            "max_gap_ms": round(self.max_gap * 1e3, 3),
+            "gaps_capped": self.gaps_capped,
+        }
