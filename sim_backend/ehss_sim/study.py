@@ -1,0 +1,247 @@
+"""Offline closed-loop studies on the simulated plant: one run, and the paper's Table 1/2
+comparison over references x controllers x scenarios.
+
+One period of `run_case`, exactly as the 1 kHz service does it (dt = 1 ms):
+
+    plant.measure -> estimator.update -> reference.sample -> controller.step -> plant.step
+
+so the controller only ever sees sampled, noisy, quantised measurements (x1 = x,
+x3 = (p1 - p2) A_nominal) and an estimated x2. The indices use the true position.
+Everything in the loop is plain floats; arrays are made once at the end.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from array import array
+from collections.abc import Callable, Iterable
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+from typing import Any
+
+from ehss_rt.config import Config, config_from_dict
+from ehss_rt.controllers import make_controller
+from ehss_rt.indices import tracking_indices
+from ehss_rt.reference import build_reference, step_height
+from ehss_rt.rig import Measurement
+from ehss_rt.scenario import SCENARIO_NAMES, deep_merge, scenario_sections
+from ehss_rt.signals import RefSample, State
+from ehss_sim.plant import Plant
+
+DT = 1e-3  # the service's period [s]
+CONTROLLERS: tuple[str, ...] = ("pid", "pid-tuned", "dsc", "dsc-tuned", "nn", "proposed")
+
+# The paper's signals per suite, with our run durations [s]: ~2 periods of the slower
+# sine component for the multi-sines (Fig. 4 shows 0-10 s), 2 square periods.
+SUITES: dict[str, dict[str, float]] = {
+    "sim": {"sim-multisine": 10.0, "sim-square": 8.0},
+    "exp": {"exp-sine": 5.0, "exp-square": 8.0, "exp-multisine": 20.0},
+}
+SUITES["all"] = {**SUITES["sim"], **SUITES["exp"]}
+
+
+def build_config(scenario: str, overlay: dict[str, Any] | None = None, source: str = "") -> Config:
+    """The scenario preset with a user's TOML data laid over it, validated as one Config
+    (a bad key is one ConfigError naming it, e.g. ``plant.beta_e``)."""
+    data = deep_merge(scenario_sections(scenario), overlay or {})
+    return config_from_dict(data, source or f"scenario {scenario!r}")
+
+
+def _default_estimator(nominal: Any, dt: float, bandwidth: float) -> Any:
+    from ehss_rt.estimator import StateEstimator  # H1's module; imported late on purpose
+
+    return StateEstimator(nominal, dt, bandwidth)
+
+
+@dataclass
+class RunCase:
+    """Everything one closed-loop run needs; picklable, so it can go to a worker process."""
+
+    scenario: str
+    reference: str | dict[str, Any]  # a registry name or a ReferenceConfig-like dict
+    controller: str
+    duration: float
+    overlay: dict[str, Any] = field(default_factory=dict)  # TOML data over the preset
+    source: str = ""  # where the overlay came from (for error messages)
+    dt: float = DT
+    seed: int = 0
+    record: bool = True  # keep the time series (False: indices only, for tuning)
+
+    @property
+    def reference_spec(self) -> dict[str, Any]:
+        return {"name": self.reference} if isinstance(self.reference, str) else self.reference
+
+    @property
+    def reference_name(self) -> str:
+        return str(self.reference_spec.get("name"))
+
+
+@dataclass
+class RunResult:
+    case: RunCase
+    indices: dict[str, Any]  # ehss_rt.indices.Indices as a dict (+ "diverged")
+    gains_source: str
+    wall_s: float
+    steps: int
+    t: array = field(default_factory=lambda: array("d"))
+    xd: array = field(default_factory=lambda: array("d"))
+    y: array = field(default_factory=lambda: array("d"))
+    x_meas: array = field(default_factory=lambda: array("d"))
+    x2_hat: array = field(default_factory=lambda: array("d"))
+    u: array = field(default_factory=lambda: array("d"))
+    F_L: array = field(default_factory=lambda: array("d"))
+
+
+def run_case(
+    case: RunCase,
+    config: Config | None = None,
+    estimator_factory: Callable[[Any, float, float], Any] | None = None,
+) -> RunResult:
+    """One closed-loop run. `config` skips building it from the case (tuning reuses one)."""
+    cfg = config if config is not None else build_config(case.scenario, case.overlay, case.source)
+    dt = case.dt
+    n = round(case.duration / dt)
+    ref = build_reference(case.reference_spec)
+    plant = Plant(cfg.plant, cfg.disturbance, cfg.sensor, seed=case.seed)
+    r = RefSample()
+    ref.sample(0.0, r)
+    plant.reset(r.xd)  # start at rest on the reference
+    A = cfg.nominal.A  # the controller's model turns pressures into x3 = PL A
+    make_est = estimator_factory or _default_estimator
+    est = make_est(cfg.nominal, dt, cfg.controller.observer_bandwidth)
+    ctrl = make_controller(case.controller, cfg, dt)
+    meas = Measurement()
+    s = State()
+    plant.measure(meas)
+    est.reset(meas.x, (meas.p1 - meas.p2) * A)
+    s.x1, s.x2, s.x3 = meas.x, 0.0, (meas.p1 - meas.p2) * A
+    ctrl.reset(s, r, 0.0)
+    plant.reset(r.xd)  # the reset measurement must not advance the noise or seq
+
+    # preallocated records; the loop below binds everything it calls to locals
+    rec = case.record
+    m_rec = n if rec else 0
+    T = array("d", bytes(8 * n))
+    XD = array("d", bytes(8 * n))
+    Y = array("d", bytes(8 * n))
+    U = array("d", bytes(8 * n))
+    XM = array("d", bytes(8 * m_rec))
+    X2 = array("d", bytes(8 * m_rec))
+    measure, update, sample = plant.measure, est.update, ref.sample
+    cstep, pstep = ctrl.step, plant.step
+    t0 = time.perf_counter()
+    for k in range(n):
+        measure(meas)
+        update(meas.x, (meas.p1 - meas.p2) * A, s)
+        t = k * dt
+        sample(t, r)
+        u = cstep(s, r)
+        T[k] = t
+        XD[k] = r.xd
+        Y[k] = plant.y
+        U[k] = u
+        if rec:
+            XM[k] = meas.x
+            X2[k] = s.x2
+        pstep(u, dt)
+    wall = time.perf_counter() - t0
+
+    h = step_height(case.reference_spec)
+    try:
+        ind = tracking_indices(T, Y, XD, U, step_height=h).as_dict()
+        ind["diverged"] = False
+    except ValueError:
+        ind = {
+            "Me_mm": math.inf, "mu_mm": math.inf, "sigma_mm": math.inf,
+            "u_max_V": math.nan, "n": n, "Me_norm": None, "mu_norm": None,
+            "sigma_norm": None, "diverged": True,
+        }  # fmt: skip
+    ind["nonfinite"] = bool(ctrl.nonfinite)
+    res = RunResult(case, ind, str(getattr(ctrl, "gains_source", "")), wall, n)
+    if rec:
+        res.t, res.xd, res.y, res.u, res.x_meas, res.x2_hat = T, XD, Y, U, XM, X2
+        fl = plant.load_force
+        res.F_L = array("d", (fl(tk) for tk in T))
+    return res
+
+
+def run_cases(cases: Iterable[RunCase], executor: Executor | None = None) -> list[RunResult]:
+    """Run each case, in this process or through any concurrent.futures-style executor."""
+    cases = list(cases)
+    if executor is None:
+        return [run_case(c) for c in cases]
+    return list(executor.map(run_case, cases))
+
+
+def suite_cases(
+    suite: str,
+    overlay: dict[str, Any] | None = None,
+    source: str = "",
+    controllers: Iterable[str] = CONTROLLERS,
+    scenarios: Iterable[str] = SCENARIO_NAMES,
+    duration: float | None = None,
+    record: bool = True,
+) -> list[RunCase]:
+    """The comparison's runs: scenario x reference x controller (duration overrides all)."""
+    if suite not in SUITES:
+        raise ValueError(f"suite: unknown suite {suite!r}; known: {list(SUITES)}")
+    ctrls = list(controllers)
+    return [
+        RunCase(sc, ref, c, duration if duration is not None else dur, overlay or {}, source,
+                record=record)
+        for sc in scenarios
+        for ref, dur in SUITES[suite].items()
+        for c in ctrls
+    ]  # fmt: skip
+
+
+def row(res: RunResult) -> dict[str, Any]:
+    """One row of compare's JSON (the keys the issue fixes, then extras)."""
+    i = res.indices
+    return {
+        "scenario": res.case.scenario,
+        "reference": res.case.reference_name,
+        "controller": res.case.controller,
+        "Me_mm": i["Me_mm"],
+        "mu_mm": i["mu_mm"],
+        "sigma_mm": i["sigma_mm"],
+        "u_max_V": i["u_max_V"],
+        "Me_norm": i["Me_norm"],
+        "mu_norm": i["mu_norm"],
+        "sigma_norm": i["sigma_norm"],
+        "duration_s": res.case.duration,
+        "diverged": i["diverged"],
+        "gains_source": res.gains_source,
+    }
+
+
+def compare(
+    suite: str,
+    overlay: dict[str, Any] | None = None,
+    source: str = "",
+    executor: Executor | None = None,
+    duration: float | None = None,
+    controllers: Iterable[str] = CONTROLLERS,
+) -> tuple[dict[str, Any], list[RunResult]]:
+    """The Table 1/2 comparison. Returns (the JSON object, the runs for the figures).
+    Gains: the paper's and config's, and the stored tuned ones; it never tunes."""
+    cases = suite_cases(suite, overlay, source, controllers, duration=duration)
+    for sc in SCENARIO_NAMES:  # validate the config once per scenario, before any run
+        build_config(sc, overlay, source)
+    t0 = time.perf_counter()
+    results = run_cases(cases, executor)
+    wall = time.perf_counter() - t0
+    simulated = sum(r.case.duration for r in results)
+    out = {
+        "suite": suite,
+        "rows": [row(r) for r in results],
+        "simulated_s": simulated,
+        "wall_s": wall,
+        "realtime_factor": simulated / wall if wall > 0 else math.inf,
+        "loop_wall_s": sum(r.wall_s for r in results),  # closed loops alone
+        "dt_s": DT,
+        "scenarios": list(SCENARIO_NAMES),
+        "durations_s": {ref: (duration or d) for ref, d in SUITES[suite].items()},
+    }
+    return out, results

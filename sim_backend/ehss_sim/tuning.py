@@ -1,0 +1,164 @@
+"""`ehss-rt tune`: a documented search for PID (47) and DSC (48) gains on the SIL model,
+so that the comparison's "-tuned" rows are a good baseline, not the paper's numbers.
+
+Objective J(gains) = mean over the tuning cases of (M_e + mu + sigma) [mm], the sum of
+the three indices the paper ranks by; a diverged run or gains outside the controller's
+bounds cost 1e6. Tuning cases: both scenarios (nominal, uncertain) x the simulation
+references (sim-multisine 6 s, sim-square 5 s) and exp-sine 3 s; same plant, sensors and
+1 ms loop as `compare`.
+
+Search, in log10 space of each gain, bounded by a box:
+  1. the start point (the paper's or default gains) and `n_init` log-uniform random
+     points in the box, all evaluated as one parallel batch;
+  2. `rounds` refinement rounds: `batch` points drawn around the best so far with a
+     Gaussian step of `sigma0` decades halved every round, clipped to the box, each
+     round evaluated as one parallel batch.
+Seeded (`seed`): the same command gives the same gains. Candidates go through any
+concurrent.futures-style executor (default: local processes; see ehss_sim.executor).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+from collections.abc import Iterable
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+from typing import Any
+
+from pydantic import ValidationError
+
+from ehss_rt.config import ConfigError
+from ehss_rt.controllers import REGISTRY
+from ehss_rt.scenario import SCENARIO_NAMES, deep_merge
+from ehss_sim.study import RunCase, build_config, run_case
+
+PENALTY = 1e6
+
+# controller -> {gain: (low, high)} searched in log10; other gains keep their defaults
+SEARCH_BOX: dict[str, dict[str, tuple[float, float]]] = {
+    "pid": {"kp": (100.0, 3e4), "ki": (1.0, 3e4), "kd": (1e-3, 100.0)},
+    "dsc": {
+        "k1": (5.0, 1000.0),
+        "k2": (5.0, 1000.0),
+        "k3": (5.0, 1000.0),
+        "alpha2": (6e-4, 0.02),
+        "alpha3": (6e-4, 0.02),
+    },
+}
+
+TUNE_REFERENCES: dict[str, float] = {"sim-multisine": 6.0, "sim-square": 5.0, "exp-sine": 3.0}
+
+
+@dataclass
+class Candidate:
+    """One evaluation: picklable, so it can run in a worker process or on a cluster."""
+
+    controller: str
+    gains: dict[str, float]
+    overlay: dict[str, Any] = field(default_factory=dict)
+    source: str = ""
+    references: dict[str, float] = field(default_factory=lambda: dict(TUNE_REFERENCES))
+    scenarios: tuple[str, ...] = SCENARIO_NAMES
+    duration_scale: float = 1.0
+
+
+def evaluate(c: Candidate) -> float:
+    """J(gains) for one candidate (see module doc). Never raises for bad gains."""
+    over = deep_merge(c.overlay, {"controller": {c.controller: c.gains}})
+    total, n = 0.0, 0
+    for sc in c.scenarios:
+        try:
+            cfg = build_config(sc, over, c.source)
+        except ConfigError:
+            return PENALTY  # outside the controller's own bounds
+        for ref, dur in c.references.items():
+            case = RunCase(sc, ref, c.controller, dur * c.duration_scale, over, c.source,
+                           record=False)  # fmt: skip
+            try:
+                res = run_case(case, config=cfg)
+            except (ValueError, ValidationError):
+                return PENALTY  # e.g. a filter constant the controller rejects
+            i = res.indices
+            if i["diverged"] or i["nonfinite"]:
+                return PENALTY
+            total += i["Me_mm"] + i["mu_mm"] + i["sigma_mm"]
+            n += 1
+    return total / n if n else PENALTY
+
+
+def _to_log(g: dict[str, float], box: dict[str, tuple[float, float]]) -> list[float]:
+    return [math.log10(min(max(g[k], lo), hi)) for k, (lo, hi) in box.items()]
+
+
+def _from_log(z: Iterable[float], box: dict[str, tuple[float, float]]) -> dict[str, float]:
+    out = {}
+    for (k, (lo, hi)), zi in zip(box.items(), z, strict=True):
+        out[k] = float(f"{min(max(10.0**zi, lo), hi):.4g}")  # 4 significant digits
+    return out
+
+
+def _map(executor: Executor | None, cands: list[Candidate]) -> list[float]:
+    if executor is None:
+        return [evaluate(c) for c in cands]
+    return list(executor.map(evaluate, cands))
+
+
+def tune_controller(
+    controller: str,
+    executor: Executor | None = None,
+    overlay: dict[str, Any] | None = None,
+    source: str = "",
+    n_init: int = 31,
+    rounds: int = 4,
+    batch: int = 12,
+    sigma0: float = 0.3,
+    seed: int = 0,
+    duration_scale: float = 1.0,
+    log: Any = None,
+) -> dict[str, Any]:
+    """Search gains for `controller` ("pid" or "dsc"). Returns the result record."""
+    if controller not in SEARCH_BOX:
+        raise ValueError(f"tune: no search box for {controller!r}; known: {list(SEARCH_BOX)}")
+    box = SEARCH_BOX[controller]
+    defaults = REGISTRY[controller].Gains().model_dump()
+    rng = random.Random(seed)
+    lows = [math.log10(lo) for lo, _ in box.values()]
+    highs = [math.log10(hi) for _, hi in box.values()]
+    t0 = time.perf_counter()
+
+    def cand(g: dict[str, float]) -> Candidate:
+        return Candidate(controller, g, overlay or {}, source, duration_scale=duration_scale)
+
+    start = {k: float(defaults[k]) for k in box}
+    pts = [start] + [
+        _from_log([rng.uniform(lo, hi) for lo, hi in zip(lows, highs, strict=True)], box)
+        for _ in range(n_init)
+    ]
+    scores = _map(executor, [cand(g) for g in pts])
+    history = list(zip(pts, scores, strict=True))
+    start_score = scores[0]
+    best_g, best_J = min(history, key=lambda h: h[1])
+    if log:
+        log(f"{controller}: start J={start_score:.4g}, best of {len(pts)} initial J={best_J:.4g}")
+    sig = sigma0
+    for rnd in range(rounds):
+        z_best = _to_log(best_g, box)
+        pts = [_from_log([zi + rng.gauss(0.0, sig) for zi in z_best], box) for _ in range(batch)]
+        scores = _map(executor, [cand(g) for g in pts])
+        history += list(zip(pts, scores, strict=True))
+        g, J = min(zip(pts, scores, strict=True), key=lambda h: h[1])
+        if best_J > J:
+            best_g, best_J = g, J
+        if log:
+            log(f"{controller}: round {rnd + 1}/{rounds} sigma={sig:.3g} best J={best_J:.4g}")
+        sig *= 0.5
+    gains = {**defaults, **best_g}
+    return {
+        "gains": gains,
+        "objective_mm": best_J,
+        "start_objective_mm": start_score,
+        "evaluations": len(history),
+        "wall_s": time.perf_counter() - t0,
+    }
