@@ -51,7 +51,7 @@ def test_request_args_drop_the_envelope() -> None:
     assert m.request_args(r) == {"name": "pid"}
     w = m.parse_request(VALID[12])
     assert m.request_args(w)["spec"] == {"name": "waypoints", "rate_hz": 100.0,
-                                         "points": [0.0, 0.001]}
+                                         "points": [0.0, 0.001], "t0": 0.0}
 
 
 BAD = [

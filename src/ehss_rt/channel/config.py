@@ -16,8 +16,9 @@ class ChannelConfig(BaseModel):
 
     enabled: bool = Field(True, description="start the host link with the service")
     bind: str = Field("tcp://127.0.0.1", description="ZeroMQ address without the port")
-    command_port: int = Field(7410, ge=1, le=65535, description="ROUTER socket (requests)")
-    telemetry_port: int = Field(7411, ge=1, le=65535, description="PUB socket (telemetry)")
+    # 0 = any free port (the bound endpoints are logged and reported by the server)
+    command_port: int = Field(7410, ge=0, le=65535, description="ROUTER socket (requests)")
+    telemetry_port: int = Field(7411, ge=0, le=65535, description="PUB socket (telemetry)")
 
     # CURVE (zmq.auth): the server's secret key file and a directory of allowed client
     # public keys (as written by `ehss-host keygen`); a key not in the directory is refused.
@@ -49,14 +50,14 @@ class ChannelConfig(BaseModel):
 
     @model_validator(mode="after")
     def _distinct_ports(self) -> ChannelConfig:
-        if self.command_port == self.telemetry_port:
+        if self.command_port == self.telemetry_port != 0:
             raise ValueError("command_port and telemetry_port must differ")
         return self
 
     @property
     def command_endpoint(self) -> str:
-        return f"{self.bind}:{self.command_port}"
+        return f"{self.bind}:{self.command_port or '*'}"
 
     @property
     def telemetry_endpoint(self) -> str:
-        return f"{self.bind}:{self.telemetry_port}"
+        return f"{self.bind}:{self.telemetry_port or '*'}"

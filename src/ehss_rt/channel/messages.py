@@ -133,6 +133,7 @@ class WaypointsSpec(_Strict):
     name: Literal["waypoints"] = "waypoints"
     rate_hz: Annotated[float, Field(gt=0.0, le=MAX_RATE_HZ)]
     points: Annotated[list[Finite], Field(min_length=2, max_length=MAX_WAYPOINTS)]
+    t0: Annotated[float, Field(ge=0.0, le=1e6)] = 0.0  # time of the first knot [s]
 
 
 def _spec_tag(v: Any) -> str:
@@ -149,6 +150,9 @@ TrajectorySpec = Annotated[
 class LoadTrajectory(_Request):
     type: Literal["load_trajectory"] = "load_trajectory"
     spec: TrajectorySpec
+    # run time [s]; the axis then holds the end point. None: runs until stop (a waypoint
+    # trajectory ends with its last knot by itself).
+    duration: Annotated[float, Field(gt=0.0, le=1e6)] | None = None
 
 
 class Start(_Request):

@@ -178,7 +178,7 @@ class ChannelServer:
             while self._running.is_set():
                 events = dict(poller.poll(50))
                 if router in events:
-                    for _ in range(100):  # drain a burst, then look at the rest
+                    for _ in range(20):  # a short burst, then the GIL goes back
                         try:
                             frames = router.recv_multipart(zmq.NOBLOCK, copy=True)
                         except zmq.Again:
@@ -344,8 +344,13 @@ class ChannelServer:
             model = gains_model(controller)
         except (KeyError, ValueError) as exc:
             raise m.MessageError("unknown_controller", str(exc).strip("'\"")) from None
+        unknown = sorted(set(gains) - set(model.model_fields))
+        if unknown:
+            raise m.MessageError("gains_out_of_bounds", f"{controller} has no gain(s) "
+                                 f"{unknown}; known: {sorted(model.model_fields)}")
         try:
-            return model.model_validate(gains).model_dump()
+            checked = model.model_validate(gains).model_dump()
+            return {k: checked[k] for k in gains}  # only what the host sent: no silent resets
         except Exception as exc:
             errs = getattr(exc, "errors", None)
             if callable(errs):
@@ -459,3 +464,12 @@ def _telemetry_tables() -> dict[str, Any]:
             out[attr.lower()] = ({str(k): v for k, v in val.items()} if isinstance(val, dict)
                                  else list(val))
     return out
+
+
+def start_channel(service: Any, config: Any) -> ChannelServer | None:
+    """Start the host link for `service` from the whole Config (None when disabled)."""
+    if not config.channel.enabled:
+        return None
+    server = ChannelServer(service, config.channel)
+    server.start()
+    return server

@@ -1,0 +1,329 @@
+"""`ehss-host`: the host PC's side of the link (status, run and record, watch, stream
+setpoints, make CURVE keys). Everything here is also usable as a library:
+ehss_rt.channel.client (Client, Telemetry), ehss_rt.host.run (run_trajectory),
+ehss_rt.host.recording (Recording), ehss_rt.host.plot (plot_recording).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from ehss_rt import __version__
+from ehss_rt.channel.client import ChannelError
+from ehss_rt.host.connect import add_connection_args, endpoints_from_args
+
+
+def _print_json(obj: Any) -> None:
+    print(json.dumps(obj, indent=2, sort_keys=True, default=str))
+
+
+# ---------------------------------------------------------------------------- status
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    ep = endpoints_from_args(args)
+    with ep.client() as c:
+        hello = c.hello()
+        st = c.status()
+        health = c.health()
+    if args.json:
+        _print_json({"hello": hello, "status": st, "health": health})
+        return 0
+    print(f"{hello.get('server')} {hello.get('version')} (protocol {hello.get('protocol')}) "
+          f"at {ep.command}{'  CURVE' if hello.get('curve') else ''}")
+    for k in sorted(st):
+        if k != "config":
+            print(f"  {k:<18} {st[k]}")
+    ch = health.get("channel", {})
+    print(f"  channel: {ch.get('clients')} client(s), commander {ch.get('commander')}, "
+          f"{ch.get('rejected')} rejected, {ch.get('telemetry_samples')} samples sent")
+    return 0
+
+
+# ---------------------------------------------------------------------------- run
+
+
+def _read_columns(path: str) -> list[list[float]]:
+    rows: list[list[float]] = []
+    for i, line in enumerate(Path(path).read_text().splitlines(), 1):
+        s = line.split("#", 1)[0].strip()
+        if not s:
+            continue
+        try:
+            rows.append([float(v) for v in s.replace(",", " ").split()])
+        except ValueError:
+            if not rows:  # a header row
+                continue
+            raise SystemExit(f"{path}:{i}: not numbers: {line!r}") from None
+    if not rows:
+        raise SystemExit(f"{path}: no data rows")
+    return rows
+
+
+def waypoints_spec(path: str, rate_hz: float | None) -> dict[str, Any]:
+    """One column of positions [m] at --rate, or two columns t [s], x [m] at even spacing."""
+    rows = _read_columns(path)
+    if len(rows[0]) == 1:
+        if rate_hz is None:
+            raise SystemExit("--waypoints with one column needs --rate HZ")
+        return {"name": "waypoints", "rate_hz": rate_hz, "points": [r[0] for r in rows]}
+    t = [r[0] for r in rows]
+    if len(t) < 2:
+        raise SystemExit(f"{path}: need at least two waypoints")
+    dt = (t[-1] - t[0]) / (len(t) - 1)
+    if dt <= 0 or any(abs((t[i + 1] - t[i]) - dt) > 1e-6 + 1e-3 * dt for i in range(len(t) - 1)):
+        raise SystemExit(f"{path}: waypoint times must be evenly spaced (or give one column)")
+    return {"name": "waypoints", "rate_hz": 1.0 / dt, "points": [r[1] for r in rows],
+            "t0": max(0.0, t[0])}
+
+
+def _params(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for it in items:
+        k, sep, v = it.partition("=")
+        if not sep:
+            raise SystemExit(f"--param {it!r}: use NAME=VALUE (VALUE a number or JSON list)")
+        out[k] = json.loads(v)
+    return out
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from ehss_rt.host.run import progress_bar, run_trajectory
+
+    if args.waypoints:
+        spec = waypoints_spec(args.waypoints, args.rate)
+    else:
+        spec = {"name": args.reference, "params": _params(args.param)}
+    ep = endpoints_from_args(args)
+    show = None if (args.quiet or args.json) else progress_bar()
+    with ep.client() as c, ep.telemetry_sub() as tlm:
+        res = run_trajectory(c, tlm, spec, args.controller, args.duration, progress=show,
+                             meta={"host_command": " ".join(sys.argv)})
+    rec = res.recording
+    out: dict[str, Any] = {"controller": args.controller, "reference": spec["name"],
+                           "duration_s": args.duration, **res.summary()}
+    if args.record:
+        out["record"] = str(rec.save(args.record))
+    if args.plot and len(rec):
+        from ehss_rt.host.plot import plot_recording
+
+        title = f"{args.controller} on {spec['name']} (service, recorded telemetry)"
+        out["plot"] = str(plot_recording(rec, args.plot, title))
+    if args.json:
+        _print_json(out)
+    else:
+        idx = res.indices or {}
+        print(f"{args.controller} on {spec['name']}: {len(rec)} of {res.expected} samples, "
+              f"{res.lost} lost")
+        if idx:
+            print(f"  M_e = {idx['Me_mm']:.4f} mm   mu = {idx['mu_mm']:.4f} mm   "
+                  f"sigma = {idx['sigma_mm']:.4f} mm   max|u| = {idx['u_max_V']:.3f} V")
+        for k in ("record", "plot"):
+            if k in out:
+                print(f"  {k}: {out[k]}")
+        for n in res.notes:
+            print(f"  note: {n}")
+    return 0 if (res.lost == 0 and len(rec) == res.expected) else 1
+
+
+# ---------------------------------------------------------------------------- watch
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    ep = endpoints_from_args(args)
+    with ep.client() as c:
+        hello = c.hello()
+    states = hello.get("state_names") or []
+    ctrls = hello.get("controller_names") or []
+    faults = hello.get("fault_codes") or []
+
+    def name(tab: list[str], i: int) -> str:
+        return tab[i] if 0 <= i < len(tab) else str(i)
+
+    end = time.monotonic() + args.seconds if args.seconds else float("inf")
+    tty = sys.stdout.isatty()
+    with ep.telemetry_sub() as tlm:
+        last_print = 0.0
+        while time.monotonic() < end:
+            got = tlm.recv(0.2)
+            if got is None:
+                continue
+            kind, msg = got
+            if kind == "health":
+                ch = msg.get("channel", {})
+                print(f"health: clients {ch.get('clients')} rejected {ch.get('rejected')} "
+                      f"lost {tlm.lost}", flush=True)
+                continue
+            if time.monotonic() - last_print < args.every:
+                continue
+            last_print = time.monotonic()
+            cols = msg["cols"]
+            j = -1
+            line = (f"seq {cols['seq'][j]:>9}  {name(states, cols['state'][j]):<8} "
+                    f"{name(ctrls, cols['controller'][j]):<9} x {cols['x'][j] * 1e3:+8.3f} mm  "
+                    f"ref {cols['ref'][j] * 1e3:+8.3f} mm  e {cols['e'][j] * 1e3:+7.3f} mm  "
+                    f"u {cols['u'][j]:+6.2f} V  late {cols['lateness_us'][j]:6.0f} us  "
+                    f"fault {name(faults, cols['fault'][j])}")
+            print(("\r" + line) if tty else line, end="" if tty else "\n", flush=True)
+    if tty:
+        print()
+    return 0
+
+
+# ---------------------------------------------------------------------------- stream
+
+
+def cmd_stream(args: argparse.Namespace) -> int:
+    """Stream a file of `t_s x_m` setpoints, keeping the service's buffer `--lead` ahead."""
+    from ehss_rt.channel.messages import MAX_STREAM_POINTS
+
+    rows = _read_columns(args.file)
+    if any(len(r) < 2 for r in rows):
+        raise SystemExit(f"{args.file}: every row needs t [s] and x [m]")
+    pts = [[r[0], r[1]] for r in rows]
+    ep = endpoints_from_args(args)
+    sent = 0
+    with ep.client() as c:
+        c.hello()
+        c.claim()
+        try:
+            if args.controller:
+                c.request("select_controller", name=args.controller)
+            st = c.status()
+            if str(st.get("state")) != "active":
+                c.request("activate")
+            t0 = time.monotonic()
+            while sent < len(pts):
+                horizon = time.monotonic() - t0 + args.lead
+                chunk = []
+                while sent < len(pts) and pts[sent][0] <= horizon and len(chunk) < \
+                        MAX_STREAM_POINTS:
+                    chunk.append(pts[sent])
+                    sent += 1
+                if chunk:
+                    c.request("stream_setpoints", points=chunk)
+                else:
+                    time.sleep(0.01)
+            # let the stream play out, then hold the last setpoint
+            time.sleep(max(0.0, pts[-1][0] - (time.monotonic() - t0)) + 0.05)
+            c.request("hold")
+        finally:
+            c.release()
+    print(f"streamed {sent} setpoints over {pts[-1][0]:.3f} s")
+    return 0
+
+
+# ---------------------------------------------------------------------------- others
+
+
+def cmd_keygen(args: argparse.Namespace) -> int:
+    from ehss_rt.host.keys import keygen
+
+    out = keygen(args.dir, client=args.client, force=args.force)
+    if args.json:
+        _print_json(out)
+    else:
+        for k, v in out.items():
+            print(f"{k:<15} {v}")
+        print(f"service: [channel] curve = true, curve_server_secret = \"{out['server_secret']}\","
+              f" curve_allow_dir = \"{Path(out['allowed']).parent}\"")
+        print(f"host:    --server-key {out['server_public']} --client-key {out['client_secret']}")
+    return 0
+
+
+def cmd_send(args: argparse.Namespace) -> int:
+    """Claim, send one request, release (reset, hold, stop, deactivate, set_gains, ...)."""
+    fields = json.loads(args.fields) if args.fields else {}
+    ep = endpoints_from_args(args)
+    with ep.client() as c:
+        c.hello()
+        if args.type not in ("hello", "status", "health"):
+            c.claim()
+        try:
+            data = c.request(args.type, **fields)
+        finally:
+            if c._hb_thread is not None:
+                c.release()
+    _print_json(data)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ehss-host", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=__version__)
+    sub = p.add_subparsers(dest="command_name", required=True)
+
+    s = sub.add_parser("status", help="service version, state and channel health")
+    add_connection_args(s)
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_status)
+
+    r = sub.add_parser("run", help="run a trajectory, record every sample, print M_e/mu/sigma")
+    add_connection_args(r)
+    src = r.add_mutually_exclusive_group(required=True)
+    src.add_argument("--reference", help="registry name (sim-multisine, exp-sine, ...)")
+    src.add_argument("--waypoints", help="file: one column x [m] (with --rate) or t [s], x [m]")
+    r.add_argument("--param", action="append", default=[], help="reference NAME=VALUE")
+    r.add_argument("--rate", type=float, default=None, help="waypoint rate [Hz]")
+    r.add_argument("--controller", default="proposed")
+    r.add_argument("--duration", type=float, required=True, help="recorded time [s]")
+    r.add_argument("--record", default=None, help="recording file (.csv, or .npz compact)")
+    r.add_argument("--plot", default=None, help="figure file (PNG/PDF/SVG)")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+
+    w = sub.add_parser("watch", help="live view of state and error")
+    add_connection_args(w)
+    w.add_argument("--seconds", type=float, default=0.0, help="stop after S (0: until Ctrl-C)")
+    w.add_argument("--every", type=float, default=0.1, help="refresh period [s]")
+    w.set_defaults(func=cmd_watch)
+
+    st = sub.add_parser("stream", help="stream time-stamped setpoints from a file (t_s x_m)")
+    add_connection_args(st)
+    st.add_argument("file")
+    st.add_argument("--lead", type=float, default=0.2, help="send this far ahead [s]")
+    st.add_argument("--controller", default=None)
+    st.set_defaults(func=cmd_stream)
+
+    k = sub.add_parser("keygen", help="make CURVE keys and the allow-list")
+    k.add_argument("--dir", default="keys")
+    k.add_argument("--client", default="client", help="name of this host's key pair")
+    k.add_argument("--force", action="store_true", help="replace existing keys")
+    k.add_argument("--json", action="store_true")
+    k.set_defaults(func=cmd_keygen)
+
+    q = sub.add_parser("send", help="claim, send one request, release")
+    add_connection_args(q)
+    q.add_argument("type", help="request type, e.g. reset, hold, stop, deactivate, set_gains")
+    q.add_argument("fields", nargs="?", default=None,
+                   help='JSON map of fields, e.g. \'{"name": "pid"}\'')
+    q.set_defaults(func=cmd_send)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ChannelError as exc:
+        print(f"ehss-host: {exc.code}: {exc.message}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:
+        from ehss_rt.config import ConfigError
+
+        if isinstance(exc, ConfigError | OSError | ValueError):
+            print(f"ehss-host: {exc}", file=sys.stderr)
+            return 2
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

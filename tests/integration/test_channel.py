@@ -1,0 +1,183 @@
+"""The host link with real sockets against a real service on the real-time simulated rig:
+round trips, telemetry without loss, the single-commander claim, heartbeat loss -> hold,
+and every kind of malformed input rejected, counted and harmless."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import msgpack
+import pytest
+from channel_harness import drain_telemetry, raw_request, req, running_service, snapshot, wait_for
+
+from ehss_rt.channel.client import ChannelError, Client, Telemetry
+from ehss_rt.channel.codec import encode
+
+
+@pytest.fixture(scope="module")
+def link() -> Any:
+    with running_service({"max_message_bytes": 65536, "heartbeat_timeout_s": 0.4}) as pair:
+        yield pair
+
+
+def test_hello_status_health_and_lossless_telemetry(link: Any) -> None:
+    svc, srv = link
+    with Client(srv.command_endpoint) as c, Telemetry(srv.telemetry_endpoint) as tlm:
+        hello = c.hello()
+        assert hello["protocol"] == 1 and "x" in hello["telemetry_fields"]
+        assert hello["state_names"][1] == "inactive"
+        assert c.status()["state"] == "inactive"
+        assert "channel" in c.health() and "loop" in c.health()
+        assert tlm.wait_connected(2.0)
+        drain_telemetry(tlm, 1.0)
+        assert tlm.received >= 800  # ~1 s at 1 kHz
+        assert tlm.lost == 0
+        # a health message arrives on the same socket at 1 Hz
+        assert wait_for(lambda: tlm.recv(0.05) is not None and tlm.last_health is not None, 2.5)
+        assert tlm.last_health["type"] == "health"
+
+
+def test_single_commander_claim(link: Any) -> None:
+    svc, srv = link
+    with Client(srv.command_endpoint, name="a") as a, Client(srv.command_endpoint, name="b") as b:
+        a.hello()
+        b.hello()
+        a.claim()
+        try:
+            with pytest.raises(ChannelError) as info:
+                b.claim()
+            assert info.value.code == "claimed_by_other" and "a" in info.value.message
+            before = snapshot(svc)
+            with pytest.raises(ChannelError) as info:
+                b.request("select_controller", name="dsc")
+            assert info.value.code == "not_claimed"
+            assert snapshot(svc) == before
+            assert b.status()["channel"]["claimed"] is True  # others may read
+            assert a.request("select_controller", name="dsc")["controller"] == "dsc"
+        finally:
+            a.release()
+        b.claim()
+        assert b.request("select_controller", name="pid")["controller"] == "pid"
+        b.release()
+
+
+def test_silent_commander_loses_claim_and_axis_holds(link: Any) -> None:
+    svc, srv = link
+    lost_before = srv.counters.claims_lost
+    with Client(srv.command_endpoint, name="dies") as a, Client(srv.command_endpoint) as b:
+        a.claim(heartbeat=False)  # a host PC that will "die": no heartbeat thread
+        a.request("select_controller", name="pid")
+        a.request("load_trajectory", spec={"name": "exp-sine", "params": {}})
+        a.request("activate")
+        a.request("start")
+        assert svc.status()["reference"]["mode"] == "trajectory"
+        # silence for longer than heartbeat_timeout_s (0.4 s)
+        assert wait_for(lambda: svc.status()["reference"]["mode"] == "hold", 2.0)
+        st = svc.status()
+        assert st["state"] == "active" and st["fault"] is None  # holding, not faulted
+        assert srv.counters.claims_lost == lost_before + 1
+        with pytest.raises(ChannelError) as info:
+            a.request("start")
+        assert info.value.code == "not_claimed"
+        b.claim()
+        b.request("deactivate")
+        b.release()
+    assert svc.status()["state"] == "inactive"
+
+
+def test_heartbeating_commander_keeps_the_claim(link: Any) -> None:
+    svc, srv = link
+    with Client(srv.command_endpoint) as a:
+        a.claim()  # heartbeat thread at timeout / 4
+        time.sleep(1.2)  # three timeouts
+        assert not a.claim_lost
+        assert a.status()["channel"]["you_hold_claim"]
+        a.release()
+
+
+# (payload builder, needs the claim, expected code, words the message must contain)
+MALFORMED: list[tuple[str, Any, bool, str, str]] = [
+    ("bad msgpack", lambda: b"\xc1\x00\x01", False, "bad_msgpack", "msgpack"),
+    ("truncated msgpack", lambda: encode({"v": 1, "id": 1, "type": "status"})[:-2], False,
+     "bad_msgpack", "msgpack"),
+    ("not a map", lambda: encode([1, 2, 3]), False, "bad_envelope", "map"),
+    ("unknown type", lambda: req("launch"), False, "unknown_type", "launch"),
+    ("missing field", lambda: req("select_controller"), True, "invalid_field", "name"),
+    ("mistyped field", lambda: req("select_controller", name=5), True, "invalid_field", "name"),
+    ("unknown field", lambda: req("start", speed=2.0), True, "invalid_field", "speed"),
+    ("NaN", lambda: req("set_gains", controller="pid", gains={"kp": math.nan}), True,
+     "nonfinite", "kp"),
+    ("inf", lambda: req("stream_setpoints", points=[[0.0, math.inf]]), True, "nonfinite",
+     "points"),
+    ("wrong version", lambda: encode({"v": 9, "id": 1, "type": "status"}), False,
+     "unsupported_version", "9"),
+    ("no claim", lambda: req("activate"), False, "not_claimed", "claim"),
+    ("gains out of bounds", lambda: req("set_gains", controller="pid", gains={"kp": -5.0}),
+     True, "gains_out_of_bounds", "kp"),
+    ("unknown gain", lambda: req("set_gains", controller="pid", gains={"zeta": 1.0}), True,
+     "gains_out_of_bounds", "zeta"),
+    ("trajectory beyond stroke",
+     lambda: req("load_trajectory", spec={"name": "sine", "params": {"amplitude": 0.5}}), True,
+     "trajectory_limits", "stroke"),
+    ("trajectory too fast",
+     lambda: req("load_trajectory", spec={"name": "sine", "params": {"amplitude": 0.01,
+                                                                     "frequency": 20.0}}),
+     True, "trajectory_limits", "velocity"),
+    ("waypoints beyond stroke",
+     lambda: req("load_trajectory", spec={"name": "waypoints", "rate_hz": 1.0,
+                                          "points": [0.0, 0.5]}), True, "trajectory_limits",
+     "stroke"),
+    ("two frames", lambda: [b"", req("status")], False, "bad_envelope", "frame"),
+]
+
+
+@pytest.mark.parametrize(("name", "build", "claim", "code", "needle"), MALFORMED,
+                         ids=[m[0] for m in MALFORMED])
+def test_malformed_input_is_answered_counted_and_changes_nothing(
+    link: Any, name: str, build: Any, claim: bool, code: str, needle: str
+) -> None:
+    svc, srv = link
+    with Client(srv.command_endpoint, name="bad") as c:
+        if claim:
+            c.claim()
+        try:
+            before = snapshot(svc)
+            n_before = srv.counters.rejected[code]
+            reply = raw_request(c, build())
+            assert reply is not None, "no reply"
+            assert reply["type"] == "error", reply
+            assert reply["code"] == code, reply
+            assert needle in reply["message"], reply["message"]
+            assert snapshot(svc) == before
+            health = c.health()["channel"]
+            assert health["rejected_by_code"][code] == n_before + 1
+        finally:
+            if claim:
+                c.release()
+    assert svc.health()["faults"] == 0 and svc.running
+
+
+def test_oversized_message_is_dropped_by_the_socket(link: Any) -> None:
+    svc, srv = link
+    before = snapshot(svc)
+    drops_before = srv.counters.disconnects
+    with Client(srv.command_endpoint) as c:
+        big = msgpack.packb({"v": 1, "id": 1, "type": "status", "pad": "x" * 70_000})
+        assert raw_request(c, big, timeout=0.5) is None  # dropped, never answered
+    assert wait_for(lambda: srv.counters.disconnects > drops_before, 2.0)
+    with Client(srv.command_endpoint) as c2:  # the server is unharmed
+        assert c2.status()["state"] == before["state"]
+        assert c2.health()["channel"]["disconnects"] >= drops_before + 1
+    assert snapshot(svc) == before
+
+
+def test_request_id_is_echoed_and_stale_replies_are_skipped(link: Any) -> None:
+    svc, srv = link
+    with Client(srv.command_endpoint) as c:
+        reply = raw_request(c, req("status", id="abc-1"))
+        assert reply is not None and reply["id"] == "abc-1" and reply["re"] == "status"
+        c.send_raw(req("status", id=999))  # its reply arrives before the next call's
+        assert c.status()["state"]
+        assert c.stale_replies == 1
