@@ -21,7 +21,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from ehss_rt.controllers.base import Controller
 from ehss_rt.controllers.dsc import DSC, DSCGains
+from ehss_rt.controllers.nn import NNBackstepping, NNGains
 from ehss_rt.controllers.pid import PID, PIDGains
+from ehss_rt.controllers.proposed import Proposed, ProposedGains
 
 if TYPE_CHECKING:
     from ehss_rt.config import Config
@@ -46,10 +48,12 @@ REGISTRY: dict[str, type[Controller]] = {
     "pid-tuned": PIDTuned,
     "dsc": DSC,
     "dsc-tuned": DSCTuned,
+    "nn": NNBackstepping,
+    "proposed": Proposed,
 }
 
 # the [controller.<section>] each name reads its gains from
-_SECTION = {"pid": "pid", "dsc": "dsc"}
+_SECTION = {"pid": "pid", "dsc": "dsc", "nn": "nn", "proposed": "proposed"}
 # tuned variants: the key in tuned_gains.json and the base section
 _TUNED = {"pid-tuned": "pid", "dsc-tuned": "dsc"}
 
@@ -60,13 +64,15 @@ class ControllerConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field("pid", description="one of: " + ", ".join(REGISTRY))
+    name: str = Field("proposed", description="one of: " + ", ".join(REGISTRY))
     u_max: float = Field(10.0, gt=0.0, le=10.0, description="valve command limit [V]")
     observer_bandwidth: float = Field(
         200.0, gt=0.0, le=2000.0, description="velocity observer poles [rad/s]"
     )
     pid: PIDGains = Field(default_factory=PIDGains)
     dsc: DSCGains = Field(default_factory=DSCGains)
+    nn: NNGains = Field(default_factory=NNGains)
+    proposed: ProposedGains = Field(default_factory=ProposedGains)
 
     @field_validator("name")
     @classmethod

@@ -50,3 +50,17 @@ def node_constants(n_inputs: int) -> tuple[float, tuple[float, ...]]:
     s = width(n_inputs)
     q = 1.0 / (2.0 * s * s)
     return q, tuple(q * n_inputs * c * c for c in CENTRES)
+
+
+def exp_constants(n_inputs: int) -> tuple[float, float, float, float]:
+    """(q, K0, K1, K2) for the hot-path form used by the controllers:
+
+        phi_j = E * R^(j-3) * K_j,  E = exp(-q S2),  R = exp(q S1),  K_j = exp(-kappa_j)
+
+    (since 2 q c_j S1 = (j-3) q S1 for c_j = (j-3)/2), i.e. two exp() per network
+    instead of seven. K0, K1, K2 belong to |c| = 1.5, 1, 0.5 (K for c = 0 is 1).
+    The controllers clip q S1 to +-100: beyond that E underflows to 0 first, so the
+    clip changes nothing but keeps R^3 finite.
+    """
+    q, kap = node_constants(n_inputs)
+    return q, math.exp(-kap[0]), math.exp(-kap[1]), math.exp(-kap[2])
