@@ -23,7 +23,7 @@ def link() -> Any:
 
 
 def test_hello_status_health_and_lossless_telemetry(link: Any) -> None:
-    svc, srv = link
+    _, srv = link
     with Client(srv.command_endpoint) as c, Telemetry(srv.telemetry_endpoint) as tlm:
         hello = c.hello()
         assert hello["protocol"] == 1 and "x" in hello["telemetry_fields"]
@@ -88,7 +88,7 @@ def test_silent_commander_loses_claim_and_axis_holds(link: Any) -> None:
 
 
 def test_heartbeating_commander_keeps_the_claim(link: Any) -> None:
-    svc, srv = link
+    _, srv = link
     with Client(srv.command_endpoint) as a:
         a.claim()  # heartbeat thread at timeout / 4
         time.sleep(1.2)  # three timeouts
@@ -174,7 +174,7 @@ def test_oversized_message_is_dropped_by_the_socket(link: Any) -> None:
 
 
 def test_request_id_is_echoed_and_stale_replies_are_skipped(link: Any) -> None:
-    svc, srv = link
+    _, srv = link
     with Client(srv.command_endpoint) as c:
         reply = raw_request(c, req("status", id="abc-1"))
         assert reply is not None and reply["id"] == "abc-1" and reply["re"] == "status"

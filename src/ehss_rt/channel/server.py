@@ -88,6 +88,7 @@ class ChannelServer:
         self._pub: zmq.Socket | None = None
         self.command_endpoint = ""
         self.telemetry_endpoint = ""
+        self.last_published_seq = -1
 
     # ----------------------------------------------------------------- lifecycle
 
@@ -443,6 +444,7 @@ class ChannelServer:
                                               "seq0": seqs[0], "n": len(seqs), "cols": cols})
             self.counters.telemetry_messages += 1
             self.counters.telemetry_samples += len(seqs)
+            self.last_published_seq = seqs[-1]
             nxt = new
         return nxt
 
