@@ -21,8 +21,9 @@ in real time, and the offline comparison steps it hundreds of thousands of times
 from __future__ import annotations
 
 import math
-import random
 from collections.abc import Callable, Sequence
+
+import numpy as np
 
 from ehss_rt.rig import Measurement
 from ehss_rt.scenario import DisturbanceConfig, PlantConfig, SensorConfig
@@ -65,8 +66,9 @@ def make_rhs(p: PlantConfig, d: DisturbanceConfig) -> Rhs:
     inv_tau = 1.0 / tau if tau > 0.0 else 0.0
     Fc, inv_vs = p.Fc, 1.0 / p.v_s
     y_lo, y_hi, k_st, c_st = p.y_min, p.y_max, p.k_stop, p.c_stop
-    F_L = make_load_force(d)
-    sqrt, tanh = math.sqrt, math.tanh
+    F0, Fa, wF, ph = d.F0, d.F_amp, 2.0 * math.pi * d.F_freq, d.F_phase
+    steps = tuple(sorted((s.t, s.dF) for s in d.steps))
+    sqrt, tanh, sin = math.sqrt, math.tanh, math.sin
 
     def rhs(
         t: float, y: float, v: float, PL: float, xv: float, u: float
@@ -84,7 +86,13 @@ def make_rhs(p: PlantConfig, d: DisturbanceConfig) -> Rhs:
             dp = 0.0
         QL = kq * xv * sqrt(dp) if dp > 0.0 else 0.0  # eq. (2)
         dPL = c_p * (QL - A * v - Ctl * PL)  # eq. (3)
-        F = PL * A - K * y - B * v - F_L(t)  # eq. (4)
+        F = PL * A - K * y - B * v - F0  # eq. (4); F_L(t) inlined as in make_load_force
+        if Fa:
+            F -= Fa * sin(wF * t + ph)
+        for ts, dF in steps:
+            if t < ts:
+                break
+            F -= dF
         if Fc:
             F -= Fc * tanh(v * inv_vs)
         if y > y_hi:
@@ -152,7 +160,19 @@ class Plant:
         self.xv = 0.0
         self.u = 0.0
         self.seq = 0
-        self._rng = random.Random(self.seed * 1_000_003 + self.sensor.seed)
+        self._rng = np.random.default_rng([self.seed, self.sensor.seed])
+        self._noise: list[float] = []
+        self._ni = 0
+
+    def _gauss(self) -> float:
+        """Next standard normal sample, drawn in blocks (a numpy call per 4096 samples
+        instead of a Python-level gauss() per sample)."""
+        i = self._ni
+        if i >= len(self._noise):
+            self._noise = self._rng.standard_normal(4096).tolist()
+            i = 0
+        self._ni = i + 1
+        return self._noise[i]
 
     def step(self, u: float, dt: float) -> None:
         """Advance dt seconds with valve input u held (RK4, `substeps` equal steps)."""
@@ -197,18 +217,18 @@ class Plant:
     def measure(self, out: Measurement) -> None:
         """Fill `out` (t, seq, x, p1, p2, force) as the transducers would report now:
         true value + Gaussian noise, quantised, pressures clipped to [0, Ps]."""
-        g = self._rng.gauss
+        g = self._gauss
         Ps = self._Ps
         x = self.y
         if self._sx:
-            x += g(0.0, self._sx)
+            x += self._sx * g()
         if self._qx:
             x = round(x / self._qx) * self._qx
         p1 = 0.5 * (Ps + self.PL)
         p2 = Ps - p1
         if self._sp:
-            p1 += g(0.0, self._sp)
-            p2 += g(0.0, self._sp)
+            p1 += self._sp * g()
+            p2 += self._sp * g()
         if self._qp:
             q = self._qp
             p1 = round(p1 / q) * q
@@ -220,7 +240,7 @@ class Plant:
         out.p2 = Ps if p2 > Ps else (0.0 if p2 < 0.0 else p2)
         if self._cell:
             f = self.load_force(self.t)
-            out.force = f + g(0.0, self._sf) if self._sf else f
+            out.force = f + self._sf * g() if self._sf else f
         else:
             out.force = math.nan
         out.fresh = True

@@ -32,11 +32,15 @@ from ehss_sim.plant import Plant
 DT = 1e-3  # the service's period [s]
 CONTROLLERS: tuple[str, ...] = ("pid", "pid-tuned", "dsc", "dsc-tuned", "nn", "proposed")
 
-# The paper's signals per suite, with our run durations [s]: ~2 periods of the slower
-# sine component for the multi-sines (Fig. 4 shows 0-10 s), 2 square periods.
-SUITES: dict[str, dict[str, float]] = {
-    "sim": {"sim-multisine": 10.0, "sim-square": 8.0},
-    "exp": {"exp-sine": 5.0, "exp-square": 8.0, "exp-multisine": 20.0},
+# The paper's signals per suite: run duration [s] (~2 periods of the slowest component of
+# the fast signals, Fig. 4 shows 0-10 s; 2-4 square periods; half the 40 s joint period
+# of exp-multisine) and the start of the index window [s]. The plant starts at rest on
+# x1d(0), but the sines start at full speed (50 mm/s for sim-multisine): their first
+# second is an initial-condition transient, not tracking, and is left out of the indices
+# (the paper speaks of steady-state errors). The squares start at rest: window from 0.
+SUITES: dict[str, dict[str, tuple[float, float]]] = {
+    "sim": {"sim-multisine": (10.0, 1.0), "sim-square": (8.0, 0.0)},
+    "exp": {"exp-sine": (5.0, 1.0), "exp-square": (8.0, 0.0), "exp-multisine": (20.0, 1.0)},
 }
 SUITES["all"] = {**SUITES["sim"], **SUITES["exp"]}
 
@@ -67,6 +71,7 @@ class RunCase:
     dt: float = DT
     seed: int = 0
     record: bool = True  # keep the time series (False: indices only, for tuning)
+    t_start: float = 0.0  # start of the index window [s]
 
     @property
     def reference_spec(self) -> dict[str, Any]:
@@ -149,13 +154,14 @@ def run_case(
 
     h = step_height(case.reference_spec)
     try:
-        ind = tracking_indices(T, Y, XD, U, step_height=h).as_dict()
+        ind = tracking_indices(T, Y, XD, U, t_start=case.t_start, step_height=h).as_dict()
         ind["diverged"] = False
+        ind["Me_full_mm"] = tracking_indices(T, Y, XD).Me_mm  # incl. the start-up window
     except ValueError:
         ind = {
             "Me_mm": math.inf, "mu_mm": math.inf, "sigma_mm": math.inf,
             "u_max_V": math.nan, "n": n, "Me_norm": None, "mu_norm": None,
-            "sigma_norm": None, "diverged": True,
+            "sigma_norm": None, "diverged": True, "Me_full_mm": math.inf,
         }  # fmt: skip
     ind["nonfinite"] = bool(ctrl.nonfinite)
     res = RunResult(case, ind, str(getattr(ctrl, "gains_source", "")), wall, n)
@@ -189,9 +195,9 @@ def suite_cases(
     ctrls = list(controllers)
     return [
         RunCase(sc, ref, c, duration if duration is not None else dur, overlay or {}, source,
-                record=record)
+                record=record, t_start=min(t_start, 0.5 * (duration or dur)))
         for sc in scenarios
-        for ref, dur in SUITES[suite].items()
+        for ref, (dur, t_start) in SUITES[suite].items()
         for c in ctrls
     ]  # fmt: skip
 
@@ -211,6 +217,8 @@ def row(res: RunResult) -> dict[str, Any]:
         "mu_norm": i["mu_norm"],
         "sigma_norm": i["sigma_norm"],
         "duration_s": res.case.duration,
+        "Me_full_mm": i["Me_full_mm"],
+        "t_start_s": res.case.t_start,
         "diverged": i["diverged"],
         "gains_source": res.gains_source,
     }
@@ -242,6 +250,6 @@ def compare(
         "loop_wall_s": sum(r.wall_s for r in results),  # closed loops alone
         "dt_s": DT,
         "scenarios": list(SCENARIO_NAMES),
-        "durations_s": {ref: (duration or d) for ref, d in SUITES[suite].items()},
+        "durations_s": {ref: (duration or d) for ref, (d, _) in SUITES[suite].items()},
     }
     return out, results

@@ -48,7 +48,12 @@ SEARCH_BOX: dict[str, dict[str, tuple[float, float]]] = {
     },
 }
 
-TUNE_REFERENCES: dict[str, float] = {"sim-multisine": 6.0, "sim-square": 5.0, "exp-sine": 3.0}
+# reference -> (duration, start of the index window) [s], windows as in compare
+TUNE_REFERENCES: dict[str, tuple[float, float]] = {
+    "sim-multisine": (6.0, 1.0),
+    "sim-square": (5.0, 0.0),
+    "exp-sine": (3.0, 1.0),
+}
 
 
 @dataclass
@@ -59,7 +64,9 @@ class Candidate:
     gains: dict[str, float]
     overlay: dict[str, Any] = field(default_factory=dict)
     source: str = ""
-    references: dict[str, float] = field(default_factory=lambda: dict(TUNE_REFERENCES))
+    references: dict[str, tuple[float, float]] = field(
+        default_factory=lambda: dict(TUNE_REFERENCES)
+    )
     scenarios: tuple[str, ...] = SCENARIO_NAMES
     duration_scale: float = 1.0
 
@@ -73,9 +80,10 @@ def evaluate(c: Candidate) -> float:
             cfg = build_config(sc, over, c.source)
         except ConfigError:
             return PENALTY  # outside the controller's own bounds
-        for ref, dur in c.references.items():
-            case = RunCase(sc, ref, c.controller, dur * c.duration_scale, over, c.source,
-                           record=False)  # fmt: skip
+        for ref, (dur, t_start) in c.references.items():
+            d = dur * c.duration_scale
+            case = RunCase(sc, ref, c.controller, d, over, c.source, record=False,
+                           t_start=min(t_start, 0.5 * d))  # fmt: skip
             try:
                 res = run_case(case, config=cfg)
             except (ValueError, ValidationError):

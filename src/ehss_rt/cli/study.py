@@ -85,8 +85,11 @@ def _simulate(args: argparse.Namespace) -> int:
     else:
         ref = cfg.reference.model_dump(exclude_none=True)
     name = ref if isinstance(ref, str) else ref["name"]
-    duration = args.duration or SUITES["all"].get(name, 10.0)
-    case = RunCase(args.scenario, ref, args.controller, duration, overlay, source, seed=args.seed)
+    duration, t_start = SUITES["all"].get(name, (10.0, 0.0))
+    duration = args.duration or duration
+    t_start = args.t_start if args.t_start is not None else min(t_start, 0.5 * duration)
+    case = RunCase(args.scenario, ref, args.controller, duration, overlay, source,
+                   seed=args.seed, t_start=t_start)  # fmt: skip
     t0 = time.perf_counter()
     res = run_case(case, config=cfg)
     wall = time.perf_counter() - t0
@@ -241,7 +244,7 @@ def _tune(args: argparse.Namespace) -> int:
                 "start_objective_mm": res["start_objective_mm"],
                 "evaluations": res["evaluations"],
                 "wall_s": round(res["wall_s"], 1),
-                "box_log10": {k: list(v) for k, v in SEARCH_BOX[name].items()},
+                "box": {k: list(v) for k, v in SEARCH_BOX[name].items()},  # searched in log10
             }
     finally:
         if executor is not None and hasattr(executor, "shutdown"):
@@ -249,7 +252,9 @@ def _tune(args: argparse.Namespace) -> int:
     record["objective"] = "mean over cases of M_e + mu + sigma [mm] (ehss_sim.tuning)"
     record["cases"] = {
         "scenarios": list(SCENARIO_NAMES),
-        "references_s": {k: v * args.duration_scale for k, v in TUNE_REFERENCES.items()},
+        "references_s": {
+            k: round(v[0] * args.duration_scale, 3) for k, v in TUNE_REFERENCES.items()
+        },
     }
     record["params"] = {"n_init": args.n_init, "rounds": args.rounds, "batch": args.batch,
                         "seed": args.seed, "config": source or None}  # fmt: skip
@@ -279,6 +284,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", choices=SCENARIO_NAMES, default="nominal")
     p.add_argument("--config", default=None, help="TOML laid over the scenario preset")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed offset")
+    p.add_argument("--t-start", type=float, default=None,
+                   help="start of the index window [s] (default: as compare)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--csv", default=None, help="write the time series here")
     p.add_argument("--plot", default=None, help="write a PNG (tracking, error, u) here")
