@@ -67,7 +67,11 @@ class CanRig(Rig):
             self.codec.ids["emcy_controller"],
         }
         self._need = _BIT[F.POSITION] | _BIT[F.PRESSURE] | (_BIT[F.FORCE] if opts.use_force else 0)
-        self._timeout = opts.response_timeout * self.period
+        self._timeout = (
+            opts.response_timeout_s
+            if opts.response_timeout_s is not None
+            else opts.response_timeout * self.period
+        )
         self._pct_per_volt = 100.0 / opts.u_full_scale
         self.bus: can.BusABC | None = None
         self._meas = Measurement(fresh=False)
@@ -83,6 +87,7 @@ class CanRig(Rig):
         self.counter = 0  # rolling SYNC counter of the current period
         self.periods = 0
         self._got = 0
+        self._prev_got = 0
         self._suspect = False
         self._x = self._p1 = self._p2 = 0.0
         self._force = math.nan
@@ -102,6 +107,7 @@ class CanRig(Rig):
         self._closed = False
         self.count: dict[str, int] = {
             "syncs": 0,
+            "setpoints_tx": 0,
             "frames_tx": 0,
             "frames_rx": 0,
             "fresh_periods": 0,
@@ -146,18 +152,21 @@ class CanRig(Rig):
         """Null setpoint, enable off; best effort (errors are counted, never raised)."""
         if self.bus is not None:
             self._send(self.codec.setpoint(0.0, False, self.counter))
+            self.count["setpoints_tx"] += 1
 
     # ------------------------------------------------------------------ per period
     def read(self) -> Measurement:
         if self.bus is None or self._closed:
             raise RigError("not_open", "CanRig.read before open()")
+        self._prev_got = self._got if not self._suspect else 0
+        self.counter = (self.counter + 1) % F.COUNTER_MODULO
+        self.periods += 1
+        t_sync = time.perf_counter()
+        self._got = 0
+        self._suspect = False
+        self._sensor_status = 0
         try:
-            self._drain()
-            self.counter = (self.counter + 1) % F.COUNTER_MODULO
-            self.periods += 1
-            self._got = 0
-            self._suspect = False
-            self._sensor_status = 0
+            self._drain()  # frames of earlier periods: late, repeated, heartbeats, EMCY
             t_sync = time.perf_counter()
             self._send(self.codec.sync(self.counter))
             self.count["syncs"] += 1
@@ -170,21 +179,24 @@ class CanRig(Rig):
                 msg = recv(remaining)
                 if msg is not None:
                     self._handle(msg)
-            t_done = time.perf_counter()
-            self._own_heartbeat(t_done)
-            self._fill(t_sync, t_done)
-            self._check_conditions(t_done)
-        except RigError:
-            raise
         except Exception as exc:  # a bus fault must never escape as a crash
-            self._meas.fresh = False
+            self._got = 0
             self._bus_error(f"read: {type(exc).__name__}: {exc}")
-        if self._pending:
-            code, message = self._pending[0]
-            self._pending.clear()
-            self.count["faults"] += 1
-            raise RigError(code, message)
+        t_done = time.perf_counter()
+        self._own_heartbeat(t_done)
+        self._fill(t_sync, t_done)
+        self._check_conditions(t_done)
+        self._raise_pending()
         return self._meas
+
+    def _raise_pending(self) -> None:
+        """One RigError for everything that started this period (the first code leads)."""
+        if self._pending:
+            code = self._pending[0][0]
+            message = "; ".join(f"{c}: {m}" if i else m for i, (c, m) in enumerate(self._pending))
+            self.count["faults"] += len(self._pending)
+            self._pending.clear()
+            raise RigError(code, message)
 
     def write(self, command: Command) -> None:
         if self.bus is None or self._closed:
@@ -195,11 +207,8 @@ class CanRig(Rig):
         else:
             msg = self.codec.setpoint(0.0, False, self.counter)  # NaN never reaches the valve
         self._send(msg)
-        if self._pending:
-            code, message = self._pending[0]
-            self._pending.clear()
-            self.count["faults"] += 1
-            raise RigError(code, message)
+        self.count["setpoints_tx"] += 1
+        self._raise_pending()
 
     # ------------------------------------------------------------------ internals
     def _fill(self, t_sync: float, t_done: float) -> None:
@@ -355,7 +364,9 @@ class CanRig(Rig):
         c = F.counter_of(d)
         if c != self.counter:
             age = (self.counter - c) % F.COUNTER_MODULO  # type: ignore[operator]
-            if 0 < age <= self.opts.late_window:
+            if age == 1 and self._prev_got & bit:
+                self._reject("repeated")  # a second answer to the SYNC already served
+            elif 0 < age <= self.opts.late_window:
                 self.count["late"] += 1  # answer to an earlier SYNC: this period stays stale
             else:
                 self._reject("counter")  # a counter we never sent recently: out of order

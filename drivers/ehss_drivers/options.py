@@ -51,6 +51,10 @@ class CanRigOptions(BaseModel):
     response_timeout: float = Field(
         0.6, gt=0, lt=1.0, description="wait for the sensor frames, as a fraction of a period"
     )
+    response_timeout_s: float | None = Field(
+        None, gt=0, le=10.0, description="absolute wait [s]; overrides response_timeout "
+        "(lock-step runs on a slow CPU)"
+    )
     stale_limit: int = Field(
         5, ge=1, description="this many stale periods in a row is a fault (freshness limit)"
     )

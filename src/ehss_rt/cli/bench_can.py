@@ -1,0 +1,351 @@
+"""`ehss-rt bench can --seconds N --json`: the service and the CAN rig emulator in two
+processes over python-can udp_multicast, inside a private network namespace this command
+creates and deletes, and in the same run a raw python-can echo between the same two kinds
+of process (the floor the CAN cycle is compared with).
+
+Phase 1: `echo-server` + `echo-client` (1 kHz paced, one frame each way per period).
+Phase 2: `ehss-rt rig-emulator --config C --stats` + `ehss-rt serve --config C --activate
+--duration N --json --no-channel`: the real commands, the loop at [loop] rate_hz.
+
+JSON: period_rtt_us (SYNC sent -> every sensor frame of that SYNC received, fresh periods),
+raw_echo_rtt_us, lateness_us, compute_us (the service loop), frames_sent (both ends),
+frames_lost (sensor frames missing at their deadline + SYNCs and setpoints the emulator
+never got), faults (latched supervisor faults), targets and their verdicts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
+from ehss_drivers.options import UDP_MULTICAST_GROUP
+
+ECHO_TX_ID = 0x7E0
+ECHO_RX_ID = 0x7E8
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--echo-seconds",
+        type=float,
+        default=None,
+        help="raw echo duration (default: min(seconds, 10))",
+    )
+    p.add_argument("--port", type=int, default=43113, help="udp_multicast port")
+
+
+# ---------------------------------------------------------------------- children
+def _bus(group: str, port: int) -> Any:
+    import can
+
+    return can.Bus(interface="udp_multicast", channel=group, port=port, fd=False)
+
+
+def _echo_server(group: str, port: int) -> int:
+    import can
+
+    bus = _bus(group, port)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    n = 0
+    try:
+        while not stop:
+            msg = bus.recv(0.05)
+            if msg is not None and msg.arbitration_id == ECHO_TX_ID:
+                bus.send(
+                    can.Message(arbitration_id=ECHO_RX_ID, data=msg.data, is_extended_id=False)
+                )
+                n += 1
+    finally:
+        bus.shutdown()
+    print(json.dumps({"echoed": n}), flush=True)
+    return 0
+
+
+def _echo_client(group: str, port: int, seconds: float, rate_hz: float) -> int:
+    import can
+
+    from ehss_rt.loop import Histogram
+
+    bus = _bus(group, port)
+    hist = Histogram(max_us=100_000.0, bin_us=1.0)
+    period = 1.0 / rate_hz
+    timeout = min(0.9 * period, 0.01)
+    sent = lost = 0
+    perf = time.perf_counter
+    time.sleep(0.2)  # let the server join the group
+    t0 = perf()
+    deadline = t0 + period
+    end = t0 + seconds
+    try:
+        while deadline < end:
+            while perf() < deadline - 2e-4:
+                time.sleep(max(0.0, deadline - perf() - 2e-4))
+            while perf() < deadline:
+                pass
+            seq = sent & 0xFFFFFFFF
+            data = seq.to_bytes(4, "little")
+            t_tx = perf()
+            bus.send(can.Message(arbitration_id=ECHO_TX_ID, data=data, is_extended_id=False))
+            sent += 1
+            got = False
+            while True:
+                left = t_tx + timeout - perf()
+                if left <= 0:
+                    break
+                msg = bus.recv(left)
+                if msg is not None and msg.arbitration_id == ECHO_RX_ID and bytes(msg.data) == data:
+                    hist.add((perf() - t_tx) * 1e6)
+                    got = True
+                    break
+            lost += not got
+            deadline += period
+            if perf() > deadline:
+                deadline = perf() + period  # re-phase like the service loop
+    finally:
+        bus.shutdown()
+    print(
+        json.dumps({"sent": sent, "lost": lost, "rtt_us": hist.summary((50.0, 99.0))}), flush=True
+    )
+    return 0
+
+
+# ---------------------------------------------------------------------- parent
+def _bench_config(path: str | None, group: str, port: int) -> dict[str, Any]:
+    data: dict[str, Any] = {}
+    if path is not None:
+        data = tomllib.loads(Path(path).read_text())
+    rig = data.setdefault("rig", {})
+    rig["backend"] = "can"
+    opts = rig.setdefault("options", {})
+    opts["interface"] = "udp_multicast"
+    opts["channel"] = group
+    opts.setdefault("bus_kwargs", {})["port"] = port
+    data.setdefault("channel", {})["enabled"] = False
+    return data
+
+
+def _toml(data: dict[str, Any]) -> str:
+    """Minimal TOML writer for the bench config (tables of scalars, lists, sub-tables)."""
+    out: list[str] = []
+
+    def val(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, int | float):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{" + ", ".join(f"{json.dumps(k)} = {val(x)}" for k, x in v.items()) + "}"
+        raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+    def table(prefix: str, d: dict[str, Any]) -> None:
+        scalars = {k: v for k, v in d.items() if not isinstance(v, dict)}
+        subs = {k: v for k, v in d.items() if isinstance(v, dict)}
+        if prefix:
+            out.append(f"[{prefix}]")
+        for k, v in scalars.items():
+            out.append(f"{json.dumps(k)} = {val(v)}")
+        for k, v in subs.items():
+            table(f"{prefix}.{json.dumps(k)}" if prefix else json.dumps(k), v)
+
+    table("", data)
+    return "\n".join(out) + "\n"
+
+
+def _py() -> list[str]:
+    return [sys.executable, "-m"]
+
+
+def _ehss_rt() -> list[str]:
+    """The `ehss-rt` command with this interpreter (works without the console script)."""
+    return [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+
+
+def _wait_json(proc: subprocess.Popen[str], timeout: float, what: str) -> dict[str, Any]:
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        raise RuntimeError(
+            f"{what} did not finish in {timeout:.0f} s; stderr: {err[-2000:]}"
+        ) from None
+    lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+    if not lines:
+        raise RuntimeError(
+            f"{what} printed no JSON (exit {proc.returncode}); stderr: {err[-2000:]}"
+        )
+    return json.loads(lines[-1])
+
+
+def _stop(proc: subprocess.Popen[str], what: str) -> dict[str, Any]:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    return _wait_json(proc, 10.0, what)
+
+
+def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
+    seconds = float(args.seconds)
+    echo_s = args.echo_seconds if args.echo_seconds is not None else min(seconds, 10.0)
+    group, port = UDP_MULTICAST_GROUP, args.port
+    data = _bench_config(args.config, group, port)
+    from ehss_rt.config import config_from_dict
+
+    cfg = config_from_dict(data, "bench config")  # one clear error before any process
+    rate = cfg.loop.rate_hz
+    me = "ehss_rt.cli.bench_can"
+    with (
+        tempfile.TemporaryDirectory(prefix="ehss-bench-can-") as tmp,
+        PrivateNetns("ehss-bench") as ns,
+    ):
+        cpath = Path(tmp) / "bench.toml"
+        cpath.write_text(_toml(data))
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        # --- phase 1: raw echo between two processes
+        srv = subprocess.Popen(
+            ns.cmd([*_py(), me, "echo-server", group, str(port)]),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        try:
+            cli = subprocess.Popen(
+                ns.cmd([*_py(), me, "echo-client", group, str(port), str(echo_s), str(rate)]),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                env=env,
+            )
+            echo = _wait_json(cli, echo_s + 30.0, "echo client")
+        finally:
+            echo_srv = _stop(srv, "echo server")
+        # --- phase 2: emulator + service, the real commands
+        emu = subprocess.Popen(
+            ns.cmd([*_ehss_rt(), "rig-emulator", "--config", str(cpath), "--stats"]),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        try:
+            time.sleep(0.5)
+            if emu.poll() is not None:
+                raise RuntimeError(f"rig-emulator exited: {emu.stderr.read()[-2000:]}")
+            svc = subprocess.Popen(
+                ns.cmd(
+                    [
+                        *_ehss_rt(),
+                        "serve",
+                        "--config",
+                        str(cpath),
+                        "--activate",
+                        "--duration",
+                        str(seconds),
+                        "--json",
+                        "--no-channel",
+                    ]
+                ),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                env=env,
+            )
+            final = _wait_json(svc, seconds + 60.0, "ehss-rt serve")
+        finally:
+            emu_stats = _stop(emu, "rig-emulator")
+    h = final["health"]
+    rig = h["rig"]
+    lp = h["loop"]
+    lost = (
+        rig["frames_missing"]
+        + max(0, rig["syncs"] - emu_stats["syncs"])
+        + max(0, rig["setpoints_tx"] - emu_stats["setpoints"] - emu_stats["rejected"])
+    )
+    rtt = rig["period_rtt_us"]
+    raw = echo["rtt_us"]
+    result: dict[str, Any] = {
+        "period_rtt_us": {"p50": rtt["p50"], "p99": rtt["p99"], "max": rtt["max"]},
+        "raw_echo_rtt_us": {"p50": raw["p50"], "p99": raw["p99"], "max": raw["max"]},
+        "lateness_us": lp["lateness_us"],
+        "compute_us": lp["compute_us"],
+        "frames_sent": rig["frames_tx"] + emu_stats["frames_tx"],
+        "frames_lost": lost,
+        "faults": h["faults"],
+        "fault_counts": h.get("fault_counts", {}),
+        "periods": lp["periods"],
+        "rate_hz": rate,
+        "seconds": seconds,
+        "echo": {"sent": echo["sent"], "lost": echo["lost"], "echoed": echo_srv["echoed"]},
+        "driver": {
+            k: rig[k]
+            for k in (
+                "syncs",
+                "fresh_periods",
+                "stale_periods",
+                "late",
+                "frames_missing",
+                "unknown_ids",
+                "tx_errors",
+            )
+        },
+        "emulator": {
+            k: emu_stats[k] for k in ("syncs", "setpoints", "frames_tx", "failsafe_events")
+        },
+        "overruns": h["overruns"],
+        "tracking": final.get("tracking"),
+        "transport": f"udp_multicast {group}:{port} in a private netns",
+    }
+    ratio = rtt["p50"] / raw["p50"] if raw["p50"] else float("inf")
+    result["targets"] = {
+        "period_rtt_p50_over_raw_echo_p50": round(ratio, 2),
+        "rtt_ratio_ok": ratio <= 2.0,
+        "zero_lost_ok": lost == 0,
+        "zero_faults_ok": h["faults"] == 0,
+    }
+    return result
+
+
+def run(args: argparse.Namespace) -> int:
+    reason = netns_unavailable_reason()
+    if reason is not None:
+        msg = {"error": f"bench can needs a private network namespace: {reason}"}
+        print(json.dumps(msg))
+        return 2
+    try:
+        result = _run_bench(args)
+    except (RuntimeError, OSError, KeyError, ValueError) as exc:
+        print(json.dumps({"error": f"{type(exc).__name__}: {exc}"}))
+        return 1
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(json.dumps(result, indent=2))
+    return 0
+
+
+def _child_main(argv: list[str]) -> int:
+    kind = argv[0]
+    if kind == "echo-server":
+        return _echo_server(argv[1], int(argv[2]))
+    if kind == "echo-client":
+        return _echo_client(argv[1], int(argv[2]), float(argv[3]), float(argv[4]))
+    raise SystemExit(f"unknown child {kind!r}")
+
+
+if __name__ == "__main__":
+    sys.exit(_child_main(sys.argv[1:]))
