@@ -42,6 +42,11 @@ class ChannelConfig(BaseModel):
     telemetry_batch_max: int = Field(
         100, ge=1, le=10_000, description="samples per telemetry message at most"
     )
+    max_requests_per_s: float = Field(
+        2000.0, ge=10.0, le=1e6,
+        description="request budget: beyond it requests wait in the socket (back-pressure "
+        "on the sender, fair-queued per client) so a flood cannot starve the loop's process",
+    )
     health_period_s: float = Field(1.0, gt=0.05, le=60.0, description="health message period")
     pub_hwm: int = Field(20_000, ge=100, description="PUB send high-water mark [messages]")
     request_timeout_s: float = Field(

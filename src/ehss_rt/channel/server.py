@@ -175,15 +175,28 @@ class ChannelServer:
         poller = zmq.Poller()
         poller.register(router, zmq.POLLIN)
         poller.register(monitor, zmq.POLLIN)
+        rate = self.cfg.max_requests_per_s
+        burst = max(1.0, rate * 0.01)  # 10 ms worth of requests at most in one go
+        tokens, last = burst, time.monotonic()
         try:
             while self._running.is_set():
+                now = time.monotonic()
+                tokens = min(burst, tokens + (now - last) * rate)
+                last = now
+                if tokens < 1.0:
+                    # Over budget: leave requests queued in the socket (the sender feels
+                    # back-pressure; ROUTER fair-queues, so other clients still get turns).
+                    time.sleep((1.0 - tokens) / rate)
+                    self._check_claim()
+                    continue
                 events = dict(poller.poll(50))
                 if router in events:
-                    for _ in range(20):  # a short burst, then the GIL goes back
+                    for _ in range(min(20, int(tokens))):  # short bursts: the GIL goes back
                         try:
                             frames = router.recv_multipart(zmq.NOBLOCK, copy=True)
                         except zmq.Again:
                             break
+                        tokens -= 1.0
                         self._on_frames(router, frames)
                 if monitor in events:
                     self._on_monitor(monitor)

@@ -1,20 +1,23 @@
 """`ehss-rt bench channel --seconds N --json`: does the host link cost the loop anything?
 
 One run, one service (real-time loop at 1 kHz on the simulated rig, tracking the paper's
-multi-sine), one ChannelServer, in four phases of N/4 seconds each:
+multi-sine), one ChannelServer, and interleaved cycles of three windows each, so the drift
+of a noisy machine hits all three alike:
 
-  idle1    no client connected (the telemetry thread still batches and publishes)
+  idle     no request and no subscription (the telemetry thread still batches and
+           publishes every 10 ms, as it always does)
   traffic  another process subscribes to full-rate telemetry and, holding the claim,
-           sends commands (status, heartbeat) at --command-hz, timing each round trip
+           sends commands (status and heartbeat alternately) at --command-hz, timing each
+           round trip
   flood    the same, plus a third process throwing malformed messages (bad msgpack,
            unknown types, wrong version, NaN, missing fields, commands without the claim)
-           at --flood-hz
-  idle2    clients gone again (brackets the drift of a noisy machine)
+           at --flood-hz, reading every error reply
 
-Clients live in other processes, as a host PC would: their Python does not compete with
-the loop for this process's GIL. Lateness per phase comes from the telemetry ring's
-`lateness_us` column (exact per period). Targets: 0 telemetry samples lost, command
-round-trip p99 <= 2 ms, lateness p99 under traffic and flood <= 1.2 x idle.
+Clients live in other processes, as a host PC would. Lateness per window comes from the
+telemetry ring's `lateness_us` column (exact, per period). Telemetry loss is counted per
+subscribed segment from the sequence numbers, up to the last sample the server published.
+Targets: 0 samples lost, command round trip p99 <= 2 ms, lateness p99 under traffic and
+under the flood <= 1.2 x idle.
 """
 
 from __future__ import annotations
@@ -37,8 +40,10 @@ PH_WAIT, PH_TRAFFIC, PH_FLOOD, PH_DONE = 0, 1, 2, 3
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--command-hz", type=float, default=200.0, help="commander request rate")
     p.add_argument("--flood-hz", type=float, default=5000.0,
-                   help="malformed messages per second in the flood (0 = as fast as answered)")
+                   help="malformed messages per second offered (0 = as fast as answered)")
     p.add_argument("--controller", default="proposed", help="controller the loop runs")
+    p.add_argument("--sched-fifo", type=int, default=None,
+                   help="SCHED_FIFO priority for the loop thread (default: the config's)")
 
 
 def _pcts(a: Any, qs: tuple[float, ...] = (50, 99, 99.9)) -> dict[str, float]:
@@ -54,41 +59,79 @@ def _pcts(a: Any, qs: tuple[float, ...] = (50, 99, 99.9)) -> dict[str, float]:
 # ------------------------------------------------------------------ client processes
 
 
-def _traffic_worker(cmd_ep: str, tlm_ep: str, phase: Any, hz: float, out: Any) -> None:
-    """Full-rate subscriber (a thread) + a commander timing its round trips per phase."""
+def _traffic_worker(cmd_ep: str, tlm_ep: str, phase: Any, target: Any, hz: float,
+                    out: Any) -> None:
+    """A full-rate subscriber (thread) and a commander timing its round trips, active in
+    the traffic and flood phases, silent (unsubscribed, claim released) in idle ones."""
     import threading
+
+    import zmq
 
     from ehss_rt.channel.client import ChannelError, Client, Telemetry
 
-    tlm = Telemetry(tlm_ep, health=True)
-    stop = threading.Event()
-    first_seq: list[int] = []
+    tlm = Telemetry(tlm_ep, health=False)
+    tlm.sock.setsockopt(zmq.UNSUBSCRIBE, b"telemetry")  # idle until the first segment
+    acc: dict[str, Any] = {"received": 0, "lost": 0, "expected": 0, "segments": 0,
+                           "detail": []}
 
     def sub() -> None:
-        while not stop.is_set():
-            got = tlm.recv(0.05)
-            if got is not None and got[0] == "telemetry" and not first_seq:
-                first_seq.append(int(got[1]["seq0"]))
-        # drain what is still queued
-        while tlm.recv(0.2) is not None:
-            pass
+        on = False
+        first: int | None = None
+        while True:
+            ph = phase.value
+            if not on and ph in (PH_TRAFFIC, PH_FLOOD):
+                tlm.sock.setsockopt(zmq.SUBSCRIBE, b"telemetry")
+                tlm.next_seq, tlm.received, tlm.lost, first, on = None, 0, 0, None, True
+            elif on and ph not in (PH_TRAFFIC, PH_FLOOD):
+                tgt = target.value  # newest seq published when the segment ended
+                end = time.monotonic() + 2.0
+                while (tlm.next_seq or 0) < tgt and time.monotonic() < end:
+                    tlm.recv(0.05)
+                tlm.sock.setsockopt(zmq.UNSUBSCRIBE, b"telemetry")
+                if first is not None:
+                    acc["detail"].append({"first": first, "target": tgt, "next": tlm.next_seq,
+                                          "gaps": tlm.lost, "received": tlm.received})
+                    acc["received"] += tlm.received
+                    acc["lost"] += tlm.lost + max(0, tgt - (tlm.next_seq or tgt))
+                    acc["expected"] += tgt - first
+                    acc["segments"] += 1
+                on = False
+                if ph == PH_DONE:
+                    return
+            if on:
+                got = tlm.recv(0.01)
+                if got is not None and first is None:
+                    first = int(got[1]["seq0"])
+            elif ph == PH_DONE:
+                return
+            else:
+                time.sleep(0.002)
 
     th = threading.Thread(target=sub, daemon=True)
     th.start()
     c = Client(cmd_ep, name="bench-commander", timeout=1.0)
+    c.hello()
     rtt: dict[int, list[float]] = {PH_TRAFFIC: [], PH_FLOOD: []}
     errors: dict[str, int] = {}
-    c.hello()
-    c.claim(heartbeat=False)  # the commands below keep the claim alive
+    claimed = False
     period = 1.0 / hz
     nxt = time.perf_counter()
     i = 0
-    while phase.value != PH_DONE:
+    while True:
         ph = phase.value
         if ph not in rtt:
-            time.sleep(0.005)
+            if claimed:
+                with contextlib.suppress(ChannelError):
+                    c.release()
+                claimed = False
+            if ph == PH_DONE:
+                break
+            time.sleep(0.002)
             nxt = time.perf_counter()
             continue
+        if not claimed:
+            c.claim(heartbeat=False)  # the commands below keep the claim alive
+            claimed = True
         op = "heartbeat" if i % 2 else "status"
         i += 1
         t0 = time.perf_counter()
@@ -103,14 +146,8 @@ def _traffic_worker(cmd_ep: str, tlm_ep: str, phase: Any, hz: float, out: Any) -
             time.sleep(d)
         else:
             nxt = time.perf_counter()
-    with contextlib.suppress(ChannelError):
-        c.release()
-    time.sleep(0.3)  # let the last batches arrive
-    stop.set()
-    th.join(2.0)
-    out.put({"rtt_ms": {str(k): v for k, v in rtt.items()}, "errors": errors,
-             "received": tlm.received, "lost_gaps": tlm.lost, "messages": tlm.messages,
-             "first_seq": first_seq[0] if first_seq else None, "last_seq": tlm.next_seq})
+    th.join(5.0)
+    out.put({"rtt_ms": {str(k): v for k, v in rtt.items()}, "errors": errors, **acc})
     c.close()
     tlm.close()
 
@@ -145,26 +182,34 @@ def _flood_worker(cmd_ep: str, phase: Any, hz: float, out: Any) -> None:
     s.connect(cmd_ep)
     pool = _bad_payloads()
     sent = replies = 0
+    active_s = 0.0
     window = 32
-    while phase.value < PH_FLOOD:
-        time.sleep(0.005)
-    t_start = time.perf_counter()
-    while phase.value == PH_FLOOD:
-        if sent - replies < window and (hz <= 0 or sent < (time.perf_counter() - t_start) * hz):
-            s.send(pool[sent % len(pool)])
-            sent += 1
-        while s.poll(0 if sent - replies < window else 5):
-            s.recv()
-            replies += 1
-        if hz > 0 and sent >= (time.perf_counter() - t_start) * hz:
-            time.sleep(0.0005)
-    end = time.monotonic() + 1.0
+    while phase.value != PH_DONE:
+        if phase.value != PH_FLOOD:
+            while s.poll(0):
+                s.recv()
+                replies += 1
+            time.sleep(0.002)
+            continue
+        t_start = time.perf_counter()
+        n0 = sent
+        while phase.value == PH_FLOOD:
+            due = hz <= 0 or (sent - n0) < (time.perf_counter() - t_start) * hz
+            if sent - replies < window and due:
+                s.send(pool[sent % len(pool)])
+                sent += 1
+            while s.poll(0 if sent - replies < window else 5):
+                s.recv()
+                replies += 1
+            if not due:
+                time.sleep(0.0005)
+        active_s += time.perf_counter() - t_start
+    end = time.monotonic() + 2.0
     while replies < sent and time.monotonic() < end:
         if s.poll(50):
             s.recv()
             replies += 1
-    out.put({"sent": sent, "replies": replies,
-             "rate_hz": round(sent / max(1e-9, time.perf_counter() - t_start), 1)})
+    out.put({"sent": sent, "replies": replies, "rate_hz": round(sent / max(1e-9, active_s), 1)})
     s.close()
     ctx.term()
 
@@ -184,6 +229,9 @@ def run(args: argparse.Namespace) -> int:
         "channel": base.channel.model_copy(update={"command_port": 0, "telemetry_port": 0}),
         "controller": base.controller.model_copy(update={"name": ctrl}),
     })
+    if args.sched_fifo is not None:
+        cfg = cfg.model_copy(update={
+            "loop": cfg.loop.model_copy(update={"sched_fifo": args.sched_fifo})})
     svc = Service(cfg)
     svc.start()
     srv = ChannelServer(svc, cfg.channel)
@@ -191,105 +239,95 @@ def run(args: argparse.Namespace) -> int:
     svc.call("activate")
     svc.call("load_trajectory", {"spec": {"name": "sim-multisine", "params": {}}})
     svc.call("start")
+
     mpx = mp.get_context("spawn")  # never fork a process with a running loop thread
     phase = mpx.Value("i", PH_WAIT)
+    target = mpx.Value("q", 0)
     q_t, q_f = mpx.Queue(), mpx.Queue()
-    quarter = max(0.5, args.seconds / 4.0)
+    cycles = max(2, int(args.seconds // 3))
+    seg = args.seconds / (3 * cycles)
     ring = svc.telemetry
-    marks: dict[str, tuple[int, int]] = {}
+    marks: dict[str, list[tuple[int, int]]] = {"idle": [], "traffic": [], "flood": []}
     notes: list[str] = []
 
-    def phase_window(name: str, seconds: float) -> None:
+    def window(name: str, seconds: float) -> None:
         a = ring.head
         time.sleep(seconds)
-        marks[name] = (a, ring.head)
+        marks[name].append((a, ring.head))
 
-    # Workers are spawned (and import) before the idle phase, but connect only when
-    # told to, so idle1 has no client at all.
-    wt = mpx.Process(target=_traffic_worker_gate,
-                     args=(srv.command_endpoint, srv.telemetry_endpoint, phase,
-                           args.command_hz, q_t), daemon=True)
-    wf = mpx.Process(target=_flood_worker_gate, args=(srv.command_endpoint, phase,
-                                                       args.flood_hz, q_f), daemon=True)
+    wt = mpx.Process(target=_traffic_worker, args=(srv.command_endpoint, srv.telemetry_endpoint,
+                                                   phase, target, args.command_hz, q_t),
+                     daemon=True)
+    wf = mpx.Process(target=_flood_worker, args=(srv.command_endpoint, phase, args.flood_hz,
+                                                 q_f), daemon=True)
     wt.start()
     wf.start()
-    time.sleep(2.0)  # spawn + imports finish outside the measured phases
-    phase_window("idle1", quarter)
-    phase.value = PH_TRAFFIC
-    time.sleep(0.5)  # connect, claim and the PUB/SUB join settle outside the window
-    phase_window("traffic", quarter)
-    phase.value = PH_FLOOD
-    time.sleep(0.2)
-    phase_window("flood", quarter)
+    time.sleep(2.5)  # spawn and imports finish outside the measured windows
+    for _ in range(cycles):
+        window("idle", seg)
+        phase.value = PH_TRAFFIC
+        time.sleep(0.3)  # subscribe, claim, PUB/SUB join: outside the window
+        window("traffic", seg)
+        phase.value = PH_FLOOD
+        time.sleep(0.1)
+        window("flood", seg)
+        time.sleep(0.03)
+        target.value = srv.last_published_seq + 1  # the subscriber must get all below this
+        phase.value = PH_WAIT
+        time.sleep(0.6)  # drain, unsubscribe, release: outside the windows
     phase.value = PH_DONE
     res_t = q_t.get(timeout=30)
     res_f = q_f.get(timeout=30)
     wt.join(5)
     wf.join(5)
-    time.sleep(0.5)
-    phase_window("idle2", quarter)
-    last_pub = srv.last_published_seq
     counters = srv.counters.snapshot()
     health = svc.health()
     srv.stop()
     svc.stop()
 
     lat: dict[str, Any] = {}
-    for name, (a, b) in marks.items():
-        cols, _ = ring.read(a, b - a)
-        if len(cols["seq"]) < b - a:
-            notes.append(f"{name}: ring overwrote {b - a - len(cols['seq'])} samples (phase > "
-                         f"{ring.capacity} periods); percentiles use the rest")
-        lat[name] = _pcts(cols["lateness_us"])
-    idle_ref = (lat["idle1"]["p99"] + lat["idle2"]["p99"]) / 2.0
+    for name, spans in marks.items():
+        vals: list[float] = []
+        for a, b in spans:
+            cols, _ = ring.read(a, b - a)
+            if len(cols["seq"]) < b - a:
+                notes.append(f"{name}: {b - a - len(cols['seq'])} samples overwritten in ring")
+            vals += cols["lateness_us"]
+        lat[name] = _pcts(vals)
+    idle_p99 = max(1e-9, lat["idle"]["p99"])
     rtt_t = res_t["rtt_ms"][str(PH_TRAFFIC)]
     rtt_f = res_t["rtt_ms"][str(PH_FLOOD)]
-    first, last = res_t["first_seq"], res_t["last_seq"]
-    lost_tail = max(0, last_pub + 1 - (last or 0)) if last is not None else None
-    lost = res_t["lost_gaps"] + (lost_tail or 0)
-    expected = (last_pub + 1 - first) if first is not None else 0
-    ratio_traffic = lat["traffic"]["p99"] / max(1e-9, idle_ref)
-    ratio_flood = lat["flood"]["p99"] / max(1e-9, idle_ref)
+    ratio_traffic = lat["traffic"]["p99"] / idle_p99
+    ratio_flood = lat["flood"]["p99"] / idle_p99
+    rtt_p99 = float(np.percentile(rtt_t, 99)) if rtt_t else float("inf")
     out = {
         "seconds": args.seconds,
-        "phase_s": quarter,
+        "cycles": cycles,
+        "window_s": round(seg, 3),
         "controller": ctrl,
         "rate_hz": cfg.loop.rate_hz,
         "lateness_us": lat,
-        "lateness_p99_idle_us": round(idle_ref, 1),
         "lateness_p99_ratio": {"traffic": round(ratio_traffic, 3), "flood": round(ratio_flood, 3)},
         "command_rtt_ms": {"traffic": _pcts(rtt_t, (50, 99)), "flood": _pcts(rtt_f, (50, 99))},
         "command_errors": res_t["errors"],
-        "telemetry": {"sent": expected, "received": res_t["received"], "lost": lost,
-                      "messages_received": res_t["messages"],
+        "telemetry": {"sent": res_t["expected"], "received": res_t["received"],
+                      "lost": res_t["lost"], "subscribed_segments": res_t["segments"],
+                      "segments": res_t["detail"],
                       "server_dropped": counters["telemetry_server_dropped"]},
-        "flood": {**res_f, "rejected_by_server": counters["rejected"],
+        "flood": {**res_f, "max_requests_per_s": cfg.channel.max_requests_per_s,
+                  "rejected_by_server": counters["rejected"],
                   "rejected_by_code": counters["rejected_by_code"]},
         "loop": {"overruns": health["overruns"], "faults": health["faults"],
                  "late_over_1ms": health["loop"]["late_over_1ms"], "rt": health["loop"]["rt"]},
         "targets": {
-            "telemetry_lost_0": lost == 0,
-            "command_p99_le_2ms": bool(rtt_t) and float(np.percentile(rtt_t, 99)) <= 2.0,
+            "telemetry_lost_0": res_t["lost"] == 0 and res_t["expected"] > 0,
+            "command_p99_le_2ms": rtt_p99 <= 2.0,
             "lateness_traffic_le_1.2x_idle": ratio_traffic <= 1.2,
             "lateness_flood_le_1.2x_idle": ratio_flood <= 1.2,
         },
-        "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},
+        "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0],
+                    "loadavg": [round(x, 2) for x in os.getloadavg()]},
         "notes": notes,
     }
-    if args.json:
-        print(json.dumps(out))
-    else:
-        print(json.dumps(out, indent=2))
+    print(json.dumps(out) if args.json else json.dumps(out, indent=2))
     return 0
-
-
-def _traffic_worker_gate(cmd_ep: str, tlm_ep: str, phase: Any, hz: float, out: Any) -> None:
-    while phase.value < PH_TRAFFIC:
-        time.sleep(0.005)
-    _traffic_worker(cmd_ep, tlm_ep, phase, hz, out)
-
-
-def _flood_worker_gate(cmd_ep: str, phase: Any, hz: float, out: Any) -> None:
-    while phase.value < PH_FLOOD:
-        time.sleep(0.005)
-    _flood_worker(cmd_ep, phase, hz, out)
