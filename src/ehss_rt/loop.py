@@ -22,6 +22,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import sys
 import time
 from collections.abc import Callable
 from typing import Any, Literal
@@ -55,6 +56,14 @@ class LoopConfig(BaseModel):
     )
     max_consecutive_overruns: int = Field(
         10, ge=1, le=100000, description="this many overruns in a row is a fault"
+    )
+    switch_interval_us: float = Field(
+        100.0,
+        ge=0.0,
+        le=100000.0,
+        description="sys.setswitchinterval while the loop runs: a thread that holds the "
+        "GIL gives it up to the woken loop within this time (CPython's 5 ms default would "
+        "be loop lateness); 0 = leave unchanged",
     )
 
     @property
@@ -199,14 +208,32 @@ def apply_rt(cfg: LoopConfig) -> dict[str, dict[str, Any]]:
         else:
             g = "frozen"
     rep["gc"] = {"asked": cfg.gc, "granted": g}
+    # GIL hand-over: other threads (host link, logging) must yield to the woken loop
+    if cfg.switch_interval_us > 0.0:
+        global _saved_switch
+        if _saved_switch is None:
+            _saved_switch = sys.getswitchinterval()
+        sys.setswitchinterval(cfg.switch_interval_us * 1e-6)
+    rep["switch_interval_us"] = {
+        "asked": cfg.switch_interval_us or "unchanged",
+        "granted": round(sys.getswitchinterval() * 1e6, 1),
+    }
     return rep
 
 
+_saved_switch: float | None = None
+
+
 def restore_gc(cfg: LoopConfig) -> None:
+    """Undo the process-wide settings (gc, switch interval) when the loop ends."""
+    global _saved_switch
     if cfg.gc == "disable":
         gc.enable()
     if cfg.gc != "normal":
         gc.unfreeze()
+    if _saved_switch is not None:
+        sys.setswitchinterval(_saved_switch)
+        _saved_switch = None
 
 
 # --- the scheduler ---------------------------------------------------------------------

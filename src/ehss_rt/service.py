@@ -148,6 +148,12 @@ class Service:
         self._r = RefSample()
         self._cmd = Command()
         self._x_good = 0.0  # last good measured position (hold target)
+        # bumpless transfer: offset between the old command and the new controller's
+        # first command, added to its output and decayed with bumpless_tau_s
+        tau = config.supervisor.bumpless_tau_s
+        self._bump = 0.0
+        self._bump_arm = False
+        self._bump_decay = math.exp(-dt / tau) if tau > 0.0 else 0.0
         self._est_ready = False
         # reference state (loop thread)
         self._ref_mode = REF_HOLD
@@ -333,6 +339,14 @@ class Service:
         if state == ACTIVE:
             self._sample_reference(t, r)
             u = self._ctrl.step(s, r)
+            if self._bump_arm:  # first period of a newly selected controller
+                self._bump_arm = False
+                self._bump = sup.u_last - u if self._bump_decay > 0.0 else 0.0
+            if self._bump != 0.0:
+                u += self._bump
+                self._bump *= self._bump_decay
+                if -1e-6 < self._bump < 1e-6:
+                    self._bump = 0.0
             if self._ctrl.nonfinite or u - u != 0.0:
                 self._trip(
                     F_CONTROLLER,
@@ -601,6 +615,7 @@ class Service:
             self._sample_reference(self._t, r)
             self._ctrl.reset(s, r, 0.0)  # bumpless from the valve at null
             sup.u_last = 0.0
+            self._bump, self._bump_arm = 0.0, False
             sup.hb_last = self._t
             sup.state = ACTIVE
             return {"state": "active", "hold_x": self._hold_x}
@@ -625,6 +640,7 @@ class Service:
                 ctrl.reset(s, r, sup.u_last)  # bumpless: start from the command applied
             self._ctrl, self._ctrl_name = ctrl, name
             self._ctrl_idx = CONTROLLER_INDEX.get(name, -1)
+            self._bump_arm = state == ACTIVE
             return {"controller": name}
         if op == "set_gains":
             name, gains = prep

@@ -98,6 +98,13 @@ class SupervisorConfig(BaseModel):
     heartbeat_reaction: Literal["null", "hold"] = Field(
         "hold", description="reaction to a lost host heartbeat"
     )
+    bumpless_tau_s: float = Field(
+        0.05,
+        ge=0.0,
+        le=10.0,
+        description="controller switch: the command offset at the switch decays with this "
+        "time constant (bumpless even for a static law such as DSC); 0 = off",
+    )
     hold_kp: float = Field(2000.0, ge=0.0, le=1e6, description="hold law gain [V/m]")
     hold_kd: float = Field(0.0, ge=0.0, le=1e4, description="hold law damping [V s/m]")
 

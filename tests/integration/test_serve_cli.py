@@ -1,0 +1,137 @@
+"""`ehss-rt serve` as a real subprocess: tracks the configured reference in real time on
+the simulated rig, stops cleanly on SIGTERM/SIGINT with the valve null and final
+statistics printed, and refuses a bad config with one message naming the key."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SIM_TOML = ROOT / "deploy" / "sim.toml"
+
+
+def _exe() -> list[str]:
+    exe = shutil.which("ehss-rt", path=str(Path(sys.executable).parent))
+    return [exe] if exe else [sys.executable, "-m", "ehss_rt.cli"]
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _config(tmp_path: Path) -> Path:
+    """deploy/sim.toml itself when the host link's default ports are free; otherwise
+    (another run holds them) the same file plus free ports for the host link."""
+    if _port_free(7410) and _port_free(7411):
+        return SIM_TOML
+    p = tmp_path / "sim-ports.toml"
+    p.write_text(
+        SIM_TOML.read_text()
+        + f"\n[channel]\ncommand_port = {_free_port()}\ntelemetry_port = {_free_port()}\n"
+    )
+    return p
+
+
+def test_serve_tracks_the_configured_reference(tmp_path: Path) -> None:
+    cfg = _config(tmp_path)
+    out = subprocess.run(
+        [*_exe(), "serve", "--config", str(cfg), "--duration", "2", "--activate", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
+    assert out.returncode == 0, out.stderr
+    final = json.loads(out.stdout)
+    st, h = final["status"], final["health"]
+    assert st["state"] == "shutdown" and st["fault"] is None
+    assert st["controller"] == "proposed"
+    assert st["reference"]["name"] == "exp-sine"
+    assert h["loop"]["mode"] == "realtime"
+    assert 1000 < h["loop"]["periods"] < 3000  # ~2 s at 1 kHz, wall clock
+    assert h["faults"] == 0
+    assert h["rig"]["mode"] == "realtime" and h["rig"]["safe_outputs"] >= 1
+    tr = final["tracking"]
+    assert tr["samples"] > 1000
+    # 5 sin(2 pi t) mm tracked: the error stays a fraction of the 5 mm amplitude
+    assert tr["max_abs_e_mm"] < 2.5 and tr["mean_abs_e_mm"] < 0.5
+    assert "active, tracking exp-sine" in out.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_stops_cleanly_with_final_stats(tmp_path: Path, sig: signal.Signals) -> None:
+    cfg = _config(tmp_path)
+    proc = subprocess.Popen(
+        [*_exe(), "serve", "--config", str(cfg), "--activate", "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        seen = ""
+        while "active, tracking" not in seen:
+            line = proc.stderr.readline()  # type: ignore[union-attr]
+            if not line:
+                break
+            seen += line
+            assert time.monotonic() < deadline, seen
+        assert "active, tracking" in seen, seen
+        time.sleep(0.5)
+        os.kill(proc.pid, sig)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr
+    final = json.loads(stdout)
+    assert final["signal"] == sig.name
+    assert final["status"]["state"] == "shutdown"
+    assert final["health"]["loop"]["periods"] > 300
+    assert final["health"]["rig"]["safe_outputs"] >= 1  # valve null on the way out
+    assert final["health"]["faults"] == 0
+
+
+def test_bad_config_refused_naming_the_key(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[rig]\nbackend = "warp-drive"\n')
+    out = subprocess.run(
+        [*_exe(), "serve", "--config", str(bad), "--duration", "1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 2
+    assert "rig.backend" in out.stderr and "warp-drive" in out.stderr
+    bad.write_text("[supervisor]\nslew_v_per_s = -3\n")
+    out = subprocess.run(
+        [*_exe(), "serve", "--config", str(bad), "--duration", "1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 2
+    assert "supervisor.slew_v_per_s" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1

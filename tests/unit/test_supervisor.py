@@ -1,0 +1,211 @@
+"""Supervisor: measurement watchdogs, limits, latching and reactions, config checks;
+plus the telemetry ring and the streamed-setpoint buffer it relies on."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from ehss_rt.config import ConfigError, config_from_dict
+from ehss_rt.reference.stream import StreamError, StreamReference
+from ehss_rt.rig import Measurement
+from ehss_rt.signals import RefSample
+from ehss_rt.supervisor import (
+    F_CONTROLLER,
+    F_HEARTBEAT,
+    F_NONFINITE,
+    F_RANGE,
+    F_RIG_READ,
+    F_STALE,
+    F_STATUS,
+    Supervisor,
+    SupervisorConfig,
+)
+from ehss_rt.telemetry import ACTIVE, FAULT, FAULT_CODES, INACTIVE, TelemetryRing
+
+
+def _m(seq: int, x: float = 0.0, p1: float = 10e6, p2: float = 10e6, **kw) -> Measurement:
+    return Measurement(t=seq * 1e-3, seq=seq, x=x, p1=p1, p2=p2, **kw)
+
+
+def test_good_measurement_passes() -> None:
+    sup = Supervisor(SupervisorConfig(), 1e-3)
+    assert [sup.check(_m(k, x=0.01 * k)) for k in range(5)] == [0] * 5
+
+
+@pytest.mark.parametrize(
+    ("kw", "code"),
+    [
+        ({"x": math.nan}, F_NONFINITE),
+        ({"p1": math.inf}, F_NONFINITE),
+        ({"x": 0.2}, F_RANGE),  # beyond stroke 0.1 + margin 0.01
+        ({"x": -0.1105}, F_RANGE),
+        ({"p2": 30e6}, F_RANGE),
+        ({"status": 0x4}, F_STATUS),
+    ],
+)
+def test_bad_measurement_codes(kw: dict, code: int) -> None:
+    sup = Supervisor(SupervisorConfig(), 1e-3)
+    m = _m(1, **kw)
+    assert sup.check(m) == code
+    assert sup.describe(code, m)  # a message naming what was wrong
+
+
+def test_stale_tolerated_up_to_max_then_fault() -> None:
+    sup = Supervisor(SupervisorConfig(max_stale_periods=2), 1e-3)
+    assert sup.check(_m(1)) == 0
+    assert sup.check(_m(1)) == 0  # same seq: stale 1
+    assert sup.check(_m(2, fresh=False)) == 0  # flagged stale: 2
+    assert sup.check(_m(2)) == F_STALE  # 3rd in a row
+    assert "3 periods" in sup.describe(F_STALE, _m(2))
+    sup2 = Supervisor(SupervisorConfig(max_stale_periods=1), 1e-3)
+    assert sup2.check(_m(1)) == 0
+    assert sup2.check(_m(1)) == 0
+    assert sup2.check(_m(2)) == 0  # fresh again resets the count
+    assert sup2.check(_m(2)) == 0
+
+
+def test_limit_clamps_and_slews() -> None:
+    sup = Supervisor(SupervisorConfig(u_max=5.0, slew_v_per_s=1000.0), 1e-3)  # 1 V/period
+    assert sup.limit(3.0) == 1.0
+    assert sup.limit(3.0) == 2.0
+    assert sup.limit(-9.0) == 1.0
+    for _ in range(20):
+        u = sup.limit(100.0)
+    assert u == 5.0
+    assert sup.limit(math.inf) == 5.0
+
+
+def test_trip_latches_first_fault_until_clear() -> None:
+    sup = Supervisor(SupervisorConfig(fault_reaction="hold"), 1e-3)
+    sup.state = ACTIVE
+    assert sup.trip(F_CONTROLLER, "nan", 7, 0.007, 0.002)
+    assert not sup.trip(F_RIG_READ, "later", 8, 0.008, 0.0)  # first one wins
+    assert sup.state == FAULT and sup.suppressed == 1
+    f = sup.fault_dict()
+    assert f == {
+        "code": "controller_nonfinite",
+        "message": "nan",
+        "period": 7,
+        "t": 0.007,
+        "reaction": "hold",
+    }
+    assert sup.x_hold == 0.002
+    assert sup.hold_u(0.001, 0.0) == pytest.approx(2000.0 * 0.001)
+    sup.clear()
+    assert sup.state == INACTIVE and sup.fault_dict() is None
+    assert sup.faults == 1 and sup.fault_counts[F_CONTROLLER] == 1
+
+
+def test_measurement_faults_never_hold() -> None:
+    sup = Supervisor(SupervisorConfig(fault_reaction="hold"), 1e-3)
+    sup.state = ACTIVE
+    sup.trip(F_RANGE, "x", 1, 0.0, 0.0)
+    assert not sup.holding  # a hold needs a trustworthy measurement
+
+
+def test_heartbeat_reaction_is_its_own() -> None:
+    sup = Supervisor(SupervisorConfig(fault_reaction="null", heartbeat_reaction="hold"), 1e-3)
+    sup.state = ACTIVE
+    sup.hb_timeout, sup.hb_last = 0.5, 1.0
+    assert not sup.heartbeat_expired(1.4)
+    assert sup.heartbeat_expired(1.6)
+    sup.trip(F_HEARTBEAT, "lost", 1600, 1.6, 0.003)
+    assert sup.holding and sup.fault_dict()["reaction"] == "hold"
+
+
+@pytest.mark.parametrize(
+    ("section", "key"),
+    [
+        ({"stroke_min": 0.1, "stroke_max": 0.05}, "supervisor"),
+        ({"u_max": 11.0}, "supervisor.u_max"),
+        ({"fault_reaction": "explode"}, "supervisor.fault_reaction"),
+        ({"slew_v_per_s": -1.0}, "supervisor.slew_v_per_s"),
+        ({"max_stale": 3}, "supervisor.max_stale"),
+    ],
+)
+def test_supervisor_config_errors_name_the_key(section: dict, key: str) -> None:
+    with pytest.raises(ConfigError) as ei:
+        config_from_dict({"supervisor": section})
+    assert key in str(ei.value)
+    if key == "supervisor":
+        assert "stroke_min" in str(ei.value)
+
+
+# --- telemetry ring -------------------------------------------------------------------
+
+
+def _fill(ring: TelemetryRing, n: int) -> None:
+    for k in range(n):
+        ring.write(k * 1e-3, 2, 0.0, k * 1e-6, 1.0, 2.0, 0.5, 0.0, 0, 1.0, 2.0, 0)
+
+
+def test_ring_read_in_order_and_next_seq() -> None:
+    ring = TelemetryRing(capacity=16)
+    _fill(ring, 10)
+    cols, nxt = ring.read(3, 4)
+    assert cols["seq"] == [3, 4, 5, 6] and nxt == 7
+    assert set(cols) == set(TelemetryRing.FIELDS)
+    cols, nxt = ring.read(nxt, 100)
+    assert cols["seq"] == [7, 8, 9] and nxt == 10
+    cols, nxt = ring.read(10, 5)
+    assert cols["seq"] == [] and nxt == 10
+
+
+def test_ring_overwritten_samples_are_skipped_and_seen_as_gap() -> None:
+    ring = TelemetryRing(capacity=16)
+    _fill(ring, 40)  # wrapped twice
+    cols, nxt = ring.read(0, 100)
+    assert cols["seq"][0] == 40 - 16 + 1  # the oldest safe sample
+    assert cols["seq"] == list(range(25, 40)) and nxt == 40
+    assert ring.last()["seq"] == 39
+    with pytest.raises(ValueError):
+        TelemetryRing(capacity=1000)  # not a power of two
+
+
+def test_fault_codes_table() -> None:
+    assert FAULT_CODES[0] == "none"
+    assert len(set(FAULT_CODES)) == len(FAULT_CODES)
+
+
+# --- streamed setpoints -----------------------------------------------------------------
+
+
+def test_stream_interpolates_and_holds_on_underrun() -> None:
+    st = StreamReference(capacity=8)
+    pts = st.validate([[0.1, 0.001], [0.2, 0.002]], -0.1, 0.1, 0.08, x_from=0.0)
+    st.append(pts)
+    st.start(0.0)
+    r = RefSample()
+    st.sample(0.05, r)
+    assert r.xd == pytest.approx(0.0005) and r.xd1 == pytest.approx(0.01)
+    st.sample(0.15, r)
+    assert r.xd == pytest.approx(0.0015)
+    st.sample(0.3, r)  # past the last point: hold it
+    assert (r.xd, r.xd1, r.xd2) == (0.002, 0.0, 0.0)
+    assert st.underruns == 1 and st.in_underrun
+    st.sample(0.31, r)
+    assert st.underruns == 1  # one underrun, not one per period
+    st.append(st.validate([[0.4, 0.003]], -0.1, 0.1, 0.08))
+    st.sample(0.35, r)  # resumes from the held point
+    assert r.xd == pytest.approx(0.00275) and not st.in_underrun  # (0.2, 2 mm) -> (0.4, 3 mm)
+
+
+def test_stream_refuses_bad_points_naming_the_limit() -> None:
+    st = StreamReference(capacity=8)
+    with pytest.raises(StreamError, match="stroke"):
+        st.validate([[0.1, 0.5]], -0.1, 0.1, 0.08, x_from=0.0)
+    with pytest.raises(StreamError, match="velocity"):
+        st.validate([[0.01, 0.01]], -0.1, 0.1, 0.08, x_from=0.0)  # 1 m/s
+    with pytest.raises(StreamError, match="not after"):
+        st.validate([[0.2, 0.0], [0.1, 0.0]], -0.1, 0.1, 0.08, x_from=0.0)
+    with pytest.raises(StreamError, match="non-finite"):
+        st.validate([[0.1, math.nan]], -0.1, 0.1, 0.08, x_from=0.0)
+    with pytest.raises(StreamError, match="at most"):
+        st.validate([[0.1 * i, 0.0] for i in range(1, 6)], -0.1, 0.1, 0.08, x_from=0.0)
+    st.append(st.validate([[0.1 * i, 0.0] for i in range(1, 5)], -0.1, 0.1, 0.08, 0.0))
+    st.append(st.validate([[0.1 * i, 0.0] for i in range(5, 9)], -0.1, 0.1, 0.08))
+    with pytest.raises(StreamError, match="stream_full"):
+        st.validate([[1.0, 0.0]], -0.1, 0.1, 0.08)
+    assert st.buffered == 8
