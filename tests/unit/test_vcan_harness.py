@@ -7,11 +7,14 @@ result parsing, and the run-suite.sh skip path and skip reasons as real subproce
 
 from __future__ import annotations
 
+import gzip
 import importlib.util
+import lzma
 import os
 import shlex
 import shutil
 import socket
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -162,6 +165,46 @@ def test_cpio_archive_reads_back_with_busybox_cpio(tmp_path: Path) -> None:
     assert os.readlink(tmp_path / "bin/sh") == "tool"
 
 
+def _elf_with_note(name: bytes, n_type: int) -> bytes:
+    """Smallest 64-bit little-endian ELF with one PT_NOTE program header."""
+    note = struct.pack("<III", len(name), 4, n_type) + name + b"\0" * (-len(name) % 4)
+    note += struct.pack("<I", 0x1000000)  # the 32-bit entry address (desc)
+    ehdr = b"\x7fELF" + bytes([2, 1, 1]) + b"\0" * 9
+    ehdr += struct.pack("<HHIQQQIHHHHHH", 2, 62, 1, 0, 64, 0, 0, 64, 56, 1, 0, 0, 0)
+    phdr = struct.pack("<IIQQQQQQ", 4, 4, 64 + 56, 0, 0, len(note), len(note), 4)
+    return ehdr + phdr + note
+
+
+def test_pvh_note_detection() -> None:
+    assert harness.has_pvh_note(_elf_with_note(b"Xen\0", 18))
+    assert not harness.has_pvh_note(_elf_with_note(b"Xen\0", 17))  # other Xen note
+    assert not harness.has_pvh_note(_elf_with_note(b"GNU\0", 18))
+    assert not harness.has_pvh_note(Path(os.path.realpath(sys.executable)).read_bytes())
+    assert not harness.has_pvh_note(b"not an elf at all")
+
+
+@pytest.mark.parametrize("codec", ["xz", "gzip"])
+def test_extract_vmlinux_finds_the_pvh_elf_after_junk(codec: str) -> None:
+    elf = _elf_with_note(b"Xen\0", 18)
+    packed = lzma.compress(elf, format=lzma.FORMAT_XZ) if codec == "xz" else gzip.compress(elf)
+    # A bzImage: setup code, a payload that is no kernel, then the real payload.
+    decoy = lzma.compress(b"decoy") if codec == "xz" else gzip.compress(b"decoy")
+    assert harness.extract_vmlinux(b"MZ setup" + decoy + b"pad" + packed + b"trailer") == elf
+    assert harness.extract_vmlinux(b"MZ setup" + decoy) is None
+
+
+def test_boot_image_of_this_machines_kernel(tmp_path: Path) -> None:
+    images = sorted(Path("/boot").glob("vmlinuz-*"))
+    if not images:
+        pytest.skip("no /boot/vmlinuz-* (Debian package linux-image-amd64)")
+    version = images[-1].name[len("vmlinuz-") :]
+    out = harness.boot_image(images[-1], version, tmp_path)
+    if out == images[-1]:
+        pytest.skip(f"{images[-1]} has no xz/gzip PVH payload: QEMU boots the bzImage")
+    assert harness.has_pvh_note(out.read_bytes())
+    assert harness.boot_image(images[-1], version, tmp_path) == out  # cached
+
+
 def test_qemu_command_is_tcg_offline_and_shares_root_read_only(tmp_path: Path) -> None:
     results = tmp_path / "a,b"  # QEMU needs ',' doubled inside option values
     cmd = harness.qemu_command(
@@ -209,6 +252,8 @@ def test_guest_script_quotes_args_and_checkout(tmp_path: Path) -> None:
         "vcan",
         "tests/vcan",
         "-ra",
+        "-p",
+        "no:hypothesispytest",
         "--junitxml=/run/ehss-results/junit.xml",
         *args,
     ]

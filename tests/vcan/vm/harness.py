@@ -35,6 +35,7 @@ import sys
 import threading
 import time
 import xml.etree.ElementTree as ET
+import zlib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -288,6 +289,73 @@ def build_initramfs(
     return out
 
 
+# -------------------------------------------------------------------- kernel image
+
+
+def has_pvh_note(elf: bytes) -> bool:
+    """True when a 64-bit ELF kernel has the Xen PVH entry note QEMU boots it through."""
+    if elf[:4] != b"\x7fELF" or elf[4] != 2 or elf[5] != 1:
+        return False
+    (phoff,) = struct.unpack_from("<Q", elf, 0x20)
+    phentsize, phnum = struct.unpack_from("<HH", elf, 0x36)
+    for i in range(phnum):
+        p_type, _, p_offset, _, _, p_filesz = struct.unpack_from(
+            "<IIQQQQ", elf, phoff + i * phentsize
+        )
+        if p_type != 4:  # PT_NOTE
+            continue
+        pos, end = p_offset, p_offset + p_filesz
+        while pos + 12 <= end:
+            namesz, descsz, n_type = struct.unpack_from("<III", elf, pos)
+            name = elf[pos + 12 : pos + 12 + namesz]
+            if name == b"Xen\0" and n_type == 18:  # XEN_ELFNOTE_PHYS32_ENTRY
+                return True
+            pos += 12 + (namesz + 3) // 4 * 4 + (descsz + 3) // 4 * 4
+    return False
+
+
+def extract_vmlinux(bzimage: bytes) -> bytes | None:
+    """The uncompressed ELF inside a bzImage (xz or gzip payload), if it boots via PVH.
+
+    Why: under TCG the kernel's own xz decompression takes about 5 s of the boot;
+    QEMU loads an uncompressed ELF with a PVH note directly (measured 9.3 s -> 4.1 s
+    to the guest's root being ready).
+    """
+    for magic, decompress in (
+        (b"\xfd7zXZ\x00", lambda d: lzma.LZMADecompressor(format=lzma.FORMAT_XZ).decompress(d)),
+        (b"\x1f\x8b\x08\x00", lambda d: zlib.decompressobj(31).decompress(d)),
+    ):
+        at = bzimage.find(magic)
+        while at >= 0:
+            try:
+                elf = decompress(bzimage[at:])
+            except (lzma.LZMAError, zlib.error):
+                elf = b""
+            if has_pvh_note(elf):
+                return elf
+            at = bzimage.find(magic, at + 1)
+    return None
+
+
+def boot_image(image: Path, version: str, cache_dir: Path) -> Path:
+    """Cached uncompressed PVH kernel for `image`, or `image` itself when none can be made."""
+    st = image.stat()
+    key = hashlib.sha256(f"{st.st_size}:{st.st_mtime_ns}".encode()).hexdigest()[:12]
+    out = cache_dir / f"vmlinux-{version}-{key}"
+    if out.is_file():
+        return out
+    elf = extract_vmlinux(image.read_bytes())
+    if elf is None:
+        return image
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    for old in cache_dir.glob(f"vmlinux-{version}-*"):
+        old.unlink(missing_ok=True)
+    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
+    tmp.write_bytes(elf)
+    os.replace(tmp, out)
+    return out
+
+
 # ----------------------------------------------------------------------- qemu, guest
 
 
@@ -338,6 +406,9 @@ def guest_script(checkout: Path, pytest_args: Sequence[str], ci: bool) -> str:
             "vcan",
             "tests/vcan",
             "-ra",
+            # Loading the hypothesis plugin costs ~15 s of emulated CPU; @given still works.
+            "-p",
+            "no:hypothesispytest",
             f"--junitxml={RESULTS_MOUNT}/junit.xml",
             *pytest_args,
         ]
@@ -349,7 +420,8 @@ def guest_script(checkout: Path, pytest_args: Sequence[str], ci: bool) -> str:
         "TERM": "dumb",
         "TMPDIR": "/tmp",
         "PYTHONUNBUFFERED": "1",
-        "PYTHONDONTWRITEBYTECODE": "1",
+        # .pyc files are written (to the RAM overlay): every process the tests start
+        # reuses them instead of compiling the project's modules again under TCG.
         # Inside the VM vcan0 must exist: conftest turns "no vcan0" into a failure.
         "EHSS_VCAN_REQUIRED": "1",
         "EHSS_VCAN_VM": "1",
@@ -508,6 +580,7 @@ def run_vm(pytest_args: Sequence[str], timeout_s: float, env: Mapping[str, str])
         vm_dir = CHECKOUT / ".vm"
         t_build = time.monotonic()
         initrd = build_initramfs(pre.kernel_version, Path("/usr/lib/modules"), pre.busybox, vm_dir)
+        kernel = boot_image(pre.kernel, pre.kernel_version, vm_dir)
         build_s = time.monotonic() - t_build
     except HarnessError as exc:
         print(f"vcan suite: SKIPPED: {exc}", flush=True)
@@ -515,10 +588,10 @@ def run_vm(pytest_args: Sequence[str], timeout_s: float, env: Mapping[str, str])
 
     run_dir = new_run_dir(vm_dir / "runs", int(env.get("VCAN_VM_KEEP_RUNS", "5")))
     (run_dir / "guest-cmd.sh").write_text(guest_script(CHECKOUT, pytest_args, ci))
-    cmd = qemu_command(pre.qemu, pre.kernel, initrd, run_dir)
+    cmd = qemu_command(pre.qemu, kernel, initrd, run_dir)
     print(
         f"vcan suite: booting kernel {pre.kernel_version} under QEMU/TCG "
-        f"(initramfs {initrd.name}, {build_s:.1f} s to build/find; results in {run_dir})",
+        f"({kernel.name}, {initrd.name}: {build_s:.1f} s to build/find; results in {run_dir})",
         flush=True,
     )
     (run_dir / "qemu-cmd.txt").write_text(shlex.join(cmd) + "\n")

@@ -29,8 +29,8 @@ for m in $(cat /modules.order); do
 done
 say MODULES-LOADED
 
-# msize 512 KiB: fewer 9p round trips (each one costs a lot under TCG).
-P9OPTS=trans=virtio,version=9p2000.L,msize=524288
+# msize 500 KB, the virtio maximum: fewer 9p round trips (each costs a lot under TCG).
+P9OPTS=trans=virtio,version=9p2000.L,msize=512000
 mount -t 9p -o "$P9OPTS,ro,cache=loose" host /lower || die "mount 9p host"
 mount -t tmpfs -o mode=0755 rw /rw || die "mount tmpfs /rw"
 mkdir -p /rw/upper /rw/work
