@@ -57,8 +57,9 @@ class EmulatorOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     y0: float = Field(0.0, description="initial piston position [m]")
-    rx_timeout_s: float = Field(
-        0.05, gt=0.0, description="no setpoint for this long: spool to fail-safe [s]"
+    rx_timeout_s: float | None = Field(
+        None, gt=0.0, description="no setpoint for this long: spool to fail-safe [s]; "
+        "default max(0.05 s, 10 loop periods)"
     )
     failsafe_u: float = Field(0.0, description="valve input in fail-safe [V] (0 = null)")
     heartbeat_period_s: float = Field(0.1, gt=0.0, description="heartbeat period per node [s]")
@@ -93,6 +94,9 @@ class CanEmulator:
         self.volt_per_pct = u_full_scale / 100.0
         self.clock = clock
         self.inject = FaultInjector(options.faults)
+        self.rx_timeout = (
+            options.rx_timeout_s if options.rx_timeout_s is not None else max(0.05, 10 * period)
+        )
         self.meas = Measurement()
         self.u_applied = 0.0  # valve input now acting on the plant [V]
         self.u_pending = 0.0  # newest setpoint, applied at the next SYNC
@@ -139,10 +143,9 @@ class CanEmulator:
                 self.next_hb = now + self.opts.heartbeat_period_s
                 if not self.inject.heartbeat_stopped(elapsed):
                     self._heartbeats(now, NMT_OPERATIONAL)
-            self._check_rx_timeout(now)
             wait = min(self.next_hb - now, 0.01, end - now)
             if self.armed and not self.failsafe:
-                wait = min(wait, self.last_setpoint_t + self.opts.rx_timeout_s - now)
+                wait = min(wait, self.last_setpoint_t + self.rx_timeout - now)
             try:
                 msg = recv(max(wait, 0.0))
             except can.CanError:
@@ -150,8 +153,13 @@ class CanEmulator:
                 continue
             if msg is not None:
                 self._handle(msg, clock())
-            elif self.opts.time == "realtime":
-                self._advance(clock())  # idle: the plant keeps moving in real time
+                continue
+            # nothing queued: only now is a missing setpoint really missing (after a stall
+            # of this process the setpoints wait in the socket and must be read first)
+            now = clock()
+            self._check_rx_timeout(now)
+            if self.opts.time == "realtime":
+                self._advance(now)  # idle: the plant keeps moving in real time
 
     # ------------------------------------------------------------------ frames
     def _handle(self, msg: can.Message, now: float) -> None:
@@ -159,6 +167,8 @@ class CanEmulator:
         if msg.is_error_frame or msg.is_extended_id:
             return
         if aid == self.codec.sync_id:
+            # frames arrive in order: the setpoints sent before this SYNC are already read
+            self._check_rx_timeout(now)
             self._on_sync(msg, now)
         elif aid == self.codec.setpoint_id:
             self._on_setpoint(msg, now)
@@ -222,7 +232,7 @@ class CanEmulator:
     def _check_rx_timeout(self, now: float) -> None:
         if not self.armed or self.failsafe:
             return
-        if now - self.last_setpoint_t > self.opts.rx_timeout_s:
+        if now - self.last_setpoint_t > self.rx_timeout:
             self._advance(now)
             self.failsafe = True
             self.u_applied = self.opts.failsafe_u

@@ -1,0 +1,96 @@
+"""Service and CAN rig emulator in two processes over python-can udp_multicast, inside a
+private network namespace the test creates and deletes (in the machine's own namespace
+the multicast group routes to eth0: never used). The real commands run:
+`ehss-rt rig-emulator --config C` and `ehss-rt serve --config C --activate --json`."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
+from ehss_drivers.options import UDP_MULTICAST_GROUP
+
+from ehss_rt.cli.bench_can import _toml
+
+pytestmark = [pytest.mark.netns, pytest.mark.slow]
+
+EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+RATE = 200.0
+
+
+@pytest.fixture
+def netns() -> Iterator[PrivateNetns]:
+    reason = netns_unavailable_reason()
+    if reason is not None:
+        pytest.skip(f"no private network namespace for udp_multicast: {reason}")
+    with PrivateNetns("ehss-test") as ns:
+        yield ns
+    r = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True)
+    assert ns.name not in r.stdout  # deleted
+
+
+def write_config(tmp_path: Path, **emulator: Any) -> Path:
+    data = {
+        "rig": {"backend": "can",
+                "options": {"interface": "udp_multicast", "channel": UDP_MULTICAST_GROUP,
+                            "emulator": emulator}},
+        "loop": {"rate_hz": RATE},
+        "controller": {"name": "pid", "observer_bandwidth": 100.0},
+        "reference": {"name": "exp-sine", "params": {"frequency": 0.5}},
+        "channel": {"enabled": False},
+    }
+    p = tmp_path / "can.toml"
+    p.write_text(_toml(data))
+    return p
+
+
+def run_pair(ns: PrivateNetns, cfg: Path, seconds: float, *emu_flags: str) -> tuple[dict, str]:
+    emu = subprocess.Popen(
+        ns.cmd([*EHSS_RT, "rig-emulator", "--config", str(cfg), "--stats", *emu_flags]),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        svc = subprocess.run(
+            ns.cmd([*EHSS_RT, "serve", "--config", str(cfg), "--activate", "--duration",
+                    str(seconds), "--json", "--no-channel"]),
+            capture_output=True, text=True, timeout=seconds + 60,
+        )
+    finally:
+        if emu.poll() is None:
+            emu.terminate()
+        _, emu_err = emu.communicate(timeout=10)
+    assert svc.returncode == 0, svc.stderr[-2000:]
+    return json.loads(svc.stdout.strip().splitlines()[-1]), emu_err
+
+
+def test_serve_tracks_against_rig_emulator_in_another_process(
+    netns: PrivateNetns, tmp_path: Path
+) -> None:
+    final, emu_err = run_pair(netns, write_config(tmp_path), 4.0)
+    h = final["health"]
+    assert h["faults"] == 0, h["fault_counts"]
+    assert "rig-emulator: ready on udp_multicast" in emu_err
+    rig = h["rig"]
+    assert rig["bus"] == f"udp_multicast:{UDP_MULTICAST_GROUP}"
+    assert rig["fresh_periods"] > 0.95 * rig["periods"]
+    assert rig["own_echo"] > 0  # udp_multicast hears its own frames: filtered by ID
+    tr = final["tracking"]
+    assert tr["samples"] > 2 * RATE
+    assert tr["mean_abs_e_mm"] < 1.0  # 5 mm sine at 0.5 Hz, PID at 200 Hz
+
+
+def test_killing_the_emulator_faults_the_loop(netns: PrivateNetns, tmp_path: Path) -> None:
+    final, _ = run_pair(netns, write_config(tmp_path), 3.0, "--die-after-s", "1.5")
+    h = final["health"]
+    # one latched fault: the supervisor's freshness limit (max_stale_periods stale periods
+    # in a row) or the driver's own (stale_limit / heartbeat lost), whichever comes first
+    assert h["faults"] == 1, h["fault_counts"]
+    assert set(h["fault_counts"]) <= {"stale", "rig_read"}, h["fault_counts"]
+    assert h["rig"]["stale_periods"] > 3
+    assert final["status"]["u"] == 0.0  # valve null after the fault
