@@ -1,0 +1,189 @@
+"""`ehss-rt bench loop --seconds N [--config FILE] --json`: the 1 kHz loop with the
+proposed controller on the real-time simulated rig, against the bare timing floor.
+
+One run, back to back on the same machine minute: floor (N/2 s), service (N s), floor
+(N/2 s). The floor is the very same FixedRateLoop wake-up (sleep until spin_us before
+the deadline, then spin; same real-time settings applied on its own thread) with an
+empty body, so `lateness_us` vs `floor_lateness_us` isolates what the service costs the
+wake-up. The service window starts after a warm-up (activation, trajectory start) and
+its per-period lateness and compute time are read from the telemetry ring, exactly.
+
+`compute_us`: wake-up to the end of rig.write (estimator, reference, controller,
+supervisor, rig I/O) minus the simulated plant's own integration, which is `plant_us`
+(on a real rig the physics costs the controller nothing).
+Targets: lateness p99 <= 1.5 x floor p99 + 50 us; compute p99 <= 100 us; 0 faults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+import time
+from typing import Any
+
+from ehss_rt.config import ConfigError, config_from_dict, load_config
+from ehss_rt.loop import FixedRateLoop, Histogram, LoopConfig
+from ehss_rt.service import Service
+from ehss_rt.telemetry import FAULT_CODES
+
+WARMUP_S = 1.0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--controller", default="proposed", help="controller the loop runs")
+    p.add_argument("--rate-hz", type=float, default=None, help="loop rate (default: config)")
+
+
+def _floor(cfg: LoopConfig, seconds: float) -> Histogram:
+    """Empty-body loop on its own thread with the same RT settings as the service loop."""
+    lp = FixedRateLoop(cfg, lambda k, t, lat: 0.0)
+    th = threading.Thread(
+        target=lp.run,
+        kwargs={"max_periods": max(1, int(seconds * cfg.rate_hz))},
+        name="ehss-rt-floor",
+    )
+    th.start()
+    th.join()
+    return lp.lateness
+
+
+def _rss_mb() -> float:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return round(int(line.split()[1]) / 1024.0, 1)
+    except OSError:
+        pass
+    import resource
+
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
+
+
+def _merge(a: Histogram, b: Histogram) -> Histogram:
+    h = Histogram()
+    h.bins = [x + y for x, y in zip(a.bins, b.bins, strict=True)]
+    h.count = a.count + b.count
+    h.max = max(a.max, b.max)
+    h.total = a.total + b.total
+    return h
+
+
+def _bench_config(args: argparse.Namespace) -> Any:
+    base = load_config(args.config)
+    data = base.model_dump()
+    if data["rig"]["backend"] != "sim":
+        raise ConfigError("rig.backend: bench loop runs the simulated rig ('sim')")
+    data["rig"]["options"] = {**data["rig"]["options"], "mode": "realtime"}
+    data["loop"]["mode"] = "realtime"
+    if args.rate_hz is not None:
+        data["loop"]["rate_hz"] = args.rate_hz
+    data["controller"]["name"] = args.controller
+    data["channel"]["enabled"] = False
+    return config_from_dict(data, args.config or "<built-in>")
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = _bench_config(args)
+    seconds = float(args.seconds)
+    t_wall = time.monotonic()
+    floor_a = _floor(cfg.loop, seconds / 2)
+
+    svc = Service(cfg)
+    svc.start()
+    ring = svc.telemetry
+    lat, comp = Histogram(), Histogram()
+    try:
+        svc.call("activate")
+        svc.call("load_trajectory", {"spec": cfg.reference.model_dump(exclude_none=True)})
+        svc.call("start")
+        time.sleep(WARMUP_S)
+        lp = svc._loop
+        over0, faults0 = lp.overruns, svc.sup.faults
+        plant0 = list(svc.plant_us.bins)
+        nxt = ring.head
+        first = nxt
+        t_end = time.monotonic() + seconds
+        lost = 0
+        while True:
+            done = time.monotonic() >= t_end
+            cols, n2 = ring.read(nxt, ring.capacity)
+            if cols["seq"]:
+                lost += cols["seq"][0] - nxt
+                for v in cols["lateness_us"]:
+                    lat.add(v)
+                for v in cols["compute_us"]:
+                    comp.add(v)
+            nxt = n2
+            if done:
+                break
+            time.sleep(min(0.5, max(0.0, t_end - time.monotonic())))
+        over = lp.overruns - over0
+        faults = svc.sup.faults - faults0
+        plant = Histogram()
+        plant.bins = [b - a for a, b in zip(plant0, svc.plant_us.bins, strict=True)]
+        plant.count = sum(plant.bins)
+        plant.max = svc.plant_us.max
+        rt = svc.health()["loop"]["rt"]
+        status = svc.status()
+        rss = _rss_mb()
+    finally:
+        final = svc.stop()
+    floor_b = _floor(cfg.loop, seconds / 2)
+    floor = _merge(floor_a, floor_b)
+
+    lat_s = lat.summary()
+    floor_s = floor.summary()
+    comp_s = comp.summary((50.0, 99.0))
+    lat_limit = 1.5 * floor_s["p99"] + 50.0
+    out: dict[str, Any] = {
+        "rate_hz": cfg.loop.rate_hz,
+        "periods": lat.count,
+        "lateness_us": lat_s,
+        "floor_lateness_us": floor_s,
+        "compute_us": comp_s,
+        "plant_us": plant.summary((50.0, 99.0)),
+        "late_over_1ms": lat.count_above(1000.0),
+        "floor_late_over_1ms": floor.count_above(1000.0),
+        "overruns": over,
+        "faults": faults,
+        "rt": rt,
+        "rss_mb": rss,
+        "controller": cfg.controller.name,
+        "reference": cfg.reference.name,
+        "seconds": seconds,
+        "floor_periods": floor.count,
+        "samples_missed_by_reader": lost,
+        "first_seq": first,
+        "state_at_end": status["state"],
+        "fault_at_end": status["fault"] and status["fault"]["code"],
+        "fault_counts": final["health"]["fault_counts"],
+        "targets": {
+            "lateness_p99_limit_us": round(lat_limit, 1),
+            "lateness_p99_ok": lat_s["p99"] <= lat_limit,
+            "compute_p99_limit_us": 100.0,
+            "compute_p99_ok": comp_s["p99"] <= 100.0,
+            "faults_ok": faults == 0,
+        },
+        "wall_s": round(time.monotonic() - t_wall, 1),
+        "known_fault_codes": list(FAULT_CODES[1:]),
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(
+            f"bench loop: {out['periods']} periods at {cfg.loop.rate_hz:g} Hz, "
+            f"{cfg.controller.name} on the real-time sim rig"
+        )
+        print("                 p50      p99     p99.9      max")
+        for name, s in (("lateness", lat_s), ("floor", floor_s)):
+            print(f"  {name:<9} {s['p50']:>8} {s['p99']:>8} {s['p999']:>9} {s['max']:>8} us")
+        print(f"  compute   {comp_s['p50']:>8} {comp_s['p99']:>8} {'':>9} {comp_s['max']:>8} us")
+        print(f"  plant     {out['plant_us']['p50']:>8} {out['plant_us']['p99']:>8}")
+        print(
+            f"  late > 1 ms: {out['late_over_1ms']} (floor {out['floor_late_over_1ms']}), "
+            f"overruns {over}, faults {faults}, rss {rss} MB"
+        )
+        print(f"  targets: {out['targets']}")
+    return 0
