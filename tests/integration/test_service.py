@@ -311,3 +311,35 @@ def test_lockstep_runs_are_deterministic() -> None:
     # the same plant gives the same command for the same state: check it is well-formed
     u = run()
     assert len(u) == 300 and all(abs(v) <= 10.0 for v in u)
+
+
+def test_no_allocation_per_period_once_the_ring_has_wrapped() -> None:
+    """Drive the real per-period code on this thread (no loop thread) and count the
+    interpreter's live memory blocks: after the telemetry ring has wrapped, 5,000
+    closed-loop periods with the proposed controller leave no per-period garbage."""
+    import gc
+    import sys
+
+    svc = Service(lockstep_config(controller={"name": "proposed"}))
+    svc.rig.open()
+    svc.sup.state = INACTIVE
+    n = svc.telemetry.capacity + 1000
+    for k in range(10):
+        svc._period(k, k * 1e-3, 0.0)
+    svc._apply("activate", {}, None)
+    svc._apply("load_trajectory", {}, svc._prepare_trajectory(SINE))
+    svc._apply("start", {}, None)
+    for k in range(10, n):
+        svc._period(k, k * 1e-3, 0.0)
+    gc.collect()
+    gc.disable()
+    try:
+        b0 = sys.getallocatedblocks()
+        for k in range(n, n + 5000):
+            svc._period(k, k * 1e-3, 0.0)
+        grown = sys.getallocatedblocks() - b0
+    finally:
+        gc.enable()
+        svc.rig.close()
+    assert svc.status()["state"] == "active"
+    assert grown < 500, grown  # < 0.1 block per period (counters, not per-period objects)
