@@ -358,3 +358,10 @@ def test_config_sections() -> None:
         config_from_dict({"controller": {"proposed": {"gamma1": -1.0}}})
     with pytest.raises(ValueError, match="unknown controller"):
         gains_model("lqr")
+
+
+def test_filter_constant_checked_against_a_slower_period() -> None:
+    # 0.8 ms validates (> 0.5 ms) but explicit Euler at dt = 2 ms needs alpha > 1 ms
+    with pytest.raises(ValueError, match="Euler"):
+        DSC(DSCGains(alpha2=0.0008), P, 0.002)
+    Proposed(ProposedGains(alpha2=0.0008, alpha3=0.0008), P, DT)

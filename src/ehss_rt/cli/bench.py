@@ -13,6 +13,7 @@ KINDS = {
     "loop": "1 kHz loop with the proposed controller on the real-time simulated rig",
     "can": "service and CAN rig emulator over udp_multicast in a private netns",
     "channel": "loop lateness under host-link traffic and a flood of malformed messages",
+    "controllers": "arithmetic cost of one period per controller and of the estimator",
 }
 
 

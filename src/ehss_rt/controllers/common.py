@@ -18,6 +18,8 @@ def merge_gains(current: BaseModel, update: BaseModel | dict[str, Any]) -> BaseM
 
 
 def check_filter_constant(name: str, alpha: float, dt: float) -> None:
-    """Explicit Euler of alpha x' + x = u is stable only for dt < 2 alpha."""
+    """Explicit Euler of alpha x' + x = u is stable only for dt < 2 alpha. The Gains
+    models already demand alpha > 0.5 ms (enough for any dt <= 1 ms, so a request that
+    validates never fails here at 1 kHz); this catches a slower loop."""
     if not alpha * 2.0 > dt:
         raise ValueError(f"{name} = {alpha} s must exceed dt/2 = {dt / 2} s (Euler stability)")

@@ -41,8 +41,8 @@ class DSCGains(BaseModel):
     k1: float = Field(40.0, gt=0.0, le=1e4, description="step-1 gain [1/s]")
     k2: float = Field(40.0, gt=0.0, le=1e4, description="step-2 gain [1/s]")
     k3: float = Field(40.0, gt=0.0, le=1e4, description="step-3 gain [1/s]")
-    alpha2: float = Field(0.002, gt=0.0, le=1.0, description="filter (14) time constant [s]")
-    alpha3: float = Field(0.002, gt=0.0, le=1.0, description="filter (24) time constant [s]")
+    alpha2: float = Field(0.002, gt=5e-4, le=1.0, description="filter (14) time constant [s]")
+    alpha3: float = Field(0.002, gt=5e-4, le=1.0, description="filter (24) time constant [s]")
 
 
 class DSC(Controller):
