@@ -1,0 +1,174 @@
+"""Helpers of the CAN vcan tests: the emulator as a separate process, the service with the
+CAN driver in this process, candump capture and its decoding against the DBC.
+
+Every wait is generous: under QEMU/TCG one python-can frame costs about 1 ms and starting
+a Python process with numpy/pydantic/cantools takes seconds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+from ehss_drivers import frames as F
+
+from ehss_rt.config import Config, load_config
+from ehss_rt.service import Service
+
+ROOT = Path(__file__).resolve().parents[2]
+VCAN_TOML = ROOT / "deploy" / "vcan.toml"
+EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+START_TIMEOUT_S = 120.0
+
+# candump -L line: "(1702500000.123456) vcan0 183#393000000700"
+_LOG_LINE = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-F]{3}|[0-9A-F]{8})#([0-9A-F]*)$")
+
+
+def vcan_config() -> Config:
+    return load_config(VCAN_TOML)
+
+
+class Emulator:
+    """`ehss-rt rig-emulator --config deploy/vcan.toml [flags]` in its own process."""
+
+    def __init__(self, *flags: str) -> None:
+        self.proc = subprocess.Popen(
+            [*EHSS_RT, "rig-emulator", "--config", str(VCAN_TOML), "--stats", *flags],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        self.stderr: list[str] = []
+        self._ready = threading.Event()
+        self._reader = threading.Thread(target=self._read_stderr, daemon=True)
+        self._reader.start()
+        if not self._ready.wait(START_TIMEOUT_S):
+            self.kill()
+            pytest.fail(f"rig-emulator not ready within {START_TIMEOUT_S} s: "
+                        f"{''.join(self.stderr)[-2000:]}")
+
+    def _read_stderr(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.stderr.append(line)
+            if "rig-emulator: ready" in line:
+                self._ready.set()
+        self._ready.set()  # exited: let the waiter see it
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(10)
+
+    def stop(self) -> str:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            out, _ = self.proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        return out
+
+
+@contextlib.contextmanager
+def emulator(*flags: str) -> Iterator[Emulator]:
+    emu = Emulator(*flags)
+    try:
+        yield emu
+    finally:
+        emu.stop()
+
+
+@contextlib.contextmanager
+def service(cfg: Config | None = None) -> Iterator[Service]:
+    """The controller service with the CAN driver (entry point `can`) in this process."""
+    svc = Service(cfg or vcan_config())
+    svc.start()
+    try:
+        yield svc
+    finally:
+        svc.stop()
+
+
+def wait_for(cond: Callable[[], bool], timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return
+        time.sleep(0.05)
+    pytest.fail(f"timed out after {timeout} s waiting for {what}")
+
+
+def wait_fresh(svc: Service, n: int = 5, timeout: float = 60.0) -> None:
+    """Until the driver has seen n fresh periods (the emulator answers)."""
+    wait_for(lambda: svc.health()["rig"]["fresh_periods"] >= n, timeout,
+             f"{n} fresh CAN periods")
+
+
+def fault_code(svc: Service) -> str | None:
+    f = svc.status()["fault"]
+    return None if f is None else f["code"]
+
+
+class Candump:
+    """`candump -L vcan0` for the duration of a block; `frames()` parses what it logged."""
+
+    def __init__(self, channel: str) -> None:
+        self.proc = subprocess.Popen(["candump", "-L", channel], stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        time.sleep(1.0)  # candump gives no ready signal: let it bind before traffic starts
+        self.out = ""
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        try:
+            self.out, _ = self.proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.out, _ = self.proc.communicate()
+
+    def frames(self) -> list[tuple[float, int, bytes]]:
+        out = []
+        for line in self.out.splitlines():
+            m = _LOG_LINE.match(line.strip())
+            if m:
+                out.append((float(m.group(1)), int(m.group(3), 16), bytes.fromhex(m.group(4))))
+        return out
+
+
+@dataclass
+class LoggedFrame:
+    t: float
+    frame_id: int
+    name: str
+    values: dict[str, Any]
+
+
+def decode_log(frames: list[tuple[float, int, bytes]]) -> tuple[list[LoggedFrame], list[int]]:
+    """Decode candump frames with cantools straight from the DBC (not the project's codec:
+    the DBC's own IDs are the default node ids the vcan config uses)."""
+    db = F.load_dbc()
+    decoded, unknown = [], []
+    for t, fid, data in frames:
+        try:
+            msg = db.get_message_by_frame_id(fid)
+        except KeyError:
+            unknown.append(fid)
+            continue
+        decoded.append(LoggedFrame(t, fid, msg.name, msg.decode(data, decode_choices=False)))
+    return decoded, unknown
+
+
+def cansend(channel: str, frame: str) -> None:
+    r = subprocess.run(["cansend", channel, frame], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, f"cansend {frame}: {r.stderr}"
