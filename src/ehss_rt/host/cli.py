@@ -102,7 +102,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     ep = endpoints_from_args(args)
     show = None if (args.quiet or args.json) else progress_bar()
     with ep.client() as c, ep.telemetry_sub() as tlm:
-        res = run_trajectory(c, tlm, spec, args.controller, args.duration, progress=show,
+        res = run_trajectory(c, tlm, spec, args.controller, args.duration,
+                             t_start=args.t_start, progress=show,
                              meta={"host_command": " ".join(sys.argv)})
     rec = res.recording
     out: dict[str, Any] = {"controller": args.controller, "reference": spec["name"],
@@ -122,7 +123,8 @@ def cmd_run(args: argparse.Namespace) -> int:
               f"{res.lost} lost")
         if idx:
             print(f"  M_e = {idx['Me_mm']:.4f} mm   mu = {idx['mu_mm']:.4f} mm   "
-                  f"sigma = {idx['sigma_mm']:.4f} mm   max|u| = {idx['u_max_V']:.3f} V")
+                  f"sigma = {idx['sigma_mm']:.4f} mm   max|u| = {idx['u_max_V']:.3f} V"
+                  f"   (t >= {idx['t_start_s']:g} s)")
         for k in ("record", "plot"):
             if k in out:
                 print(f"  {k}: {out[k]}")
@@ -272,6 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rate", type=float, default=None, help="waypoint rate [Hz]")
     r.add_argument("--controller", default="proposed")
     r.add_argument("--duration", type=float, required=True, help="recorded time [s]")
+    r.add_argument("--t-start", type=float, default=0.0,
+                   help="indices from this many seconds into the run (skip the start-up)")
     r.add_argument("--record", default=None, help="recording file (.csv, or .npz compact)")
     r.add_argument("--plot", default=None, help="figure file (PNG/PDF/SVG)")
     r.add_argument("--json", action="store_true", help="print one JSON object")

@@ -41,13 +41,15 @@ def _state_is(status: dict[str, Any], *names: str) -> bool:
 
 
 def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], controller: str,
-                   duration: float, *, rate_hz: float = 1000.0, progress: Progress | None = None,
+                   duration: float, *, rate_hz: float = 1000.0, t_start: float = 0.0,
+                   progress: Progress | None = None,
                    meta: dict[str, Any] | None = None) -> RunResult:
     """Run `spec` with `controller` for `duration` s and record every telemetry sample.
 
     The recording starts at the sample in which the loop applied `start` (the service
     reports its sequence number) and holds exactly duration * rate_hz samples unless some
-    were lost, which is counted, never hidden.
+    were lost, which is counted, never hidden. The indices use the samples from t_start
+    seconds into the run on (0: all of them), as `ehss-rt simulate --t-start` does.
     """
     t_wall = time.monotonic()
     hello = client.hello()
@@ -122,11 +124,15 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
     if len(rec):
         from ehss_rt.indices import tracking_indices
 
+        t = rec.array("t")
+        t = t - (t[0] - 1.0 / rate_hz)  # run time: the first sample is one period in
         try:
-            idx = tracking_indices(rec.array("t"), rec.array("x"), rec.array("ref"),
-                                   rec.array("u"))
+            idx = tracking_indices(t, rec.array("x"), rec.array("ref"), rec.array("u"),
+                                   t_start=t_start)
             indices = {k: (None if isinstance(v, float) and math.isnan(v) else v)
                        for k, v in idx.as_dict().items()}
+            indices["t_start_s"] = t_start
+            indices["Me_full_mm"] = tracking_indices(t, rec.array("x"), rec.array("ref")).Me_mm
         except ValueError as exc:
             notes.append(f"indices: {exc}")
     rec.meta["indices"] = indices

@@ -1,0 +1,306 @@
+"""`ehss-rt demo [--out DIR] [--duration S]`: the main job, end to end through the service.
+
+1. starts `ehss-rt serve` as a real subprocess on the simulated rig (deploy/sim.toml, or
+   the embedded defaults, with the paper's nominal plant case and free loopback ports);
+2. runs `ehss-host run` (another subprocess) with the proposed controller on the paper's
+   multi-sine 5 sin(5t) + 2 sin(12.5t) mm: claim, upload, activate, record every 1 kHz
+   telemetry sample, stop, release; prints M_e / mu / sigma and writes the figure;
+3. runs the offline, lock-step `ehss-rt simulate` of the same case and prints the two side
+   by side with how closely they agree and why they cannot agree exactly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from pathlib import Path
+from typing import Any
+
+REFERENCE = "sim-multisine"
+CONTROLLER = "proposed"
+_ENDPOINTS = re.compile(r"host link: commands (\S+), telemetry (\S+)")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="the main job: service + host app + offline comparison")
+    p.add_argument("--out", default="out/demo", help="directory for recording, figure, logs")
+    p.add_argument("--duration", type=float, default=10.0, help="recorded run time [s]")
+    p.add_argument("--config", default=None,
+                   help="service TOML (default: deploy/sim.toml if present, else built-in)")
+    p.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    p.set_defaults(func=run)
+
+
+# ------------------------------------------------------------------ TOML out
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else
+                                                 ("inf" if v > 0 else "-inf"))
+    if isinstance(v, str):
+        return json.dumps(v)  # a JSON string is a valid TOML basic string
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{json.dumps(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def dump_toml(data: dict[str, Any], prefix: str = "") -> str:
+    """A small TOML writer for config dicts (tables, scalars, lists, inline tables)."""
+    lines: list[str] = []
+    tables: list[tuple[str, dict[str, Any]]] = []
+    for k, v in data.items():
+        if isinstance(v, dict):
+            tables.append((k, v))
+        else:
+            lines.append(f"{json.dumps(k)} = {_toml_value(v)}")
+    out = ""
+    if prefix and (lines or not tables):
+        out += f"[{prefix}]\n"
+    out += "".join(line + "\n" for line in lines)
+    for k, v in tables:
+        name = f"{prefix}.{json.dumps(k)}" if prefix else json.dumps(k)
+        out += ("\n" if out else "") + dump_toml(v, name)
+    return out
+
+
+# ------------------------------------------------------------------ the service process
+
+
+def _python_cmd(entry: str) -> list[str]:
+    """Run an entry point with this interpreter (no reliance on PATH or scripts)."""
+    mod, func = entry.split(":")
+    return [sys.executable, "-c", f"import sys; from {mod} import {func}; sys.exit({func}())"]
+
+
+class ServeProcess:
+    """`ehss-rt serve --config FILE --json` as a subprocess; learns its bound endpoints
+    from its log, keeps draining its stderr into a log file, stops it with SIGINT."""
+
+    def __init__(self, config_path: Path, log_path: Path, timeout: float = 30.0) -> None:
+        cmd = [*_python_cmd("ehss_rt.cli:main"), "serve", "--config", str(config_path), "--json"]
+        self.log_path = log_path
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True)
+        self._log = log_path.open("w")
+        self.command = self.telemetry = ""
+        deadline = time.monotonic() + timeout
+        assert self.proc.stderr is not None
+        while time.monotonic() < deadline:
+            line = self.proc.stderr.readline()
+            if not line:
+                break
+            self._log.write(line)
+            self._log.flush()
+            m = _ENDPOINTS.search(line)
+            if m:
+                self.command, self.telemetry = m.group(1).rstrip(","), m.group(2)
+                break
+        if not self.command:
+            self.proc.kill()
+            self.proc.wait()
+            self._log.close()
+            raise RuntimeError(f"ehss-rt serve did not start its host link; see {log_path}: "
+                               + log_path.read_text()[-2000:])
+        self._drain = threading.Thread(target=self._pump, daemon=True)
+        self._drain.start()
+
+    def _pump(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self._log.write(line)
+            self._log.flush()
+
+    def stop(self, timeout: float = 15.0) -> dict[str, Any] | None:
+        """SIGINT (valve null, rig closed) and the final statistics it prints as JSON."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        try:
+            out, _ = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        self._drain.join(2.0)
+        self._log.close()
+        for line in reversed((out or "").splitlines()):
+            with contextlib.suppress(ValueError):
+                return json.loads(line)
+        return None
+
+    def __enter__(self) -> ServeProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc.poll() is None:
+            self.stop()
+
+
+def service_config(path: str | None, out: Path) -> tuple[Path, str]:
+    """deploy/sim.toml (or `path`, or the built-in defaults) with the paper's nominal plant
+    case, the proposed controller and OS-chosen loopback ports, as one TOML in `out`."""
+    from ehss_rt.config import config_from_dict
+    from ehss_rt.scenario import deep_merge, scenario_sections
+
+    src = Path(path) if path else Path("deploy/sim.toml")
+    if src.is_file():
+        data = tomllib.loads(src.read_text())
+        source = str(src)
+    elif path:
+        raise FileNotFoundError(f"{path}: no such file")
+    else:
+        data, source = {}, "built-in defaults"
+    data = deep_merge(data, scenario_sections("nominal"))
+    if not path:
+        # Ask for SCHED_FIFO on the loop thread: on a shared machine it keeps the 1 kHz
+        # periods on time (granted as root; otherwise refused, reported, and run without).
+        data = deep_merge(data, {"loop": {"sched_fifo": 50}})
+    data = deep_merge(data, {"controller": {"name": CONTROLLER},
+                             "channel": {"bind": "tcp://127.0.0.1", "command_port": 0,
+                                         "telemetry_port": 0}})
+    config_from_dict(data, source)  # refuse a bad file here, with the key named
+    cfg_path = out / "service.toml"
+    cfg_path.write_text(f"# written by `ehss-rt demo` from {source} + scenario 'nominal'\n"
+                        + dump_toml(data))
+    return cfg_path, source
+
+
+# ------------------------------------------------------------------ the run
+
+
+def _late_periods(rec_path: Path) -> tuple[int, int]:
+    """(samples recorded, of which > 1 ms late) from the recording's lateness column."""
+    from ehss_rt.host.recording import Recording
+
+    try:
+        lat = Recording.load(rec_path).array("lateness_us")
+    except (OSError, KeyError, ValueError):
+        return 0, 0
+    return int(lat.size), int((lat > 1000.0).sum())
+
+
+def _agreement(svc: dict[str, Any], off: dict[str, Any], serve: dict[str, Any] | None,
+               late: tuple[int, int] = (0, 0)) -> tuple[dict[str, Any], str]:
+    diff = {}
+    for k in ("Me_mm", "mu_mm", "sigma_mm"):
+        a, b = svc.get(k), off.get(k)
+        if a is None or b is None:
+            continue
+        diff[k] = {"service": a, "offline": b, "abs_um": round(abs(a - b) * 1e3, 3),
+                   "rel": round(abs(a - b) / max(abs(b), 1e-12), 3)}
+    lp = ((serve or {}).get("health") or {}).get("loop") or {}
+    lat = lp.get("lateness_us") or {}
+    if not diff:
+        return diff, "No comparison: one of the two runs gave no indices."
+    worst = max(d["rel"] for d in diff.values())
+    worst_um = max(d["abs_um"] for d in diff.values())
+    verdict = ("agree closely" if worst <= 0.25 else "agree in order of magnitude"
+               if worst <= 1.0 else "differ markedly")
+    n, n_late = late
+    sentence = (
+        f"The service run and the offline lock-step simulation {verdict}: the largest "
+        f"difference is {worst_um:.1f} um ({worst * 100:.0f} % of the offline value). "
+        f"They cannot agree exactly: the service's simulated rig integrates wall-clock "
+        f"time, so a late period holds the old valve command for longer and the plant "
+        f"drifts meanwhile (this run: {n_late} of {n} recorded periods > 1 ms late, "
+        f"lateness p99 {lat.get('p99', '?')} us, max {lat.get('max', '?')} us, "
+        f"{lp.get('overruns', '?')} overruns; simulate has none by construction); the "
+        f"service's indices come from the telemetry's measured, 1 um-quantised position "
+        f"where simulate uses the true piston position; and the start differs: the service "
+        f"resets the adaptive controller when it is activated into a hold and the "
+        f"trajectory begins one period after `start`, while simulate resets it on the "
+        f"moving reference at t = 0, so the RBF weights take another path."
+    )
+    if not n_late:
+        sentence += (" With no period late, as here, that different start is the main cause "
+                     "(a lock-step run of the service gives the same mu as this real-time one).")
+    if n_late:
+        sentence += (" M_e is the index most sensitive to the late periods: one stall of a "
+                     "few ms gives a spike that sets it, while mu moves far less.")
+    return diff, sentence
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    duration = float(args.duration)
+    # the same index window as `compare`: the multi-sine's first second is its start-up
+    t_start = min(1.0, 0.5 * duration)
+    cfg_path, source = service_config(args.config, out)
+    rec_path, plot_path = out / "run.csv", out / "run.png"
+    say = (lambda *a: None) if args.json else (lambda *a: print(*a, flush=True))
+    say(f"[1/3] starting the service: ehss-rt serve --config {cfg_path} (from {source})")
+    with ServeProcess(cfg_path, out / "serve.log") as serve:
+        say(f"      host link: commands {serve.command}, telemetry {serve.telemetry}")
+        say(f"[2/3] ehss-host run --controller {CONTROLLER} --reference {REFERENCE} "
+            f"--duration {duration:g} --record {rec_path} --plot {plot_path}")
+        host = subprocess.run(
+            [*_python_cmd("ehss_rt.host.cli:main"), "run", "--command", serve.command,
+             "--telemetry", serve.telemetry, "--reference", REFERENCE, "--controller",
+             CONTROLLER, "--duration", str(duration), "--t-start", str(t_start), "--record",
+             str(rec_path), "--plot", str(plot_path), "--json"]
+            + (["--quiet"] if args.json else []),
+            stdout=subprocess.PIPE, text=True, timeout=duration + 120)
+        final = serve.stop()
+    try:
+        svc_res = json.loads(host.stdout)
+    except ValueError:
+        print(f"ehss-rt demo: ehss-host run failed (exit {host.returncode}):\n{host.stdout}",
+              file=sys.stderr)
+        return 1
+    say(f"[3/3] offline: ehss-rt simulate --controller {CONTROLLER} --reference {REFERENCE} "
+        f"--duration {duration:g} --t-start {t_start:g} --config {cfg_path} --json")
+    sim = subprocess.run(
+        [*_python_cmd("ehss_rt.cli:main"), "simulate", "--controller", CONTROLLER,
+         "--reference", REFERENCE, "--duration", str(duration), "--t-start", str(t_start),
+         "--config", str(cfg_path), "--json"],
+        stdout=subprocess.PIPE, text=True, timeout=600)
+    try:
+        off = json.loads(sim.stdout.strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        off = {"error": f"simulate failed (exit {sim.returncode})"}
+    idx = svc_res.get("indices") or {}
+    diff, sentence = _agreement(idx, off, final, _late_periods(rec_path))
+    summary = {
+        "reference": REFERENCE, "controller": CONTROLLER, "duration_s": duration,
+        "index_window_s": [t_start, duration], "config": str(cfg_path),
+        "service": {"indices": idx, "samples": svc_res.get("samples"),
+                    "expected": svc_res.get("expected"), "lost": svc_res.get("lost"),
+                    "record": svc_res.get("record"), "plot": svc_res.get("plot"),
+                    "loop": ((final or {}).get("health") or {}).get("loop")},
+        "offline": off, "agreement": diff, "explanation": sentence,
+        "host_exit": host.returncode,
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    if args.json:
+        print(json.dumps(summary, default=str))
+    else:
+        print()
+        print(f"{CONTROLLER} on {REFERENCE} (5 sin(5t) + 2 sin(12.5t) mm), indices over "
+              f"t = {t_start:g}-{duration:g} s:")
+        print(f"  {'':<28}{'M_e [mm]':>10}{'mu [mm]':>10}{'sigma [mm]':>12}{'max|u| [V]':>12}")
+        for name, d in (("service (recorded telemetry)", idx), ("offline simulate", off)):
+            print(f"  {name:<28}" + "".join(
+                f"{d.get(k, float('nan')) if d.get(k) is not None else float('nan'):>{w}.4f}"
+                for k, w in (("Me_mm", 10), ("mu_mm", 10), ("sigma_mm", 12), ("u_max_V", 12))))
+        print(f"  samples recorded {svc_res.get('samples')} of {svc_res.get('expected')}, "
+              f"lost {svc_res.get('lost')}")
+        print(f"  recording {svc_res.get('record')}, figure {svc_res.get('plot')}, "
+              f"summary {out / 'summary.json'}")
+        print()
+        print(sentence)
+    return 0 if host.returncode == 0 and svc_res.get("lost") == 0 else 1
