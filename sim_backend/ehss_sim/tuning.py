@@ -38,7 +38,7 @@ PENALTY = 1e6
 
 # controller -> {gain: (low, high)} searched in log10; other gains keep their defaults
 SEARCH_BOX: dict[str, dict[str, tuple[float, float]]] = {
-    "pid": {"kp": (100.0, 3e4), "ki": (1.0, 3e4), "kd": (1e-3, 100.0)},
+    "pid": {"kp": (100.0, 1e5), "ki": (10.0, 1e6), "kd": (1e-4, 100.0)},
     "dsc": {
         "k1": (5.0, 1000.0),
         "k2": (5.0, 1000.0),
@@ -118,8 +118,8 @@ def tune_controller(
     executor: Executor | None = None,
     overlay: dict[str, Any] | None = None,
     source: str = "",
-    n_init: int = 31,
-    rounds: int = 4,
+    n_init: int = 47,
+    rounds: int = 6,
     batch: int = 12,
     sigma0: float = 0.3,
     seed: int = 0,

@@ -244,6 +244,7 @@ def _tune(args: argparse.Namespace) -> int:
                 "start_objective_mm": res["start_objective_mm"],
                 "evaluations": res["evaluations"],
                 "wall_s": round(res["wall_s"], 1),
+                "command": record["command"],
                 "box": {k: list(v) for k, v in SEARCH_BOX[name].items()},  # searched in log10
             }
     finally:
@@ -315,8 +316,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="module:callable(jobs) returning a concurrent.futures-style executor",
     )
-    p.add_argument("--n-init", type=int, default=31, help="random initial candidates")
-    p.add_argument("--rounds", type=int, default=4, help="refinement rounds")
+    p.add_argument("--n-init", type=int, default=47, help="random initial candidates")
+    p.add_argument("--rounds", type=int, default=6, help="refinement rounds")
     p.add_argument("--batch", type=int, default=12, help="candidates per round")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
