@@ -8,7 +8,9 @@ Two modes (``[rig.options] mode``):
   first advances the plant from the previous read to now with the command that was
   last written held, so a late period shows up in the physics (a longer interval with
   the old command). Long gaps are integrated in steps of at most one period, capped at
-  `max_gap_s` (a debugger pause does not make the next read take seconds).
+  `max_gap_s` (a debugger pause does not make the next read take seconds). Like a
+  digital servo valve with a setpoint receive timeout, the simulated valve holds the
+  last command for at most `valve_timeout_s` after the last write, then goes to null.
 - ``auto`` (default): the loop's mode (``[loop] mode``).
 
 Time spent integrating and sampling the plant is kept in `plant_s` (seconds, the last
@@ -43,6 +45,13 @@ class SimRigOptions(BaseModel):
     max_gap_s: float = Field(
         0.5, gt=0.0, le=60.0, description="realtime: longest wall-clock gap integrated [s]"
     )
+    valve_timeout_s: float = Field(
+        0.05,
+        ge=0.0,
+        le=10.0,
+        description="realtime: the valve drops to null when no command came for this long "
+        "(a CiA 408 valve's setpoint receive timeout); 0 = never",
+    )
 
 
 class SimRig(Rig):
@@ -55,12 +64,16 @@ class SimRig(Rig):
         mode: Literal["lockstep", "realtime"] = "lockstep",
         y0: float = 0.0,
         max_gap_s: float = 0.5,
+        valve_timeout_s: float = 0.05,
     ) -> None:
         self.plant = plant
         self.period = period
         self.mode = mode
         self.y0 = y0
         self.max_gap_s = max_gap_s
+        self.valve_timeout_s = valve_timeout_s
+        self._t_write = 0.0
+        self.valve_timeouts = 0
         self._m = Measurement()
         self._u = 0.0  # the command the valve currently holds
         self._open = False
@@ -84,12 +97,12 @@ class SimRig(Rig):
             raise ConfigError(f"rig.options.{key}: {err['msg']}") from None
         mode = config.loop.mode if opts.mode == "auto" else opts.mode
         plant = Plant(config.plant, config.disturbance, config.sensor, seed=opts.seed)
-        return cls(plant, config.loop.period, mode, opts.y0, opts.max_gap_s)
+        return cls(plant, config.loop.period, mode, opts.y0, opts.max_gap_s, opts.valve_timeout_s)
 
     def open(self) -> None:
         self.plant.reset(self.y0)
         self._u = 0.0
-        self._t_last = time.perf_counter()
+        self._t_last = self._t_write = time.perf_counter()
         self._open = True
 
     def read(self) -> Measurement:
@@ -104,22 +117,36 @@ class SimRig(Rig):
             if gap > self.max_gap_s:
                 gap = self.max_gap_s
                 self.gaps_capped += 1
-            p, u, h = self.plant, self._u, self.period
-            while gap > 1.5 * h:  # long gaps in steps of one period
-                p.step(u, h)
-                gap -= h
-            if gap > 0.0:
-                p.step(u, gap)
+            u = self._u
+            to = self.valve_timeout_s
+            if to > 0.0 and u != 0.0:
+                held = self._t_write + to - (c - gap)  # command still held this long
+                if held < gap:
+                    self._advance(u, max(0.0, held))
+                    gap -= max(0.0, held)
+                    u = self._u = 0.0  # the valve's receive timeout: spool to null
+                    self.valve_timeouts += 1
+            self._advance(u, gap)
         self.plant.measure(self._m)
         self.reads += 1
         self.plant_s = time.perf_counter() - c
         return self._m
+
+    def _advance(self, u: float, gap: float) -> None:
+        """Integrate `gap` seconds with u held, long gaps in steps of one period."""
+        p, h = self.plant, self.period
+        while gap > 1.5 * h:
+            p.step(u, h)
+            gap -= h
+        if gap > 0.0:
+            p.step(u, gap)
 
     def write(self, command: Command) -> None:
         if not self._open:
             raise RigError("not_open", "sim rig write before open()")
         u = command.u if command.enable else 0.0
         self._u = u
+        self._t_write = time.perf_counter() if self.mode == "realtime" else 0.0
         self.writes += 1
         if self.mode == "lockstep":
             c = time.perf_counter()
@@ -145,4 +172,5 @@ class SimRig(Rig):
             "plant_t": self.plant.t,
             "max_gap_ms": round(self.max_gap * 1e3, 3),
             "gaps_capped": self.gaps_capped,
+            "valve_timeouts": self.valve_timeouts,
         }

@@ -81,3 +81,18 @@ def test_bad_options_name_the_key(options: dict, key: str) -> None:
     with pytest.raises(ConfigError) as ei:
         _rig(**options)
     assert key in str(ei.value)
+
+
+def test_valve_receive_timeout_nulls_the_spool_after_a_long_stall() -> None:
+    rig = _rig(mode="realtime", valve_timeout_s=0.01)
+    rig.open()
+    rig.read()
+    rig.write(Command(u=3.0, enable=True))
+    time.sleep(0.05)  # the loop stalls 50 ms; the valve gives up after 10 ms
+    rig.read()
+    assert rig.stats()["valve_timeouts"] == 1
+    assert rig.plant.u == 0.0
+    x = rig.plant.y
+    time.sleep(0.01)
+    rig.read()
+    assert abs(rig.plant.y - x) < 1e-4  # the spool is at null: the piston has stopped

@@ -120,7 +120,8 @@ def run(args: argparse.Namespace) -> int:
                 break
             time.sleep(min(0.5, max(0.0, t_end - time.monotonic())))
         over = lp.overruns - over0
-        faults = svc.sup.faults - faults0
+        faults_window = svc.sup.faults - faults0
+        faults = svc.sup.faults  # the whole run, warm-up included
         plant = Histogram()
         plant.bins = [b - a for a, b in zip(plant0, svc.plant_us.bins, strict=True)]
         plant.count = sum(plant.bins)
@@ -148,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
         "floor_late_over_1ms": floor.count_above(1000.0),
         "overruns": over,
         "faults": faults,
+        "faults_in_window": faults_window,
         "rt": rt,
         "rss_mb": rss,
         "controller": cfg.controller.name,
@@ -159,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
         "state_at_end": status["state"],
         "fault_at_end": status["fault"] and status["fault"]["code"],
         "fault_counts": final["health"]["fault_counts"],
+        "rig": final["health"]["rig"],
         "targets": {
             "lateness_p99_limit_us": round(lat_limit, 1),
             "lateness_p99_ok": lat_s["p99"] <= lat_limit,

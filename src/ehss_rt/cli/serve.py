@@ -65,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     channel = None
+    crashed = False
     try:
         try:
             svc.start()
@@ -110,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
             stop.wait(0.2 if t_end is None else max(0.0, min(0.2, t_end - now)))
             if not svc.running:
                 _log(f"loop stopped: {svc.loop_error}")
+                crashed = True
                 break
             if not args.json and time.monotonic() - last >= 5.0:
                 last = time.monotonic()
@@ -138,4 +140,4 @@ def run(args: argparse.Namespace) -> int:
             f"{lp['compute_us']['p99']} us, overruns {h['overruns']}, faults {h['faults']}, "
             f"tracking {final['tracking']}, valve null, rig closed"
         )
-    return 0
+    return 1 if crashed else 0
