@@ -23,6 +23,7 @@ def _ehss_rt(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     )
 
 
+@pytest.mark.slow
 def test_compare_json_shape(tmp_path: Path) -> None:
     p = _ehss_rt("compare", "--suite", "sim", "--json", "--duration", "0.6",
                  "--out", str(tmp_path / "figs"), cwd=tmp_path)  # fmt: skip
@@ -62,6 +63,7 @@ def test_compare_table_on_stdout(tmp_path: Path) -> None:
     assert any("exp-multisine" in ln and "proposed" in ln for ln in body)
 
 
+@pytest.mark.slow
 def test_simulate_json_csv_plot(tmp_path: Path) -> None:
     csv_path, png = tmp_path / "run.csv", tmp_path / "run.png"
     p = _ehss_rt("simulate", "--controller", "pid", "--reference", "sim-square", "--duration",
@@ -80,6 +82,7 @@ def test_simulate_json_csv_plot(tmp_path: Path) -> None:
     assert png.stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_bad_config_one_clear_message(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("[plant]\nbeta_e = -7e8\n")
@@ -95,6 +98,7 @@ def test_bad_config_one_clear_message(tmp_path: Path) -> None:
     assert p.returncode == 2 and "sensor.x_noise" in p.stderr
 
 
+@pytest.mark.slow
 def test_config_overlays_the_scenario(tmp_path: Path) -> None:
     """A [disturbance] in the file changes the run; the rest of the preset stays."""
     cfg = tmp_path / "load.toml"
@@ -106,6 +110,7 @@ def test_config_overlays_the_scenario(tmp_path: Path) -> None:
     assert loaded["Me_mm"] > base["Me_mm"] + 0.01
 
 
+@pytest.mark.slow
 def test_tune_through_a_pluggable_executor(tmp_path: Path) -> None:
     """`--executor module:callable` (here the stdlib's thread pool) runs the candidates."""
     out = tmp_path / "gains.json"

@@ -33,7 +33,6 @@ from ehss_sim.study import (
 )
 
 from ehss_rt.config import ConfigError
-from ehss_rt.plots import Series, plot_tracking
 from ehss_rt.reference import REFERENCE_NAMES
 from ehss_rt.scenario import SCENARIO_NAMES
 
@@ -108,6 +107,8 @@ def _simulate(args: argparse.Namespace) -> int:
         _write_csv(Path(args.csv), res)
         out["csv"] = args.csv
     if args.plot:
+        from ehss_rt.plots import Series, plot_tracking  # matplotlib only when asked
+
         title = f"{args.controller} on {name} ({args.scenario})"
         plot_tracking(args.plot, title, [Series(args.controller, res.t, res.xd, res.y, res.u)])
         out["plot"] = args.plot
@@ -175,6 +176,8 @@ def _controller_list(text: str | None) -> list[str]:
 
 
 def _figures(out_dir: Path, results: list[RunResult]) -> list[str]:
+    from ehss_rt.plots import Series, plot_tracking  # matplotlib only when asked
+
     groups: dict[tuple[str, str], list[RunResult]] = {}
     for r in results:
         groups.setdefault((r.case.scenario, r.case.reference_name), []).append(r)
