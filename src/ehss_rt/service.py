@@ -155,6 +155,8 @@ class Service:
         self._bump_arm = False
         self._bump_decay = math.exp(-dt / tau) if tau > 0.0 else 0.0
         self._est_ready = False
+        self._v_meas = 0.0  # dx/dt from consecutive samples and their rig timestamps
+        self._t_prev = 0.0
         # reference state (loop thread)
         self._ref_mode = REF_HOLD
         self._hold_x = 0.0
@@ -309,10 +311,18 @@ class Service:
             x3 = (m.p1 - m.p2) * self._A
             if self._est_ready:
                 self.estimator.update(m.x, x3, s)
+                # measured velocity over the rig's own timestamps, for the velocity trip:
+                # unlike the estimate (fixed dt), it stays right across a late period
+                dtm = m.t - self._t_prev
+                if dtm > 0.0:
+                    self._v_meas = (m.x - self._x_good) / dtm
+                    self._t_prev = m.t
             else:
                 self.estimator.reset(m.x, x3)
                 self.estimator.update(m.x, x3, s)
                 self._est_ready = True
+                self._v_meas = 0.0
+                self._t_prev = m.t
             self._x_good = m.x
         else:
             self._est_ready = False  # restart the estimator from the next good sample
@@ -325,10 +335,10 @@ class Service:
                 k,
             )
             state = sup.state
-        if state == ACTIVE and ok and abs(s.x2) > sup.cfg.velocity_trip:
+        if state == ACTIVE and ok and abs(self._v_meas) > sup.cfg.velocity_trip:
             self._trip(
                 F_VELOCITY,
-                f"estimated velocity {s.x2:.4g} m/s beyond velocity_trip "
+                f"measured velocity {self._v_meas:.4g} m/s beyond velocity_trip "
                 f"{sup.cfg.velocity_trip} m/s",
                 k,
             )

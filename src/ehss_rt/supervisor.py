@@ -80,7 +80,10 @@ class SupervisorConfig(BaseModel):
         10.0, gt=0.0, le=1000.0, description="largest trajectory acceleration [m/s^2]"
     )
     velocity_trip: float = Field(
-        0.3, gt=0.0, le=100.0, description="estimated |x2| beyond this while active: fault"
+        0.3,
+        gt=0.0,
+        le=100.0,
+        description="measured |dx/dt| (rig timestamps) beyond this while active: fault",
     )
     pressure_min: float = Field(-1e6, ge=-1e8, le=1e9, description="lowest valid p1, p2 [Pa]")
     pressure_max: float = Field(23e6, gt=0.0, le=1e9, description="highest valid p1, p2 [Pa]")

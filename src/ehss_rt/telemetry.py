@@ -30,7 +30,7 @@ FAULT_CODES: tuple[str, ...] = (
     "overruns",  # max_consecutive_overruns periods in a row missed their deadline
     "host_heartbeat",  # armed host watchdog expired while active
     "rig_status",  # backend reported status bits
-    "velocity",  # estimated velocity beyond velocity_trip
+    "velocity",  # measured |dx/dt| beyond velocity_trip
     "internal",  # an exception in the service's own per-period code
 )
 FAULT_INDEX: dict[str, int] = {c: i for i, c in enumerate(FAULT_CODES)}
