@@ -52,50 +52,27 @@ def make_load_force(d: DisturbanceConfig) -> Callable[[float], float]:
     return load_force
 
 
-def make_rhs(p: PlantConfig, d: DisturbanceConfig) -> Rhs:
-    """The right-hand side f(t, y, v, PL, xv, u) -> (y', v', PL', xv') with every
-    parameter bound once; both `derivatives` and `Plant.step` use it, so the RK4 test
-    against solve_ivp checks the very code the plant runs."""
+def make_force_rhs(p: PlantConfig) -> Callable[..., tuple[float, float]]:
+    """The physics of eq. (2)-(4) with every parameter bound once:
+    f(y, v, PL, xe, FL) -> (v', PL') for spool position xe and load force FL.
+    `make_rhs` (for `derivatives`) and `Plant.step` both call it, so the RK4 test against
+    solve_ivp checks the very formulas the plant runs."""
     m_inv = 1.0 / p.m
     A, K, B = p.A, p.K, p.B
     c_p = 4.0 * p.beta_e / p.Vt  # eq. (3) gain 4 beta_e / Vt
     Ctl, Ps = p.Ctl, p.Ps
     kq = p.Cd * p.w / math.sqrt(p.rho)  # QL = kq xv sqrt(dP)
-    Ksv, umax = p.Ksv, p.u_max
-    tau = p.tau_v
-    inv_tau = 1.0 / tau if tau > 0.0 else 0.0
     Fc, inv_vs = p.Fc, 1.0 / p.v_s
     y_lo, y_hi, k_st, c_st = p.y_min, p.y_max, p.k_stop, p.c_stop
-    F0, Fa, wF, ph = d.F0, d.F_amp, 2.0 * math.pi * d.F_freq, d.F_phase
-    steps = tuple(sorted((s.t, s.dF) for s in d.steps))
-    sqrt, tanh, sin = math.sqrt, math.tanh, math.sin
+    sqrt, tanh = math.sqrt, math.tanh
 
-    def rhs(
-        t: float, y: float, v: float, PL: float, xv: float, u: float
-    ) -> tuple[float, float, float, float]:
-        u = umax if u > umax else (-umax if u < -umax else u)
-        if tau > 0.0:
-            dxv = (Ksv * u - xv) * inv_tau
-        else:
-            xv, dxv = Ksv * u, 0.0  # eq. (1): the spool follows u at once
-        if xv > 0.0:
-            dp = Ps - PL
-        elif xv < 0.0:
-            dp = Ps + PL
-        else:
-            dp = 0.0
-        QL = kq * xv * sqrt(dp) if dp > 0.0 else 0.0  # eq. (2)
-        dPL = c_p * (QL - A * v - Ctl * PL)  # eq. (3)
-        F = PL * A - K * y - B * v - F0  # eq. (4); F_L(t) inlined as in make_load_force
-        if Fa:
-            F -= Fa * sin(wF * t + ph)
-        for ts, dF in steps:
-            if t < ts:
-                break
-            F -= dF
+    def f(y: float, v: float, PL: float, xe: float, FL: float) -> tuple[float, float]:
+        dp = Ps - PL if xe > 0.0 else Ps + PL  # sign(x_v); QL = 0 anyway at xe = 0
+        QL = kq * xe * sqrt(dp) if dp > 0.0 else 0.0  # eq. (2), no flow against P > Ps
+        F = PL * A - K * y - B * v - FL  # eq. (4)
         if Fc:
             F -= Fc * tanh(v * inv_vs)
-        if y > y_hi:
+        if y > y_hi:  # end stops: a stiff spring-damper that only pushes
             Fs = k_st * (y - y_hi) + c_st * v
             if Fs > 0.0:
                 F -= Fs
@@ -103,7 +80,28 @@ def make_rhs(p: PlantConfig, d: DisturbanceConfig) -> Rhs:
             Fs = k_st * (y_lo - y) - c_st * v
             if Fs > 0.0:
                 F += Fs
-        return v, F * m_inv, dPL, dxv
+        return F * m_inv, c_p * (QL - A * v - Ctl * PL)  # eq. (4), eq. (3)
+
+    return f
+
+
+def make_rhs(p: PlantConfig, d: DisturbanceConfig) -> Rhs:
+    """The full right-hand side f(t, y, v, PL, xv, u) -> (y', v', PL', xv') (valve input
+    clipped to |u| <= u_max, spool lag, load force F_L(t))."""
+    f = make_force_rhs(p)
+    F_L = make_load_force(d)
+    Ksv, umax, tau = p.Ksv, p.u_max, p.tau_v
+
+    def rhs(
+        t: float, y: float, v: float, PL: float, xv: float, u: float
+    ) -> tuple[float, float, float, float]:
+        u = umax if u > umax else (-umax if u < -umax else u)
+        if tau > 0.0:
+            dxv = (Ksv * u - xv) / tau  # first-order spool lag
+        else:
+            xv, dxv = Ksv * u, 0.0  # eq. (1): the spool follows u at once
+        dv, dPL = f(y, v, PL, xv, F_L(t))
+        return v, dv, dPL, dxv
 
     return rhs
 
@@ -137,11 +135,13 @@ class Plant:
         self.disturbance = disturbance or DisturbanceConfig()
         self.sensor = sensor or SensorConfig()
         self.seed = seed
-        self._rhs = make_rhs(params, self.disturbance)
+        self._f = make_force_rhs(params)
         self.load_force = make_load_force(self.disturbance)
         self._n = params.substeps
         self._Ps = params.Ps
-        self._static_valve = params.tau_v <= 0.0
+        self._umax, self._Ksv = params.u_max, params.Ksv
+        self._lag = params.tau_v > 0.0
+        self._inv_tau = 1.0 / params.tau_v if self._lag else 0.0
         s = self.sensor
         self._sx, self._qx = s.x_noise_std, s.x_quant
         self._sp, self._qp = s.p_noise_std, s.p_quant
@@ -175,32 +175,47 @@ class Plant:
         return self._noise[i]
 
     def step(self, u: float, dt: float) -> None:
-        """Advance dt seconds with valve input u held (RK4, `substeps` equal steps)."""
-        rhs, p_max = self._rhs, self._Ps
+        """Advance dt seconds with valve input u held: classic RK4 in `substeps` equal
+        steps on (y, v, PL, xv), unrolled (it is the hot path of every simulation)."""
+        f, F_L, p_max = self._f, self.load_force, self._Ps
+        umax = self._umax
+        u = umax if u > umax else (-umax if u < -umax else u)
+        xc = self._Ksv * u  # commanded spool position, eq. (1)
+        lag, inv_tau = self._lag, self._inv_tau
         t, y, v, PL, xv = self.t, self.y, self.v, self.PL, self.xv
         n = self._n
         h = dt / n
         h2 = 0.5 * h
         h6 = h / 6.0
         for _ in range(n):
-            a1, b1, c1, d1 = rhs(t, y, v, PL, xv, u)
-            th = t + h2
-            a2, b2, c2, d2 = rhs(th, y + h2 * a1, v + h2 * b1, PL + h2 * c1, xv + h2 * d1, u)
-            a3, b3, c3, d3 = rhs(th, y + h2 * a2, v + h2 * b2, PL + h2 * c2, xv + h2 * d2, u)
-            t += h
-            a4, b4, c4, d4 = rhs(t, y + h * a3, v + h * b3, PL + h * c3, xv + h * d3, u)
-            y += h6 * (a1 + 2.0 * (a2 + a3) + a4)
+            F1, F2, F4 = F_L(t), F_L(t + h2), F_L(t + h)
+            if lag:  # spool: x' = (xc - x) / tau, stage by stage
+                x1 = xv
+                d1 = (xc - x1) * inv_tau
+                x2 = xv + h2 * d1
+                d2 = (xc - x2) * inv_tau
+                x3 = xv + h2 * d2
+                d3 = (xc - x3) * inv_tau
+                x4 = xv + h * d3
+                d4 = (xc - x4) * inv_tau
+                xv += h6 * (d1 + 2.0 * (d2 + d3) + d4)
+            else:
+                x1 = x2 = x3 = x4 = xv = xc
+            b1, c1 = f(y, v, PL, x1, F1)
+            a2 = v + h2 * b1
+            b2, c2 = f(y + h2 * v, a2, PL + h2 * c1, x2, F2)
+            a3 = v + h2 * b2
+            b3, c3 = f(y + h2 * a2, a3, PL + h2 * c2, x3, F2)
+            a4 = v + h * b3
+            b4, c4 = f(y + h * a3, a4, PL + h * c3, x4, F4)
+            y += h6 * (v + 2.0 * (a2 + a3) + a4)
             v += h6 * (b1 + 2.0 * (b2 + b3) + b4)
             PL += h6 * (c1 + 2.0 * (c2 + c3) + c4)
-            xv += h6 * (d1 + 2.0 * (d2 + d3) + d4)
+            t += h
             if PL > p_max:  # noqa: SIM300 (PL is the paper's name, not a constant)
                 PL = p_max
             elif PL < -p_max:  # noqa: SIM300
                 PL = -p_max
-        if self._static_valve:
-            p = self.params
-            uu = p.u_max if u > p.u_max else (-p.u_max if u < -p.u_max else u)
-            xv = p.Ksv * uu
         self.t, self.y, self.v, self.PL, self.xv, self.u = t, y, v, PL, xv, u
 
     # --- sensors ------------------------------------------------------------------

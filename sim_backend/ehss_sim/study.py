@@ -237,9 +237,9 @@ def compare(
     cases = suite_cases(suite, overlay, source, controllers, duration=duration)
     for sc in SCENARIO_NAMES:  # validate the config once per scenario, before any run
         build_config(sc, overlay, source)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     results = run_cases(cases, executor)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     simulated = sum(r.case.duration for r in results)
     out = {
         "suite": suite,
@@ -248,6 +248,10 @@ def compare(
         "wall_s": wall,
         "realtime_factor": simulated / wall if wall > 0 else math.inf,
         "loop_wall_s": sum(r.wall_s for r in results),  # closed loops alone
+        # CPU time of this process: on a shared, loaded machine wall_s includes time
+        # the process waited for a core; with --jobs > 1 the workers' CPU is not in it
+        "cpu_s": cpu,
+        "realtime_factor_cpu": simulated / cpu if executor is None and cpu > 0 else None,
         "dt_s": DT,
         "scenarios": list(SCENARIO_NAMES),
         "durations_s": {ref: (duration or d) for ref, (d, _) in SUITES[suite].items()},
