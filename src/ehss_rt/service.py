@@ -559,7 +559,8 @@ class Service:
         ):
             raise ServiceError("bad_trajectory", "load_trajectory: duration must be > 0 s")
         if duration is None and getattr(ref, "duration", None) is not None:
-            duration = float(ref.duration)  # type: ignore[attr-defined]
+            # a finite trajectory (waypoints) ends after its start offset plus its length
+            duration = float(getattr(ref, "t0", 0.0)) + float(ref.duration)  # type: ignore[attr-defined]
         horizon = float(duration) if duration is not None else CHECK_HORIZON_S
         try:
             lo, hi, vmax, amax = ref.bounds(horizon)

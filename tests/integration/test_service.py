@@ -343,3 +343,10 @@ def test_no_allocation_per_period_once_the_ring_has_wrapped() -> None:
         svc.rig.close()
     assert svc.status()["state"] == "active"
     assert grown < 500, grown  # < 0.1 block per period (counters, not per-period objects)
+
+
+def test_waypoints_with_start_offset_end_after_offset_plus_length(svc: Service) -> None:
+    svc.call("activate")
+    spec = {"name": "waypoints", "rate_hz": 10.0, "points": [0.0, 0.001], "t0": 0.3}
+    info = svc.call("load_trajectory", {"spec": spec})
+    assert info["duration"] == pytest.approx(0.4)
