@@ -138,3 +138,57 @@ def test_bad_config_refused_naming_the_key(tmp_path: Path) -> None:
     assert out.returncode == 2
     assert "supervisor.slew_v_per_s" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_rt_settings_reported_asked_and_granted(tmp_path: Path) -> None:
+    cfg = tmp_path / "rt.toml"
+    cfg.write_text(
+        "[loop]\nsched_fifo = 10\ncpu_affinity = [0]\nmlockall = true\n"
+        'gc = "disable"\n[channel]\nenabled = false\n'
+    )
+    out = subprocess.run(
+        [*_exe(), "serve", "--config", str(cfg), "--duration", "0.5", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    rt = json.loads(out.stdout)["health"]["loop"]["rt"]
+    assert rt["sched"]["asked"] == "SCHED_FIFO 10"
+    assert rt["affinity"]["asked"] == [0]
+    assert rt["mlock"]["asked"] is True
+    assert rt["gc"] == {"asked": "disable", "granted": "frozen+disabled"}
+    for k in ("sched", "affinity", "mlock"):  # granted, or refused with the reason
+        g = str(rt[k]["granted"])
+        assert g in ("SCHED_FIFO 10", "[0]", "granted") or g.startswith("refused"), (k, g)
+    assert "sched asked SCHED_FIFO 10 granted" in out.stderr  # reported at start
+
+
+def test_bench_loop_prints_the_json_object() -> None:
+    """Structure only: timing numbers are never asserted."""
+    out = subprocess.run(
+        [*_exe(), "bench", "loop", "--seconds", "1", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    assert set(d) >= {
+        "rate_hz",
+        "periods",
+        "lateness_us",
+        "floor_lateness_us",
+        "compute_us",
+        "plant_us",
+        "late_over_1ms",
+        "overruns",
+        "faults",
+        "rt",
+        "rss_mb",
+    }
+    for k in ("lateness_us", "floor_lateness_us"):
+        assert set(d[k]) == {"p50", "p99", "p999", "max"}
+    assert set(d["compute_us"]) == {"p50", "p99", "max"}
+    assert set(d["rt"]) >= {"sched", "affinity", "mlock", "gc"}
+    assert d["periods"] > 0 and d["floor_periods"] > 0 and d["controller"] == "proposed"
