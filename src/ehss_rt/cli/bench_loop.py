@@ -33,6 +33,14 @@ WARMUP_S = 1.0
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", default="proposed", help="controller the loop runs")
     p.add_argument("--rate-hz", type=float, default=None, help="loop rate (default: config)")
+    p.add_argument("--sched-fifo", type=int, default=None, help="SCHED_FIFO priority (0 = off)")
+    p.add_argument(
+        "--cpu",
+        type=int,
+        action="append",
+        default=None,
+        help="pin the loop thread to this CPU (repeatable)",
+    )
 
 
 def _floor(cfg: LoopConfig, seconds: float) -> Histogram:
@@ -79,6 +87,10 @@ def _bench_config(args: argparse.Namespace) -> Any:
     data["loop"]["mode"] = "realtime"
     if args.rate_hz is not None:
         data["loop"]["rate_hz"] = args.rate_hz
+    if args.sched_fifo is not None:
+        data["loop"]["sched_fifo"] = args.sched_fifo
+    if args.cpu:
+        data["loop"]["cpu_affinity"] = args.cpu
     data["controller"]["name"] = args.controller
     data["channel"]["enabled"] = False
     return config_from_dict(data, args.config or "<built-in>")
