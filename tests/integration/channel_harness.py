@@ -18,7 +18,10 @@ def make_config(channel: dict[str, Any] | None = None, **sections: Any) -> Any:
     from ehss_rt.config import config_from_dict
 
     ch = {"command_port": 0, "telemetry_port": 0, **(channel or {})}
-    return config_from_dict({"channel": ch, "controller": {"name": "pid"}, **sections})
+    # Timing is not under test: a loaded machine missing periods must not latch a fault.
+    loop = {"max_consecutive_overruns": 100000, **sections.pop("loop", {})}
+    return config_from_dict({"channel": ch, "controller": {"name": "pid"}, "loop": loop,
+                             **sections})
 
 
 @contextlib.contextmanager

@@ -23,7 +23,7 @@ def link() -> Any:
 
 
 def test_hello_status_health_and_lossless_telemetry(link: Any) -> None:
-    _, srv = link
+    svc, srv = link
     with Client(srv.command_endpoint) as c, Telemetry(srv.telemetry_endpoint) as tlm:
         hello = c.hello()
         assert hello["protocol"] == 1 and "x" in hello["telemetry_fields"]
@@ -31,8 +31,10 @@ def test_hello_status_health_and_lossless_telemetry(link: Any) -> None:
         assert c.status()["state"] == "inactive"
         assert "channel" in c.health() and "loop" in c.health()
         assert tlm.wait_connected(2.0)
+        h0 = svc.telemetry.head
         drain_telemetry(tlm, 1.0)
-        assert tlm.received >= 800  # ~1 s at 1 kHz
+        made = svc.telemetry.head - h0  # < 1000 when a loaded machine skips periods
+        assert tlm.received >= made - 100  # all but the last batches still in flight
         assert tlm.lost == 0
         # a health message arrives on the same socket at 1 Hz
         assert wait_for(lambda: tlm.recv(0.05) is not None and tlm.last_health is not None, 2.5)

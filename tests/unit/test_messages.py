@@ -18,6 +18,7 @@ VALID = [
     req("hello", client="rig-pc"),
     req("status"),
     req("health"),
+    req("config"),
     req("claim"),
     req("release"),
     req("heartbeat"),
@@ -49,7 +50,7 @@ def test_every_request_model_is_listed_once() -> None:
 def test_request_args_drop_the_envelope() -> None:
     r = m.parse_request(req("select_controller", name="pid"))
     assert m.request_args(r) == {"name": "pid"}
-    w = m.parse_request(VALID[12])
+    w = m.parse_request(next(d for d in VALID if d.get("spec", {}).get("name") == "waypoints"))
     assert m.request_args(w)["spec"] == {"name": "waypoints", "rate_hz": 100.0,
                                          "points": [0.0, 0.001], "t0": 0.0}
 

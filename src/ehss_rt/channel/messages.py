@@ -73,6 +73,12 @@ class Health(_Request):
     type: Literal["health"] = "health"
 
 
+class GetConfig(_Request):
+    """The service's whole validated configuration (for recordings and audits)."""
+
+    type: Literal["config"] = "config"
+
+
 # --- the claim ------------------------------------------------------------------------
 
 
@@ -191,13 +197,13 @@ class StreamSetpoints(_Request):
 REQUEST_MODELS: dict[str, type[_Request]] = {
     m.model_fields["type"].default: m
     for m in (
-        Hello, Status, Health, Claim, Release, Heartbeat, Activate, Deactivate,
+        Hello, Status, Health, GetConfig, Claim, Release, Heartbeat, Activate, Deactivate,
         SelectController, SetGains, LoadTrajectory, Start, Stop, Hold, Reset, StreamSetpoints,
     )
 }
-READ_ONLY = frozenset({"hello", "status", "health", "claim", "release", "heartbeat"})
+READ_ONLY = frozenset({"hello", "status", "health", "config", "claim", "release", "heartbeat"})
 Request = Annotated[
-    Hello | Status | Health | Claim | Release | Heartbeat | Activate | Deactivate
+    Hello | Status | Health | GetConfig | Claim | Release | Heartbeat | Activate | Deactivate
     | SelectController | SetGains | LoadTrajectory | Start | Stop | Hold | Reset
     | StreamSetpoints,
     Field(discriminator="type"),

@@ -282,6 +282,9 @@ class ChannelServer:
             return st
         if t == "health":
             return self.health()
+        if t == "config":
+            cfg = getattr(self.service, "config", None)
+            return cfg.model_dump(mode="json") if cfg is not None else {}
         if t == "claim":
             return self._claim(ident)
         if t == "release":

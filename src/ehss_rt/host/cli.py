@@ -211,9 +211,15 @@ def cmd_stream(args: argparse.Namespace) -> int:
                     c.request("stream_setpoints", points=chunk)
                 else:
                     time.sleep(0.01)
-            # let the stream play out, then hold the last setpoint
-            time.sleep(max(0.0, pts[-1][0] - (time.monotonic() - t0)) + 0.05)
-            c.request("hold")
+            # Let the stream play out on the service's clock, then `stop`: the axis holds
+            # the last setpoint (not wherever a lagging axis happens to be).
+            end = time.monotonic() + pts[-1][0] + 5.0
+            while time.monotonic() < end:
+                ref = c.status().get("reference", {})
+                if ref.get("mode") != "stream" or ref.get("t", 0.0) >= pts[-1][0]:
+                    break
+                time.sleep(0.02)
+            c.request("stop")
         finally:
             c.release()
     print(f"streamed {sent} setpoints over {pts[-1][0]:.3f} s")

@@ -56,6 +56,7 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
     fields = tuple(hello.get("telemetry_fields") or ())
     if not tlm.wait_connected(3.0):
         raise ChannelError("timeout", "no telemetry from the service within 3 s")
+    config = client.request("config")
     client.claim()
     notes: list[str] = []
     try:
@@ -76,7 +77,7 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
             "spec": spec if spec.get("name") != "waypoints" else
             {k: v for k, v in spec.items() if k != "points"} | {"n_points": len(spec["points"])},
             "duration_s": duration, "start": started, "trajectory": loaded,
-            "status_before": st, "config": st.get("config"),
+            "status_before": st, "config": config, "versions": _versions(),
             "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **(meta or {}),
         })
         # The loop applied `start` at the end of the period stamped t0; the trajectory
@@ -137,6 +138,19 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
             notes.append(f"indices: {exc}")
     rec.meta["indices"] = indices
     return RunResult(rec, indices, lost, n_want, time.monotonic() - t_wall, notes)
+
+
+def _versions() -> dict[str, str]:
+    import platform
+
+    import msgpack
+    import numpy
+    import pydantic
+    import zmq
+
+    return {"ehss_rt": __version__, "python": platform.python_version(),
+            "numpy": numpy.__version__, "pyzmq": zmq.__version__, "libzmq": zmq.zmq_version(),
+            "pydantic": pydantic.VERSION, "msgpack": ".".join(map(str, msgpack.version))}
 
 
 def progress_bar(width: int = 30) -> Progress:

@@ -1,0 +1,128 @@
+"""`ehss-host` as a real subprocess against a real `ehss-rt serve` subprocess: a complete,
+gap-free recorded run with its CSV header and figure; status; setpoint streaming; keygen."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from ehss_rt.cli.demo import ServeProcess, _python_cmd
+from ehss_rt.host.recording import Recording
+
+pytestmark = pytest.mark.slow
+
+# Timing is not under test here: a loaded CI machine may miss many periods in a row, which
+# must not latch an overrun fault in the middle of a protocol test.
+SERVICE_TOML = """
+[loop]
+max_consecutive_overruns = 100000
+[controller]
+name = "proposed"
+[channel]
+command_port = 0
+telemetry_port = 0
+heartbeat_timeout_s = 1.0
+"""
+
+
+def host(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*_python_cmd("ehss_rt.host.cli:main"), *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def serve(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    d = tmp_path_factory.mktemp("serve")
+    cfg = d / "service.toml"
+    cfg.write_text(SERVICE_TOML)
+    with ServeProcess(cfg, d / "serve.log") as proc:
+        yield proc
+        final = proc.stop()
+    assert final is not None and final["health"]["loop_error"] is None
+
+
+def conn(serve: Any) -> list[str]:
+    return ["--command", serve.command, "--telemetry", serve.telemetry]
+
+
+def test_run_records_a_complete_gap_free_run_with_header_and_plot(serve: Any,
+                                                                   tmp_path: Path) -> None:
+    rec_path, png = tmp_path / "run.csv", tmp_path / "run.png"
+    r = host("run", *conn(serve), "--reference", "sim-multisine", "--controller", "proposed",
+             "--duration", "2", "--t-start", "1", "--record", str(rec_path), "--plot", str(png),
+             "--json")
+    assert r.returncode == 0, r.stderr + r.stdout
+    out = json.loads(r.stdout)
+    assert out["samples"] == out["expected"] == 2000 and out["lost"] == 0 and out["gaps"] == 0
+    idx = out["indices"]
+    # It tracks the 7 mm multi-sine (how well depends on this machine's timing: a stalled
+    # period shows in M_e, so only "follows the reference" is asserted here).
+    assert 0.0 < idx["mu_mm"] <= idx["Me_mm"] < 5.0 and idx["mu_mm"] < 0.5
+    rec = Recording.load(rec_path)
+    seq = rec.cols["seq"]
+    assert len(seq) == 2000 and seq[-1] - seq[0] == 1999  # every sample, in order
+    assert rec.meta["versions"]["ehss_rt"] and rec.meta["versions"]["libzmq"]
+    assert rec.meta["config"]["controller"]["name"] == "proposed"
+    assert rec.meta["config"]["loop"]["rate_hz"] == 1000.0
+    assert rec.meta["reference"] == "sim-multisine" and rec.meta["lost"] == 0
+    assert set(rec.cols) >= {"t", "ref", "x", "p1", "p2", "u", "e", "lateness_us"}
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
+    text = rec_path.read_text().splitlines()
+    assert text[0].startswith("# format: ") and any(x.startswith("# config: ") for x in text)
+
+
+def test_status_json(serve: Any) -> None:
+    r = host("status", *conn(serve), "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["hello"]["protocol"] == 1
+    assert out["status"]["state"] in ("inactive", "active"), out["status"]["fault"]
+
+
+def test_stream_setpoints_from_a_file(serve: Any, tmp_path: Path) -> None:
+    f = tmp_path / "setpoints.txt"
+    # The stream starts from wherever the axis is; the first point at 0.5 s leaves time
+    # to get there within the velocity limit.
+    f.write_text("# t_s x_m\n" + "".join(f"{0.5 + i * 0.01:.2f} {i * 1e-5:.6f}\n"
+                                         for i in range(60)))
+    r = host("stream", *conn(serve), str(f), "--controller", "pid")
+    assert r.returncode == 0, r.stderr + r.stdout
+    assert "streamed 60 setpoints" in r.stdout
+    st = json.loads(host("status", *conn(serve), "--json").stdout)["status"]
+    assert st["state"] == "active" and st["fault"] is None
+    # it came from the previous test's end point (about -3 mm) and holds the last
+    # setpoint (0.59 mm)
+    assert st["reference"]["mode"] == "hold"
+    assert st["reference"]["hold_x"] == pytest.approx(59e-5, abs=1e-9)
+    assert abs(st["x"] - 59e-5) < 3e-4
+    r = host("send", *conn(serve), "deactivate")
+    assert r.returncode == 0, r.stderr
+
+
+def test_bad_reference_is_a_clear_error(serve: Any, tmp_path: Path) -> None:
+    r = host("run", *conn(serve), "--reference", "sine", "--param", "amplitude=0.5",
+             "--duration", "1", "--quiet")
+    assert r.returncode == 3
+    assert "trajectory_limits" in r.stderr and "stroke" in r.stderr
+
+
+def test_keygen(tmp_path: Path) -> None:
+    r = host("keygen", "--dir", str(tmp_path / "k"), "--client", "pc1", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    for k in ("server_public", "server_secret", "client_public", "client_secret", "allowed"):
+        assert Path(out[k]).is_file()
+    assert Path(out["allowed"]).parent.name == "allowed"
+    again = host("keygen", "--dir", str(tmp_path / "k"), "--client", "pc1")
+    assert again.returncode != 0 and "exists" in (again.stderr + again.stdout)
+
+
+def test_no_service_is_a_timeout_not_a_hang() -> None:
+    r = host("status", "--command", "tcp://127.0.0.1:9", "--timeout", "0.5", timeout=20)
+    assert r.returncode == 3 and "timeout" in r.stderr
+    assert sys.executable  # the same interpreter ran the host app
