@@ -213,6 +213,7 @@ def test_qemu_command_is_tcg_offline_and_shares_root_read_only(tmp_path: Path) -
     joined = " ".join(cmd)
     for flags in (
         ["-accel", "tcg"],
+        ["-cpu", "max"],  # numpy needs SSE4.2/POPCNT, qemu64 has neither
         ["-smp", "2"],
         ["-m", "1024"],
         ["-nic", "none"],
@@ -238,7 +239,9 @@ def test_qemu_command_is_tcg_offline_and_shares_root_read_only(tmp_path: Path) -
 def test_guest_script_quotes_args_and_checkout(tmp_path: Path) -> None:
     checkout = Path("/srv/ci clone/ehss-rt")
     args = ["-k", "smoke and not slow", "--tb=short", "it's"]
-    script = harness.guest_script(checkout, args, ci=True)
+    script = harness.guest_script(
+        checkout, args, ci=True, passthrough={"EHSS_X": "a b", "EHSS_VCAN_REQUIRED": "0"}
+    )
     path = tmp_path / "guest-cmd.sh"
     path.write_text(script)
     subprocess.run(["bash", "-n", str(path)], check=True)  # syntax only
@@ -260,7 +263,11 @@ def test_guest_script_quotes_args_and_checkout(tmp_path: Path) -> None:
     assert "cd '/srv/ci clone/ehss-rt'" in script
     assert "ip link add dev vcan0 type vcan" in script
     assert "export CI=true" in script and "export EHSS_VCAN_REQUIRED=1" in script
-    assert "/usr/sbin" in script and "export HOME=/root" in script
+    assert "export HOME=/root" in script
+    assert "export PATH='/srv/ci clone/ehss-rt/.venv/bin:/usr/local/sbin:" in script
+    assert "export EHSS_X='a b'" in script
+    assert "EHSS_VCAN_REQUIRED=0" not in script  # the harness's own settings win
+    assert "/usr/sbin:/usr/bin" in script
 
 
 def test_parse_status_prefers_file_then_last_console_marker() -> None:

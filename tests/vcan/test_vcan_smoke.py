@@ -13,6 +13,7 @@ import multiprocessing as mp
 import re
 import subprocess
 import time
+from pathlib import Path
 
 import can
 import pytest
@@ -176,3 +177,19 @@ def test_smoke_multiprocessing_child_on_vcan(vcan_channel: str) -> None:
             child.kill()
             child.join()
     assert child.exitcode == 0
+
+
+@pytest.mark.slow
+def test_smoke_run_suite_takes_the_native_path_where_vcan0_exists(vcan_channel: str) -> None:
+    # Here (a host or the VM with vcan0 up) run-suite.sh must run pytest directly.
+    # --co only collects, so this does not recurse into a full second run.
+    script = Path(__file__).resolve().parent / "run-suite.sh"
+    r = subprocess.run(
+        ["bash", str(script), "--co", "-q", "-k", "smoke_python_can"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "vcan suite: vcan0 present on this host, running without a VM" in r.stdout
+    assert "test_smoke_python_can_socketcan_send_receive" in r.stdout

@@ -367,12 +367,18 @@ def qemu_escape(value: str) -> str:
 def qemu_command(
     qemu: str, kernel: Path, initrd: Path, results_dir: Path, smp: int = 2, memory_mb: int = 1024
 ) -> list[str]:
-    """QEMU command line: TCG (a KVM boot hung here), no network at all, serial console."""
+    """QEMU command line: TCG (a KVM boot hung here), no network at all, serial console.
+
+    `-cpu max`: the default qemu64 model lacks SSE4.2/POPCNT, and the host's numpy
+    (x86-64-v2 baseline) dies with "Illegal instruction" on it.
+    """
     share = "security_model=passthrough,multidevs=remap"
     return [
         qemu,
         "-accel",
         "tcg",
+        "-cpu",
+        "max",
         "-smp",
         str(smp),
         "-m",
@@ -394,9 +400,18 @@ def qemu_command(
     ]
 
 
-def guest_script(checkout: Path, pytest_args: Sequence[str], ci: bool) -> str:
-    """Bash script run inside the guest's chroot (the host's tree with a RAM overlay)."""
-    py = checkout / ".venv" / "bin" / "python"
+def guest_script(
+    checkout: Path,
+    pytest_args: Sequence[str],
+    ci: bool,
+    passthrough: Mapping[str, str] | None = None,
+) -> str:
+    """Bash script run inside the guest's chroot (the host's tree with a RAM overlay).
+
+    `passthrough`: host variables handed to the guest (run_vm passes every EHSS_*).
+    """
+    venv_bin = checkout / ".venv" / "bin"
+    py = venv_bin / "python"
     pytest_cmd = shlex.join(
         [
             str(py),
@@ -414,14 +429,17 @@ def guest_script(checkout: Path, pytest_args: Sequence[str], ci: bool) -> str:
         ]
     )
     env = {
-        "PATH": GUEST_PATH,
+        **(passthrough or {}),
+        # The venv first, as if activated: `ehss-rt` and friends are found by name.
+        "PATH": f"{venv_bin}:{GUEST_PATH}",
+        "VIRTUAL_ENV": str(checkout / ".venv"),
         "HOME": "/root",
         "LANG": "C.UTF-8",
         "TERM": "dumb",
         "TMPDIR": "/tmp",
         "PYTHONUNBUFFERED": "1",
-        # .pyc files are written (to the RAM overlay): every process the tests start
-        # reuses them instead of compiling the project's modules again under TCG.
+        # No PYTHONDONTWRITEBYTECODE: .pyc files go to the RAM overlay, so every process
+        # the tests start reuses them instead of compiling the modules again under TCG.
         # Inside the VM vcan0 must exist: conftest turns "no vcan0" into a failure.
         "EHSS_VCAN_REQUIRED": "1",
         "EHSS_VCAN_VM": "1",
@@ -586,8 +604,9 @@ def run_vm(pytest_args: Sequence[str], timeout_s: float, env: Mapping[str, str])
         print(f"vcan suite: SKIPPED: {exc}", flush=True)
         return skip_exit_code(ci)
 
+    passthrough = {k: v for k, v in env.items() if k.startswith("EHSS_")}
     run_dir = new_run_dir(vm_dir / "runs", int(env.get("VCAN_VM_KEEP_RUNS", "5")))
-    (run_dir / "guest-cmd.sh").write_text(guest_script(CHECKOUT, pytest_args, ci))
+    (run_dir / "guest-cmd.sh").write_text(guest_script(CHECKOUT, pytest_args, ci, passthrough))
     cmd = qemu_command(pre.qemu, kernel, initrd, run_dir)
     print(
         f"vcan suite: booting kernel {pre.kernel_version} under QEMU/TCG "
