@@ -10,6 +10,7 @@ from typing import Any
 
 import msgpack
 import pytest
+import zmq
 from channel_harness import drain_telemetry, raw_request, req, running_service, snapshot, wait_for
 
 from ehss_rt.channel.client import ChannelError, Client, Telemetry
@@ -131,7 +132,7 @@ MALFORMED: list[tuple[str, Any, bool, str, str]] = [
      lambda: req("load_trajectory", spec={"name": "waypoints", "rate_hz": 1.0,
                                           "points": [0.0, 0.5]}), True, "trajectory_limits",
      "stroke"),
-    ("two frames", lambda: [b"", req("status")], False, "bad_envelope", "frame"),
+    ("two frames", lambda: [b"x", req("status")], False, "bad_envelope", "frame"),
 ]
 
 
@@ -183,3 +184,37 @@ def test_request_id_is_echoed_and_stale_replies_are_skipped(link: Any) -> None:
         c.send_raw(req("status", id=999))  # its reply arrives before the next call's
         assert c.status()["state"]
         assert c.stale_replies == 1
+
+
+def test_a_req_socket_client_works_too(link: Any) -> None:
+    _, srv = link
+    ctx = zmq.Context.instance()
+    s = ctx.socket(zmq.REQ)
+    s.linger = 0
+    s.connect(srv.command_endpoint)
+    try:
+        s.send(req("status", id=5))
+        assert s.poll(2000)
+        reply = msgpack.unpackb(s.recv())
+        assert reply["type"] == "ok" and reply["id"] == 5
+    finally:
+        s.close()
+
+
+def test_commander_without_explicit_heartbeats_keeps_the_loop_watchdog_fed(link: Any) -> None:
+    svc, srv = link
+    with Client(srv.command_endpoint) as a:
+        a.claim(heartbeat=False)
+        a.request("select_controller", name="pid")
+        a.request("activate")
+        try:
+            # only status requests for 3 x the loop watchdog (2 x heartbeat_timeout_s)
+            end = time.monotonic() + 2.6
+            while time.monotonic() < end:
+                a.status()
+                time.sleep(0.1)
+            st = svc.status()
+            assert st["state"] == "active" and st["fault"] is None
+        finally:
+            a.request("deactivate")
+            a.release()

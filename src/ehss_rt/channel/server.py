@@ -82,6 +82,7 @@ class ChannelServer:
         self._auth: Any = None
         self._commander: bytes | None = None
         self._commander_seen = 0.0
+        self._watchdog_fed = 0.0
         self._clients: dict[bytes, tuple[float, str]] = {}
         self._t0 = time.monotonic()
         self._router: zmq.Socket | None = None
@@ -227,12 +228,14 @@ class ChannelServer:
     def _on_frames(self, router: zmq.Socket, frames: list[bytes]) -> None:
         ident = frames[0]
         self.counters.requests += 1
+        # A REQ client puts an empty delimiter frame before the message; answer in kind.
+        head = [ident, b""] if len(frames) == 3 and frames[1] == b"" else [ident]
         try:
-            if len(frames) != 2:
+            if len(frames) != len(head) + 1:
                 raise m.MessageError(
                     "bad_envelope", f"expected one frame per message, got {len(frames) - 1}"
                 )
-            reply = self._handle(ident, frames[1])
+            reply = self._handle(ident, frames[-1])
             self.counters.ok += 1
         except m.MessageError as exc:
             self.counters.rejected[exc.code] += 1
@@ -245,7 +248,7 @@ class ChannelServer:
                      "code": "internal", "message": f"{type(exc).__name__}: {exc}"}
         # Peer gone or its queue full: it times out on its side; we never wedge.
         with contextlib.suppress(zmq.ZMQError):
-            router.send_multipart([ident, encode(reply)], zmq.NOBLOCK)
+            router.send_multipart([*head, encode(reply)], zmq.NOBLOCK)
 
     def _handle(self, ident: bytes, payload: bytes) -> dict[str, Any]:
         try:
@@ -344,11 +347,18 @@ class ChannelServer:
     def _check_claim(self) -> None:
         if self._commander is None:
             return
-        if time.monotonic() - self._commander_seen > self.cfg.heartbeat_timeout_s:
+        now = time.monotonic()
+        if now - self._commander_seen > self.cfg.heartbeat_timeout_s:
             log.warning("channel: commander silent for %.2f s: claim lost, holding",
                         self.cfg.heartbeat_timeout_s)
             self.counters.claims_lost += 1
             self._lose_claim(hold=True)
+        elif now - self._watchdog_fed > self.cfg.heartbeat_timeout_s / 4.0:
+            # Feed the loop's backup watchdog while the claim is valid: it then trips only
+            # if this thread stops (the claim itself is kept by any commander message).
+            self._watchdog_fed = now
+            with contextlib.suppress(Exception):
+                self.service.call("heartbeat", None, timeout=self.cfg.request_timeout_s)
 
     # ----------------------------------------------------------------- helpers
 
