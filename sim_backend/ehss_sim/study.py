@@ -160,7 +160,7 @@ def run_case(
     except ValueError:
         ind = {
             "Me_mm": math.inf, "mu_mm": math.inf, "sigma_mm": math.inf,
-            "u_max_V": math.nan, "n": n, "Me_norm": None, "mu_norm": None,
+            "u_max_V": math.nan, "n": n, "du_mean_V": math.nan, "Me_norm": None, "mu_norm": None,
             "sigma_norm": None, "diverged": True, "Me_full_mm": math.inf,
         }  # fmt: skip
     ind["nonfinite"] = bool(ctrl.nonfinite)
@@ -213,6 +213,7 @@ def row(res: RunResult) -> dict[str, Any]:
         "mu_mm": i["mu_mm"],
         "sigma_mm": i["sigma_mm"],
         "u_max_V": i["u_max_V"],
+        "du_mean_V": i["du_mean_V"],
         "Me_norm": i["Me_norm"],
         "mu_norm": i["mu_norm"],
         "sigma_norm": i["sigma_norm"],

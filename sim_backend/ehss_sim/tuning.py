@@ -1,9 +1,15 @@
 """`ehss-rt tune`: a documented search for PID (47) and DSC (48) gains on the SIL model,
 so that the comparison's "-tuned" rows are a good baseline, not the paper's numbers.
 
-Objective J(gains) = mean over the tuning cases of (M_e + mu + sigma) [mm], the sum of
-the three indices the paper ranks by; a diverged run or gains outside the controller's
-bounds cost 1e6. Tuning cases: both scenarios (nominal, uncertain) x the simulation
+Objective J(gains) = mean over the tuning cases of (M_e + mu + sigma) [mm] (the three
+indices the paper ranks by) + LAMBDA_DU x mean |u_k - u_(k-1)| [V per 1 ms period].
+The second term is there because, without it, the search finds DSC gains that track
+well in simulation by chattering the valve between the limits every millisecond on
+sensor noise (4 V per period): no real servo valve would be run like that, and the
+paper itself values a smooth control signal (Fig. 10). LAMBDA_DU = 0.2 mm per V/period
+changes nothing for a smooth command (0.02-0.1 V/period) and makes chatter cost as much
+as a few tenths of a millimetre of tracking error. A diverged run or gains outside the
+controller's bounds cost 1e6. Tuning cases: both scenarios (nominal, uncertain) x the simulation
 references (sim-multisine 6 s, sim-square 5 s) and exp-sine 3 s; same plant, sensors and
 1 ms loop as `compare`.
 
@@ -35,6 +41,7 @@ from ehss_rt.scenario import SCENARIO_NAMES, deep_merge
 from ehss_sim.study import RunCase, build_config, run_case
 
 PENALTY = 1e6
+LAMBDA_DU = 0.2  # [mm per (V per period)], see the module docstring
 
 # controller -> {gain: (low, high)} searched in log10; other gains keep their defaults
 SEARCH_BOX: dict[str, dict[str, tuple[float, float]]] = {
@@ -91,7 +98,7 @@ def evaluate(c: Candidate) -> float:
             i = res.indices
             if i["diverged"] or i["nonfinite"]:
                 return PENALTY
-            total += i["Me_mm"] + i["mu_mm"] + i["sigma_mm"]
+            total += i["Me_mm"] + i["mu_mm"] + i["sigma_mm"] + LAMBDA_DU * i["du_mean_V"]
             n += 1
     return total / n if n else PENALTY
 

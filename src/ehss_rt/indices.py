@@ -11,6 +11,9 @@ reported in mm. Square references also get the paper's "normalised" indices (Tab
 each of M_e, mu, sigma divided by the step height H = 2 x amplitude (dimensionless), so
 that a square of any amplitude gives comparable numbers. The paper does not define its
 normalisation; dividing by the step height is our choice (docs/paper-notes.md).
+
+Control activity: u_max = max |u| [V] and du_mean = mean |u_k - u_(k-1)| [V per sample]
+over the window, which shows a valve command that chatters (Fig. 10's "smoothness").
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ class Indices:
     sigma_mm: float  # std of |e| [mm]
     u_max_V: float  # max |u| [V] (NaN when u was not given)
     n: int  # samples in the window
+    du_mean_V: float = math.nan  # mean |u_k - u_(k-1)| [V per sample] (NaN without u)
     Me_norm: float | None = None  # M_e / step height (square references only)
     mu_norm: float | None = None
     sigma_norm: float | None = None
@@ -72,13 +76,15 @@ def tracking_indices(
         u_a = np.asarray(u, dtype=float)
         if u_a.shape != t_a.shape:
             raise ValueError(f"u must be as long as t: {u_a.shape} vs {t_a.shape}")
-        u_max = float(np.max(np.abs(u_a[sel])))
+        u_sel = u_a[sel]
+        u_max = float(np.max(np.abs(u_sel)))
+        du_mean = float(np.mean(np.abs(np.diff(u_sel)))) if u_sel.size > 1 else 0.0
     else:
-        u_max = math.nan
+        u_max = du_mean = math.nan
     norm: tuple[float | None, float | None, float | None] = (None, None, None)
     if step_height is not None:
         if not step_height > 0.0:
             raise ValueError(f"step_height must be > 0, got {step_height}")
         h_mm = step_height * 1e3
         norm = (Me / h_mm, mu / h_mm, sigma / h_mm)
-    return Indices(Me, mu, sigma, u_max, int(sel.sum()), *norm)
+    return Indices(Me, mu, sigma, u_max, int(sel.sum()), du_mean, *norm)

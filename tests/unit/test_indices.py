@@ -19,6 +19,7 @@ def test_indices_by_hand() -> None:
     assert i.mu_mm == pytest.approx(1.5)
     assert i.sigma_mm == pytest.approx(math.sqrt(((1 - 1.5) ** 2 + 1.5**2 + 1.5**2 + 0.5**2) / 4))
     assert i.u_max_V == 7.5
+    assert i.du_mean_V == pytest.approx((8.5 + 9.5 + 2.0) / 3)
     assert i.n == 4
     assert i.Me_norm is None
 

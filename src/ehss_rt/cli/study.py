@@ -253,7 +253,10 @@ def _tune(args: argparse.Namespace) -> int:
     finally:
         if executor is not None and hasattr(executor, "shutdown"):
             executor.shutdown()
-    record["objective"] = "mean over cases of M_e + mu + sigma [mm] (ehss_sim.tuning)"
+    record["objective"] = (
+        "mean over cases of M_e + mu + sigma [mm] + 0.2 mm/(V/period) x mean |du| "
+        "(ehss_sim.tuning)"
+    )
     record["cases"] = {
         "scenarios": list(SCENARIO_NAMES),
         "references_s": {
