@@ -105,6 +105,11 @@ def _traffic_worker(cmd_ep: str, tlm_ep: str, phase: Any, target: Any, hz: float
             elif ph == PH_DONE:
                 return
             else:
+                # Unsubscribed: batches still queued from before are dropped by the SUB
+                # filter only when read, so read them now (else they would match again
+                # after the next SUBSCRIBE and look like the start of the next segment).
+                while tlm.sock.poll(0):
+                    tlm.sock.recv_multipart()
                 time.sleep(0.002)
 
     th = threading.Thread(target=sub, daemon=True)
