@@ -75,7 +75,7 @@ class CanRig(Rig):
         self._pct_per_volt = 100.0 / opts.u_full_scale
         self.bus: can.BusABC | None = None
         self._meas = Measurement(fresh=False)
-        self.rtt_us = Histogram(max_us=100_000.0, bin_us=1.0)
+        self.rtt_us = Histogram(max_us=20_000.0, bin_us=2.0)  # 10k bins: cheap to summarise
         self._reset_state()
 
     @classmethod

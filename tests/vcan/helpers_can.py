@@ -104,14 +104,31 @@ def wait_for(cond: Callable[[], bool], timeout: float, what: str) -> None:
     while time.monotonic() < deadline:
         if cond():
             return
-        time.sleep(0.05)
+        time.sleep(0.2)  # polling holds the GIL the loop thread needs: not too often
     pytest.fail(f"timed out after {timeout} s waiting for {what}")
 
 
 def wait_fresh(svc: Service, n: int = 5, timeout: float = 60.0) -> None:
     """Until the driver has seen n fresh periods (the emulator answers)."""
-    wait_for(lambda: svc.health()["rig"]["fresh_periods"] >= n, timeout,
-             f"{n} fresh CAN periods")
+    rig = svc.rig  # a CanRig: its counters are plain attributes, cheap to read
+    wait_for(lambda: rig.count["fresh_periods"] >= n, timeout, f"{n} fresh CAN periods")
+
+
+def settle(svc: Service, timeout: float = 60.0) -> None:
+    """Until the loop runs clean: the emulator answers, no fault latched.
+
+    Under TCG the first periods after start (and a caller thread importing modules over
+    9p, holding the GIL) can go stale or let the valve's setpoint timeout expire: those
+    are real, latched faults of a slow start, so the test resets them once the rig
+    answers again and then requires a clean loop."""
+    wait_fresh(svc, 5, timeout)
+    rig = svc.rig
+    wait_for(lambda: not rig.stats()["conditions"], timeout, "rig conditions to clear")
+    if fault_code(svc) is not None:
+        svc.call("reset", timeout=30)
+    n = rig.count["fresh_periods"]
+    wait_fresh(svc, n + 5, timeout)
+    assert fault_code(svc) is None, svc.status()["fault"]
 
 
 def fault_code(svc: Service) -> str | None:

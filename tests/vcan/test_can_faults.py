@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 from ehss_drivers import frames as F
-from helpers_can import cansend, emulator, fault_code, service, wait_for, wait_fresh
+from helpers_can import cansend, emulator, fault_code, service, settle, wait_for
 
 pytestmark = pytest.mark.vcan
 
@@ -31,8 +31,7 @@ def test_cansend_bad_sensor_frames_are_rejected_and_fault_the_loop(
     vcan_channel: str, can_utils: dict[str, str], case: str, counter_key: str
 ) -> None:
     with emulator(), service() as svc:
-        wait_fresh(svc)
-        assert fault_code(svc) is None, svc.status()["fault"]
+        settle(svc)
         rig = svc.rig
         limit = rig.opts.reject_limit
         for _ in range(limit + 2):
@@ -62,7 +61,7 @@ def test_unknown_id_from_cansend_is_ignored_and_counted(
     vcan_channel: str, can_utils: dict[str, str]
 ) -> None:
     with emulator(), service() as svc:
-        wait_fresh(svc)
+        settle(svc)
         for _ in range(10):
             cansend(vcan_channel, "555#DEADBEEF")
         wait_for(lambda: svc.health()["rig"]["unknown_ids"] >= 10, 30.0, "10 unknown IDs")
@@ -73,7 +72,7 @@ def test_killing_the_emulator_faults_within_the_freshness_limit(
     vcan_channel: str, can_utils: dict[str, str]
 ) -> None:
     with emulator() as emu, service() as svc:
-        wait_fresh(svc, n=10)
+        settle(svc)
         svc.call("activate", timeout=30)
         assert svc.status()["state"] == "active"
         fresh_before = svc.health()["rig"]["fresh_periods"]

@@ -9,7 +9,7 @@ import collections
 import itertools
 
 import pytest
-from helpers_can import Candump, decode_log, emulator, service, vcan_config, wait_for, wait_fresh
+from helpers_can import Candump, decode_log, emulator, service, settle, vcan_config, wait_for
 
 pytestmark = pytest.mark.vcan
 
@@ -24,10 +24,12 @@ def test_closed_loop_tracks_and_candump_decodes_the_frames(
     dump = Candump(vcan_channel)
     try:
         with emulator(), service(cfg) as svc:
-            wait_fresh(svc)
-            svc.call("activate", timeout=30)
+            # the heavy calls first (trajectory build and checks on this thread), then a
+            # clean loop, then arm
             svc.call("load_trajectory", {"spec": cfg.reference.model_dump(exclude_none=True)},
-                     timeout=30)
+                     timeout=60)
+            settle(svc)
+            svc.call("activate", timeout=30)
             svc.call("start", timeout=30)
             k0 = svc.status()["seq"]
             n = int(TRACK_S * rate)
