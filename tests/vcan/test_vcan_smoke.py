@@ -183,9 +183,23 @@ def test_smoke_multiprocessing_child_on_vcan(vcan_channel: str) -> None:
 def test_smoke_run_suite_takes_the_native_path_where_vcan0_exists(vcan_channel: str) -> None:
     # Here (a host or the VM with vcan0 up) run-suite.sh must run pytest directly.
     # --co only collects, so this does not recurse into a full second run.
-    script = Path(__file__).resolve().parent / "run-suite.sh"
+    here = Path(__file__).resolve().parent
+    # Collect only this file: importing the other suites' modules costs minutes of TCG.
+    others = [
+        f"--ignore={p}" for p in sorted(here.glob("test_*.py")) if p.name != Path(__file__).name
+    ]
     r = subprocess.run(
-        ["bash", str(script), "--co", "-q", "-k", "smoke_python_can"],
+        [
+            "bash",
+            str(here / "run-suite.sh"),
+            "--co",
+            "-q",
+            "-p",
+            "no:hypothesispytest",
+            "-k",
+            "smoke_python_can",
+            *others,
+        ],
         capture_output=True,
         text=True,
         timeout=300,

@@ -29,6 +29,7 @@ import os
 import re
 import shlex
 import shutil
+import signal
 import struct
 import subprocess
 import sys
@@ -639,12 +640,19 @@ def run_vm(pytest_args: Sequence[str], timeout_s: float, env: Mapping[str, str])
     reader = threading.Thread(target=pump, daemon=True)
     reader.start()
     timed_out = False
+
+    def on_term(signum: int, _frame: object) -> None:
+        raise SystemExit(128 + signum)  # unwinds to the finally below
+
+    signal.signal(signal.SIGTERM, on_term)  # a CI job timeout must not orphan qemu
     try:
         proc.wait(timeout=timeout_s)
     except subprocess.TimeoutExpired:
         timed_out = True
-        proc.kill()
-        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
     reader.join(timeout=10)
     total_s = time.monotonic() - t0
     console_text = "\n".join(console)
