@@ -160,6 +160,7 @@ class Plant:
         self.xv = 0.0
         self.u = 0.0
         self.seq = 0
+        self._FL_t, self._FL_now = 0.0, self.load_force(0.0)
         self._rng = np.random.default_rng([self.seed, self.sensor.seed])
         self._noise: list[float] = []
         self._ni = 0
@@ -187,8 +188,9 @@ class Plant:
         h = dt / n
         h2 = 0.5 * h
         h6 = h / 6.0
+        F4 = self._FL_now if t == self._FL_t else F_L(t)  # F_L(t) from the last step
         for _ in range(n):
-            F1, F2, F4 = F_L(t), F_L(t + h2), F_L(t + h)
+            F1, F2, F4 = F4, F_L(t + h2), F_L(t + h)
             if lag:  # spool: x' = (xc - x) / tau, stage by stage
                 x1 = xv
                 d1 = (xc - x1) * inv_tau
@@ -217,6 +219,7 @@ class Plant:
             elif PL < -p_max:  # noqa: SIM300
                 PL = -p_max
         self.t, self.y, self.v, self.PL, self.xv, self.u = t, y, v, PL, xv, u
+        self._FL_t, self._FL_now = t, F4
 
     # --- sensors ------------------------------------------------------------------
     @property
