@@ -3,6 +3,7 @@ answered exactly once with a well-formed reply, and the loop never faults."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import Any
 
@@ -11,7 +12,7 @@ from channel_harness import running_service
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ehss_rt.channel.client import Client
+from ehss_rt.channel.client import ChannelError, Client
 from ehss_rt.channel.codec import encode
 from ehss_rt.channel.messages import ERROR_CODES, REQUEST_MODELS
 
@@ -29,7 +30,8 @@ def link() -> Any:
         # only turns later commands into "not_claimed" replies, which are still checked.
         c.claim(heartbeat=False)  # no heartbeat thread reading replies on this socket
         yield svc, srv, c
-        c.release()
+        with contextlib.suppress(ChannelError):  # the claim may have lapsed (see above)
+            c.release()
 
 
 def _check_reply(reply: dict[str, Any] | None) -> None:
