@@ -229,8 +229,10 @@ def _agreement(svc: dict[str, Any], off: dict[str, Any], serve: dict[str, Any] |
         sentence += (" With no period late, as here, that different start is the main cause "
                      "(a lock-step run of the service gives the same mu as this real-time one).")
     if n_late:
+        mu = diff.get("mu_mm")
+        mu_txt = f" (here mu differs by {mu['rel'] * 100:.0f} %)" if mu else ""
         sentence += (" M_e is the index most sensitive to the late periods: one stall of a "
-                     "few ms gives a spike that sets it, while mu moves far less.")
+                     f"few ms gives a spike that sets it, while mu moves far less{mu_txt}.")
     return diff, sentence
 
 
