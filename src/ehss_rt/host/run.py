@@ -65,7 +65,9 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
             raise ChannelError("fault", f"the axis is in fault ({st.get('fault')}); "
                                "reset it first (`ehss-host reset`)")
         client.request("select_controller", name=controller)
-        loaded = client.request("load_trajectory", spec=spec, duration=duration)
+        # The trajectory runs a little longer than the recording, so that its end (where
+        # the axis switches to holding the end point) never falls inside the record.
+        loaded = client.request("load_trajectory", spec=spec, duration=duration + 0.5)
         if not _state_is(st, "active"):
             client.request("activate")
         started = client.request("start")
