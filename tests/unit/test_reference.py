@@ -145,6 +145,18 @@ def test_registry_names_and_errors() -> None:
         build_reference({"name": "waypoints", "points": [0.0]})
     with pytest.raises(ValueError, match=r"reference\.points"):
         build_reference({"name": "waypoints", "rate_hz": 10.0, "points": [0.0, math.nan]})
+    with pytest.raises(ValueError, match=r"reference\.points"):
+        build_reference({"name": "waypoints", "rate_hz": 10.0, "points": "0.1"})
+    with pytest.raises(ValueError, match=r"reference\.params\.amplitude"):
+        build_reference({"name": "sine", "params": {"amplitude": math.inf}})
+    with pytest.raises(ValueError, match=r"reference\.params\.omegas"):
+        build_reference({"name": "multisine", "params": {"omegas": [1.0, "x"]}})
+    with pytest.raises(ValueError, match=r"reference\.params"):
+        build_reference({"name": "sine", "params": [1, 2]})
+    with pytest.raises(ValueError, match=r"reference\.name"):
+        build_reference({"name": ["sine"]})
+    with pytest.raises(ValueError, match=r"reference\.rate_hz"):
+        build_reference({"name": "waypoints", "rate_hz": math.nan, "points": [0.0]})
 
 
 def test_reference_config_validates_and_builds() -> None:

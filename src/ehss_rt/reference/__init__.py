@@ -83,10 +83,16 @@ def step_height(spec: Mapping[str, Any] | BaseModel) -> float | None:
     return ref.step_height if isinstance(ref, Square) else None
 
 
+def _finite_number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
 def build_reference(spec: Mapping[str, Any] | BaseModel) -> Reference:
     """Build a Reference from a ReferenceConfig-like dict or model."""
     d = _spec_dict(spec)
     name = d.get("name", "sim-multisine")
+    if not isinstance(name, str):
+        raise ValueError(f"reference.name: must be a string, got {type(name).__name__}")
     if name == "waypoints":
         extra = set(d) - {"name", "rate_hz", "points", "t0", "params"}
         if extra or d.get("params"):
@@ -96,8 +102,10 @@ def build_reference(spec: Mapping[str, Any] | BaseModel) -> Reference:
         pts = d.get("points")
         if not pts:
             raise ValueError("reference.points: waypoints need at least one point")
-        if not all(isinstance(x, int | float) and math.isfinite(x) for x in pts):
+        if not isinstance(pts, list | tuple) or not all(_finite_number(x) for x in pts):
             raise ValueError("reference.points: every point must be a finite number [m]")
+        if not (_finite_number(d["rate_hz"]) and _finite_number(d.get("t0", 0.0))):
+            raise ValueError("reference.rate_hz: rate_hz and t0 must be finite numbers")
         try:
             return Waypoints(pts, float(d["rate_hz"]), float(d.get("t0", 0.0)))
         except (TypeError, ValueError) as exc:
@@ -111,7 +119,14 @@ def build_reference(spec: Mapping[str, Any] | BaseModel) -> Reference:
             f"reference.points: only the waypoints reference takes points, not {name!r}"
         )
     ctor, preset = _REGISTRY[name]
-    params = {**preset, **(d.get("params") or {})}
+    user = d.get("params") or {}
+    if not isinstance(user, Mapping):
+        raise ValueError("reference.params: must be a table of parameters")
+    for k, v in user.items():
+        vals = v if isinstance(v, list | tuple) else [v]
+        if not all(_finite_number(x) for x in vals):
+            raise ValueError(f"reference.params.{k}: must be a finite number (or a list of them)")
+    params = {**preset, **user}
     try:
         ref = ctor(**params)
     except TypeError as exc:

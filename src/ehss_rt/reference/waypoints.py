@@ -13,6 +13,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
+
 from ehss_rt.reference.base import Reference
 from ehss_rt.signals import RefSample
 
@@ -91,14 +93,15 @@ class Waypoints(Reference):
         out.xd3 = r * r * r * (6.0 * c3 + s * (24.0 * c4 + s * 60.0 * c5))
 
     def bounds(self, duration: float) -> tuple[float, float, float, float]:
-        """Exact enough: each segment sampled at 64 points plus the knots."""
-        r = RefSample()
-        lo = hi = self.points[0]
-        vmax = amax = 0.0
-        n = max(1, len(self._segs)) * 64
-        T = self.duration
-        for k in range(n + 1):
-            self.sample(self.t0 + k * T / n, r)
-            lo, hi = min(lo, r.xd), max(hi, r.xd)
-            vmax, amax = max(vmax, abs(r.xd1)), max(amax, abs(r.xd2))
-        return lo, hi, vmax, amax
+        """Each segment's polynomials evaluated at 33 points (ends included), vectorised:
+        within a fraction of a percent of the true extremes, fast for long uploads."""
+        if not self._segs:
+            return self.points[0], self.points[0], 0.0, 0.0
+        c = np.asarray(self._segs)  # (n, 6)
+        s = np.linspace(0.0, 1.0, 33)[None, :]
+        c0, c1, c2, c3, c4, c5 = (c[:, k : k + 1] for k in range(6))
+        r = self.rate_hz
+        x = c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5))))
+        v = r * (c1 + s * (2.0 * c2 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5))))
+        a = r * r * (2.0 * c2 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5)))
+        return float(x.min()), float(x.max()), float(np.abs(v).max()), float(np.abs(a).max())
