@@ -182,19 +182,24 @@ def service_config(path: str | None, out: Path) -> tuple[Path, str]:
 # ------------------------------------------------------------------ the run
 
 
-def _late_periods(rec_path: Path) -> tuple[int, int]:
-    """(samples recorded, of which > 1 ms late) from the recording's lateness column."""
+def _late_periods(rec_path: Path) -> tuple[int, int, float]:
+    """(samples recorded, of which > 1 ms late, longest stall [ms]) from the recording:
+    lateness column, and jumps of the loop time (a re-phased overrun skips periods)."""
+    import numpy as np
+
     from ehss_rt.host.recording import Recording
 
     try:
-        lat = Recording.load(rec_path).array("lateness_us")
+        rec = Recording.load(rec_path)
+        lat, t = rec.array("lateness_us"), rec.array("t")
     except (OSError, KeyError, ValueError):
-        return 0, 0
-    return int(lat.size), int((lat > 1000.0).sum())
+        return 0, 0, 0.0
+    stall = float(np.diff(t).max() * 1e3) if t.size > 1 else 0.0
+    return int(lat.size), int((lat > 1000.0).sum()), round(stall, 1)
 
 
 def _agreement(svc: dict[str, Any], off: dict[str, Any], serve: dict[str, Any] | None,
-               late: tuple[int, int] = (0, 0)) -> tuple[dict[str, Any], str]:
+               late: tuple[int, int, float] = (0, 0, 0.0)) -> tuple[dict[str, Any], str]:
     diff = {}
     for k in ("Me_mm", "mu_mm", "sigma_mm"):
         a, b = svc.get(k), off.get(k)
@@ -210,13 +215,15 @@ def _agreement(svc: dict[str, Any], off: dict[str, Any], serve: dict[str, Any] |
     worst_um = max(d["abs_um"] for d in diff.values())
     verdict = ("agree closely" if worst <= 0.25 else "agree in order of magnitude"
                if worst <= 1.0 else "differ markedly")
-    n, n_late = late
+    n, n_late, stall = late
+    n_late = n_late or int(stall > 1.5)
     sentence = (
         f"The service run and the offline lock-step simulation {verdict}: the largest "
         f"difference is {worst_um:.1f} um ({worst * 100:.0f} % of the offline value). "
         f"They cannot agree exactly: the service's simulated rig integrates wall-clock "
         f"time, so a late period holds the old valve command for longer and the plant "
         f"drifts meanwhile (this run: {n_late} of {n} recorded periods > 1 ms late, "
+        f"longest gap between two periods {stall:g} ms, "
         f"lateness p99 {lat.get('p99', '?')} us, max {lat.get('max', '?')} us, "
         f"{lp.get('overruns', '?')} overruns; simulate has none by construction); the "
         f"service's indices come from the telemetry's measured, 1 um-quantised position "
