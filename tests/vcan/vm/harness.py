@@ -10,9 +10,14 @@ Usage (normally through tests/vcan/run-suite.sh):
     python tests/vcan/vm/harness.py run [--timeout S] -- [pytest args, e.g. -k smoke]
     python tests/vcan/vm/harness.py build          # only build/cache the initramfs
 
+Cached under <checkout>/.vm/ (gitignored): the initramfs (busybox + modules, keyed by
+kernel version and content hash), the uncompressed PVH kernel, and the last runs'
+results (runs/<stamp>/: guest-cmd.sh, console.log, pytest.log, junit.xml, status).
+
 Environment: CI=true makes a missing prerequisite a failure; VCAN_VM_TIMEOUT (s,
 default 900); VCAN_VM_NO_INSTALL=1 never calls apt-get; VCAN_VM_QEMU overrides the
-qemu binary; VCAN_VM_KEEP_RUNS (default 5) result directories kept under .vm/runs/.
+qemu binary; VCAN_VM_KEEP_RUNS (default 5) result directories kept; every EHSS_*
+variable is passed into the guest.
 
 Exit status: pytest's own status from inside the guest (5 = nothing collected is a
 failure like any non-zero), 70 when the guest setup failed, 124 on timeout, 1 when the
