@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import select
 import threading
 import time
 from collections import Counter
@@ -90,6 +91,7 @@ class ChannelServer:
         self.command_endpoint = ""
         self.telemetry_endpoint = ""
         self.last_published_seq = -1
+        self._phase = _loop_phase(service)
 
     # ----------------------------------------------------------------- lifecycle
 
@@ -173,12 +175,13 @@ class ChannelServer:
             zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
             | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
         )
-        poller = zmq.Poller()
-        poller.register(router, zmq.POLLIN)
-        poller.register(monitor, zmq.POLLIN)
         rate = self.cfg.max_requests_per_s
         burst = max(1.0, rate * 0.01)  # 10 ms worth of requests at most in one go
         tokens, last = burst, time.monotonic()
+        phase = self._phase
+        # The socket's FD (edge-triggered: check EVENTS after each wake) lets us wait with
+        # sub-millisecond timeouts, so the wait can end before the loop's quiet window.
+        fd = router.getsockopt(zmq.FD)
         try:
             while self._running.is_set():
                 now = time.monotonic()
@@ -187,19 +190,25 @@ class ChannelServer:
                 if tokens < 1.0:
                     # Over budget: leave requests queued in the socket (the sender feels
                     # back-pressure; ROUTER fair-queues, so other clients still get turns).
-                    time.sleep((1.0 - tokens) / rate)
+                    self._sleep((1.0 - tokens) / rate)
                     self._check_claim()
                     continue
-                events = dict(poller.poll(50))
-                if router in events:
+                if phase is not None:
+                    phase.wait_free()  # never runnable around the loop's deadline
+                if router.getsockopt(zmq.EVENTS) & zmq.POLLIN:
                     for _ in range(min(20, int(tokens))):  # short bursts: the GIL goes back
+                        if phase is not None and phase.free_for() < 60e-6:
+                            break
                         try:
                             frames = router.recv_multipart(zmq.NOBLOCK, copy=True)
                         except zmq.Again:
                             break
                         tokens -= 1.0
                         self._on_frames(router, frames)
-                if monitor in events:
+                else:
+                    wait = 0.05 if phase is None else max(0.0, phase.free_for() - 50e-6)
+                    select.select([fd], [], [], min(0.05, wait))
+                if monitor.poll(0):
                     self._on_monitor(monitor)
                 self._check_claim()
         except Exception:  # never let the thread die silently; the loop keeps running
@@ -210,6 +219,12 @@ class ChannelServer:
             monitor.close(linger=0)
             router.close(linger=0)
             self._router = None
+
+    def _sleep(self, seconds: float) -> None:
+        if self._phase is not None:
+            self._phase.sleep(seconds)
+        else:
+            time.sleep(seconds)
 
     def _on_monitor(self, monitor: zmq.Socket) -> None:
         while True:
@@ -442,10 +457,12 @@ class ChannelServer:
             while self._running.is_set():
                 delay = next_tick - time.monotonic()
                 if delay > 0:
-                    time.sleep(delay)
+                    self._sleep(delay)
                 next_tick += period
                 if next_tick < time.monotonic():  # fell behind: re-phase, no burst
                     next_tick = time.monotonic() + period
+                if self._phase is not None:
+                    self._phase.wait_free()
                 nxt = self._publish_batches(pub, ring, nxt)
                 if time.monotonic() >= next_health:
                     next_health += self.cfg.health_period_s
@@ -478,6 +495,16 @@ class ChannelServer:
     def _publish(pub: zmq.Socket, topic: bytes, msg: dict[str, Any]) -> None:
         with contextlib.suppress(zmq.Again):
             pub.send_multipart([topic, encode(msg)], zmq.NOBLOCK)
+
+
+def _loop_phase(service: Any) -> Any:
+    """A LoopPhase for a real-time loop (None in lock-step: its time is not wall time)."""
+    from ehss_rt.channel.phase import LoopPhase
+
+    loop = getattr(getattr(service, "config", None), "loop", None)
+    if loop is None or getattr(loop, "mode", "realtime") != "realtime":
+        return None
+    return LoopPhase(service.telemetry, float(loop.period), float(loop.spin_us) * 1e-6)
 
 
 def _telemetry_tables() -> dict[str, Any]:
