@@ -16,13 +16,16 @@ t0 <= P - t_k; the smallest bound seen is t0 to within one period's lateness + c
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 
 class LoopPhase:
     def __init__(self, ring: Any, period_s: float, spin_s: float,
-                 guard_s: float = 100e-6, post_s: float = 150e-6) -> None:
+                 guard_s: float = 100e-6, post_s: float = 150e-6,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
         self.ring = ring
+        self.clock = clock
         self.period = period_s
         self.before = spin_s + guard_s
         self.after = post_s
@@ -35,7 +38,7 @@ class LoopPhase:
         if h <= 0:
             return None
         t_last = ring.t[(h - 1) % ring.capacity]
-        now = time.perf_counter()
+        now = self.clock()
         bound = now - t_last
         if self.t0 is None or bound < self.t0:
             self.t0 = bound
@@ -81,15 +84,19 @@ class LoopPhase:
         if left > 0.0:
             time.sleep(left)
 
-    def sleep(self, seconds: float) -> None:
-        """Sleep about `seconds`, stretched so as not to wake inside a quiet window."""
+    def stretched(self, seconds: float) -> float:
+        """`seconds`, lengthened when a sleep that long would end in a quiet window."""
         if self.enabled and self.t0 is not None and self.ring.head > 0:
             h = self.ring.head
             t_last = self.ring.t[(h - 1) % self.ring.capacity]
-            t_end = time.perf_counter() + seconds - self.t0
+            t_end = self.clock() + seconds - self.t0
             k = round((t_end - t_last) / self.period)
             deadline = t_last + k * self.period
             if deadline - self.before <= t_end <= deadline + self.after:
                 seconds += deadline + self.after - t_end
-        time.sleep(max(0.0, seconds))
+        return max(0.0, seconds)
+
+    def sleep(self, seconds: float) -> None:
+        """Sleep about `seconds`, never waking inside a quiet window."""
+        time.sleep(self.stretched(seconds))
         self.wait_free()
