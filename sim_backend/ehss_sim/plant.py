@@ -165,16 +165,6 @@ class Plant:
         self._noise: list[float] = []
         self._ni = 0
 
-    def _gauss(self) -> float:
-        """Next standard normal sample, drawn in blocks (a numpy call per 4096 samples
-        instead of a Python-level gauss() per sample)."""
-        i = self._ni
-        if i >= len(self._noise):
-            self._noise = self._rng.standard_normal(4096).tolist()
-            i = 0
-        self._ni = i + 1
-        return self._noise[i]
-
     def step(self, u: float, dt: float) -> None:
         """Advance dt seconds with valve input u held: classic RK4 in `substeps` equal
         steps on (y, v, PL, xv), unrolled (it is the hot path of every simulation)."""
@@ -235,18 +225,25 @@ class Plant:
     def measure(self, out: Measurement) -> None:
         """Fill `out` (t, seq, x, p1, p2, force) as the transducers would report now:
         true value + Gaussian noise, quantised, pressures clipped to [0, Ps]."""
-        g = self._gauss
+        # four standard normal samples per call (x, p1, p2, force), from the block buffer
+        i = self._ni
+        nz = self._noise
+        if i + 4 > len(nz):
+            nz = self._noise = self._rng.standard_normal(4096).tolist()
+            i = 0
+        self._ni = i + 4
         Ps = self._Ps
         x = self.y
         if self._sx:
-            x += self._sx * g()
+            x += self._sx * nz[i]
         if self._qx:
             x = round(x / self._qx) * self._qx
         p1 = 0.5 * (Ps + self.PL)
         p2 = Ps - p1
-        if self._sp:
-            p1 += self._sp * g()
-            p2 += self._sp * g()
+        sp = self._sp
+        if sp:
+            p1 += sp * nz[i + 1]
+            p2 += sp * nz[i + 2]
         if self._qp:
             q = self._qp
             p1 = round(p1 / q) * q
@@ -258,7 +255,7 @@ class Plant:
         out.p2 = Ps if p2 > Ps else (0.0 if p2 < 0.0 else p2)
         if self._cell:
             f = self.load_force(self.t)
-            out.force = f + self._sf * g() if self._sf else f
+            out.force = f + self._sf * nz[i + 3] if self._sf else f
         else:
             out.force = math.nan
         out.fresh = True

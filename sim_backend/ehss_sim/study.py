@@ -71,6 +71,7 @@ class RunCase:
     dt: float = DT
     seed: int = 0
     record: bool = True  # keep the time series (False: indices only, for tuning)
+    record_extra: bool = False  # also keep measured x, estimated x2 and F_L (for CSV)
     t_start: float = 0.0  # start of the index window [s]
 
     @property
@@ -125,7 +126,7 @@ def run_case(
     plant.reset(r.xd)  # the reset measurement must not advance the noise or seq
 
     # preallocated records; the loop below binds everything it calls to locals
-    rec = case.record
+    rec = case.record and case.record_extra
     m_rec = n if rec else 0
     T = array("d", bytes(8 * n))
     XD = array("d", bytes(8 * n))
@@ -165,8 +166,10 @@ def run_case(
         }  # fmt: skip
     ind["nonfinite"] = bool(ctrl.nonfinite)
     res = RunResult(case, ind, str(getattr(ctrl, "gains_source", "")), wall, n)
+    if case.record:
+        res.t, res.xd, res.y, res.u = T, XD, Y, U
     if rec:
-        res.t, res.xd, res.y, res.u, res.x_meas, res.x2_hat = T, XD, Y, U, XM, X2
+        res.x_meas, res.x2_hat = XM, X2
         fl = plant.load_force
         res.F_L = array("d", (fl(tk) for tk in T))
     return res

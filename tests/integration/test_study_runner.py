@@ -12,7 +12,7 @@ from ehss_rt.config import ConfigError
 
 
 def test_run_is_deterministic_and_tracks() -> None:
-    case = RunCase("uncertain", "exp-sine", "pid", 1.5, t_start=1.0)
+    case = RunCase("uncertain", "exp-sine", "pid", 1.5, t_start=1.0, record_extra=True)
     a, b = run_case(case), run_case(case)
     assert a.indices == b.indices  # seeded noise: the same run twice
     assert len(a.t) == 1500 and a.t[1] == pytest.approx(1e-3)

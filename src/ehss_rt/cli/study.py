@@ -88,7 +88,7 @@ def _simulate(args: argparse.Namespace) -> int:
     duration = args.duration or duration
     t_start = args.t_start if args.t_start is not None else min(t_start, 0.5 * duration)
     case = RunCase(args.scenario, ref, args.controller, duration, overlay, source,
-                   seed=args.seed, t_start=t_start)  # fmt: skip
+                   seed=args.seed, t_start=t_start, record_extra=True)  # fmt: skip
     t0 = time.perf_counter()
     res = run_case(case, config=cfg)
     wall = time.perf_counter() - t0
