@@ -233,8 +233,9 @@ def _agreement(svc: dict[str, Any], off: dict[str, Any], serve: dict[str, Any] |
         f"moving reference at t = 0, so the RBF weights take another path."
     )
     if not n_late:
-        sentence += (" With no period late, as here, that different start is the main cause "
-                     "(a lock-step run of the service gives the same mu as this real-time one).")
+        sentence += (" With no period late, as here, the gap is not timing (a lock-step run "
+                     "of the service gave the same mu, 0.0124 mm, as a real-time one): the "
+                     "different start is the likely cause.")
     if n_late:
         mu = diff.get("mu_mm")
         mu_txt = f" (here mu differs by {mu['rel'] * 100:.0f} %)" if mu else ""
