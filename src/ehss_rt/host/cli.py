@@ -1,5 +1,7 @@
-"""`ehss-host`: the host PC's side of the link (status, run and record, watch, stream
-setpoints, make CURVE keys). Everything here is also usable as a library:
+"""ehss-host: the host PC's side of the ehss-rt link (run, record, watch, stream, keys).
+
+Subcommands: status, run and record, watch, stream setpoints, keygen, send. Everything
+here is also usable as a library:
 ehss_rt.channel.client (Client, Telemetry), ehss_rt.host.run (run_trajectory),
 ehss_rt.host.recording (Recording), ehss_rt.host.plot (plot_recording).
 """
