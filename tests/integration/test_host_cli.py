@@ -126,3 +126,21 @@ def test_no_service_is_a_timeout_not_a_hang() -> None:
     r = host("status", "--command", "tcp://127.0.0.1:9", "--timeout", "0.5", timeout=20)
     assert r.returncode == 3 and "timeout" in r.stderr
     assert sys.executable  # the same interpreter ran the host app
+
+
+def test_run_uploaded_waypoints_into_a_compact_npz_recording(serve: Any, tmp_path: Path
+                                                            ) -> None:
+    import math
+
+    wp = tmp_path / "wp.txt"  # 2 s of a 2 mm, 1 Hz sine as positions at 100 Hz
+    wp.write_text("".join(f"{0.002 * math.sin(2 * math.pi * i / 100):.7f}\n"
+                          for i in range(201)))
+    npz = tmp_path / "run.npz"
+    r = host("run", *conn(serve), "--waypoints", str(wp), "--rate", "100", "--controller",
+             "pid", "--duration", "1", "--record", str(npz), "--json")
+    assert r.returncode == 0, r.stderr + r.stdout
+    out = json.loads(r.stdout)
+    assert out["reference"] == "waypoints" and out["lost"] == 0 and out["samples"] == 1000
+    rec = Recording.load(npz)
+    assert len(rec) == 1000 and rec.meta["spec"]["n_points"] == 201
+    assert max(abs(v) for v in rec.cols["ref"]) == pytest.approx(0.002, rel=0.05)
