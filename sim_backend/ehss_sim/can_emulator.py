@@ -70,6 +70,7 @@ class EmulatorOptions(BaseModel):
     )
     max_step_s: float = Field(1e-3, gt=0.0, le=0.01, description="longest plant.step [s]")
     seed: int = Field(0, ge=0, description="plant (sensor noise) seed")
+    sched_fifo: int = Field(0, ge=0, le=99, description="SCHED_FIFO priority, 0 = off")
     faults: EmulatorFaults = Field(default_factory=EmulatorFaults)
 
 

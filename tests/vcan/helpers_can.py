@@ -186,6 +186,9 @@ def decode_log(frames: list[tuple[float, int, bytes]]) -> tuple[list[LoggedFrame
     return decoded, unknown
 
 
-def cansend(channel: str, frame: str) -> None:
-    r = subprocess.run(["cansend", channel, frame], capture_output=True, text=True, timeout=30)
+def cansend(channel: str, frame: str, times: int = 1, gap_s: float = 0.05) -> None:
+    """`cansend channel frame`, `times` times, from ONE shell process: forking this (large)
+    Python process once per frame would hold the GIL the loop thread needs under TCG."""
+    script = f'for i in $(seq {times}); do cansend {channel} {frame} || exit 1; sleep {gap_s}; done'
+    r = subprocess.run(["sh", "-c", script], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, f"cansend {frame}: {r.stderr}"

@@ -34,23 +34,21 @@ def test_cansend_bad_sensor_frames_are_rejected_and_fault_the_loop(
         settle(svc)
         rig = svc.rig
         limit = rig.opts.reject_limit
-        for _ in range(limit + 2):
-            if case == "wrong_length":
-                frame = f"{rig.codec.position_id:03X}#0102"  # 2 bytes, the DBC says 6
-            elif case == "out_of_range":
-                # raw 0x7fffffff = 2147 m: outside the DBC's [-1000, 1000] mm
-                frame = _position_frame(b"\xff\xff\xff\x7f", rig.counter)
-            else:
-                # a counter 100 SYNCs old: neither this period's nor a late answer
-                frame = _position_frame(b"\x10\x00\x00\x00", rig.counter - 100)
-            cansend(vcan_channel, frame)
-            if fault_code(svc) is not None:
-                break
+        if case == "wrong_length":
+            frame = f"{rig.codec.position_id:03X}#0102"  # 2 bytes, the DBC says 6
+        elif case == "out_of_range":
+            # raw 0x7fffffff = 2147 m: outside the DBC's [-1000, 1000] mm
+            frame = _position_frame(b"\xff\xff\xff\x7f", rig.counter)
+        else:
+            # a counter 100 SYNCs old: neither this period's nor a late answer
+            # (late_window 8) for the next 150 periods (7.5 s), far longer than sending
+            frame = _position_frame(b"\x10\x00\x00\x00", rig.counter - 100)
+        cansend(vcan_channel, frame, times=limit + 2)
         wait_for(lambda: fault_code(svc) is not None, FAULT_TIMEOUT_S, "a latched fault")
         f = svc.status()["fault"]
-        # the driver raised RigError("rejects") (rig_read) or its status bit did (rig_status)
-        assert f["code"] in ("rig_read", "rig_status"), f
         stats = svc.health()["rig"]
+        # the driver raised RigError("rejects") (rig_read) or its status bit did (rig_status)
+        assert f["code"] in ("rig_read", "rig_status"), (f, stats, svc.health()["loop"])
         assert stats[counter_key] >= limit, stats
         assert svc.status()["u"] == 0.0
         # the period's real frames kept coming: the rejects, not staleness, faulted it
@@ -62,8 +60,7 @@ def test_unknown_id_from_cansend_is_ignored_and_counted(
 ) -> None:
     with emulator(), service() as svc:
         settle(svc)
-        for _ in range(10):
-            cansend(vcan_channel, "555#DEADBEEF")
+        cansend(vcan_channel, "555#DEADBEEF", times=10)
         wait_for(lambda: svc.health()["rig"]["unknown_ids"] >= 10, 30.0, "10 unknown IDs")
         assert fault_code(svc) is None, svc.status()["fault"]
 

@@ -42,6 +42,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="raw echo duration (default: min(seconds, 10))",
     )
     p.add_argument("--port", type=int, default=43113, help="udp_multicast port")
+    p.add_argument(
+        "--sched-fifo",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority for the loop thread, the emulator and both echo ends (0 = off)",
+    )
 
 
 # ---------------------------------------------------------------------- children
@@ -121,7 +127,7 @@ def _echo_client(group: str, port: int, seconds: float, rate_hz: float) -> int:
 
 
 # ---------------------------------------------------------------------- parent
-def _bench_config(path: str | None, group: str, port: int) -> dict[str, Any]:
+def _bench_config(path: str | None, group: str, port: int, fifo: int = 0) -> dict[str, Any]:
     data: dict[str, Any] = {}
     if path is not None:
         data = tomllib.loads(Path(path).read_text())
@@ -132,6 +138,9 @@ def _bench_config(path: str | None, group: str, port: int) -> dict[str, Any]:
     opts["channel"] = group
     opts.setdefault("bus_kwargs", {})["port"] = port
     data.setdefault("channel", {})["enabled"] = False
+    if fifo:
+        data.setdefault("loop", {})["sched_fifo"] = fifo
+        opts.setdefault("emulator", {})["sched_fifo"] = fifo
     return data
 
 
@@ -202,7 +211,7 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
     seconds = float(args.seconds)
     echo_s = args.echo_seconds if args.echo_seconds is not None else min(seconds, 10.0)
     group, port = UDP_MULTICAST_GROUP, args.port
-    data = _bench_config(args.config, group, port)
+    data = _bench_config(args.config, group, port, args.sched_fifo)
     from ehss_rt.config import config_from_dict
 
     cfg = config_from_dict(data, "bench config")  # one clear error before any process
@@ -214,7 +223,7 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
     ):
         cpath = Path(tmp) / "bench.toml"
         cpath.write_text(_toml(data))
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "EHSS_BENCH_FIFO": str(args.sched_fifo)}
         # --- phase 1: raw echo between two processes
         srv = subprocess.Popen(
             ns.cmd([*_py(), me, "echo-server", group, str(port)]),
@@ -309,6 +318,7 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
         "overruns": h["overruns"],
         "tracking": final.get("tracking"),
         "transport": f"udp_multicast {group}:{port} in a private netns",
+        "sched_fifo": args.sched_fifo,
     }
     ratio = rtt["p50"] / raw["p50"] if raw["p50"] else float("inf")
     result["targets"] = {
@@ -340,6 +350,12 @@ def run(args: argparse.Namespace) -> int:
 
 def _child_main(argv: list[str]) -> int:
     kind = argv[0]
+    fifo = int(os.environ.get("EHSS_BENCH_FIFO", "0"))
+    if fifo:  # the echo ends get the same priority as the loop and the emulator
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))
+        except OSError as exc:
+            print(f"echo: SCHED_FIFO {fifo} refused: {exc}", file=sys.stderr)
     if kind == "echo-server":
         return _echo_server(argv[1], int(argv[2]))
     if kind == "echo-client":

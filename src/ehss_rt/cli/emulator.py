@@ -10,7 +10,9 @@ Fault flags override ``[rig.options.emulator.faults]``:
 from __future__ import annotations
 
 import argparse
+import gc
 import json
+import os
 import signal
 import sys
 from typing import Any
@@ -77,6 +79,14 @@ def make_emulator(
     )
 
 
+def _sched_fifo(prio: int) -> None:
+    """Real-time priority for the emulator process; refused is reported, not fatal."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    except (OSError, AttributeError) as exc:
+        print(f"rig-emulator: SCHED_FIFO {prio} refused: {exc}", file=sys.stderr)
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "rig-emulator", help="simulated plant behind the CAN frames (valve + sensor nodes)"
@@ -111,6 +121,8 @@ def run(args: argparse.Namespace) -> int:
     def _stop(signum: int, frame: object) -> None:
         emu.stop()
 
+    if emu.opts.sched_fifo:
+        _sched_fifo(emu.opts.sched_fifo)
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     print(
@@ -119,6 +131,10 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
         flush=True,
     )
+    # everything alive now (modules, plant, codec) leaves the collector's scans: a full
+    # collection would otherwise stall the answers to SYNC (tens of ms on a slow CPU)
+    gc.collect()
+    gc.freeze()
     try:
         emu.run(args.seconds)
     finally:
