@@ -170,6 +170,8 @@ class Plant:
         steps on (y, v, PL, xv), unrolled (it is the hot path of every simulation)."""
         f, F_L, p_max = self._f, self.load_force, self._Ps
         umax = self._umax
+        if u != u:  # NaN: a valve has no such input; treat it as null, never poison the state
+            u = 0.0
         u = umax if u > umax else (-umax if u < -umax else u)
         xc = self._Ksv * u  # commanded spool position, eq. (1)
         lag, inv_tau = self._lag, self._inv_tau

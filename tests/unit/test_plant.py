@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 from ehss_sim.plant import Plant, derivatives, make_rhs
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ehss_rt.rig import Measurement
 from ehss_rt.scenario import (
@@ -144,6 +146,34 @@ def test_pressures_stay_in_range_and_split_symmetrically() -> None:
         assert plant.PL >= -p.Ps  # noqa: SIM300
     plant.measure(m)
     assert m.p1 >= 0.0 and m.p2 <= p.Ps
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    us=st.lists(
+        st.one_of(st.floats(-50.0, 50.0), st.sampled_from([math.inf, -math.inf, math.nan])),
+        min_size=1,
+        max_size=60,
+    ),
+    scenario=st.sampled_from(["nominal", "uncertain"]),
+)
+def test_any_input_keeps_the_state_finite_and_in_range(us: list[float], scenario: str) -> None:
+    """Whatever the valve is sent (out of range, inf, NaN), the state stays finite,
+    |PL| <= Ps, the piston within a hair of its stops and the pressures in [0, Ps]."""
+    s = scenario_sections(scenario)
+    p = PlantConfig(**s["plant"]).model_copy(update={"y_min": -0.002, "y_max": 0.002})
+    plant = Plant(p, DisturbanceConfig(**s["disturbance"]), SensorConfig(**s["sensor"]))
+    plant.reset(0.0)
+    m = Measurement()
+    for u in us:
+        for _ in range(20):
+            plant.step(u, 1e-3)
+        assert all(math.isfinite(z) for z in (plant.y, plant.v, plant.PL, plant.xv))
+        assert abs(plant.PL) <= p.Ps
+        assert -0.0025 < plant.y < 0.0025
+        assert abs(plant.xv) <= p.Ksv * p.u_max * (1 + 1e-9)
+        plant.measure(m)
+        assert 0.0 <= m.p1 <= p.Ps and 0.0 <= m.p2 <= p.Ps
 
 
 def test_friction_opposes_motion() -> None:
