@@ -1,12 +1,13 @@
 """`ehss-rt bench loop --seconds N [--config FILE] --json`: the 1 kHz loop with the
 proposed controller on the real-time simulated rig, against the bare timing floor.
 
-One run, back to back on the same machine minute: floor (N/2 s), service (N s), floor
-(N/2 s). The floor is the very same FixedRateLoop wake-up (sleep until spin_us before
-the deadline, then spin; same real-time settings applied on its own thread) with an
-empty body, so `lateness_us` vs `floor_lateness_us` isolates what the service costs the
-wake-up. The service window starts after a warm-up (activation, trajectory start) and
-its per-period lateness and compute time are read from the telemetry ring, exactly.
+One run, interleaved: cycles of [floor c s][service c s] (c ~ 10 s, N s of each in
+total), so the drift of a noisy shared machine hits both alike. The floor is the very
+same FixedRateLoop wake-up (sleep until spin_us before the deadline, then spin; the same
+real-time settings applied on its own thread) with an empty body, so `lateness_us` vs
+`floor_lateness_us` isolates what the service costs the wake-up. Each service window is
+a fresh service, measured after a 1 s warm-up (activation, trajectory start); its
+per-period lateness and compute time are read from the telemetry ring, exactly.
 
 `compute_us`: wake-up to the end of rig.write (estimator, reference, controller,
 supervisor, rig I/O) minus the simulated plant's own integration, which is `plant_us`
@@ -27,7 +28,8 @@ from ehss_rt.loop import FixedRateLoop, Histogram, LoopConfig
 from ehss_rt.service import Service
 from ehss_rt.telemetry import FAULT_CODES
 
-WARMUP_S = 1.0
+WARMUP_S = 1.0  # activation and trajectory start, excluded from each service window
+CYCLE_S = 10.0  # service window per cycle; each is preceded by a floor window as long
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -96,16 +98,11 @@ def _bench_config(args: argparse.Namespace) -> Any:
     return config_from_dict(data, args.config or "<built-in>")
 
 
-def run(args: argparse.Namespace) -> int:
-    cfg = _bench_config(args)
-    seconds = float(args.seconds)
-    t_wall = time.monotonic()
-    floor_a = _floor(cfg.loop, seconds / 2)
-
+def _service_segment(cfg: Any, seconds: float, acc: dict[str, Any]) -> None:
+    """One service window: fresh service, activate, track, warm up, measure `seconds`."""
     svc = Service(cfg)
     svc.start()
     ring = svc.telemetry
-    lat, comp = Histogram(), Histogram()
     try:
         svc.call("activate")
         svc.call("load_trajectory", {"spec": cfg.reference.model_dump(exclude_none=True)})
@@ -115,14 +112,13 @@ def run(args: argparse.Namespace) -> int:
         over0, faults0 = lp.overruns, svc.sup.faults
         plant0 = list(svc.plant_us.bins)
         nxt = ring.head
-        first = nxt
         t_end = time.monotonic() + seconds
-        lost = 0
+        lat, comp = acc["lat"], acc["comp"]
         while True:
             done = time.monotonic() >= t_end
             cols, n2 = ring.read(nxt, ring.capacity)
             if cols["seq"]:
-                lost += cols["seq"][0] - nxt
+                acc["lost"] += cols["seq"][0] - nxt
                 for v in cols["lateness_us"]:
                     lat.add(v)
                 for v in cols["compute_us"]:
@@ -131,20 +127,53 @@ def run(args: argparse.Namespace) -> int:
             if done:
                 break
             time.sleep(min(0.5, max(0.0, t_end - time.monotonic())))
-        over = lp.overruns - over0
-        faults_window = svc.sup.faults - faults0
-        faults = svc.sup.faults  # the whole run, warm-up included
-        plant = Histogram()
-        plant.bins = [b - a for a, b in zip(plant0, svc.plant_us.bins, strict=True)]
+        acc["overruns"] += lp.overruns - over0
+        acc["faults_in_window"] += svc.sup.faults - faults0
+        plant = acc["plant"]
+        for i, (a, b) in enumerate(zip(plant0, svc.plant_us.bins, strict=True)):
+            plant.bins[i] += b - a
         plant.count = sum(plant.bins)
-        plant.max = svc.plant_us.max
-        rt = svc.health()["loop"]["rt"]
-        status = svc.status()
-        rss = _rss_mb()
+        plant.max = max(plant.max, svc.plant_us.max)
+        acc["rt"] = svc.health()["loop"]["rt"]
+        st = svc.status()
+        acc["states_at_end"].append(st["state"])
+        acc["rss_mb"] = max(acc["rss_mb"], _rss_mb())
     finally:
         final = svc.stop()
-    floor_b = _floor(cfg.loop, seconds / 2)
-    floor = _merge(floor_a, floor_b)
+    acc["faults"] += final["health"]["faults"]  # warm-up included
+    for code, n in final["health"]["fault_counts"].items():
+        acc["fault_counts"][code] = acc["fault_counts"].get(code, 0) + n
+    acc["rig"] = final["health"]["rig"]
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = _bench_config(args)
+    seconds = float(args.seconds)
+    t_wall = time.monotonic()
+    # interleaved cycles [floor c][service c], so a noisy machine's drift hits both alike
+    n_cycles = max(1, round(seconds / CYCLE_S))
+    c = seconds / n_cycles
+    acc: dict[str, Any] = {
+        "lat": Histogram(),
+        "comp": Histogram(),
+        "plant": Histogram(),
+        "lost": 0,
+        "overruns": 0,
+        "faults": 0,
+        "faults_in_window": 0,
+        "fault_counts": {},
+        "states_at_end": [],
+        "rss_mb": 0.0,
+        "rt": {},
+        "rig": {},
+    }
+    floor = Histogram()
+    for _ in range(n_cycles):
+        floor = _merge(floor, _floor(cfg.loop, c))
+        _service_segment(cfg, c, acc)
+    lat, comp, plant = acc["lat"], acc["comp"], acc["plant"]
+    over, faults, faults_window = acc["overruns"], acc["faults"], acc["faults_in_window"]
+    rt, rss = acc["rt"], acc["rss_mb"]
 
     lat_s = lat.summary()
     floor_s = floor.summary()
@@ -168,12 +197,11 @@ def run(args: argparse.Namespace) -> int:
         "reference": cfg.reference.name,
         "seconds": seconds,
         "floor_periods": floor.count,
-        "samples_missed_by_reader": lost,
-        "first_seq": first,
-        "state_at_end": status["state"],
-        "fault_at_end": status["fault"] and status["fault"]["code"],
-        "fault_counts": final["health"]["fault_counts"],
-        "rig": final["health"]["rig"],
+        "cycles": n_cycles,
+        "samples_missed_by_reader": acc["lost"],
+        "states_at_end": acc["states_at_end"],
+        "fault_counts": acc["fault_counts"],
+        "rig": acc["rig"],
         "targets": {
             "lateness_p99_limit_us": round(lat_limit, 1),
             "lateness_p99_ok": lat_s["p99"] <= lat_limit,
