@@ -30,7 +30,16 @@ from ehss_rt.signals import RefSample, State
 from ehss_sim.plant import Plant
 
 DT = 1e-3  # the service's period [s]
-CONTROLLERS: tuple[str, ...] = ("pid", "pid-tuned", "dsc", "dsc-tuned", "nn", "proposed")
+CONTROLLERS: tuple[str, ...] = (
+    "pid",
+    "pid-tuned",
+    "dsc",
+    "dsc-tuned",
+    "nn",
+    "nn-tuned",
+    "proposed",
+    "proposed-tuned",
+)
 
 # The paper's signals per suite: run duration [s] (~2 periods of the slowest component of
 # the fast signals, Fig. 4 shows 0-10 s; 2-4 square periods; half the 40 s joint period

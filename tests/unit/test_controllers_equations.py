@@ -13,7 +13,7 @@ import pytest
 from pydantic import ValidationError
 
 from ehss_rt.config import Config, config_from_dict
-from ehss_rt.controllers import REGISTRY, gains_model, make_controller, rbf
+from ehss_rt.controllers import REGISTRY, gains_model, load_tuned_gains, make_controller, rbf
 from ehss_rt.controllers.dsc import DSC, DSCGains
 from ehss_rt.controllers.nn import NNBackstepping, NNGains
 from ehss_rt.controllers.proposed import Proposed, ProposedGains
@@ -328,7 +328,9 @@ def test_paper_gains_are_the_defaults() -> None:
 
 
 def test_registry_names_and_make_controller() -> None:
-    assert set(REGISTRY) == {"pid", "pid-tuned", "dsc", "dsc-tuned", "nn", "proposed"}
+    assert set(REGISTRY) == {
+        "pid", "pid-tuned", "dsc", "dsc-tuned", "nn", "nn-tuned", "proposed", "proposed-tuned"
+    }
     cfg = Config()
     for name in REGISTRY:
         c = make_controller(name, cfg, DT)
@@ -343,6 +345,19 @@ def test_tuned_fall_back_to_paper_gains_and_say_so() -> None:
         assert c.gains == gains_model("pid")()
     else:
         assert c.gains_source.startswith("tuned")
+
+
+def test_backbone_variants_take_only_the_tuned_backbone() -> None:
+    tuned, _ = load_tuned_gains("dsc")
+    cfg = config_from_dict({"controller": {"proposed": {"gamma1": 7.0}}})
+    c = make_controller("proposed-tuned", cfg, DT)
+    assert c.gains.gamma1 == 7.0  # network gains from [controller.proposed]
+    if tuned is not None:
+        assert (c.gains.k1, c.gains.k2, c.gains.alpha3) == (
+            tuned["k1"], tuned["k2"], tuned["alpha3"]
+        )
+        assert "backbone" not in c.gains_source and "k1, k2, k3" in c.gains_source
+        assert make_controller("nn-tuned", cfg, DT).gains.k2 == tuned["k2"]
 
 
 def test_config_sections() -> None:

@@ -4,11 +4,13 @@
     ctrl = make_controller("proposed", config, dt=0.001)
     u = ctrl.step(state, ref)
 
-Names: pid, pid-tuned, dsc, dsc-tuned, nn, proposed. The ``-tuned`` variants take their
-gains from package data ``ehss_rt/data/tuned_gains.json`` (written by ``ehss-rt tune``:
-``{"pid": {...}, "dsc": {...}, "command": "...", "objective": ...}``); while that file
-is missing or unusable they fall back to the paper's gains, and say so in
-``controller.gains_source``.
+Names: pid, pid-tuned, dsc, dsc-tuned, nn, nn-tuned, proposed, proposed-tuned. The
+``-tuned`` variants take their gains from package data ``ehss_rt/data/tuned_gains.json``
+(written by ``ehss-rt tune``: ``{"pid": {...}, "dsc": {...}, "command": "...", ...}``);
+while that file is missing or unusable they fall back to the paper's gains, and say so
+in ``controller.gains_source``. ``nn-tuned`` and ``proposed-tuned`` take only the tuned
+DSC's backstepping backbone (k1, k2, k3, alpha2, alpha3) and keep their own network
+gains: on the same backbone, the comparison then shows what the networks add.
 """
 
 from __future__ import annotations
@@ -43,19 +45,48 @@ class DSCTuned(DSC):
     name = "dsc-tuned"
 
 
+class NNTuned(NNBackstepping):
+    """NN backstepping (49) on the tuned DSC's backbone gains."""
+
+    name = "nn-tuned"
+
+
+class ProposedTuned(Proposed):
+    """The proposed controller (11)-(40) on the tuned DSC's backbone gains."""
+
+    name = "proposed-tuned"
+
+
 REGISTRY: dict[str, type[Controller]] = {
     "pid": PID,
     "pid-tuned": PIDTuned,
     "dsc": DSC,
     "dsc-tuned": DSCTuned,
     "nn": NNBackstepping,
+    "nn-tuned": NNTuned,
     "proposed": Proposed,
+    "proposed-tuned": ProposedTuned,
 }
 
-# the [controller.<section>] each name reads its gains from
-_SECTION = {"pid": "pid", "dsc": "dsc", "nn": "nn", "proposed": "proposed"}
-# tuned variants: the key in tuned_gains.json and the base section
-_TUNED = {"pid-tuned": "pid", "dsc-tuned": "dsc"}
+# the [controller.<section>] each name reads its (untuned) gains from
+_SECTION = {
+    "pid": "pid",
+    "pid-tuned": "pid",
+    "dsc": "dsc",
+    "dsc-tuned": "dsc",
+    "nn": "nn",
+    "nn-tuned": "nn",
+    "proposed": "proposed",
+    "proposed-tuned": "proposed",
+}
+BACKBONE = ("k1", "k2", "k3", "alpha2", "alpha3")
+# tuned variants: the key in tuned_gains.json and the fields taken from it (None = all)
+_TUNED: dict[str, tuple[str, tuple[str, ...] | None]] = {
+    "pid-tuned": ("pid", None),
+    "dsc-tuned": ("dsc", None),
+    "nn-tuned": ("dsc", BACKBONE),
+    "proposed-tuned": ("dsc", BACKBONE),
+}
 
 
 class ControllerConfig(BaseModel):
@@ -113,18 +144,23 @@ def make_controller(name: str, config: Config, dt: float) -> Controller:
     if name not in REGISTRY:
         raise ValueError(f"unknown controller {name!r}; known: {', '.join(REGISTRY)}")
     cls = REGISTRY[name]
+    section = _SECTION[name]
     if name in _TUNED:
-        key = _TUNED[name]
+        key, fields = _TUNED[name]
         tuned, source = load_tuned_gains(key)
         gains = cls.Gains()  # the paper's gains unless the tuned ones validate
         if tuned is not None:
+            if fields is not None:  # backbone only, network gains from the config
+                base = getattr(cfg, section).model_dump()
+                tuned = {**base, **{f: tuned[f] for f in fields if f in tuned}}
+                source += f"; {', '.join(fields)} from [{key}], rest from [controller.{section}]"
             try:
                 gains = cls.Gains.model_validate(tuned)
             except ValidationError as exc:
                 source = f"paper ({TUNED_GAINS_FILE} [{key}] out of bounds: {exc.errors()[0]})"
     else:
-        gains = getattr(cfg, _SECTION[name])
-        source = f"config [controller.{_SECTION[name]}]"
+        gains = getattr(cfg, section)
+        source = f"config [controller.{section}]"
     ctrl = cls(gains, config.nominal, dt, cfg.u_max)  # type: ignore[call-arg]
     ctrl.gains_source = source  # type: ignore[attr-defined]
     return ctrl
