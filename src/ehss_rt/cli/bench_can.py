@@ -9,8 +9,10 @@ Phase 2: `ehss-rt rig-emulator --config C --stats` + `ehss-rt serve --config C -
 
 JSON: period_rtt_us (SYNC sent -> every sensor frame of that SYNC received, fresh periods),
 raw_echo_rtt_us, lateness_us, compute_us (the service loop), frames_sent (both ends),
-frames_lost (sensor frames missing at their deadline + SYNCs and setpoints the emulator
-never got), faults (latched supervisor faults), targets and their verdicts.
+frames_lost (frames that never arrived: sensor frames missing at their deadline and never
+seen late, SYNCs and setpoints the emulator never got), frames_late (sensor frames that
+arrived after the response timeout: their periods were stale), faults (latched supervisor
+faults), targets and their verdicts.
 """
 
 from __future__ import annotations
@@ -280,8 +282,11 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
     h = final["health"]
     rig = h["rig"]
     lp = h["loop"]
+    # lost = never arrived: sensor frames missing at their deadline that did not turn up
+    # later as late frames, plus SYNCs and setpoints the emulator never received
+    late = rig["late"]
     lost = (
-        rig["frames_missing"]
+        max(0, rig["frames_missing"] - late)
         + max(0, rig["syncs"] - emu_stats["syncs"])
         + max(0, rig["setpoints_tx"] - emu_stats["setpoints"] - emu_stats["rejected"])
     )
@@ -294,6 +299,8 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
         "compute_us": lp["compute_us"],
         "frames_sent": rig["frames_tx"] + emu_stats["frames_tx"],
         "frames_lost": lost,
+        "frames_late": late,  # arrived after response_timeout: their periods were stale
+        "stale_periods": rig["stale_periods"],
         "faults": h["faults"],
         "fault_counts": h.get("fault_counts", {}),
         "periods": lp["periods"],
