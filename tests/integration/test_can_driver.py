@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterator
 import can
 import pytest
 from ehss_drivers import frames as F
-from ehss_drivers.can_rig import ST_REJECTS, CanRig
+from ehss_drivers.can_rig import ST_BUS_OFF, ST_REJECTS, CanRig
 from ehss_drivers.options import parse_options
 
 from ehss_rt.config import ConfigError
@@ -81,6 +81,15 @@ class Node(threading.Thread):
                    pos, prs]
         elif mode == "unknown":
             out = [can.Message(arbitration_id=0x555, data=b"\x01", is_extended_id=False), pos, prs]
+        elif mode == "bus_off":  # SocketCAN error frame, class CAN_ERR_BUSOFF
+            out = [pos, prs, can.Message(arbitration_id=0x040, is_error_frame=True,
+                                         data=bytes(8), is_extended_id=False)]
+        elif mode == "restarted":  # CAN_ERR_RESTARTED: the controller is back
+            out = [pos, prs, can.Message(arbitration_id=0x100, is_error_frame=True,
+                                         data=bytes(8), is_extended_id=False)]
+        elif mode == "error_frames":  # e.g. CAN_ERR_PROT: protocol violations
+            out = [pos, prs, can.Message(arbitration_id=0x008, is_error_frame=True,
+                                         data=bytes(8), is_extended_id=False)]
         elif mode == "emcy":
             out = [pos, prs, cd.emcy("valve", F.EMCY_HARDWARE, 0x01)]
         else:
@@ -235,6 +244,37 @@ def test_emergency_from_the_valve_faults_and_keeps_sample_stale(node: Node, chan
         res = cycle(rig, 4)
         assert [c for _, _, c in res if c] == ["emcy_valve"]
         assert not res[-1][0]
+    finally:
+        rig.close()
+
+
+def test_bus_off_faults_until_the_controller_restarts(node: Node, channel: str) -> None:
+    rig = make_rig(channel)
+    rig.open()
+    try:
+        cycle(rig, 3)
+        node.mode = "bus_off"
+        res = cycle(rig, 4)
+        assert [c for _, _, c in res if c] == ["bus_off"]
+        assert not res[-1][0] and res[-1][1] & ST_BUS_OFF
+        node.mode = "restarted"
+        cycle(rig, 2)
+        node.mode = "good"
+        res = cycle(rig, 3)
+        assert res[-1] == (True, 0, None)
+    finally:
+        rig.close()
+
+
+def test_repeated_error_frames_are_a_bus_error_fault(node: Node, channel: str) -> None:
+    rig = make_rig(channel, bus_error_limit=3)
+    rig.open()
+    try:
+        cycle(rig, 3)
+        node.mode = "error_frames"
+        res = cycle(rig, 6)
+        assert "bus_error" in [c for _, _, c in res if c], res
+        assert rig.stats()["error_frames"] >= 3
     finally:
         rig.close()
 
