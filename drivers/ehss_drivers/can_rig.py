@@ -105,6 +105,7 @@ class CanRig(Rig):
         self._last_hb = {"valve": now, "sensor": now}
         self._next_own_hb = now
         self._closed = False
+        self.last_bus_error = ""
         self.count: dict[str, int] = {
             "syncs": 0,
             "setpoints_tx": 0,
@@ -131,6 +132,8 @@ class CanRig(Rig):
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
+        if self.bus is not None and not self._closed:
+            self.close()  # re-open: release the old bus first
         self._reset_state()
         self.bus = open_bus(self.opts)
         self._send(self.codec.heartbeat("controller", F.NMT_BOOTUP))
@@ -142,15 +145,15 @@ class CanRig(Rig):
     def close(self) -> None:
         if self.bus is None or self._closed:
             return
-        self._closed = True
         self.safe_output()
         self._send(self.codec.heartbeat("controller", F.NMT_STOPPED))
+        self._closed = True
         with contextlib.suppress(Exception):  # closing must not raise
             self.bus.shutdown()
 
     def safe_output(self) -> None:
         """Null setpoint, enable off; best effort (errors are counted, never raised)."""
-        if self.bus is not None:
+        if self.bus is not None and not self._closed:
             self._send(self.codec.setpoint(0.0, False, self.counter))
             self.count["setpoints_tx"] += 1
 
@@ -432,4 +435,5 @@ class CanRig(Rig):
         d["period_rtt_us"] = self.rtt_us.summary((50.0, 99.0))
         d["conditions"] = sorted(self._active | {f"emcy_{r}" for r in self._emcy})
         d["bus"] = f"{self.opts.interface}:{self.opts.channel}"
+        d["last_bus_error"] = self.last_bus_error
         return d
