@@ -176,3 +176,31 @@ def test_lockstep_emulator_advances_one_period_per_sync(channel: str) -> None:
             assert emu.plant.t == pytest.approx(25 / RATE)
         finally:
             rig.close()
+
+
+def test_stopped_heartbeats_fault_the_driver(channel: str) -> None:
+    cfg = can_config(channel)
+    with EmuThread(cfg, channel, {"stop_heartbeat_after_s": 0.3}):
+        rig = open_rig(channel, heartbeat_timeout_s=0.3)
+        try:
+            codes = periods(rig, int(1.0 * RATE))  # heartbeats stop at 0.3 s, lost at 0.6 s
+            assert codes and all(c.startswith("heartbeat_lost_") for c in codes), codes
+            assert not rig.read().fresh  # sensor frames still come, but the node is gone
+        finally:
+            rig.close()
+
+
+def test_delayed_sensor_frames_arrive_late_and_leave_periods_stale(channel: str) -> None:
+    cfg = can_config(channel)
+    # 15 ms late: beyond the 0.6 x 20 ms response window
+    with EmuThread(cfg, channel, {"delay_s": 0.015, "faults_after_s": 0.3}):
+        rig = open_rig(channel, stale_limit=1000)
+        try:
+            periods(rig, 5)
+            fresh0 = rig.count["fresh_periods"]
+            periods(rig, 25)
+            s = rig.stats()
+            assert s["late"] >= 10 and s["stale_periods"] >= 10, s
+            assert s["fresh_periods"] - fresh0 < 20
+        finally:
+            rig.close()
