@@ -12,7 +12,9 @@ from pathlib import Path
 import pytest
 
 ROW_KEYS = {"scenario", "reference", "controller", "Me_mm", "mu_mm", "sigma_mm", "u_max_V"}
-CONTROLLERS = {"pid", "pid-tuned", "dsc", "dsc-tuned", "nn", "proposed"}
+CONTROLLERS = {
+    "pid", "pid-tuned", "dsc", "dsc-tuned", "nn", "nn-tuned", "proposed", "proposed-tuned"
+}  # fmt: skip
 
 
 def _ehss_rt(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -32,7 +34,7 @@ def test_compare_json_shape(tmp_path: Path) -> None:
     assert {"suite", "rows", "simulated_s", "wall_s", "realtime_factor"} <= set(out)
     assert out["suite"] == "sim"
     rows = out["rows"]
-    assert len(rows) == 2 * 2 * 6  # scenarios x references x controllers
+    assert len(rows) == 2 * 2 * len(CONTROLLERS)  # scenarios x references x controllers
     assert {r["controller"] for r in rows} == CONTROLLERS
     assert {r["scenario"] for r in rows} == {"nominal", "uncertain"}
     assert {r["reference"] for r in rows} == {"sim-multisine", "sim-square"}
@@ -42,7 +44,7 @@ def test_compare_json_shape(tmp_path: Path) -> None:
             assert isinstance(r[k], float) and r[k] >= 0.0, r
         assert r["mu_mm"] <= r["Me_mm"]
         assert r["u_max_V"] <= 10.0
-    assert out["simulated_s"] == pytest.approx(24 * 0.6)
+    assert out["simulated_s"] == pytest.approx(len(rows) * 0.6)
     assert out["realtime_factor"] == pytest.approx(out["simulated_s"] / out["wall_s"])
     pngs = sorted(x.name for x in (tmp_path / "figs").glob("*.png"))
     assert pngs == [

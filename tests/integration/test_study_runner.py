@@ -5,7 +5,7 @@ from __future__ import annotations
 from concurrent.futures import ProcessPoolExecutor
 
 import pytest
-from ehss_sim.study import SUITES, RunCase, build_config, run_case, suite_cases
+from ehss_sim.study import CONTROLLERS, SUITES, RunCase, build_config, run_case, suite_cases
 from ehss_sim.tuning import Candidate, evaluate, tune_controller
 
 from ehss_rt.config import ConfigError
@@ -24,7 +24,7 @@ def test_run_is_deterministic_and_tracks() -> None:
 
 def test_suite_cases_cover_the_matrix() -> None:
     cases = suite_cases("all")
-    assert len(cases) == 2 * len(SUITES["all"]) * 6
+    assert len(cases) == 2 * len(SUITES["all"]) * len(CONTROLLERS)
     assert {c.t_start for c in cases if c.reference == "sim-square"} == {0.0}
 
 
