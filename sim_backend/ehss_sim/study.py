@@ -1,13 +1,23 @@
 """Offline closed-loop studies on the simulated plant: one run, and the paper's Table 1/2
 comparison over references x controllers x scenarios.
 
-One period of `run_case`, exactly as the 1 kHz service does it (dt = 1 ms):
+`run_case` is the service's maths, period for period (tests/integration/test_parity.py
+checks it sample by sample against a lock-step Service on the SimRig):
 
-    plant.measure -> estimator.update -> reference.sample -> controller.step -> plant.step
+- start-up, as the service and the host app do it: the plant at rest on x1d(0), valve
+  null for `inactive_periods` (the estimator starts on the first sample), then
+  `activate` (controller reset on a hold of the measured position, valve command 0),
+  `hold_periods` periods holding, then `start`: the trajectory runs from the next
+  period on, sampled at run time dt, 2 dt, ... (the service applies `start` at the end
+  of a period; its first trajectory period is one period later);
+- one period: plant.measure -> estimator.update (x1 = measured x, x3 = (p1 - p2)
+  A_nominal, x2 estimated) -> reference.sample -> controller.step -> Supervisor.limit
+  (|u|, slew) -> plant.step (dt = 1 ms, zero-order hold), as SimRig in lock-step.
 
-so the controller only ever sees sampled, noisy, quantised measurements (x1 = x,
-x3 = (p1 - p2) A_nominal) and an estimated x2. The indices use the true position.
-Everything in the loop is plain floats; arrays are made once at the end.
+The controller only ever sees sampled, noisy, quantised measurements. The indices use
+the true position (the service's host app uses the measured one: at 1 um quantisation
+this moves M_e by < 1 um, see the parity test). Everything in the loop is plain floats;
+arrays are made once at the end.
 """
 
 from __future__ import annotations
@@ -27,6 +37,7 @@ from ehss_rt.reference import build_reference, step_height
 from ehss_rt.rig import Measurement
 from ehss_rt.scenario import SCENARIO_NAMES, deep_merge, scenario_sections
 from ehss_rt.signals import RefSample, State
+from ehss_rt.supervisor import Supervisor
 from ehss_sim.plant import Plant
 
 DT = 1e-3  # the service's period [s]
@@ -82,6 +93,10 @@ class RunCase:
     record: bool = True  # keep the time series (False: indices only, for tuning)
     record_extra: bool = False  # also keep measured x, estimated x2 and F_L (for CSV)
     t_start: float = 0.0  # start of the index window [s]
+    # the service's start-up (see module docstring): periods before `activate` (>= 1:
+    # activate needs a measurement) and between `activate` and `start` (>= 0)
+    inactive_periods: int = 1
+    hold_periods: int = 1
 
     @property
     def reference_spec(self) -> dict[str, Any]:
@@ -121,18 +136,36 @@ def run_case(
     plant = Plant(cfg.plant, cfg.disturbance, cfg.sensor, seed=case.seed)
     r = RefSample()
     ref.sample(0.0, r)
-    plant.reset(r.xd)  # start at rest on the reference
+    plant.reset(r.xd)  # at rest on the reference (SimRig.open: plant.reset(y0))
     A = cfg.nominal.A  # the controller's model turns pressures into x3 = PL A
     make_est = estimator_factory or _default_estimator
     est = make_est(cfg.nominal, dt, cfg.controller.observer_bandwidth)
     ctrl = make_controller(case.controller, cfg, dt)
+    sup = Supervisor(cfg.supervisor, dt)
     meas = Measurement()
     s = State()
-    plant.measure(meas)
-    est.reset(meas.x, (meas.p1 - meas.p2) * A)
-    s.x1, s.x2, s.x3 = meas.x, 0.0, (meas.p1 - meas.p2) * A
+    measure, update, sample = plant.measure, est.update, ref.sample
+    cstep, pstep, limit = ctrl.step, plant.step, sup.limit
+
+    # --- the service's start-up: inactive (valve null), activate, hold, start
+    n_pre = max(1, case.inactive_periods)
+    for k in range(n_pre):
+        measure(meas)
+        if k == 0:  # the service's estimator starts on its first good sample
+            est.reset(meas.x, (meas.p1 - meas.p2) * A)
+        update(meas.x, (meas.p1 - meas.p2) * A, s)
+        pstep(0.0, dt)
+    x_hold = s.x1  # activate: hold the measured position, controller reset, u_last 0
+    r.xd, r.xd1, r.xd2, r.xd3 = x_hold, 0.0, 0.0, 0.0
     ctrl.reset(s, r, 0.0)
-    plant.reset(r.xd)  # the reset measurement must not advance the noise or seq
+    sup.u_last = 0.0
+    for _ in range(max(0, case.hold_periods)):
+        measure(meas)
+        update(meas.x, (meas.p1 - meas.p2) * A, s)
+        r.xd, r.xd1, r.xd2, r.xd3 = x_hold, 0.0, 0.0, 0.0
+        pstep(limit(cstep(s, r)), dt)
+    t_plant0 = plant.t  # plant time of the first trajectory period
+    um, slew, u_last = sup.u_max, sup.slew_step, sup.u_last
 
     # preallocated records; the loop below binds everything it calls to locals
     rec = case.record and case.record_extra
@@ -143,15 +176,17 @@ def run_case(
     U = array("d", bytes(8 * n))
     XM = array("d", bytes(8 * m_rec))
     X2 = array("d", bytes(8 * m_rec))
-    measure, update, sample = plant.measure, est.update, ref.sample
-    cstep, pstep = ctrl.step, plant.step
     t0 = time.perf_counter()
     for k in range(n):
         measure(meas)
         update(meas.x, (meas.p1 - meas.p2) * A, s)
-        t = k * dt
+        t = (k + 1) * dt  # run time: `start` was applied one period earlier
         sample(t, r)
         u = cstep(s, r)
+        # Supervisor.limit inlined (|u| <= u_max, slew): the hot loop of every study
+        u = um if u > um else (-um if u < -um else u)
+        u = u_last + slew if u > u_last + slew else (u_last - slew if u < u_last - slew else u)
+        u_last = u
         T[k] = t
         XD[k] = r.xd
         Y[k] = plant.y
@@ -180,7 +215,7 @@ def run_case(
     if rec:
         res.x_meas, res.x2_hat = XM, X2
         fl = plant.load_force
-        res.F_L = array("d", (fl(tk) for tk in T))
+        res.F_L = array("d", (fl(t_plant0 + k * dt) for k in range(n)))
     return res
 
 

@@ -15,7 +15,7 @@ def test_run_is_deterministic_and_tracks() -> None:
     case = RunCase("uncertain", "exp-sine", "pid", 1.5, t_start=1.0, record_extra=True)
     a, b = run_case(case), run_case(case)
     assert a.indices == b.indices  # seeded noise: the same run twice
-    assert len(a.t) == 1500 and a.t[1] == pytest.approx(1e-3)
+    assert len(a.t) == 1500 and a.t[1] - a.t[0] == pytest.approx(1e-3)
     assert a.indices["Me_mm"] < 5.0  # tracks a 5 mm sine, if not well
     # the controller saw the sensor, not the truth: measured x is quantised to 1 um
     assert all(abs(x / 1e-6 - round(x / 1e-6)) < 1e-6 for x in a.x_meas[:200])

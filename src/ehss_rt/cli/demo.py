@@ -5,8 +5,11 @@
 2. runs `ehss-host run` (another subprocess) with the proposed controller on the paper's
    multi-sine 5 sin(5t) + 2 sin(12.5t) mm: claim, upload, activate, record every 1 kHz
    telemetry sample, stop, release; prints M_e / mu / sigma and writes the figure;
-3. runs the offline, lock-step `ehss-rt simulate` of the same case and prints the two side
-   by side with how closely they agree and why they cannot agree exactly.
+3. runs the offline, lock-step `ehss-rt simulate` of the same case (same maths, same
+   start-up: see tests/integration/test_parity.py), compares the two traces sample by
+   sample and prints how closely they agree and what the difference comes from, each
+   reason measured on this run: the real-time rig's wall-clock periods (late periods
+   hold the old command longer) and the measured vs true position in the indices.
 """
 
 from __future__ import annotations
@@ -198,8 +201,66 @@ def _late_periods(rec_path: Path) -> tuple[int, int, float]:
     return int(lat.size), int((lat > 1000.0).sum()), round(stall, 1)
 
 
+LATE_US = 200.0  # a period this late is "late" for the agreement analysis
+AFTER_LATE_S = 0.2  # and the error is followed this long after it
+
+
+def trace_agreement(rec_path: Path, off_csv: Path, t_start: float) -> dict[str, Any] | None:
+    """Sample-by-sample comparison of the service's recording with the offline CSV (the
+    same start-up, so the same run time base: sample k at (k + 1) dt):
+
+    - x_diff_um: max / rms |x_service - x_offline| over the measured positions;
+    - late: periods more than LATE_US late, and where the service's largest error is
+      relative to them;
+    - Me without late: the service's M_e with AFTER_LATE_S after each late period left
+      out, beside the offline M_e over the same samples;
+    - quantisation: offline M_e on the measured vs the true position."""
+    import numpy as np
+
+    from ehss_rt.host.recording import Recording
+
+    try:
+        rec = Recording.load(rec_path)
+        t, x, ref, lat = (rec.array(k) for k in ("t", "x", "ref", "lateness_us"))
+        off = np.genfromtxt(off_csv, delimiter=",", names=True)
+    except (OSError, KeyError, ValueError):
+        return None
+    n = min(t.size, off.size)
+    if n < 2:
+        return None
+    dt = float(t[1] - t[0]) if t.size > 1 else 1e-3
+    tt = t[:n] - (t[0] - dt)
+    x, ref, lat = x[:n], ref[:n], lat[:n]
+    ox, oy, oxd = off["x_meas_m"][:n], off["y_m"][:n], off["xd_m"][:n]
+    win = tt >= t_start - 1e-9
+    e_s, e_o = np.abs(x - ref), np.abs(ox - oxd)
+    late_idx = np.flatnonzero(lat > LATE_US)
+    near_late = np.zeros(n, dtype=bool)
+    for i in late_idx:
+        near_late[i : i + round(AFTER_LATE_S / dt)] = True
+    i_max = int(np.argmax(np.where(win, e_s, 0.0)))
+    prior = late_idx[(late_idx <= i_max) & (late_idx > i_max - round(AFTER_LATE_S / dt))]
+    keep = win & ~near_late
+    xd = np.abs(x - ox)
+    return {
+        "x_diff_um": {"max": round(float(xd.max()) * 1e6, 3),
+                      "rms": round(float(np.sqrt(np.mean(xd**2))) * 1e6, 3)},
+        "ref_diff_m": float(np.abs(ref - oxd).max()),
+        "late_periods": int(late_idx.size),
+        "late_over_us": LATE_US,
+        "lateness_max_us": round(float(lat.max()), 1),
+        "Me_at_t_s": round(float(tt[i_max]), 3),
+        "Me_after_late_us": None if prior.size == 0 else round(float(lat[prior].max()), 1),
+        "Me_without_late_mm": {"service": float(e_s[keep].max()) * 1e3 if keep.any() else None,
+                               "offline": float(e_o[keep].max()) * 1e3 if keep.any() else None},
+        "offline_Me_measured_mm": float(e_o[win].max()) * 1e3,
+        "offline_Me_true_mm": float(np.abs(oy - oxd)[win].max()) * 1e3,
+    }
+
+
 def _agreement(svc: dict[str, Any], off: dict[str, Any], serve: dict[str, Any] | None,
-               late: tuple[int, int, float] = (0, 0, 0.0)) -> tuple[dict[str, Any], str]:
+               late: tuple[int, int, float] = (0, 0, 0.0),
+               tr: dict[str, Any] | None = None) -> tuple[dict[str, Any], str]:
     diff = {}
     for k in ("Me_mm", "mu_mm", "sigma_mm"):
         a, b = svc.get(k), off.get(k)
@@ -211,37 +272,44 @@ def _agreement(svc: dict[str, Any], off: dict[str, Any], serve: dict[str, Any] |
     lat = lp.get("lateness_us") or {}
     if not diff:
         return diff, "No comparison: one of the two runs gave no indices."
-    worst = max(d["rel"] for d in diff.values())
-    worst_um = max(d["abs_um"] for d in diff.values())
-    verdict = ("agree closely" if worst <= 0.25 else "agree in order of magnitude"
-               if worst <= 1.0 else "differ markedly")
     n, n_late, stall = late
-    n_late = n_late or int(stall > 1.5)
-    sentence = (
-        f"The service run and the offline lock-step simulation {verdict}: the largest "
-        f"difference is {worst_um:.1f} um ({worst * 100:.0f} % of the offline value). "
-        f"They cannot agree exactly: the service's simulated rig integrates wall-clock "
-        f"time, so a late period holds the old valve command for longer and the plant "
-        f"drifts meanwhile (this run: {n_late} of {n} recorded periods > 1 ms late, "
-        f"longest gap between two periods {stall:g} ms, "
-        f"lateness p99 {lat.get('p99', '?')} us, max {lat.get('max', '?')} us, "
-        f"{lp.get('overruns', '?')} overruns; simulate has none by construction); the "
-        f"service's indices come from the telemetry's measured, 1 um-quantised position "
-        f"where simulate uses the true piston position; and the start differs: the service "
-        f"resets the adaptive controller when it is activated into a hold and the "
-        f"trajectory begins one period after `start`, while simulate resets it on the "
-        f"moving reference at t = 0, so the RBF weights take another path."
-    )
-    if not n_late:
-        sentence += (" With no period late, as here, the gap is not timing (a lock-step run "
-                     "of the service gave the same mu, 0.0124 mm, as a real-time one): the "
-                     "different start is the likely cause.")
-    if n_late:
-        mu = diff.get("mu_mm")
-        mu_txt = f" (here mu differs by {mu['rel'] * 100:.0f} %)" if mu else ""
-        sentence += (" M_e is the index most sensitive to the late periods: one stall of a "
-                     f"few ms gives a spike that sets it, while mu moves far less{mu_txt}.")
-    return diff, sentence
+    parts = ["The service and `simulate` run the same maths with the same start-up "
+             "(activate into a hold, the trajectory from the period after `start`); a "
+             "lock-step service reproduces `simulate` sample by sample to rounding "
+             "(tests/integration/test_parity.py)."]
+    parts.append("Here: " + ", ".join(
+        f"{k.split('_')[0]} {d['service']:.4f} vs {d['offline']:.4f} mm "
+        f"({d['abs_um']:.1f} um, {d['rel'] * 100:.0f} %)" for k, d in diff.items()) + ".")
+    if tr is not None:
+        q_um = abs(tr["offline_Me_measured_mm"] - tr["offline_Me_true_mm"]) * 1e3
+        parts.append(
+            f"The recorded position differs from the offline one by {tr['x_diff_um']['max']:.1f}"
+            f" um at most ({tr['x_diff_um']['rms']:.2f} um rms): the service's rig "
+            f"integrates wall-clock time, so every period lasts what the loop really took "
+            f"(lateness p99 {lat.get('p99', '?')} us, max {lat.get('max', '?')} us over the "
+            f"service's life; {tr['late_periods']} recorded periods > {tr['late_over_us']:g}"
+            f" us late, the latest {tr['lateness_max_us']:g} us; {n_late} > 1 ms; longest "
+            f"gap {stall:g} ms) and a late period holds the old valve command for longer."
+        )
+        wl = tr["Me_without_late_mm"]
+        if tr["Me_after_late_us"] is not None and wl["service"] is not None:
+            parts.append(
+                f"The service's M_e (at t = {tr['Me_at_t_s']:g} s) comes "
+                f"{AFTER_LATE_S * 1e3:g} ms or less after a period {tr['Me_after_late_us']:g}"
+                f" us late; leaving out {AFTER_LATE_S * 1e3:g} ms after each late period, "
+                f"M_e is {wl['service']:.4f} (service) vs {wl['offline']:.4f} mm (offline).")
+        elif wl["service"] is not None:
+            parts.append(f"No late period precedes the service's largest error (at t = "
+                         f"{tr['Me_at_t_s']:g} s); outside late periods M_e is "
+                         f"{wl['service']:.4f} vs {wl['offline']:.4f} mm.")
+        parts.append(
+            f"The service's indices use the measured (1 um-quantised) position, simulate's "
+            f"the true one: on the offline run that moves M_e by {q_um:.2f} um "
+            f"({tr['offline_Me_measured_mm']:.4f} vs {tr['offline_Me_true_mm']:.4f} mm).")
+    else:
+        parts.append(f"No sample-by-sample comparison (offline trace missing); {n_late} of "
+                     f"{n} recorded periods > 1 ms late.")
+    return diff, " ".join(parts)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -252,6 +320,7 @@ def run(args: argparse.Namespace) -> int:
     t_start = min(1.0, 0.5 * duration)
     cfg_path, source = service_config(args.config, out)
     rec_path, plot_path = out / "run.csv", out / "run.png"
+    off_csv = out / "offline.csv"
     say = (lambda *a: None) if args.json else (lambda *a: print(*a, flush=True))
     say(f"[1/3] starting the service: ehss-rt serve --config {cfg_path} (from {source})")
     with ServeProcess(cfg_path, out / "serve.log") as serve:
@@ -273,18 +342,20 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 1
     say(f"[3/3] offline: ehss-rt simulate --controller {CONTROLLER} --reference {REFERENCE} "
-        f"--duration {duration:g} --t-start {t_start:g} --config {cfg_path} --json")
+        f"--duration {duration:g} --t-start {t_start:g} --config {cfg_path} --csv {off_csv} "
+        "--json")
     sim = subprocess.run(
         [*_python_cmd("ehss_rt.cli:main"), "simulate", "--controller", CONTROLLER,
          "--reference", REFERENCE, "--duration", str(duration), "--t-start", str(t_start),
-         "--config", str(cfg_path), "--json"],
+         "--config", str(cfg_path), "--csv", str(off_csv), "--json"],
         stdout=subprocess.PIPE, text=True, timeout=600)
     try:
         off = json.loads(sim.stdout.strip().splitlines()[-1])
     except (ValueError, IndexError):
         off = {"error": f"simulate failed (exit {sim.returncode})"}
     idx = svc_res.get("indices") or {}
-    diff, sentence = _agreement(idx, off, final, _late_periods(rec_path))
+    tr = trace_agreement(rec_path, off_csv, t_start)
+    diff, sentence = _agreement(idx, off, final, _late_periods(rec_path), tr)
     summary = {
         "reference": REFERENCE, "controller": CONTROLLER, "duration_s": duration,
         "index_window_s": [t_start, duration], "config": str(cfg_path),
@@ -292,7 +363,7 @@ def run(args: argparse.Namespace) -> int:
                     "expected": svc_res.get("expected"), "lost": svc_res.get("lost"),
                     "record": svc_res.get("record"), "plot": svc_res.get("plot"),
                     "loop": ((final or {}).get("health") or {}).get("loop")},
-        "offline": off, "agreement": diff, "explanation": sentence,
+        "offline": off, "agreement": diff, "traces": tr, "explanation": sentence,
         "host_exit": host.returncode,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
