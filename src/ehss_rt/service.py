@@ -33,6 +33,7 @@ from ehss_rt.reference import build_reference
 from ehss_rt.reference.base import Reference
 from ehss_rt.reference.stream import StreamError, StreamReference
 from ehss_rt.rig import Command, Measurement, Rig, load_backend
+from ehss_rt.service_approach import plan_approach
 from ehss_rt.signals import RefSample, State
 from ehss_rt.supervisor import (
     F_CONTROLLER,
@@ -106,16 +107,34 @@ class _Request:
 
 
 class _Trajectory:
-    """A validated trajectory waiting to be started (built on the caller's thread)."""
+    """A validated trajectory waiting to be started (built on the caller's thread).
+    x0: its x1d(0); approach: the load asked for an approach move; base: the loaded
+    trajectory an approach was prepended to (else itself); approach_s: that move's length."""
 
-    __slots__ = ("bounds", "duration", "name", "ref", "spec")
+    __slots__ = ("approach", "approach_s", "base", "bounds", "duration", "name", "ref", "spec",
+                 "x0")
 
-    def __init__(self, ref: Reference, duration: float | None, spec: dict, bounds: tuple) -> None:
+    def __init__(
+        self,
+        ref: Reference,
+        duration: float | None,
+        spec: dict,
+        bounds: tuple,
+        approach: bool = False,
+        base: _Trajectory | None = None,
+        approach_s: float = 0.0,
+    ) -> None:
         self.ref = ref
         self.duration = duration
         self.spec = spec
         self.name = str(spec.get("name", getattr(ref, "name", "?")))
         self.bounds = bounds
+        self.approach = approach
+        self.base = self if base is None else base
+        self.approach_s = approach_s
+        r0 = RefSample()
+        ref.sample(0.0, r0)
+        self.x0 = r0.xd
 
 
 class Service:
@@ -517,6 +536,8 @@ class Service:
             return (name, merged)
         if op == "load_trajectory":
             return self._prepare_trajectory(a)
+        if op == "start":
+            return self._prepare_approach(a)
         if op == "stream_setpoints":
             x_from = None
             if self._ref_mode != REF_STREAM:
@@ -544,8 +565,57 @@ class Service:
             return None if to is None else float(to)
         return None
 
+    def _prepare_approach(self, a: dict) -> _Trajectory | None:
+        """start: the approach move, if asked for (here or at load_trajectory), planned
+        from the measured position now; the loop re-checks that the axis is still there."""
+        approach = a.get("approach", False)
+        if not isinstance(approach, bool):
+            raise ServiceError("bad_args", "start: 'approach' must be true or false")
+        base = self._loaded
+        if base is None or not (approach or base.approach):
+            return None
+        sc = self.config.supervisor
+        x_a = self._s.x1
+        try:
+            ap = plan_approach(base.ref, x_a, sc.velocity_max, sc.accel_max)
+        except ValueError as exc:
+            raise ServiceError("trajectory_limits", str(exc)) from None
+        lo, hi, vmax, amax = ap.approach_bounds()
+        if lo < sc.stroke_min or hi > sc.stroke_max:
+            raise ServiceError(
+                "trajectory_limits",
+                f"stroke: the approach from {x_a:.6g} m spans [{lo:.6g}, {hi:.6g}] m, limits "
+                f"[{sc.stroke_min}, {sc.stroke_max}] m (supervisor.stroke_min/stroke_max)",
+            )
+        blo, bhi, bv, ba = base.bounds
+        return _Trajectory(
+            ap,
+            None if base.duration is None else base.duration + ap.T,
+            base.spec,
+            (min(lo, blo), max(hi, bhi), max(vmax, bv), max(amax, ba)),
+            base=base,
+            approach_s=ap.T,
+        )
+
+    def _check_start(self, op: str, x0: float, x1: float) -> None:
+        """Refuse a trajectory whose x1d(0) is farther than start_tolerance_m from the axis:
+        started as is, it would be a position step limited only by |u| and slew."""
+        tol = self.config.supervisor.start_tolerance_m
+        d = abs(x0 - x1)
+        if not d <= tol:
+            raise ServiceError(
+                "trajectory_start",
+                f"{op}: the trajectory starts at x1d(0) = {x0:.6g} m, {d * 1e3:.3f} mm from "
+                f"the axis at {x1:.6g} m; tolerance {tol * 1e3:g} mm "
+                "(supervisor.start_tolerance_m): move there first or ask for an approach "
+                "move (approach: true)",
+            )
+
     def _prepare_trajectory(self, a: dict) -> _Trajectory:
         sc = self.config.supervisor
+        approach = a.get("approach", False)
+        if not isinstance(approach, bool):
+            raise ServiceError("bad_args", "load_trajectory: 'approach' must be true or false")
         spec = a.get("spec")
         if not isinstance(spec, dict):
             raise ServiceError("bad_trajectory", "load_trajectory: 'spec' (mapping) is required")
@@ -587,7 +657,8 @@ class Service:
                 "m/s^2 (supervisor.accel_max)",
             )
         return _Trajectory(
-            ref, None if duration is None else float(duration), spec, (lo, hi, vmax, amax)
+            ref, None if duration is None else float(duration), spec, (lo, hi, vmax, amax),
+            approach=approach,
         )
 
     def _drain(self) -> None:
@@ -664,6 +735,8 @@ class Service:
                 "applied": name == self._ctrl_name,
             }
         if op == "load_trajectory":
+            if state == ACTIVE and not prep.approach:
+                self._check_start("load_trajectory", prep.x0, s.x1)
             self._loaded = prep
             lo, hi, vmax, amax = prep.bounds
             return {
@@ -674,14 +747,25 @@ class Service:
         if op == "start":
             if state != ACTIVE:
                 raise ServiceError("not_active", f"start: state is {STATE_NAMES[state]}")
-            if self._loaded is None:
+            loaded = self._loaded
+            if loaded is None:
                 raise ServiceError("no_trajectory", "start: load a trajectory first")
+            if prep is None:
+                traj = loaded
+                self._check_start("start", loaded.x0, s.x1)
+            else:
+                if prep.base is not loaded:
+                    raise ServiceError("bad_args", "start: another trajectory was loaded "
+                                       "while the approach was planned; send start again")
+                traj = prep
+                self._check_start("start (approach planned from here)", prep.x0, s.x1)
             if self._ref_mode == REF_STREAM:
                 self._stream.clear()
-            self._traj = self._loaded
+            self._traj = traj
             self._traj_t0 = self._t
             self._ref_mode = REF_TRAJ
-            return {"name": self._traj.name, "t0": self._t, "duration": self._traj.duration}
+            return {"name": traj.name, "t0": self._t, "duration": traj.duration,
+                    "approach_s": traj.approach_s}
         if op == "stop":
             if self._ref_mode != REF_HOLD:
                 self._sample_reference(self._t, r)
@@ -752,7 +836,7 @@ class Service:
             else {
                 "name": loaded.name,
                 "duration": loaded.duration,
-                "active": mode == REF_TRAJ and traj is loaded,
+                "active": mode == REF_TRAJ and traj is not None and traj.base is loaded,
             },
             "t": self._t,
             "seq": self.telemetry.head,

@@ -108,6 +108,14 @@ class SupervisorConfig(BaseModel):
         description="controller switch: the command offset at the switch decays with this "
         "time constant (bumpless even for a static law such as DSC); 0 = off",
     )
+    start_tolerance_m: float = Field(
+        0.5e-3,
+        ge=0.0,
+        le=1.0,
+        description="start / load_trajectory (while active): the trajectory's x1d(0) may be "
+        "this far from the measured position [m]; farther is refused (trajectory_start) "
+        "unless the request asks for an approach move",
+    )
     hold_kp: float = Field(2000.0, ge=0.0, le=1e6, description="hold law gain [V/m]")
     hold_kd: float = Field(0.0, ge=0.0, le=1e4, description="hold law damping [V s/m]")
 

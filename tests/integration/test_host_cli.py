@@ -137,7 +137,7 @@ def test_run_uploaded_waypoints_into_a_compact_npz_recording(serve: Any, tmp_pat
                           for i in range(201)))
     npz = tmp_path / "run.npz"
     r = host("run", *conn(serve), "--waypoints", str(wp), "--rate", "100", "--controller",
-             "pid", "--duration", "1", "--record", str(npz), "--json")
+             "pid", "--duration", "1", "--approach", "--record", str(npz), "--json")
     assert r.returncode == 0, r.stderr + r.stdout
     out = json.loads(r.stdout)
     assert out["reference"] == "waypoints" and out["lost"] == 0 and out["samples"] == 1000

@@ -90,7 +90,11 @@ def test_stop_and_hold_references(svc: Service) -> None:
     assert svc.status()["reference"] == {"mode": "hold", "hold_x": x}
     assert svc.wait_periods(300)
     assert svc.status()["x"] == pytest.approx(x, abs=5e-4)
-    svc.call("start")  # from its t = 0 again
+    if abs(x) > 0.5e-3:  # the sine restarts at 0: a step, refused without an approach
+        with pytest.raises(ServiceError) as ei:
+            svc.call("start")
+        assert ei.value.code == "trajectory_start"
+    svc.call("start", {"approach": True})  # from its t = 0 again, after the approach
     assert svc.status()["reference"]["t"] < 0.1
     h = svc.call("hold")["hold_x"]
     assert h == pytest.approx(svc.status()["x"], abs=5e-4)
@@ -128,8 +132,8 @@ def test_u_and_slew_limits_on_every_command() -> None:
     svc = make_service(supervisor={"u_max": 1.5, "slew_v_per_s": 200.0})  # 0.2 V/period
     try:
         svc.call("activate")
-        svc.call("load_trajectory", {"spec": {"name": "exp-square"}})
-        svc.call("start")
+        svc.call("load_trajectory", {"spec": {"name": "exp-square"}, "approach": True})
+        svc.call("start")  # exp-square starts at -5 mm: after an approach move
         k0 = svc.telemetry.head
         cols = samples(svc, k0, k0 + 3000)
         u = cols["u"]

@@ -159,10 +159,14 @@ class LoadTrajectory(_Request):
     # run time [s]; the axis then holds the end point. None: runs until stop (a waypoint
     # trajectory ends with its last knot by itself).
     duration: Annotated[float, Field(gt=0.0, le=1e6)] | None = None
+    # while active, a trajectory starting farther than supervisor.start_tolerance_m from
+    # the axis is refused (trajectory_start) unless true: `start` then prepends an approach
+    approach: bool = False
 
 
 class Start(_Request):
     type: Literal["start"] = "start"
+    approach: bool = False  # prepend a smooth approach move to the trajectory's start
 
 
 class Stop(_Request):
@@ -265,6 +269,7 @@ ERROR_CODES: dict[str, str] = {
     "unknown_controller": "no controller of that name",
     "gains_out_of_bounds": "gains rejected by the controller's bounds",
     "trajectory_limits": "the trajectory leaves the stroke/velocity/acceleration limits",
+    "trajectory_start": "the trajectory starts too far from the axis (start_tolerance_m)",
     "timeout": "the control loop did not take the request in time",
     "busy": "the server is shutting down",
     "internal": "an unexpected server error (reported, never raised into the loop)",

@@ -97,7 +97,9 @@ def run(args: argparse.Namespace) -> int:
             try:
                 svc.call("activate")
                 spec = cfg.reference.model_dump(exclude_none=True)
-                svc.call("load_trajectory", {"spec": spec})
+                # approach: a reference that does not start where the axis is gets a
+                # smooth move there first (else refused: trajectory_start)
+                svc.call("load_trajectory", {"spec": spec, "approach": True})
                 svc.call("start")
                 _log(f"active, tracking {cfg.reference.name}")
             except ServiceError as exc:

@@ -105,7 +105,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     show = None if (args.quiet or args.json) else progress_bar()
     with ep.client() as c, ep.telemetry_sub() as tlm:
         res = run_trajectory(c, tlm, spec, args.controller, args.duration,
-                             t_start=args.t_start, progress=show,
+                             t_start=args.t_start, progress=show, approach=args.approach,
                              meta={"host_command": " ".join(sys.argv)})
     rec = res.recording
     out: dict[str, Any] = {"controller": args.controller, "reference": spec["name"],
@@ -282,6 +282,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rate", type=float, default=None, help="waypoint rate [Hz]")
     r.add_argument("--controller", default="proposed")
     r.add_argument("--duration", type=float, required=True, help="recorded time [s]")
+    r.add_argument("--approach", action="store_true",
+                   help="move smoothly to the trajectory's start first (else a start farther "
+                   "than the service's start_tolerance_m is refused)")
     r.add_argument("--t-start", type=float, default=0.0,
                    help="indices from this many seconds into the run (skip the start-up)")
     r.add_argument("--record", default=None, help="recording file (.csv, or .npz compact)")

@@ -43,7 +43,7 @@ def _state_is(status: dict[str, Any], *names: str) -> bool:
 def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], controller: str,
                    duration: float, *, rate_hz: float = 1000.0, t_start: float = 0.0,
                    progress: Progress | None = None,
-                   meta: dict[str, Any] | None = None) -> RunResult:
+                   meta: dict[str, Any] | None = None, approach: bool = False) -> RunResult:
     """Run `spec` with `controller` for `duration` s and record every telemetry sample.
 
     The recording starts at the sample in which the loop applied `start` (the service
@@ -70,7 +70,10 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
         loaded = client.request("load_trajectory", spec=spec, duration=duration + 0.5)
         if not _state_is(st, "active"):
             client.request("activate")
-        started = client.request("start")
+        # approach: a smooth move from where the axis is to the trajectory's start (else
+        # a start farther than supervisor.start_tolerance_m is refused: trajectory_start);
+        # the recording begins after it
+        started = client.request("start", approach=True) if approach else client.request("start")
         n_want = round(duration * rate_hz)
         rec = Recording(fields, meta={
             "ehss_rt_version": __version__, "protocol": hello.get("protocol"),
@@ -84,7 +87,7 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
         })
         # The loop applied `start` at the end of the period stamped t0; the trajectory
         # runs from the next sample on. Find that sample's seq in the stream.
-        t0 = float(started.get("t0", -1.0))
+        t0 = float(started.get("t0", -1.0)) + float(started.get("approach_s") or 0.0)
         seq0: int | None = None
         end_seq = 1 << 62
         deadline = time.monotonic() + duration + 5.0
