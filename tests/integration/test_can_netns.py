@@ -35,12 +35,13 @@ def netns() -> Iterator[PrivateNetns]:
     assert ns.name not in r.stdout  # deleted
 
 
-def write_config(tmp_path: Path, **emulator: Any) -> Path:
+def write_config(tmp_path: Path, stale_limit: int = 5, **emulator: Any) -> Path:
     data = {
         "rig": {"backend": "can",
                 "options": {"interface": "udp_multicast", "channel": UDP_MULTICAST_GROUP,
-                            "emulator": emulator}},
+                            "stale_limit": stale_limit, "emulator": emulator}},
         "loop": {"rate_hz": RATE},
+        "supervisor": {"max_stale_periods": stale_limit},
         "controller": {"name": "pid", "observer_bandwidth": 100.0},
         "reference": {"name": "exp-sine", "params": {"frequency": 0.5}},
         "channel": {"enabled": False},
@@ -72,7 +73,10 @@ def run_pair(ns: PrivateNetns, cfg: Path, seconds: float, *emu_flags: str) -> tu
 def test_serve_tracks_against_rig_emulator_in_another_process(
     netns: PrivateNetns, tmp_path: Path
 ) -> None:
-    final, emu_err = run_pair(netns, write_config(tmp_path), 4.0)
+    # This test is about function across two processes, not timing: on a loaded 2-core
+    # machine either process can be descheduled for tens of ms, so the freshness limit is
+    # 100 ms here (20 periods at 200 Hz). The kill test below keeps the default limits.
+    final, emu_err = run_pair(netns, write_config(tmp_path, stale_limit=20), 4.0)
     h = final["health"]
     assert h["faults"] == 0, h["fault_counts"]
     assert "rig-emulator: ready on udp_multicast" in emu_err
