@@ -167,10 +167,12 @@ class Service:
         self._r = RefSample()
         self._cmd = Command()
         self._x_good = 0.0  # last good measured position (hold target)
-        # bumpless transfer: offset between the old command and the new controller's
-        # first command, added to its output and decayed with bumpless_tau_s
+        # bumpless transfer: after a switch the previous controller keeps running for a
+        # while and the command fades from its output to the new one's,
+        # u = w u_old + (1 - w) u_new, w = exp(-t / bumpless_tau_s) (see _pipeline)
         tau = config.supervisor.bumpless_tau_s
-        self._bump = 0.0
+        self._old: Controller | None = None
+        self._fade = 0.0  # w, the old controller's weight
         self._bump_arm = False
         self._bump_decay = math.exp(-dt / tau) if tau > 0.0 else 0.0
         self._est_ready = False
@@ -367,15 +369,30 @@ class Service:
         u = 0.0
         if state == ACTIVE:
             self._sample_reference(t, r)
-            u = self._ctrl.step(s, r)
             if self._bump_arm:  # first period of a newly selected controller
+                # reset on THIS period's state and reference, so that its initial
+                # conditions (x2c(0) = x2d(0), x_hat(0) = x, ...) hold at its first step
                 self._bump_arm = False
-                self._bump = sup.u_last - u if self._bump_decay > 0.0 else 0.0
-            if self._bump != 0.0:
-                u += self._bump
-                self._bump *= self._bump_decay
-                if -1e-6 < self._bump < 1e-6:
-                    self._bump = 0.0
+                self._ctrl.reset(s, r, sup.u_last)
+                self._fade = 1.0 if self._old is not None else 0.0
+            u = self._ctrl.step(s, r)
+            old = self._old
+            if old is not None:
+                # Fade from the old law: a new law's own first periods are not smooth
+                # (its DSC filters start from x2c(0) = x2d(0), x3c(0) = x3d(0) with zero
+                # derivative, and reach the moving x2d', x3d' only after a few alpha;
+                # /alpha3 makes that a volts-large step at its second period), so a
+                # fixed offset taken at its first period cannot hide it; a fade can.
+                uo = old.step(s, r)
+                if old.nonfinite or uo - uo != 0.0:
+                    self._old = None  # the old law failed: hand over at once
+                else:
+                    w = self._fade
+                    u += w * (uo - u)
+                    w *= self._bump_decay
+                    self._fade = w
+                    if w < 1e-4:
+                        self._old = None
             if self._ctrl.nonfinite or u - u != 0.0:
                 self._trip(
                     F_CONTROLLER,
@@ -697,13 +714,14 @@ class Service:
             self._sample_reference(self._t, r)
             self._ctrl.reset(s, r, 0.0)  # bumpless from the valve at null
             sup.u_last = 0.0
-            self._bump, self._bump_arm = 0.0, False
+            self._old, self._bump_arm = None, False
             sup.hb_last = self._t
             sup.state = ACTIVE
             return {"state": "active", "hold_x": self._hold_x}
         if op == "deactivate":
             if state == ACTIVE:
                 sup.state = INACTIVE
+                self._old = None
                 self._to_hold(s.x1)
                 sup.u_last = 0.0
                 self.rig.safe_output()  # valve null now, never the last command
@@ -717,9 +735,10 @@ class Service:
             return {"state": STATE_NAMES[state]}
         if op == "select_controller":
             name, ctrl = prep
-            if state == ACTIVE:
-                self._sample_reference(self._t, r)
-                ctrl.reset(s, r, sup.u_last)  # bumpless: start from the command applied
+            # bumpless: reset from the state and the command applied, in the next period
+            # (the one it first steps in), then fade from the current law (see _pipeline)
+            fade = state == ACTIVE and self._bump_decay > 0.0
+            self._old = self._ctrl if fade else None
             self._ctrl, self._ctrl_name = ctrl, name
             self._ctrl_idx = CONTROLLER_INDEX.get(name, -1)
             self._bump_arm = state == ACTIVE

@@ -105,8 +105,9 @@ class SupervisorConfig(BaseModel):
         0.05,
         ge=0.0,
         le=10.0,
-        description="controller switch: the command offset at the switch decays with this "
-        "time constant (bumpless even for a static law such as DSC); 0 = off",
+        description="controller switch: the old law keeps running and the command fades "
+        "from its output to the new law's with this time constant (bumpless even while "
+        "the new law's filters settle); 0 = switch at once",
     )
     start_tolerance_m: float = Field(
         0.5e-3,
