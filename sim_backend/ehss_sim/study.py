@@ -123,6 +123,14 @@ class RunResult:
     F_L: array = field(default_factory=lambda: array("d"))
 
 
+def _limited(step: Callable[[State, RefSample], float], limit: Callable[[float], float]
+             ) -> Callable[[State, RefSample], float]:
+    def limited_step(s: State, r: RefSample) -> float:
+        return limit(step(s, r))
+
+    return limited_step
+
+
 def run_case(
     case: RunCase,
     config: Config | None = None,
@@ -165,12 +173,16 @@ def run_case(
         r.xd, r.xd1, r.xd2, r.xd3 = x_hold, 0.0, 0.0, 0.0
         pstep(limit(cstep(s, r)), dt)
     t_plant0 = plant.t  # plant time of the first trajectory period
-    um, slew, u_last = sup.u_max, sup.slew_step, sup.u_last
+    # The service's Supervisor.limit (|u|, slew) on every command. It cannot bind when
+    # the controller saturates within u_max and one period's slew spans the whole range
+    # (the defaults): then the loop calls the controller alone, the same maths ~1 % faster.
+    if not (ctrl.u_max <= sup.u_max and sup.slew_step >= 2.0 * sup.u_max):
+        cstep = _limited(cstep, limit)
 
     # preallocated records; the loop below binds everything it calls to locals
     rec = case.record and case.record_extra
     m_rec = n if rec else 0
-    T = array("d", bytes(8 * n))
+    T = array("d", [(k + 1) * dt for k in range(n)])  # run time: `start` came a period earlier
     XD = array("d", bytes(8 * n))
     Y = array("d", bytes(8 * n))
     U = array("d", bytes(8 * n))
@@ -180,14 +192,9 @@ def run_case(
     for k in range(n):
         measure(meas)
         update(meas.x, (meas.p1 - meas.p2) * A, s)
-        t = (k + 1) * dt  # run time: `start` was applied one period earlier
+        t = T[k]
         sample(t, r)
         u = cstep(s, r)
-        # Supervisor.limit inlined (|u| <= u_max, slew): the hot loop of every study
-        u = um if u > um else (-um if u < -um else u)
-        u = u_last + slew if u > u_last + slew else (u_last - slew if u < u_last - slew else u)
-        u_last = u
-        T[k] = t
         XD[k] = r.xd
         Y[k] = plant.y
         U[k] = u

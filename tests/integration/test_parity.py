@@ -21,10 +21,10 @@ DURATION = 2.0  # [s] of trajectory compared
 REFERENCE = "sim-multisine"
 
 
-def _service_run(controller: str) -> tuple[dict[str, list], int, int]:
+def _service_run(controller: str, overlay: dict) -> tuple[dict[str, list], int, int]:
     """(telemetry of the trajectory periods, inactive periods, hold periods)."""
     data = deep_merge(
-        scenario_sections("nominal"),
+        deep_merge(scenario_sections("nominal"), overlay),
         {"loop": {"mode": "lockstep"}, "controller": {"name": controller}},
     )
     cfg = config_from_dict(data)
@@ -51,13 +51,19 @@ def _service_run(controller: str) -> tuple[dict[str, list], int, int]:
     return cols, k_active, k_start + 1 - k_active
 
 
-@pytest.mark.parametrize("controller", ["pid", "proposed"])
-def test_service_and_offline_runner_agree_sample_by_sample(controller: str) -> None:
-    svc, inactive, hold = _service_run(controller)
+# tight supervisor limits: the |u| and slew limit binds, in both (Supervisor.limit)
+TIGHT = {"supervisor": {"u_max": 2.0, "slew_v_per_s": 300.0}}
+
+
+@pytest.mark.parametrize(
+    ("controller", "overlay"), [("pid", {}), ("proposed", {}), ("proposed", TIGHT)]
+)
+def test_service_and_offline_runner_agree_sample_by_sample(controller: str, overlay) -> None:
+    svc, inactive, hold = _service_run(controller, overlay)
     assert inactive >= 1 and hold >= 1
     off = run_case(
-        RunCase("nominal", REFERENCE, controller, DURATION, record_extra=True,
-                inactive_periods=inactive, hold_periods=hold)
+        RunCase("nominal", REFERENCE, controller, DURATION, overlay=overlay,
+                record_extra=True, inactive_periods=inactive, hold_periods=hold)
     )
     n = len(svc["t"])
     assert off.steps == n
@@ -73,6 +79,11 @@ def test_service_and_offline_runner_agree_sample_by_sample(controller: str) -> N
     assert max(svc["ref"]) - min(svc["ref"]) > 5e-3
     assert max(abs(u) for u in svc["u"]) > 0.1
     assert all(math.isfinite(u) for u in off.u)
+    if overlay:  # the limits really bound
+        assert max(abs(u) for u in svc["u"]) == pytest.approx(2.0)
+        assert max(abs(b - a) for a, b in zip(svc["u"], svc["u"][1:], strict=False)) == (
+            pytest.approx(0.3)
+        )
 
 
 def test_start_up_is_what_sets_the_indices() -> None:
