@@ -30,6 +30,8 @@ from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from ehss_rt.config import Config, config_from_dict
 from ehss_rt.controllers import make_controller
 from ehss_rt.indices import tracking_indices
@@ -182,7 +184,8 @@ def run_case(
     # preallocated records; the loop below binds everything it calls to locals
     rec = case.record and case.record_extra
     m_rec = n if rec else 0
-    T = array("d", [(k + 1) * dt for k in range(n)])  # run time: `start` came a period earlier
+    T = array("d")  # run time (k + 1) dt: `start` came a period earlier
+    T.frombytes((np.arange(1, n + 1, dtype=np.float64) * dt).tobytes())
     XD = array("d", bytes(8 * n))
     Y = array("d", bytes(8 * n))
     U = array("d", bytes(8 * n))
