@@ -5,6 +5,8 @@ rest that hands over with the trajectory's position, velocity and acceleration."
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 from service_doubles import make_service, samples, wait_until
 
@@ -87,7 +89,7 @@ def test_approach_move_reaches_a_far_start_smoothly(svc, where: str) -> None:
     cols = samples(svc, k0, k0 + n)
     ref, x = cols["ref"], cols["x"]
     dt = svc.period
-    steps = [abs(b - a) for a, b in zip(ref, ref[1:], strict=False)]
+    steps = [abs(b - a) for a, b in itertools.pairwise(ref)]
     assert max(steps) <= 0.08 * dt * 1.01  # never faster than velocity_max
     assert ref[-1] == pytest.approx(0.005, abs=1e-9)  # on the trajectory after T
     assert abs(x[-1] - 0.005) < 1e-4  # and the axis followed
@@ -104,6 +106,7 @@ def test_approach_hands_over_with_the_trajectory_velocity() -> None:
     ap = plan_approach(inner, 0.002, 0.08, 10.0)
     lo, hi, vmax, amax = ap.approach_bounds()
     assert vmax <= 0.08 and amax <= 10.0
+    assert lo > -0.1 and hi < 0.1  # inside the stroke
     a, b = RefSample(), RefSample()
     ap.sample(ap.T * (1.0 - 1e-9), a)
     ap.sample(ap.T, b)

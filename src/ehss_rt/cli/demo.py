@@ -287,9 +287,9 @@ def _agreement(svc: dict[str, Any], off: dict[str, Any], serve: dict[str, Any] |
             f" um at most ({tr['x_diff_um']['rms']:.2f} um rms): the service's rig "
             f"integrates wall-clock time, so every period lasts what the loop really took "
             f"(lateness p99 {lat.get('p99', '?')} us, max {lat.get('max', '?')} us over the "
-            f"service's life; {tr['late_periods']} recorded periods > {tr['late_over_us']:g}"
-            f" us late, the latest {tr['lateness_max_us']:g} us; {n_late} > 1 ms; longest "
-            f"gap {stall:g} ms) and a late period holds the old valve command for longer."
+            f"service's life; recorded periods > {tr['late_over_us']:g} us late: "
+            f"{tr['late_periods']}, the latest {tr['lateness_max_us']:g} us; {n_late} > 1 ms; "
+            f"longest gap {stall:g} ms) and a late period holds the old valve command for longer."
         )
         wl = tr["Me_without_late_mm"]
         if tr["Me_after_late_us"] is not None and wl["service"] is not None:
