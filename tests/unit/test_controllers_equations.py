@@ -170,6 +170,30 @@ def test_nn_matches_literal_equations() -> None:
     assert fast.W2_hat == pytest.approx(ref.W[1], rel=1e-8, abs=1e-15)
 
 
+def test_nn_is_the_proposed_law_with_compensation_off() -> None:
+    """One implementation serves both: the proposed controller with its compensation
+    switched off (whatever its beta_i, gamma_zi, saturation_compensation) is the NN
+    baseline to the last bit, and its z_i, x_i_hat are never stepped; switched on, the
+    command differs."""
+
+    class ProposedOff(Proposed):
+        compensated = False
+
+    gp = ProposedGains(beta1=7.0, gamma_z2=3.0, gamma_z3=1.0, saturation_compensation=True)
+    gn = NNGains(**{k: v for k, v in gp.model_dump().items() if k in NNGains.model_fields})
+    off, nn, on = ProposedOff(gp, P, DT), NNBackstepping(gn, P, DT), Proposed(gp, P, DT)
+    dev = 0.0
+    for k in range(1500):
+        s, r = _trajectory(k)
+        u_nn = nn._step(s, r)
+        assert off._step(s, r) == u_nn, k
+        dev = max(dev, abs(on._step(s, r) - u_nn))
+    assert off.W1_hat + off.W2_hat + off.W3_hat == nn.W1_hat + nn.W2_hat + nn.W3_hat
+    assert off.z == (0.0, 0.0, 0.0) and off.x_hat == (0.0, 0.0, 0.0)
+    assert on.z != (0.0, 0.0, 0.0)
+    assert dev > 1e-3  # [V]: the compensation does change the command
+
+
 def test_dsc_is_nn_with_zero_adaptation() -> None:
     dsc = DSC(DSCGains(), P, DT)
     nn = NNBackstepping(NNGains(gamma1=0.0, gamma2=0.0, gamma3=0.0), P, DT)

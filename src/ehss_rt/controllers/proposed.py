@@ -42,6 +42,13 @@ Units (documented choices, see docs/paper-notes.md):
   (x3c - x3d) terms of (16)/(26): it keeps the known saturation error out of v3, so the
   weights do not wind up while the valve is saturated.
 
+One implementation serves two controllers: `RBFBackstepping` below is this law with the
+compensation signals and prediction models as a construction-time switch
+(`compensated`). `Proposed` switches them on; `nn.NNBackstepping`, the paper's baseline
+(49), switches them off: z_i = 0 so v_i = e_i, no prediction error (gamma_zi = 0) and
+the prediction models (19)(29)(39) are not stepped, which leaves the classic law
+W_i_hat' = gamma_i ((e_i / E_i) Phi_i - delta_i W_i_hat).
+
 Explicit Euler at dt for filters, compensation signals, prediction models and weights.
 sign(u) in g3: g3 > 0 for either sign, so sign(u) = sign(numerator) exactly.
 A non-finite input or result commits nothing (the base class returns 0.0 and flags it);
@@ -52,7 +59,7 @@ behave identically).
 from __future__ import annotations
 
 import math
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -99,19 +106,25 @@ class ProposedGains(BaseModel):
     )
 
 
-class Proposed(Controller):
-    """eq. (11)-(40). State: x2c, x3c, z1..z3, x1_hat..x3_hat, W1_hat..W3_hat (7 each).
+class RBFBackstepping(Controller):
+    """The law above, shared by `Proposed` and `nn.NNBackstepping` (not registered itself).
 
-    The hot path keeps constants, states and the 21 weights in three tuples unpacked
-    once per step (one bytecode each instead of ~70 attribute loads); the named
-    attributes are properties over them.
+    `compensated` (class attribute, fixed per subclass): True runs z_i (16)(26)(36), the
+    prediction models (19)(29)(39) and the adaptive laws on v_i + gamma_zi zb_i
+    (20)(30)(40); False leaves z_i = x_i_hat = 0, unstepped, and adapts on e_i (49).
+    State: x2c, x3c, z1..z3, x1_hat..x3_hat, W1_hat..W3_hat (7 each).
+
+    The hot path keeps constants (_c), states (_s) and the 21 weights (_W) in three
+    tuples unpacked once per step (one bytecode each instead of ~70 attribute loads);
+    the named attributes are properties over them. The constants only the compensation
+    reads are a fourth tuple (_cz), unpacked in its branch alone. The switch is one
+    local bool, tested twice.
     """
 
-    name: ClassVar[str] = "proposed"
-    Gains: ClassVar[type[BaseModel]] = ProposedGains
+    compensated: ClassVar[bool] = True
 
     def __init__(
-        self, gains: ProposedGains, nominal: HydraulicParams, dt: float, u_max: float = 10.0
+        self, gains: BaseModel, nominal: HydraulicParams, dt: float, u_max: float = 10.0
     ) -> None:
         super().__init__(dt, u_max)
         if not dt > 0.0:
@@ -126,10 +139,22 @@ class Proposed(Controller):
         self.s1 = self.v_max  # d1 scale [m/s]
         self.s2 = self.F_max * n.c2  # d2 scale [m/s^2]
         self.s3 = n.kg3 * math.sqrt(n.Ps) * u_max  # d3 scale [N/s]
-        self._apply(ProposedGains.model_validate(gains))
+        self._apply(self.Gains.model_validate(gains))
         self._clear()
 
-    def _apply(self, g: ProposedGains) -> None:
+    def _compensation_gains(self, g: Any) -> tuple[float, ...]:
+        """(beta1..3, gamma_z1..3, saturation term on/off) of (19)-(40); unused when
+        the compensation is off, hence zeros there (NNGains has no such fields)."""
+        if not self.compensated:
+            return (0.0,) * 7
+        return (
+            *(g.beta1, g.beta2, g.beta3, g.gamma_z1, g.gamma_z2, g.gamma_z3),
+            1.0 if g.saturation_compensation else 0.0,
+        )
+
+    def _apply(self, g: Any) -> None:
+        """g: the class's Gains (ProposedGains or NNGains; backbone and network fields
+        are the same)."""
         check_filter_constant("alpha2", g.alpha2, self.dt)
         check_filter_constant("alpha3", g.alpha3, self.dt)
         dt = self.dt
@@ -137,14 +162,15 @@ class Proposed(Controller):
         self.gains = g
         # Euler step of W' = gamma ((q/E) Phi - delta W):  W <- W leak + (rate q) Phi,
         # leak = 1 - dt gamma delta, rate = dt gamma / E (E_i folded in)
+        self._cz = self._compensation_gains(g)  # read by the compensated branch only
         self._c = (
+            self.compensated,
             *(g.k1, g.k2, g.k3, 1.0 / g.alpha2, 1.0 / g.alpha3),
-            *(g.beta1, g.beta2, g.beta3, g.gamma_z1, g.gamma_z2, g.gamma_z3),
             *(1.0 / g.x1_scale, 1.0 / self.v_max, 1.0 / self.F_max, self.s1, self.s2, self.s3),
             *(dt * g.gamma1 / g.x1_scale, dt * g.gamma2 / self.v_max),
             dt * g.gamma3 / self.F_max,
             *(1.0 - dt * g.gamma1 * g.delta1, 1.0 - dt * g.gamma2 * g.delta2),
-            *(1.0 - dt * g.gamma3 * g.delta3, 1.0 if g.saturation_compensation else 0.0),
+            1.0 - dt * g.gamma3 * g.delta3,
             *(n.a21, n.a22, n.c2, n.a32, n.a33, n.Ps, n.inv_A, n.dp_min, n.kg3, dt),
             *rbf.exp_constants(1),
             *rbf.exp_constants(2),
@@ -152,8 +178,8 @@ class Proposed(Controller):
         )
 
     def set_gains(self, gains: BaseModel | dict) -> None:
-        """Bounded by ProposedGains; filters, compensation signals, prediction models and
-        weights are kept, so the change enters through the filters without a reset."""
+        """Bounded by the class's Gains; filters, compensation signals, prediction models
+        and weights are kept, so the change enters through the filters without a reset."""
         self._apply(merge_gains(self.gains, gains))
 
     # named views of the packed state (for tests, telemetry and the host link)
@@ -164,16 +190,6 @@ class Proposed(Controller):
     @property
     def x3c(self) -> float:
         return self._s[1]
-
-    @property
-    def z(self) -> tuple[float, float, float]:
-        """(z1, z2, z3), eq. (16)(26)(36)."""
-        return self._s[2], self._s[3], self._s[4]
-
-    @property
-    def x_hat(self) -> tuple[float, float, float]:
-        """(x1_hat, x2_hat, x3_hat), eq. (19)(29)(39)."""
-        return self._s[5], self._s[6], self._s[7]
 
     @property
     def W1_hat(self) -> list[float]:
@@ -200,9 +216,10 @@ class Proposed(Controller):
         self._started = False
 
     def _reset(self, s: State, r: RefSample, u0: float) -> None:
-        """Weights zeroed; z_i(0) = 0 (16)(26)(36); x_i_hat(0) = x_i (19)(29)(39);
-        x2c(0) = x2d(0), x3c(0) = x3d(0) (14)(24), so x2c' = x3c' = 0 at the first step.
-        u0 is not used (no integrator to preload; the law is static once filters start)."""
+        """Weights zeroed; z_i(0) = 0 (16)(26)(36); x_i_hat(0) = x_i (19)(29)(39) (0 when
+        not compensated); x2c(0) = x2d(0), x3c(0) = x3d(0) (14)(24), so x2c' = x3c' = 0
+        at the first step. u0 is not used (no integrator to preload; the law is static
+        once filters start)."""
         self._clear()
         n = self.nom
         g = self.gains
@@ -215,14 +232,17 @@ class Proposed(Controller):
         e2 = x2 - x2d
         f2 = -n.a21 * x1 - n.a22 * x2
         x3d = (-g.k2 * e2 - e1 - f2) / n.c2  # (23) with W2_hat = 0, x2c' = 0
-        self._s = (x2d, x3d, 0.0, 0.0, 0.0, x1, x2, x3)
+        if self.compensated:
+            self._s = (x2d, x3d, 0.0, 0.0, 0.0, x1, x2, x3)
+        else:
+            self._s = (x2d, x3d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._started = True
 
     def _step(self, s: State, r: RefSample) -> float:
         if not self._started:
             self._reset(s, r, 0.0)
-        (k1, k2, k3, ia2, ia3, b1, b2, b3, gz1, gz2, gz3, iX1, iV, iF, s1, s2, s3,
-         rt1, rt2, rt3, l1, l2, l3, satc, a21, a22, c2, a32, a33, Ps, iA, dpmin, kg3, dt,
+        (comp, k1, k2, k3, ia2, ia3, iX1, iV, iF, s1, s2, s3,
+         rt1, rt2, rt3, l1, l2, l3, a21, a22, c2, a32, a33, Ps, iA, dpmin, kg3, dt,
          qa, Ka0, Ka1, Ka2, qb, Kb0, Kb1, Kb2, qc, Kc0, Kc1, Kc2) = self._c  # fmt: skip
         x2c, x3c, z1, z2, z3, xh1, xh2, xh3 = self._s
         (w10, w11, w12, w13, w14, w15, w16,
@@ -308,17 +328,21 @@ class Proposed(Controller):
         if not dp > dpmin:
             dp = dpmin
         g3 = kg3 * sqrt(dp)
-        u = num / g3
-        um = self.u_max
-        u_sat = um if u > um else (-um if u < -um else u)
+        u = num / g3  # (49) when not compensated
 
-        # compensated errors (17)(27)(37) and prediction errors (18)(28)(38) -> (20)(30)(40)
-        zb1 = x1 - xh1
-        zb2 = x2 - xh2
-        zb3 = x3 - xh3
-        q1 = (e1 - z1 + gz1 * zb1) * rt1
-        q2 = (e2 - z2 + gz2 * zb2) * rt2
-        q3 = (e3 - z3 + gz3 * zb3) * rt3
+        if comp:
+            # compensated errors (17)(27)(37), prediction errors (18)(28)(38) -> (20)(30)(40)
+            b1, b2, b3, gz1, gz2, gz3, satc = self._cz
+            zb1 = x1 - xh1
+            zb2 = x2 - xh2
+            zb3 = x3 - xh3
+            q1 = (e1 - z1 + gz1 * zb1) * rt1
+            q2 = (e2 - z2 + gz2 * zb2) * rt2
+            q3 = (e3 - z3 + gz3 * zb3) * rt3
+        else:  # (49): the classic tuning law on e_i (v_i = e_i, no zb_i)
+            q1 = e1 * rt1
+            q2 = e2 * rt2
+            q3 = e3 * rt3
         if not isfinite(u + q1 + q2 + q3):
             return nan  # commit nothing: one bad sample cannot poison the weights
 
@@ -334,6 +358,11 @@ class Proposed(Controller):
             w33 * l3 + q3 * p33, w34 * l3 + q3 * p34, w35 * l3 + q3 * p35,
             w36 * l3 + q3 * p36,
         )  # fmt: skip
+        if not comp:  # (49): only the filters (14)(24); z_i, x_i_hat stay 0, unstepped
+            self._s = (x2c + dt * x2c_dot, x3c + dt * x3c_dot, z1, z2, z3, xh1, xh2, xh3)
+            return u
+        um = self.u_max
+        u_sat = um if u > um else (-um if u < -um else u)  # the command actually applied
         self._s = (
             x2c + dt * x2c_dot,  # (14)
             x3c + dt * x3c_dot,  # (24)
@@ -345,3 +374,22 @@ class Proposed(Controller):
             xh3 + dt * (d3_hat + g3 * u_sat + f3 + b3 * zb3),  # (39)
         )
         return u
+
+
+class Proposed(RBFBackstepping):
+    """eq. (11)-(40): `RBFBackstepping` with the compensation signals and prediction
+    models on. State: x2c, x3c, z1..z3, x1_hat..x3_hat, W1_hat..W3_hat (7 each)."""
+
+    name: ClassVar[str] = "proposed"
+    Gains: ClassVar[type[BaseModel]] = ProposedGains
+    compensated: ClassVar[bool] = True
+
+    @property
+    def z(self) -> tuple[float, float, float]:
+        """(z1, z2, z3), eq. (16)(26)(36)."""
+        return self._s[2], self._s[3], self._s[4]
+
+    @property
+    def x_hat(self) -> tuple[float, float, float]:
+        """(x1_hat, x2_hat, x3_hat), eq. (19)(29)(39)."""
+        return self._s[5], self._s[6], self._s[7]
