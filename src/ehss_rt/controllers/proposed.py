@@ -252,7 +252,8 @@ class RBFBackstepping(Controller):
         x2 = s.x2
         x3 = s.x3
 
-        # RBF networks (8)-(9), normalised inputs; phi_j = E R^(j-3) K_j (rbf.py)
+        # RBF networks (8)-(9), normalised inputs; phi_j = E R^(j-3) K_j (rbf.py), the
+        # product E K_j computed once for the pair of nodes at +-c_j (same rounding)
         xi1 = x1 * iX1
         xi2 = x2 * iV
         xi3 = x3 * iF
@@ -264,13 +265,16 @@ class RBFBackstepping(Controller):
         Ri = 1.0 / R
         R2 = R * R
         Ri2 = Ri * Ri
-        p10 = E * Ka0 * Ri2 * Ri
-        p11 = E * Ka1 * Ri2
-        p12 = E * Ka2 * Ri
+        EK = E * Ka0
+        p10 = EK * Ri2 * Ri
+        p16 = EK * R2 * R
+        EK = E * Ka1
+        p11 = EK * Ri2
+        p15 = EK * R2
+        EK = E * Ka2
+        p12 = EK * Ri
+        p14 = EK * R
         p13 = E
-        p14 = E * Ka2 * R
-        p15 = E * Ka1 * R2
-        p16 = E * Ka0 * R2 * R
         d1_hat = s1 * (
             w10 * p10 + w11 * p11 + w12 * p12 + w13 * p13 + w14 * p14 + w15 * p15 + w16 * p16
         )
@@ -282,13 +286,16 @@ class RBFBackstepping(Controller):
         Ri = 1.0 / R
         R2 = R * R
         Ri2 = Ri * Ri
-        p20 = E * Kb0 * Ri2 * Ri
-        p21 = E * Kb1 * Ri2
-        p22 = E * Kb2 * Ri
+        EK = E * Kb0
+        p20 = EK * Ri2 * Ri
+        p26 = EK * R2 * R
+        EK = E * Kb1
+        p21 = EK * Ri2
+        p25 = EK * R2
+        EK = E * Kb2
+        p22 = EK * Ri
+        p24 = EK * R
         p23 = E
-        p24 = E * Kb2 * R
-        p25 = E * Kb1 * R2
-        p26 = E * Kb0 * R2 * R
         d2_hat = s2 * (
             w20 * p20 + w21 * p21 + w22 * p22 + w23 * p23 + w24 * p24 + w25 * p25 + w26 * p26
         )
@@ -299,13 +306,16 @@ class RBFBackstepping(Controller):
         Ri = 1.0 / R
         R2 = R * R
         Ri2 = Ri * Ri
-        p30 = E * Kc0 * Ri2 * Ri
-        p31 = E * Kc1 * Ri2
-        p32 = E * Kc2 * Ri
+        EK = E * Kc0
+        p30 = EK * Ri2 * Ri
+        p36 = EK * R2 * R
+        EK = E * Kc1
+        p31 = EK * Ri2
+        p35 = EK * R2
+        EK = E * Kc2
+        p32 = EK * Ri
+        p34 = EK * R
         p33 = E
-        p34 = E * Kc2 * R
-        p35 = E * Kc1 * R2
-        p36 = E * Kc0 * R2 * R
         d3_hat = s3 * (
             w30 * p30 + w31 * p31 + w32 * p32 + w33 * p33 + w34 * p34 + w35 * p35 + w36 * p36
         )
