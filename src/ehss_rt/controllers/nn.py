@@ -23,28 +23,14 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel
 
-from ehss_rt.controllers.proposed import RBFBackstepping
+from ehss_rt.controllers.proposed import NetworkGains, RBFBackstepping
 
 
-class NNGains(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    k1: float = Field(40.0, gt=0.0, le=1e4, description="step-1 gain [1/s]")
-    k2: float = Field(40.0, gt=0.0, le=1e4, description="step-2 gain [1/s]")
-    k3: float = Field(40.0, gt=0.0, le=1e4, description="step-3 gain [1/s]")
-    alpha2: float = Field(0.002, gt=5e-4, le=1.0, description="filter (14) time constant [s]")
-    alpha3: float = Field(0.002, gt=5e-4, le=1.0, description="filter (24) time constant [s]")
-    gamma1: float = Field(20.0, ge=0.0, le=1e4, description="adaptation rate, step 1")
-    gamma2: float = Field(20.0, ge=0.0, le=1e4, description="adaptation rate, step 2")
-    gamma3: float = Field(20.0, ge=0.0, le=1e4, description="adaptation rate, step 3")
-    delta1: float = Field(0.001, ge=0.0, le=10.0, description="sigma-modification, step 1")
-    delta2: float = Field(0.001, ge=0.0, le=10.0, description="sigma-modification, step 2")
-    delta3: float = Field(0.001, ge=0.0, le=10.0, description="sigma-modification, step 3")
-    x1_scale: float = Field(
-        0.01, gt=0.0, le=10.0, description="position normalisation of RBF input / e1 [m]"
-    )
+class NNGains(NetworkGains):
+    """The backbone and network gains of proposed.NetworkGains, nothing else (no z_i,
+    no prediction models, so no beta_i, gamma_zi)."""
 
 
 class NNBackstepping(RBFBackstepping):
