@@ -162,7 +162,7 @@ def make_controller(name: str, config: Config, dt: float) -> Controller:
         gains = getattr(cfg, section)
         source = f"config [controller.{section}]"
     ctrl = cls(gains, config.nominal, dt, cfg.u_max)  # type: ignore[call-arg]
-    ctrl.gains_source = source  # type: ignore[attr-defined]
+    ctrl.gains_source = source
     return ctrl
 
 

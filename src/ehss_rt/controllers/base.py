@@ -24,9 +24,12 @@ class Controller(ABC):
     Gains: ClassVar[type[BaseModel]]
 
     def __init__(self, dt: float, u_max: float = 10.0) -> None:
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0, got {dt}")
         self.dt = dt
         self.u_max = u_max
         self.nonfinite = False
+        self.gains_source = "given"  # make_controller says where the gains came from
 
     @abstractmethod
     def _step(self, s: State, r: RefSample) -> float:

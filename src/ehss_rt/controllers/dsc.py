@@ -55,10 +55,7 @@ class DSC(Controller):
         self, gains: DSCGains, nominal: HydraulicParams, dt: float, u_max: float = 10.0
     ) -> None:
         super().__init__(dt, u_max)
-        if not dt > 0.0:
-            raise ValueError(f"dt must be > 0, got {dt}")
         self.nominal = nominal
-        self.gains_source = "given"
         self.nom = NominalCoeffs(nominal)
         self._apply(DSCGains.model_validate(gains))
         self.x2c = 0.0

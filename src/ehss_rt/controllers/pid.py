@@ -53,10 +53,7 @@ class PID(Controller):
         self, gains: PIDGains, nominal: HydraulicParams, dt: float, u_max: float = 10.0
     ) -> None:
         super().__init__(dt, u_max)
-        if not dt > 0.0:
-            raise ValueError(f"dt must be > 0, got {dt}")
         self.nominal = nominal  # unused by PID; kept for a uniform constructor
-        self.gains_source = "given"
         self._apply(PIDGains.model_validate(gains))
         self.I = 0.0
         self.D = 0.0

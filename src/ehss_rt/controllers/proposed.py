@@ -135,10 +135,7 @@ class RBFBackstepping(Controller):
         self, gains: NetworkGains, nominal: HydraulicParams, dt: float, u_max: float = 10.0
     ) -> None:
         super().__init__(dt, u_max)
-        if not dt > 0.0:
-            raise ValueError(f"dt must be > 0, got {dt}")
         self.nominal = nominal
-        self.gains_source = "given"
         self.nom = NominalCoeffs(nominal)
         n = self.nom
         # physical scales (see module docstring)
