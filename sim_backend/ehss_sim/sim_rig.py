@@ -85,6 +85,8 @@ class SimRig(Rig):
         self.gaps_capped = 0
         self.max_gap = 0.0
 
+    simulates_physics = True  # plant_s is the plant's share of each period
+
     @classmethod
     def from_config(cls, config: Config) -> SimRig:
         from ehss_rt.config import ConfigError

@@ -1,18 +1,20 @@
 """Offline closed-loop studies on the simulated plant: one run, and the paper's Table 1/2
 comparison over references x controllers x scenarios.
 
-`run_case` is the service's maths, period for period (tests/integration/test_parity.py
-checks it sample by sample against a lock-step Service on the SimRig):
+`run_case` runs the service's own period (ehss_rt.period.Period: estimator, reference
+selector, controller slot, Supervisor.limit) on the plant instead of a rig, with the
+service's start-up (tests/integration/test_parity.py checks the two sample by sample):
 
-- start-up, as the service and the host app do it: the plant at rest on x1d(0), valve
-  null for `inactive_periods` (the estimator starts on the first sample), then
-  `activate` (controller reset on a hold of the measured position, valve command 0),
-  `hold_periods` periods holding, then `start`: the trajectory runs from the next
-  period on, sampled at run time dt, 2 dt, ... (the service applies `start` at the end
-  of a period; its first trajectory period is one period later);
-- one period: plant.measure -> estimator.update (x1 = measured x, x3 = (p1 - p2)
-  A_nominal, x2 estimated) -> reference.sample -> controller.step -> Supervisor.limit
-  (|u|, slew) -> plant.step (dt = 1 ms, zero-order hold), as SimRig in lock-step.
+- the plant at rest on x1d(0), valve null for `inactive_periods` (the estimator starts
+  on the first sample), then `activate` (the law reset on a hold of the measured
+  position, valve command 0), `hold_periods` periods holding, then `start`: the
+  trajectory runs from the next period on, sampled at run time dt, 2 dt, ... (the
+  service applies `start` at the end of a period; its first trajectory period is one
+  period later);
+- one period: plant.measure -> Period.observe -> Period.control -> Supervisor.limit ->
+  plant.step (dt = 1 ms, zero-order hold), as SimRig in lock-step. The supervisor's
+  trips are left out: a run that diverges is reported as such (`diverged`), not
+  nulled, so the comparison's indices stay what the laws do.
 
 The controller only ever sees sampled, noisy, quantised measurements. The indices use
 the true position (the service's host app uses the measured one: at 1 um quantisation
@@ -25,7 +27,7 @@ from __future__ import annotations
 import math
 import time
 from array import array
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from typing import Any
@@ -33,12 +35,13 @@ from typing import Any
 import numpy as np
 
 from ehss_rt.config import Config, config_from_dict
-from ehss_rt.controllers import make_controller
 from ehss_rt.indices import tracking_indices
+from ehss_rt.period import Period
 from ehss_rt.reference import build_reference, step_height
+from ehss_rt.reference.selector import Trajectory
 from ehss_rt.rig import Measurement
 from ehss_rt.scenario import SCENARIO_NAMES, deep_merge, scenario_sections
-from ehss_rt.signals import RefSample, State
+from ehss_rt.signals import RefSample
 from ehss_rt.supervisor import Supervisor
 from ehss_sim.plant import Plant
 
@@ -72,12 +75,6 @@ def build_config(scenario: str, overlay: dict[str, Any] | None = None, source: s
     (a bad key is one ConfigError naming it, e.g. ``plant.beta_e``)."""
     data = deep_merge(scenario_sections(scenario), overlay or {})
     return config_from_dict(data, source or f"scenario {scenario!r}")
-
-
-def _default_estimator(nominal: Any, dt: float, bandwidth: float) -> Any:
-    from ehss_rt.estimator import StateEstimator  # H1's module; imported late on purpose
-
-    return StateEstimator(nominal, dt, bandwidth)
 
 
 @dataclass
@@ -125,79 +122,67 @@ class RunResult:
     F_L: array = field(default_factory=lambda: array("d"))
 
 
-def _limited(step: Callable[[State, RefSample], float], limit: Callable[[float], float]
-             ) -> Callable[[State, RefSample], float]:
-    def limited_step(s: State, r: RefSample) -> float:
-        return limit(step(s, r))
-
-    return limited_step
-
-
-def run_case(
-    case: RunCase,
-    config: Config | None = None,
-    estimator_factory: Callable[[Any, float, float], Any] | None = None,
-) -> RunResult:
+def run_case(case: RunCase, config: Config | None = None) -> RunResult:
     """One closed-loop run. `config` skips building it from the case (tuning reuses one)."""
     cfg = config if config is not None else build_config(case.scenario, case.overlay, case.source)
     dt = case.dt
     n = round(case.duration / dt)
     ref = build_reference(case.reference_spec)
     plant = Plant(cfg.plant, cfg.disturbance, cfg.sensor, seed=case.seed)
-    r = RefSample()
-    ref.sample(0.0, r)
-    plant.reset(r.xd)  # at rest on the reference (SimRig.open: plant.reset(y0))
-    A = cfg.nominal.A  # the controller's model turns pressures into x3 = PL A
-    make_est = estimator_factory or _default_estimator
-    est = make_est(cfg.nominal, dt, cfg.controller.observer_bandwidth)
-    ctrl = make_controller(case.controller, cfg, dt)
+    r0 = RefSample()
+    ref.sample(0.0, r0)
+    plant.reset(r0.xd)  # at rest on the reference (SimRig.open: plant.reset(y0))
     sup = Supervisor(cfg.supervisor, dt)
+    core = Period(cfg, dt, sup, case.controller)  # the service's period, on the plant
+    ctrl = core.slot.ctrl
     meas = Measurement()
-    s = State()
-    measure, update, sample = plant.measure, est.update, ref.sample
-    cstep, pstep, limit = ctrl.step, plant.step, sup.limit
+    measure, observe, control, pstep, limit = (
+        plant.measure, core.observe, core.control, plant.step, sup.limit
+    )
 
-    # --- the service's start-up: inactive (valve null), activate, hold, start
+    # --- the service's start-up: inactive (valve null), activate, hold, start; period k
+    # runs at loop time k dt, a command is applied at the end of the period it came in
+    sup.transition("start")
     n_pre = max(1, case.inactive_periods)
-    for k in range(n_pre):
+    for _ in range(n_pre):
         measure(meas)
-        if k == 0:  # the service's estimator starts on its first good sample
-            est.reset(meas.x, (meas.p1 - meas.p2) * A)
-        update(meas.x, (meas.p1 - meas.p2) * A, s)
+        observe(meas)
         pstep(0.0, dt)
-    x_hold = s.x1  # activate: hold the measured position, controller reset, u_last 0
-    r.xd, r.xd1, r.xd2, r.xd3 = x_hold, 0.0, 0.0, 0.0
-    ctrl.reset(s, r, 0.0)
-    sup.u_last = 0.0
+    k = n_pre - 1
+    core.activate(k * dt)  # hold the measured position, the law reset, valve at null
+    sup.transition("activate")
     for _ in range(max(0, case.hold_periods)):
+        k += 1
         measure(meas)
-        update(meas.x, (meas.p1 - meas.p2) * A, s)
-        r.xd, r.xd1, r.xd2, r.xd3 = x_hold, 0.0, 0.0, 0.0
-        pstep(limit(cstep(s, r)), dt)
+        observe(meas)
+        pstep(limit(control(k * dt)), dt)
+    core.start(Trajectory(ref, None, case.reference_spec, (0.0, 0.0, 0.0, 0.0)), k * dt)
+    k0 = k + 1  # the first trajectory period
     t_plant0 = plant.t  # plant time of the first trajectory period
     # The service's Supervisor.limit (|u|, slew) on every command. It cannot bind when
     # the controller saturates within u_max and one period's slew spans the whole range
-    # (the defaults): then the loop calls the controller alone, the same maths ~1 % faster.
-    if not (ctrl.u_max <= sup.u_max and sup.slew_step >= 2.0 * sup.u_max):
-        cstep = _limited(cstep, limit)
+    # (the defaults): then it is left out, the same maths ~1 % faster.
+    limited = not (ctrl.u_max <= sup.u_max and sup.slew_step >= 2.0 * sup.u_max)
 
     # preallocated records; the loop below binds everything it calls to locals
     rec = case.record and case.record_extra
     m_rec = n if rec else 0
     T = array("d")  # run time (k + 1) dt: `start` came a period earlier
     T.frombytes((np.arange(1, n + 1, dtype=np.float64) * dt).tobytes())
+    TL = (np.arange(k0, k0 + n, dtype=np.float64) * dt).tolist()  # loop time k dt
     XD = array("d", bytes(8 * n))
     Y = array("d", bytes(8 * n))
     U = array("d", bytes(8 * n))
     XM = array("d", bytes(8 * m_rec))
     X2 = array("d", bytes(8 * m_rec))
+    r, s = core.r, core.s
     t0 = time.perf_counter()
     for k in range(n):
         measure(meas)
-        update(meas.x, (meas.p1 - meas.p2) * A, s)
-        t = T[k]
-        sample(t, r)
-        u = cstep(s, r)
+        observe(meas)
+        u = control(TL[k])
+        if limited:
+            u = limit(u)
         XD[k] = r.xd
         Y[k] = plant.y
         U[k] = u

@@ -17,19 +17,16 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from ehss_rt.errors import CodedError
+
 if TYPE_CHECKING:
     from ehss_rt.config import Config
 
 ENTRY_POINT_GROUP = "ehss_rt.rigs"
 
 
-class RigError(Exception):
+class RigError(CodedError):
     """A backend's I/O failed. The loop turns it into a latched fault."""
-
-    def __init__(self, code: str, message: str) -> None:
-        super().__init__(f"{code}: {message}")
-        self.code = code
-        self.message = message
 
 
 @dataclass(slots=True)
@@ -74,6 +71,10 @@ class Rig(ABC):
     """A servo axis: valve in, position and pressures out."""
 
     name: ClassVar[str] = "abstract"
+    # A simulated backend sets this and keeps `plant_s`, the seconds this period spent
+    # integrating its plant, which the service keeps out of the loop's compute time.
+    simulates_physics: ClassVar[bool] = False
+    plant_s: float = 0.0
 
     @classmethod
     @abstractmethod
@@ -103,6 +104,21 @@ class Rig(ABC):
     def stats(self) -> dict[str, Any]:
         """Backend counters for health telemetry (frames, rejects, ...)."""
         return {}
+
+    # --- lifecycle hooks: the supervisor calls them on its transitions (loop thread,
+    # between periods; keep them bounded). A device with its own state machine (a CiA
+    # 402/408 valve drive) walks it here; the defaults do nothing.
+    def on_activate(self) -> None:  # noqa: B027 (a hook: doing nothing is the default)
+        """inactive -> active, before the first enabled command. Raise to refuse."""
+
+    def on_deactivate(self) -> None:  # noqa: B027 (a hook: doing nothing is the default)
+        """active -> inactive; the supervisor applies safe_output right after."""
+
+    def on_reset(self) -> None:  # noqa: B027 (a hook: doing nothing is the default)
+        """fault -> inactive (a `reset`): clear the device's own fault. Raise to refuse."""
+
+    def on_fault(self) -> None:  # noqa: B027 (a hook: doing nothing is the default)
+        """A fault latched; called before the safe output (errors are counted)."""
 
 
 def available_backends() -> list[str]:

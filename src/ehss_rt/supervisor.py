@@ -1,16 +1,27 @@
-"""Lifecycle, limits, watchdogs, latched faults and the safe output.
+"""The supervisor: lifecycle states and their transition table, every trip, latched
+faults, the per-command limits and the safe output. Nothing else assigns a state.
 
-Lifecycle (ros2_control's states, without its dead end)::
+Lifecycle (ros2_control's states, without its dead end), the table TRANSITIONS::
 
     unconfigured --start--> inactive (I/O up, valve null) --activate--> active
     active --deactivate--> inactive (valve null: the last command is NOT left applied)
-    any --fault--> fault (latched, safe output) --reset--> inactive
+    unconfigured/inactive/active --fault--> fault (latched, safe output) --reset--> inactive
     any --stop--> shutdown
+
+Each transition calls the rig's lifecycle hook of that event (Rig.on_activate,
+on_deactivate, on_reset, on_fault; no-ops unless a backend has a device state machine to
+walk, as a CANopen valve has).
 
 A fault latches, as on a CiA 408 valve or a LinuxCNC/Mesa watchdog: it drives the output
 to the configured safe state and only an explicit `reset` clears it (activating from
 fault is refused). Every fault has a code (FAULT_CODES), a message and the period it
 happened in.
+
+Trips are two tables, each entry (fault code, test, message): MEASUREMENT trips run on
+every sample (non-finite, rig status bits, stale/missing, out of range), ACTIVE trips
+only while active (host heartbeat, measured velocity). The service adds the trips it
+sees itself (rig.read/rig.write raised, controller non-finite, overruns, internal) through
+`trip`. A new check is one method and one entry in its table.
 
 Fault reactions (CiA 408 FAULT_DISABLED / FAULT_HOLD):
 - ``null``: `rig.safe_output()` at once, then the valve command 0 with enable off;
@@ -29,19 +40,36 @@ until a `reset`; a late heartbeat does not resume motion by itself.
 from __future__ import annotations
 
 import math
-from typing import Literal
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ehss_rt.rig import Measurement
-from ehss_rt.telemetry import (
-    FAULT,
-    FAULT_CODES,
-    FAULT_INDEX,
-    INACTIVE,
-    STATE_NAMES,
-    UNCONFIGURED,
+from ehss_rt.errors import CodedError
+
+if TYPE_CHECKING:
+    from ehss_rt.rig import Measurement, Rig
+
+# Lifecycle states: the telemetry's `state` column indexes STATE_NAMES.
+STATE_NAMES: tuple[str, ...] = ("unconfigured", "inactive", "active", "fault", "shutdown")
+UNCONFIGURED, INACTIVE, ACTIVE, FAULT, SHUTDOWN = range(5)
+
+# Fault codes; index 0 means "no fault" (the telemetry's `fault` column indexes these).
+FAULT_CODES: tuple[str, ...] = (
+    "none",
+    "rig_read",  # rig.read() raised
+    "rig_write",  # rig.write() raised
+    "stale",  # no fresh measurement for more than max_stale_periods
+    "nonfinite_measurement",  # NaN/inf in position or pressures
+    "out_of_range",  # position or pressure outside the configured range
+    "controller_nonfinite",  # controller set `nonfinite` or returned NaN/inf
+    "overruns",  # max_consecutive_overruns periods in a row missed their deadline
+    "host_heartbeat",  # armed host watchdog expired while active
+    "rig_status",  # backend reported status bits
+    "velocity",  # measured |dx/dt| beyond velocity_trip
+    "internal",  # an exception in the service's own per-period code
 )
+FAULT_INDEX: dict[str, int] = {c: i for i, c in enumerate(FAULT_CODES)}
 
 F_RIG_READ = FAULT_INDEX["rig_read"]
 F_RIG_WRITE = FAULT_INDEX["rig_write"]
@@ -59,6 +87,27 @@ F_INTERNAL = FAULT_INDEX["internal"]
 _NULL_ONLY = frozenset(
     (F_RIG_READ, F_RIG_WRITE, F_STALE, F_NONFINITE, F_RANGE, F_STATUS, F_INTERNAL)
 )
+
+Event = Literal["start", "activate", "deactivate", "fault", "reset", "stop"]
+
+# (state, event) -> next state; a pair not in the table is refused (TransitionError)
+TRANSITIONS: dict[tuple[int, str], int] = {
+    (UNCONFIGURED, "start"): INACTIVE,
+    (INACTIVE, "activate"): ACTIVE,
+    (ACTIVE, "deactivate"): INACTIVE,
+    (UNCONFIGURED, "fault"): FAULT,
+    (INACTIVE, "fault"): FAULT,
+    (ACTIVE, "fault"): FAULT,
+    (FAULT, "reset"): INACTIVE,
+    **{(s, "stop"): SHUTDOWN for s in (UNCONFIGURED, INACTIVE, ACTIVE, FAULT, SHUTDOWN)},
+}
+
+
+class TransitionError(CodedError):
+    """An event the transition table does not allow in the current state."""
+
+    def __init__(self, state: int, event: str) -> None:
+        super().__init__("bad_transition", f"{event} is not allowed in state {STATE_NAMES[state]}")
 
 
 class SupervisorConfig(BaseModel):
@@ -134,13 +183,20 @@ class SupervisorConfig(BaseModel):
         return self
 
 
-class Supervisor:
-    """State, latched fault and per-command limits. Loop thread only, except the plain
-    attributes other threads may read for status."""
+# a trip: (fault code, test that is True when it trips, message built only then)
+MeasurementTrip = tuple[int, Callable[["Measurement"], bool], Callable[["Measurement"], str]]
+ActiveTrip = tuple[int, Callable[[float, float], bool], Callable[[float, float], str]]
 
-    def __init__(self, cfg: SupervisorConfig, period: float) -> None:
+
+class Supervisor:
+    """State, latched fault, trips and per-command limits. Loop thread only, except the
+    plain attributes other threads may read for status. `rig` (None offline) gets the
+    lifecycle hooks and the safe output."""
+
+    def __init__(self, cfg: SupervisorConfig, period: float, rig: Rig | None = None) -> None:
         self.cfg = cfg
         self.period = period
+        self.rig = rig
         self.state = UNCONFIGURED
         self.fault_code = 0
         self.fault_message = ""
@@ -149,6 +205,7 @@ class Supervisor:
         self.faults = 0  # latched faults so far
         self.fault_counts = [0] * len(FAULT_CODES)
         self.suppressed = 0  # fault conditions seen while already latched
+        self.rig_errors = 0  # rig I/O errors once a fault has latched (safe output kept on)
         self.holding = False  # latched fault with reaction hold still holding
         self.x_hold = 0.0
         self.u_last = 0.0  # last command written (for slew and bumpless switches)
@@ -162,19 +219,62 @@ class Supervisor:
         # host watchdog, in loop time
         self.hb_timeout = cfg.host_heartbeat_timeout_s
         self.hb_last = 0.0
+        self.MEASUREMENT: list[MeasurementTrip] = [
+            (F_NONFINITE, self._nonfinite, self._nonfinite_msg),
+            (F_STATUS, self._status_bits, self._status_msg),
+            (F_STALE, self._stale, self._stale_msg),
+            (F_RANGE, self._out_of_range, self._range_msg),
+        ]
+        self.ACTIVE: list[ActiveTrip] = [
+            (F_HEARTBEAT, self._heartbeat_lost, self._heartbeat_msg),
+            (F_VELOCITY, self._too_fast, self._velocity_msg),
+        ]
 
-    @property
-    def state_name(self) -> str:
-        return STATE_NAMES[self.state]
+    # --- lifecycle ---------------------------------------------------------------------
+    def transition(self, event: Event) -> int:
+        """Take `event` through TRANSITIONS (TransitionError if not allowed there), call
+        the rig's hook of that event first, and return the new state."""
+        new = TRANSITIONS.get((self.state, event))
+        if new is None:
+            raise TransitionError(self.state, event)
+        rig = self.rig
+        if rig is not None:
+            if event == "activate":
+                rig.on_activate()
+            elif event == "deactivate":
+                rig.on_deactivate()
+            elif event == "reset":
+                rig.on_reset()
+        if event == "reset":
+            self.fault_code = 0
+            self.fault_message = ""
+            self.fault_period = -1
+            self.holding = False
+            self.stale = 0
+        self.state = new
+        if event == "deactivate":
+            self.u_last = 0.0
+            self.safe_output()  # valve null now, never the last command
+        return new
+
+    def safe_output(self) -> None:
+        """The rig's safe output; an error there is counted, never raised (the loop
+        keeps applying the safe state every period)."""
+        if self.rig is None:
+            return
+        try:
+            self.rig.safe_output()
+        except Exception:
+            self.rig_errors += 1
 
     # --- faults ------------------------------------------------------------------------
     def trip(self, code: int, message: str, k: int, t: float, x_good: float) -> bool:
-        """Latch a fault (first one wins). Returns True if it is new. `x_good`: last good
-        position, the hold target."""
-        if self.state == FAULT:
+        """Latch a fault (first one wins) and apply its reaction. Returns True if it is
+        new. `x_good`: last good position, the hold target."""
+        if self.state == FAULT or self.state == SHUTDOWN:
             self.suppressed += 1
             return False
-        self.state = FAULT
+        self.state = TRANSITIONS[(self.state, "fault")]
         self.fault_code = code
         self.fault_message = message
         self.fault_period = k
@@ -184,15 +284,14 @@ class Supervisor:
         reaction = self.cfg.heartbeat_reaction if code == F_HEARTBEAT else self.cfg.fault_reaction
         self.holding = reaction == "hold" and code not in _NULL_ONLY
         self.x_hold = x_good
+        if self.rig is not None:
+            try:
+                self.rig.on_fault()
+            except Exception:
+                self.rig_errors += 1
+        if not self.holding:
+            self.safe_output()
         return True
-
-    def clear(self) -> None:
-        self.state = INACTIVE
-        self.fault_code = 0
-        self.fault_message = ""
-        self.fault_period = -1
-        self.holding = False
-        self.stale = 0
 
     def fault_dict(self) -> dict | None:
         if self.state != FAULT:
@@ -205,54 +304,97 @@ class Supervisor:
             "reaction": "hold" if self.holding else "null",
         }
 
-    # --- watchdogs -----------------------------------------------------------------------
+    def fault_text(self) -> str:
+        f = self.fault_dict()
+        return "none" if f is None else f"{f['code']} at period {f['period']}: {f['message']}"
+
+    # --- trips ---------------------------------------------------------------------------
     def check(self, m: Measurement) -> int:
-        """0 if `m` is usable, else the fault code (the caller trips it with a message
-        from `describe`). Freshness: a sample flagged stale or with the previous seq is
-        tolerated `max_stale_periods` times in a row."""
-        x, p1, p2 = m.x, m.p1, m.p2
-        if x - x != 0.0 or p1 - p1 != 0.0 or p2 - p2 != 0.0:  # NaN or inf
-            return F_NONFINITE
-        if m.status:
-            return F_STATUS
-        if not m.fresh or m.seq == self.last_seq:
-            self.stale += 1
-            if self.stale > self.cfg.max_stale_periods:
-                return F_STALE
-        else:
-            self.stale = 0
-        self.last_seq = m.seq
-        if not self.x_lo <= x <= self.x_hi:
-            return F_RANGE
-        if not (self.p_lo <= p1 <= self.p_hi and self.p_lo <= p2 <= self.p_hi):
-            return F_RANGE
+        """0 if `m` is usable, else the code of the first MEASUREMENT trip (the caller
+        trips it with the message from `describe`)."""
+        for code, test, _ in self.MEASUREMENT:
+            if test(m):
+                return code
         return 0
 
     def describe(self, code: int, m: Measurement) -> str:
-        """The message of a measurement fault (built only when it trips)."""
-        if code == F_NONFINITE:
-            return f"non-finite measurement: x={m.x}, p1={m.p1}, p2={m.p2}"
-        if code == F_STATUS:
-            return f"rig status bits 0x{m.status:x}"
-        if code == F_STALE:
-            return (
-                f"no fresh measurement for {self.stale} periods "
-                f"(max_stale_periods={self.cfg.max_stale_periods}, seq={m.seq})"
-            )
-        if code == F_RANGE:
-            if not self.x_lo <= m.x <= self.x_hi:
-                return (
-                    f"position x={m.x:.6g} m outside [{self.x_lo:.6g}, {self.x_hi:.6g}] "
-                    "(stroke +- stroke_margin)"
-                )
-            return (
-                f"pressure p1={m.p1:.6g} Pa, p2={m.p2:.6g} Pa outside "
-                f"[{self.p_lo:.6g}, {self.p_hi:.6g}]"
-            )
+        """The message of a measurement trip (built only when it trips)."""
+        for c, _, msg in self.MEASUREMENT:
+            if c == code:
+                return msg(m)
         return FAULT_CODES[code]
+
+    def check_active(self, t: float, v_meas: float) -> tuple[int, str]:
+        """While active: (code, message) of the first ACTIVE trip, or (0, "")."""
+        for code, test, msg in self.ACTIVE:
+            if test(t, v_meas):
+                return code, msg(t, v_meas)
+        return 0, ""
+
+    def _nonfinite(self, m: Measurement) -> bool:
+        x, p1, p2 = m.x, m.p1, m.p2
+        return x - x != 0.0 or p1 - p1 != 0.0 or p2 - p2 != 0.0  # NaN or inf
+
+    def _nonfinite_msg(self, m: Measurement) -> str:
+        return f"non-finite measurement: x={m.x}, p1={m.p1}, p2={m.p2}"
+
+    def _status_bits(self, m: Measurement) -> bool:
+        return m.status != 0
+
+    def _status_msg(self, m: Measurement) -> str:
+        return f"rig status bits 0x{m.status:x}"
+
+    def _stale(self, m: Measurement) -> bool:
+        """A sample flagged stale or with the previous seq is tolerated
+        `max_stale_periods` times in a row."""
+        if not m.fresh or m.seq == self.last_seq:
+            self.stale += 1
+            if self.stale > self.cfg.max_stale_periods:
+                return True
+        else:
+            self.stale = 0
+        self.last_seq = m.seq
+        return False
+
+    def _stale_msg(self, m: Measurement) -> str:
+        return (
+            f"no fresh measurement for {self.stale} periods "
+            f"(max_stale_periods={self.cfg.max_stale_periods}, seq={m.seq})"
+        )
+
+    def _out_of_range(self, m: Measurement) -> bool:
+        if not self.x_lo <= m.x <= self.x_hi:
+            return True
+        p_lo, p_hi = self.p_lo, self.p_hi
+        return not (p_lo <= m.p1 <= p_hi and p_lo <= m.p2 <= p_hi)
+
+    def _range_msg(self, m: Measurement) -> str:
+        if not self.x_lo <= m.x <= self.x_hi:
+            return (
+                f"position x={m.x:.6g} m outside [{self.x_lo:.6g}, {self.x_hi:.6g}] "
+                "(stroke +- stroke_margin)"
+            )
+        return (
+            f"pressure p1={m.p1:.6g} Pa, p2={m.p2:.6g} Pa outside "
+            f"[{self.p_lo:.6g}, {self.p_hi:.6g}]"
+        )
 
     def heartbeat_expired(self, t: float) -> bool:
         return self.hb_timeout > 0.0 and t - self.hb_last > self.hb_timeout
+
+    def _heartbeat_lost(self, t: float, v: float) -> bool:
+        return self.heartbeat_expired(t)
+
+    def _heartbeat_msg(self, t: float, v: float) -> str:
+        return f"no host heartbeat for {t - self.hb_last:.3f} s (timeout {self.hb_timeout} s)"
+
+    def _too_fast(self, t: float, v: float) -> bool:
+        return abs(v) > self.cfg.velocity_trip
+
+    def _velocity_msg(self, t: float, v: float) -> str:
+        return (
+            f"measured velocity {v:.4g} m/s beyond velocity_trip {self.cfg.velocity_trip} m/s"
+        )
 
     # --- output ----------------------------------------------------------------------------
     def limit(self, u: float) -> float:
@@ -275,5 +417,28 @@ class Supervisor:
         u = self.cfg.hold_kp * (self.x_hold - x1) - self.cfg.hold_kd * x2
         return u if math.isfinite(u) else 0.0
 
+    def fault_output(self, ok: bool, x1: float, x2: float) -> float | None:
+        """In FAULT: the hold command while a hold can be trusted (a good measurement
+        `ok`), else None: the output is null (a hold degrades to null at once)."""
+        if self.holding:
+            if ok:
+                return self.hold_u(x1, x2)
+            self.holding = False  # a hold needs a good measurement: degrade to null
+            self.safe_output()
+        return None
 
-__all__ = ["STATE_NAMES", "Supervisor", "SupervisorConfig"]
+
+__all__ = [
+    "ACTIVE",
+    "FAULT",
+    "FAULT_CODES",
+    "FAULT_INDEX",
+    "INACTIVE",
+    "SHUTDOWN",
+    "STATE_NAMES",
+    "TRANSITIONS",
+    "UNCONFIGURED",
+    "Supervisor",
+    "SupervisorConfig",
+    "TransitionError",
+]

@@ -6,34 +6,28 @@ of sequence numbers and re-checks `head` afterwards: samples the writer overwrot
 they were being copied are dropped, so a reader never sees a torn sample, only a gap in
 `seq` (which it can count).
 
-Small ints are decoded with the tables below: `state` indexes STATE_NAMES, `fault`
-indexes FAULT_CODES (0 = none), `controller` indexes CONTROLLER_NAMES (-1 = none).
+Small ints are decoded with tables: `state` indexes STATE_NAMES, `fault` indexes
+FAULT_CODES (0 = none), both the supervisor's; `controller` indexes CONTROLLER_NAMES
+(-1 = none), below. Readers are independent (each keeps its own next `seq`), so a
+second reader (a recorder, a fault black box) reads beside the host link's.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-# Lifecycle states (see ehss_rt.supervisor).
-STATE_NAMES: tuple[str, ...] = ("unconfigured", "inactive", "active", "fault", "shutdown")
-UNCONFIGURED, INACTIVE, ACTIVE, FAULT, SHUTDOWN = range(5)
-
-# Fault codes; index 0 means "no fault".
-FAULT_CODES: tuple[str, ...] = (
-    "none",
-    "rig_read",  # rig.read() raised
-    "rig_write",  # rig.write() raised
-    "stale",  # no fresh measurement for more than max_stale_periods
-    "nonfinite_measurement",  # NaN/inf in position or pressures
-    "out_of_range",  # position or pressure outside the configured range
-    "controller_nonfinite",  # controller set `nonfinite` or returned NaN/inf
-    "overruns",  # max_consecutive_overruns periods in a row missed their deadline
-    "host_heartbeat",  # armed host watchdog expired while active
-    "rig_status",  # backend reported status bits
-    "velocity",  # measured |dx/dt| beyond velocity_trip
-    "internal",  # an exception in the service's own per-period code
+# The state and fault tables are the supervisor's; imported here for readers that decode
+# telemetry (and for code that imported them from here).
+from ehss_rt.supervisor import (
+    ACTIVE,
+    FAULT,
+    FAULT_CODES,
+    FAULT_INDEX,
+    INACTIVE,
+    SHUTDOWN,
+    STATE_NAMES,
+    UNCONFIGURED,
 )
-FAULT_INDEX: dict[str, int] = {c: i for i, c in enumerate(FAULT_CODES)}
 
 # Controller names in a fixed order, so the index is stable across versions; names the
 # registry knows beyond these are appended (sorted) at import.
@@ -163,3 +157,18 @@ class TelemetryRing:
         if not cols["seq"]:
             return None
         return {f: cols[f][0] for f in self.FIELDS}
+
+
+__all__ = [
+    "ACTIVE",
+    "CONTROLLER_INDEX",
+    "CONTROLLER_NAMES",
+    "FAULT",
+    "FAULT_CODES",
+    "FAULT_INDEX",
+    "INACTIVE",
+    "SHUTDOWN",
+    "STATE_NAMES",
+    "UNCONFIGURED",
+    "TelemetryRing",
+]

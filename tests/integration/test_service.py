@@ -181,7 +181,7 @@ def test_bad_trajectory_and_gains_refused(svc: Service) -> None:
     assert ei.value.code == "bad_gains" and "kp" in ei.value.message
     out = svc.call("set_gains", {"controller": "pid", "gains": {"kp": 1500.0}})
     assert out["applied"] and out["gains"]["kp"] == 1500.0
-    assert svc._ctrl.kp == 1500.0
+    assert svc.core.slot.ctrl.kp == 1500.0
     # gains for a controller that is not active are kept for when it is selected
     out = svc.call("set_gains", {"controller": "dsc", "gains": {}})
     assert not out["applied"]
@@ -326,13 +326,13 @@ def test_no_allocation_per_period_once_the_ring_has_wrapped() -> None:
 
     svc = Service(lockstep_config(controller={"name": "proposed"}))
     svc.rig.open()
-    svc.sup.state = INACTIVE
+    svc.sup.transition("start")
     n = svc.telemetry.capacity + 1000
     for k in range(10):
         svc._period(k, k * 1e-3, 0.0)
-    svc._apply("activate", {}, None)
-    svc._apply("load_trajectory", {}, svc._prepare_trajectory(SINE))
-    svc._apply("start", {}, None)
+    OPS["activate"].apply(svc, {}, None)
+    OPS["load_trajectory"].apply(svc, {}, OPS["load_trajectory"].prepare(svc, SINE))
+    OPS["start"].apply(svc, {}, None)
     for k in range(10, n):
         svc._period(k, k * 1e-3, 0.0)
     gc.collect()

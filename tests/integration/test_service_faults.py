@@ -196,7 +196,7 @@ def test_exception_in_pipeline_is_an_internal_fault_not_a_crash(monkeypatch) -> 
         def broken(t, r):  # type: ignore[no-untyped-def]
             raise ZeroDivisionError("boom")
 
-        monkeypatch.setattr(svc, "_sample_reference", broken)
+        monkeypatch.setattr(svc.core.selector, "sample", broken)
         assert wait_until(lambda: svc.status()["fault"] is not None)
         f = svc.status()["fault"]
         assert f["code"] == "internal" and "boom" in f["message"]

@@ -11,8 +11,8 @@ import pytest
 from service_doubles import make_service, samples, wait_until
 
 from ehss_rt.reference import build_reference
+from ehss_rt.reference.approach import plan_approach
 from ehss_rt.service import ServiceError
-from ehss_rt.service_approach import plan_approach
 from ehss_rt.signals import RefSample
 from ehss_rt.supervisor import SupervisorConfig
 

@@ -19,8 +19,12 @@ from ehss_rt.supervisor import (
     F_RIG_READ,
     F_STALE,
     F_STATUS,
+    STATE_NAMES,
+    TRANSITIONS,
+    UNCONFIGURED,
     Supervisor,
     SupervisorConfig,
+    TransitionError,
 )
 from ehss_rt.telemetry import ACTIVE, FAULT, FAULT_CODES, INACTIVE, TelemetryRing
 
@@ -79,7 +83,8 @@ def test_limit_clamps_and_slews() -> None:
 
 def test_trip_latches_first_fault_until_clear() -> None:
     sup = Supervisor(SupervisorConfig(fault_reaction="hold"), 1e-3)
-    sup.state = ACTIVE
+    sup.transition("start")
+    sup.transition("activate")
     assert sup.trip(F_CONTROLLER, "nan", 7, 0.007, 0.002)
     assert not sup.trip(F_RIG_READ, "later", 8, 0.008, 0.0)  # first one wins
     assert sup.state == FAULT and sup.suppressed == 1
@@ -93,21 +98,45 @@ def test_trip_latches_first_fault_until_clear() -> None:
     }
     assert sup.x_hold == 0.002
     assert sup.hold_u(0.001, 0.0) == pytest.approx(2000.0 * 0.001)
-    sup.clear()
+    sup.transition("reset")
     assert sup.state == INACTIVE and sup.fault_dict() is None
     assert sup.faults == 1 and sup.fault_counts[F_CONTROLLER] == 1
 
 
+def test_only_the_transition_table_moves_the_state() -> None:
+    """Every (state, event) pair: the table's target, or refused with the state kept."""
+    events = ("start", "activate", "deactivate", "reset", "stop")
+    for state in range(len(STATE_NAMES)):
+        for event in events:
+            sup = Supervisor(SupervisorConfig(), 1e-3)
+            sup.state = state  # the starting point under test
+            target = TRANSITIONS.get((state, event))
+            if target is None:
+                with pytest.raises(TransitionError) as ei:
+                    sup.transition(event)
+                assert ei.value.code == "bad_transition" and sup.state == state
+            else:
+                assert sup.transition(event) == target and sup.state == target
+    # the lifecycle the module docstring draws
+    assert TRANSITIONS[(UNCONFIGURED, "start")] == INACTIVE
+    assert TRANSITIONS[(INACTIVE, "activate")] == ACTIVE
+    assert TRANSITIONS[(ACTIVE, "deactivate")] == INACTIVE
+    assert TRANSITIONS[(FAULT, "reset")] == INACTIVE
+    assert (FAULT, "activate") not in TRANSITIONS  # a latched fault needs a reset
+
+
 def test_measurement_faults_never_hold() -> None:
     sup = Supervisor(SupervisorConfig(fault_reaction="hold"), 1e-3)
-    sup.state = ACTIVE
+    sup.transition("start")
+    sup.transition("activate")
     sup.trip(F_RANGE, "x", 1, 0.0, 0.0)
     assert not sup.holding  # a hold needs a trustworthy measurement
 
 
 def test_heartbeat_reaction_is_its_own() -> None:
     sup = Supervisor(SupervisorConfig(fault_reaction="null", heartbeat_reaction="hold"), 1e-3)
-    sup.state = ACTIVE
+    sup.transition("start")
+    sup.transition("activate")
     sup.hb_timeout, sup.hb_last = 0.5, 1.0
     assert not sup.heartbeat_expired(1.4)
     assert sup.heartbeat_expired(1.6)

@@ -108,7 +108,7 @@ def _service_segment(cfg: Any, seconds: float, acc: dict[str, Any]) -> None:
         svc.call("load_trajectory", {"spec": cfg.reference.model_dump(exclude_none=True)})
         svc.call("start")
         time.sleep(WARMUP_S)
-        lp = svc._loop
+        lp = svc.loop
         over0, faults0 = lp.overruns, svc.sup.faults
         plant0 = list(svc.plant_us.bins)
         nxt = ring.head

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from pydantic import BaseModel
 
@@ -18,10 +18,12 @@ from ehss_rt.signals import RefSample, State
 
 
 class Controller(ABC):
-    """Base class. Subclasses set `name`, `Gains` and implement `_step` and `_reset`."""
+    """Base class. Subclasses set `name`, `Gains`, `gains` and implement `_step`, `_reset`
+    and `set_gains`."""
 
     name: ClassVar[str] = "abstract"
     Gains: ClassVar[type[BaseModel]]
+    gains: BaseModel  # the gains in use, an instance of `Gains` (set by the subclass)
 
     def __init__(self, dt: float, u_max: float = 10.0) -> None:
         if not dt > 0.0:
@@ -38,6 +40,11 @@ class Controller(ABC):
     @abstractmethod
     def _reset(self, s: State, r: RefSample, u0: float) -> None:
         """Start from the current state with command u0 applied (bumpless switch)."""
+
+    @abstractmethod
+    def set_gains(self, gains: BaseModel | dict[str, Any]) -> None:
+        """New gains (a full `Gains` model or a partial dict), bounded by `Gains` (a
+        pydantic ValidationError names the key), applied without a bump in u."""
 
     def reset(self, s: State, r: RefSample, u0: float = 0.0) -> None:
         self.nonfinite = False

@@ -16,6 +16,11 @@ class Reference(ABC):
     def sample(self, t: float, out: RefSample) -> None:
         """Write x1d(t) and its first three derivatives into `out`."""
 
+    def end_time(self) -> float | None:
+        """When a finite reference ends [s] (its start offset plus its length), after
+        which it holds its last point; None for one that runs until stopped."""
+        return None
+
     def bounds(self, duration: float) -> tuple[float, float, float, float]:
         """(min position, max position, max |velocity|, max |acceleration|) over
         [0, duration], for limit checks before a trajectory is accepted. Sampled at 1 kHz

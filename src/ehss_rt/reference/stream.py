@@ -19,12 +19,16 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from ehss_rt.errors import CodedError
 from ehss_rt.reference.base import Reference
 from ehss_rt.signals import RefSample
 
+LIMITS = "trajectory_limits"  # the code of points beyond the stroke/velocity limits
 
-class StreamError(ValueError):
-    """Points refused; nothing was appended."""
+
+class StreamError(CodedError, ValueError):
+    """Points refused; nothing was appended. `code`: stream_full (no room),
+    bad_args (not [t, x] number pairs in time order), trajectory_limits (the rest)."""
 
 
 class StreamReference(Reference):
@@ -112,12 +116,12 @@ class StreamReference(Reference):
         (and after the last buffered point), x within [x_lo, x_hi], |dx/dt| <= v_max
         between consecutive points. `x_from`: where a new stream starts (t = 0)."""
         if not isinstance(points, list | tuple) or not points:
-            raise StreamError("points: a non-empty list of [t_s, x_m] pairs")
+            raise StreamError(LIMITS, "points: a non-empty list of [t_s, x_m] pairs")
         if len(points) > self.capacity // 2:
-            raise StreamError(f"points: at most {self.capacity // 2} per call")
+            raise StreamError(LIMITS, f"points: at most {self.capacity // 2} per call")
         free = self.capacity - (self.w - self.r)
         if len(points) > free:
-            raise StreamError(f"stream_full: {len(points)} points, room for {free}")
+            raise StreamError("stream_full", f"stream_full: {len(points)} points, room for {free}")
         out: list[tuple[float, float]] = []
         fresh = self._p_gen != self.gen or self.w == self.r
         if fresh:
@@ -126,30 +130,35 @@ class StreamReference(Reference):
             last_t, last_x = self._p_last_t, self._p_last_x
         for i, p in enumerate(points):
             if not isinstance(p, list | tuple) or len(p) != 2:
-                raise StreamError(f"points[{i}]: expected [t_s, x_m], got {p!r}")
+                raise StreamError("bad_args", f"points[{i}]: expected [t_s, x_m], got {p!r}")
             try:
                 t, x = float(p[0]), float(p[1])
             except (TypeError, ValueError):
-                raise StreamError(f"points[{i}]: not numbers: {p!r}") from None
+                raise StreamError("bad_args", f"points[{i}]: not numbers: {p!r}") from None
             if not (math.isfinite(t) and math.isfinite(x)):
-                raise StreamError(f"points[{i}]: non-finite value {p!r}")
+                raise StreamError(LIMITS, f"points[{i}]: non-finite value {p!r}")
             if t < 0.0:
-                raise StreamError(f"points[{i}]: t={t} s is negative")
+                raise StreamError(LIMITS, f"points[{i}]: t={t} s is negative")
             if not x_lo <= x <= x_hi:
                 raise StreamError(
+                    LIMITS,
                     f"points[{i}]: x={x} m outside the stroke [{x_lo}, {x_hi}] (stroke limit)"
                 )
             if last_x is not None:
                 if not t > last_t and not (fresh and i == 0 and t == last_t == 0.0):
-                    raise StreamError(f"points[{i}]: t={t} s not after the previous {last_t} s")
+                    raise StreamError(
+                        "bad_args", f"points[{i}]: t={t} s not after the previous {last_t} s"
+                    )
                 dt = t - last_t
                 if dt > 0.0 and abs(x - last_x) > v_max * dt * (1.0 + 1e-9):
                     raise StreamError(
+                        LIMITS,
                         f"points[{i}]: velocity {abs(x - last_x) / dt:.4g} m/s exceeds "
                         f"velocity_max {v_max} m/s (velocity limit)"
                     )
                 if dt == 0.0 and abs(x - last_x) > 1e-9:
                     raise StreamError(
+                        LIMITS,
                         f"points[{i}]: a jump at t=0 from {last_x} m (velocity limit)"
                     )
             last_t, last_x = t, x

@@ -92,6 +92,9 @@ class Waypoints(Reference):
         out.xd2 = r * r * (2.0 * c2 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5)))
         out.xd3 = r * r * r * (6.0 * c3 + s * (24.0 * c4 + s * 60.0 * c5))
 
+    def end_time(self) -> float:
+        return self.t0 + self.duration
+
     def bounds(self, duration: float) -> tuple[float, float, float, float]:
         """Each segment's polynomials evaluated at 33 points (ends included), vectorised:
         within a fraction of a percent of the true extremes, fast for long uploads."""

@@ -1,0 +1,93 @@
+"""One period's maths, shared by the service and the offline runner (ehss_sim.study):
+estimate -> reference -> control -> limit, and the start-up that leads into it.
+
+    observe(m)   x1 = measured x, x3 = (p1 - p2) A (nominal A), x2 from the estimator;
+                 the measured velocity dx/dt over the rig's own timestamps (for the
+                 supervisor's velocity trip: unlike the estimate, it stays right across
+                 a late period)
+    control(t)   reference selector -> controller slot (with the bumpless fade)
+    limit        Supervisor.limit (|u| <= u_max, slew), by the caller
+
+The service wraps it in its I/O (rig.read, supervisor checks, rig.write, telemetry);
+the offline runner in the simulated plant. Both start the same way: `observe` from the
+first good sample (the estimator starts there), `activate` (hold the measured position,
+the law reset with the valve at null), `start` (a trajectory from loop time t0).
+
+Everything per period is plain floats on preallocated records (State, RefSample): no
+allocation, no lookups beyond attributes, so the loop can bind the callables it needs
+(`observe`, `selector.sample`, `slot.step`) to locals.
+"""
+
+from __future__ import annotations
+
+from ehss_rt.config import Config
+from ehss_rt.controller_slot import ControllerSlot
+from ehss_rt.estimator import StateEstimator
+from ehss_rt.reference.selector import ReferenceSelector, Trajectory
+from ehss_rt.rig import Measurement
+from ehss_rt.signals import RefSample, State
+from ehss_rt.supervisor import Supervisor
+
+
+class Period:
+    """The estimator, the reference selector and the controller slot, stepped as one
+    period (module docstring). Loop thread only; the supervisor is the caller's."""
+
+    def __init__(
+        self, config: Config, dt: float, sup: Supervisor, controller: str | None = None
+    ) -> None:
+        self.dt = dt
+        self.sup = sup
+        self.A = config.nominal.A  # x3 = (p1 - p2) A, nominal piston area
+        self.estimator = StateEstimator(config.nominal, dt, config.controller.observer_bandwidth)
+        self.selector = ReferenceSelector(config.supervisor)
+        self.slot = ControllerSlot(config, dt, controller)
+        self.s = State()
+        self.r = RefSample()
+        self.ready = False  # the estimator has a good sample to start from
+        self.x_good = 0.0  # last good measured position (hold target)
+        self.v_meas = 0.0  # dx/dt from consecutive samples and their rig timestamps
+        self.t_prev = 0.0
+
+    def observe(self, m: Measurement) -> None:
+        """A good sample: the state estimate and the measured velocity."""
+        s = self.s
+        x = m.x
+        x3 = (m.p1 - m.p2) * self.A
+        if self.ready:
+            self.estimator.update(x, x3, s)
+            dtm = m.t - self.t_prev
+            if dtm > 0.0:
+                self.v_meas = (x - self.x_good) / dtm
+                self.t_prev = m.t
+        else:
+            self.estimator.reset(x, x3)
+            self.estimator.update(x, x3, s)
+            self.ready = True
+            self.v_meas = 0.0
+            self.t_prev = m.t
+        self.x_good = x
+
+    def lost(self) -> None:
+        """A bad sample: the estimator restarts from the next good one."""
+        self.ready = False
+
+    def control(self, t: float) -> float:
+        """The reference at loop time t and the law's command (before the limit)."""
+        self.selector.sample(t, self.r)
+        return self.slot.step(self.s, self.r, self.sup.u_last)
+
+    # --- start-up (loop thread, between periods) -----------------------------------------
+    def activate(self, t: float) -> None:
+        """Hold the measured position; the law starts from it with the valve at null."""
+        self.selector.hold(self.s.x1)
+        self.selector.sample(t, self.r)
+        self.slot.activate(self.s, self.r)
+        self.sup.u_last = 0.0
+
+    def start(self, traj: Trajectory, t0: float) -> None:
+        """Run `traj` from loop time t0 (the next period samples it at t - t0)."""
+        self.selector.start(traj, t0)
+
+
+__all__ = ["Period"]
