@@ -42,6 +42,23 @@ def test_hello_status_health_and_lossless_telemetry(link: Any) -> None:
         assert tlm.last_health["type"] == "health"
 
 
+def test_replies_are_what_the_protocol_says(link: Any) -> None:
+    """The bytes a real server sends: an ok reply and an error reply, key for key."""
+    _, srv = link
+    with Client(srv.command_endpoint) as c:
+        ok = raw_request(c, req("status", id=7))
+        err = raw_request(c, b"\xc1")  # 0xc1 is never valid msgpack
+        bad = raw_request(c, req("select_controller", id="q"))  # name missing
+    assert ok is not None and err is not None and bad is not None
+    assert set(ok) == {"v", "id", "type", "re", "data"}
+    assert (ok["v"], ok["id"], ok["type"], ok["re"]) == (1, 7, "ok", "status")
+    assert ok["data"]["state"] in ("inactive", "active")
+    assert set(err) == {"v", "id", "type", "re", "code", "message"}
+    assert (err["id"], err["type"], err["re"], err["code"]) == (None, "error", None, "bad_msgpack")
+    assert (bad["id"], bad["re"], bad["code"]) == ("q", "select_controller", "invalid_field")
+    assert "name" in bad["message"]
+
+
 def test_single_commander_claim(link: Any) -> None:
     svc, srv = link
     with Client(srv.command_endpoint, name="a") as a, Client(srv.command_endpoint, name="b") as b:

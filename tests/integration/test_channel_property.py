@@ -38,7 +38,7 @@ def _check_reply(reply: dict[str, Any] | None) -> None:
     assert reply is not None, "no reply"
     assert reply["v"] == 1 and reply["type"] in ("ok", "error")
     if reply["type"] == "error":
-        assert reply["code"] in ERROR_CODES or isinstance(reply["code"], str)
+        assert reply["code"] in ERROR_CODES, reply  # every code is documented
         assert isinstance(reply["message"], str) and reply["message"]
 
 

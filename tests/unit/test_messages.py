@@ -107,9 +107,3 @@ def test_error_keeps_the_request_id_when_it_can_be_read() -> None:
 def test_bool_is_not_a_number() -> None:
     with pytest.raises(m.MessageError, match=r"gains\.kp"):
         m.parse_request(req("set_gains", controller="pid", gains={"kp": True}))
-
-
-def test_reply_models_accept_what_the_server_sends() -> None:
-    ok = m.OkReply(id=3, re="status", data={"state": "inactive"})
-    err = m.ErrorReply(id=None, re=None, code="bad_msgpack", message="not msgpack")
-    assert ok.model_dump()["type"] == "ok" and err.model_dump()["type"] == "error"

@@ -21,6 +21,8 @@ from pydantic import (
     field_validator,
 )
 
+from ehss_rt.errors import CodedError
+
 PROTOCOL_VERSION = 1
 
 # Limits a client can rely on (also in docs/protocol.md).
@@ -218,41 +220,30 @@ REQUEST_ADAPTER: TypeAdapter[Any] = TypeAdapter(Request)
 # --- replies and publications ---------------------------------------------------------
 
 
-class OkReply(_Strict):
-    v: Literal[1] = PROTOCOL_VERSION
-    id: RequestId | None
-    type: Literal["ok"] = "ok"
-    re: str  # the request's type
-    data: dict[str, Any] = {}
+# The server builds every reply and publication with these (one place for their keys;
+# docs/protocol.md describes them). Plain dicts: they go straight to msgpack.
 
 
-class ErrorReply(_Strict):
-    v: Literal[1] = PROTOCOL_VERSION
-    id: RequestId | None  # None when the request could not be read at all
-    type: Literal["error"] = "error"
-    re: str | None
-    code: str
-    message: str
+def ok_reply(req_id: Any, re: str, data: dict[str, Any]) -> dict[str, Any]:
+    """The answer to an accepted request: `re` is the request's type."""
+    return {"v": PROTOCOL_VERSION, "id": req_id, "type": "ok", "re": re, "data": data}
 
 
-class TelemetryBatch(BaseModel):
+def error_reply(req_id: Any, re: str | None, code: str, message: str) -> dict[str, Any]:
+    """The answer to a refused request; id/re None when the request could not be read."""
+    return {"v": PROTOCOL_VERSION, "id": req_id, "type": "error", "re": re, "code": code,
+            "message": message}
+
+
+def telemetry_batch(cols: dict[str, list[Any]]) -> dict[str, Any]:
     """Consecutive 1 kHz samples as columns; seq0 is the first sample's sequence number."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    v: Literal[1] = PROTOCOL_VERSION
-    type: Literal["telemetry"] = "telemetry"
-    seq0: int
-    n: int
-    cols: dict[str, list[Any]]
+    seqs = cols["seq"]
+    return {"v": PROTOCOL_VERSION, "type": "telemetry", "seq0": seqs[0], "n": len(seqs),
+            "cols": cols}
 
 
-class HealthMessage(BaseModel):
-    model_config = ConfigDict(extra="allow")
-
-    v: Literal[1] = PROTOCOL_VERSION
-    type: Literal["health"] = "health"
-    t: float
+def health_message(t: float, health: dict[str, Any]) -> dict[str, Any]:
+    return {"v": PROTOCOL_VERSION, "type": "health", "t": t, **health}
 
 
 # --- error codes (docs/protocol.md lists each with its meaning) ---------------------
@@ -270,18 +261,30 @@ ERROR_CODES: dict[str, str] = {
     "gains_out_of_bounds": "gains rejected by the controller's bounds",
     "trajectory_limits": "the trajectory leaves the stroke/velocity/acceleration limits",
     "trajectory_start": "the trajectory starts too far from the axis (start_tolerance_m)",
+    # from the service (ehss_rt.commands), passed through unchanged
+    "bad_gains": "the merged gains fail the controller's own check",
+    "bad_trajectory": "the trajectory spec cannot be built",
+    "stream_full": "more setpoints than the stream buffer has room for",
+    "bad_args": "arguments the service cannot use",
+    "not_active": "start/hold/stream_setpoints while the axis is not active",
+    "no_trajectory": "start with nothing loaded",
+    "faulted": "activate while a fault is latched: reset first",
+    "no_measurement": "activate without a good measurement to start from",
+    "not_running": "the service's loop is not running",
+    "unknown_op": "an operation the service does not know",
+    "bad_transition": "a lifecycle event the supervisor's transition table refuses",
     "timeout": "the control loop did not take the request in time",
     "busy": "the server is shutting down",
     "internal": "an unexpected server error (reported, never raised into the loop)",
 }
 
 
-class MessageError(Exception):
-    """A request that cannot be accepted; becomes one ErrorReply."""
+class MessageError(CodedError):
+    """A request that cannot be accepted; becomes one error reply."""
 
     def __init__(self, code: str, message: str, req_id: Any = None, re: str | None = None):
-        super().__init__(f"{code}: {message}")
-        self.code, self.message, self.req_id, self.re = code, message, req_id, re
+        super().__init__(code, message)
+        self.req_id, self.re = req_id, re
 
 
 _TYPE_TAGS = frozenset({"int", "str", "float", "bool", "constrained-str", "named", "waypoints"})

@@ -21,20 +21,22 @@ from typing import Any
 
 import zmq
 import zmq.auth
+from pydantic import ValidationError
 from zmq.utils.monitor import recv_monitor_message
 
 from ehss_rt import __version__
 from ehss_rt.channel import messages as m
 from ehss_rt.channel.codec import CodecError, decode, encode
 from ehss_rt.channel.config import ChannelConfig
+from ehss_rt.commands import OPS
+from ehss_rt.controllers import gains_model
+from ehss_rt.errors import ServiceError, first_error
 
 log = logging.getLogger(__name__)
 
-# Requests that go to the service as service.call(op, args) when the claim is held.
-SERVICE_OPS = {
-    "activate", "deactivate", "select_controller", "set_gains", "load_trajectory",
-    "start", "stop", "hold", "reset", "stream_setpoints",
-}
+# Requests that go to the service as service.call(op, args) when the claim is held:
+# the command table's ops marked `claimed` (ehss_rt.commands, the one list of ops).
+SERVICE_OPS = frozenset(name for name, op in OPS.items() if op.claimed)
 CLIENT_TTL_S = 10.0  # a client not heard from for this long is no longer counted
 MAX_TRACKED_CLIENTS = 256
 
@@ -254,13 +256,11 @@ class ChannelServer:
             self.counters.ok += 1
         except m.MessageError as exc:
             self.counters.rejected[exc.code] += 1
-            reply = {"v": m.PROTOCOL_VERSION, "id": exc.req_id, "type": "error",
-                     "re": exc.re, "code": exc.code, "message": exc.message}
+            reply = m.error_reply(exc.req_id, exc.re, exc.code, exc.message)
         except Exception as exc:  # a server bug must still produce one reply
             log.exception("channel: internal error")
             self.counters.rejected["internal"] += 1
-            reply = {"v": m.PROTOCOL_VERSION, "id": None, "type": "error", "re": None,
-                     "code": "internal", "message": f"{type(exc).__name__}: {exc}"}
+            reply = m.error_reply(None, None, "internal", f"{type(exc).__name__}: {exc}")
         # Peer gone or its queue full: it times out on its side; we never wedge.
         with contextlib.suppress(zmq.ZMQError):
             router.send_multipart([*head, encode(reply)], zmq.NOBLOCK)
@@ -280,8 +280,7 @@ class ChannelServer:
         except m.MessageError as exc:
             exc.req_id, exc.re = req.id, req.type
             raise
-        return {"v": m.PROTOCOL_VERSION, "id": req.id, "type": "ok", "re": req.type,
-                "data": data}
+        return m.ok_reply(req.id, req.type, data)
 
     def _touch_client(self, ident: bytes, now: float, name: str | None) -> None:
         old = self._clients.get(ident)
@@ -379,33 +378,22 @@ class ChannelServer:
 
     def _validated_gains(self, controller: str, gains: dict[str, float]) -> dict[str, float]:
         try:
-            from ehss_rt.controllers import gains_model
-        except ImportError:  # controllers not installed: the service validates alone
-            return gains
-        try:
             model = gains_model(controller)
-        except (KeyError, ValueError) as exc:
-            raise m.MessageError("unknown_controller", str(exc).strip("'\"")) from None
+        except ValueError as exc:
+            raise m.MessageError("unknown_controller", str(exc)) from None
         unknown = sorted(set(gains) - set(model.model_fields))
         if unknown:
             raise m.MessageError("gains_out_of_bounds", f"{controller} has no gain(s) "
                                  f"{unknown}; known: {sorted(model.model_fields)}")
         try:
             checked = model.model_validate(gains).model_dump()
-            return {k: checked[k] for k in gains}  # only what the host sent: no silent resets
-        except Exception as exc:
-            errs = getattr(exc, "errors", None)
-            if callable(errs):
-                e = errs()[0]
-                key = ".".join(str(p) for p in e["loc"])
-                msg = f"{controller} gain {key!r}: {e['msg']}"
-            else:
-                msg = str(exc)
-            raise m.MessageError("gains_out_of_bounds", msg) from None
+        except ValidationError as exc:
+            key, msg = first_error(exc)
+            raise m.MessageError("gains_out_of_bounds",
+                                 f"{controller} gain {key!r}: {msg}") from None
+        return {k: checked[k] for k in gains}  # only what the host sent: no silent resets
 
     def _service(self, op: str, args: dict[str, Any] | None) -> dict[str, Any]:
-        from ehss_rt.service import ServiceError
-
         try:
             data = self.service.call(op, args, timeout=self.cfg.request_timeout_s)
         except ServiceError as exc:
@@ -466,8 +454,7 @@ class ChannelServer:
                 nxt = self._publish_batches(pub, ring, nxt)
                 if time.monotonic() >= next_health:
                     next_health += self.cfg.health_period_s
-                    self._publish(pub, b"health", {"v": m.PROTOCOL_VERSION, "type": "health",
-                                                   "t": time.time(), **self.health()})
+                    self._publish(pub, b"health", m.health_message(time.time(), self.health()))
                     self.counters.health_messages += 1
         except Exception:
             log.exception("channel: telemetry thread failed")
@@ -483,8 +470,7 @@ class ChannelServer:
                 return new
             if seqs[0] != nxt:
                 self.counters.server_dropped += max(0, seqs[0] - nxt)
-            self._publish(pub, b"telemetry", {"v": m.PROTOCOL_VERSION, "type": "telemetry",
-                                              "seq0": seqs[0], "n": len(seqs), "cols": cols})
+            self._publish(pub, b"telemetry", m.telemetry_batch(cols))
             self.counters.telemetry_messages += 1
             self.counters.telemetry_samples += len(seqs)
             self.last_published_seq = seqs[-1]
@@ -519,12 +505,3 @@ def _telemetry_tables() -> dict[str, Any]:
             out[attr.lower()] = ({str(k): v for k, v in val.items()} if isinstance(val, dict)
                                  else list(val))
     return out
-
-
-def start_channel(service: Any, config: Any) -> ChannelServer | None:
-    """Start the host link for `service` from the whole Config (None when disabled)."""
-    if not config.channel.enabled:
-        return None
-    server = ChannelServer(service, config.channel)
-    server.start()
-    return server
