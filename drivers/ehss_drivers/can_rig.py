@@ -104,7 +104,6 @@ class CanRig(Rig):
         self._t0 = now
         self._last_hb = {"valve": now, "sensor": now}
         self._next_own_hb = now
-        self._closed = False
         self.last_bus_error = ""
         self.count: dict[str, int] = {
             "syncs": 0,
@@ -131,9 +130,7 @@ class CanRig(Rig):
         }
 
     # ------------------------------------------------------------------ lifecycle
-    def open(self) -> None:
-        if self.bus is not None and not self._closed:
-            self.close()  # re-open: release the old bus first
+    def _open_io(self) -> None:
         self._reset_state()
         self.bus = open_bus(self.opts)
         self._send(self.codec.heartbeat("controller", F.NMT_BOOTUP))
@@ -142,25 +139,23 @@ class CanRig(Rig):
         now = time.perf_counter()
         self._last_hb = {"valve": now, "sensor": now}  # grace: one timeout from open
 
-    def close(self) -> None:
-        if self.bus is None or self._closed:
+    def _close_io(self) -> None:
+        bus = self.bus
+        if bus is None:
             return
-        self.safe_output()
         self._send(self.codec.heartbeat("controller", F.NMT_STOPPED))
-        self._closed = True
         with contextlib.suppress(Exception):  # closing must not raise
-            self.bus.shutdown()
+            bus.shutdown()
 
-    def safe_output(self) -> None:
+    def _safe_output(self) -> None:
         """Null setpoint, enable off; best effort (errors are counted, never raised)."""
-        if self.bus is not None and not self._closed:
+        if self.bus is not None:
             self._send(self.codec.setpoint(0.0, False, self.counter))
             self.count["setpoints_tx"] += 1
 
     # ------------------------------------------------------------------ per period
-    def read(self) -> Measurement:
-        if self.bus is None or self._closed:
-            raise RigError("not_open", "CanRig.read before open()")
+    def _read(self) -> Measurement:
+        assert self.bus is not None  # open (Rig.read guards)
         self._prev_got = self._got if not self._suspect else 0
         self.counter = (self.counter + 1) % F.COUNTER_MODULO
         self.periods += 1
@@ -201,9 +196,7 @@ class CanRig(Rig):
             self._pending.clear()
             raise RigError(code, message)
 
-    def write(self, command: Command) -> None:
-        if self.bus is None or self._closed:
-            return
+    def _write(self, command: Command) -> None:
         u = command.u
         if command.enable and math.isfinite(u):
             msg = self.codec.setpoint(u * self._pct_per_volt, True, self.counter)

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from ehss_rt.rig import Command, Measurement, Rig, RigError
+from ehss_rt.rig import Command, Measurement, Rig
 from ehss_sim.plant import Plant
 
 if TYPE_CHECKING:
@@ -76,7 +76,6 @@ class SimRig(Rig):
         self.valve_timeouts = 0
         self._m = Measurement()
         self._u = 0.0  # the command the valve currently holds
-        self._open = False
         self._t_last = 0.0
         self.plant_s = 0.0
         self.reads = 0
@@ -101,15 +100,12 @@ class SimRig(Rig):
         plant = Plant(config.plant, config.disturbance, config.sensor, seed=opts.seed)
         return cls(plant, config.loop.period, mode, opts.y0, opts.max_gap_s, opts.valve_timeout_s)
 
-    def open(self) -> None:
+    def _open_io(self) -> None:
         self.plant.reset(self.y0)
         self._u = 0.0
         self._t_last = self._t_write = time.perf_counter()
-        self._open = True
 
-    def read(self) -> Measurement:
-        if not self._open:
-            raise RigError("not_open", "sim rig read before open()")
+    def _read(self) -> Measurement:
         c = time.perf_counter()
         if self.mode == "realtime":
             gap = c - self._t_last
@@ -143,9 +139,7 @@ class SimRig(Rig):
         if gap > 0.0:
             p.step(u, gap)
 
-    def write(self, command: Command) -> None:
-        if not self._open:
-            raise RigError("not_open", "sim rig write before open()")
+    def _write(self, command: Command) -> None:
         u = command.u if command.enable else 0.0
         self._u = u
         self._t_write = time.perf_counter() if self.mode == "realtime" else 0.0
@@ -155,14 +149,13 @@ class SimRig(Rig):
             self.plant.step(u, self.period)
             self.plant_s += time.perf_counter() - c
 
-    def safe_output(self) -> None:
+    def _safe_output(self) -> None:
         # the valve's own null: spool centred regardless of what the loop does next
         self._u = 0.0
         self.safe_outputs += 1
 
-    def close(self) -> None:
+    def _close_io(self) -> None:
         self._u = 0.0
-        self._open = False
 
     def stats(self) -> dict[str, Any]:
         return {

@@ -68,38 +68,89 @@ class RigConfig(BaseModel):
 
 
 class Rig(ABC):
-    """A servo axis: valve in, position and pressures out."""
+    """A servo axis: valve in, position and pressures out.
+
+    Shared behaviour lives here, as python-can's BusABC keeps it out of its interfaces:
+    `open` (re-opening closes first), the open guard on `read`/`write` (RigError
+    ``not_open``), `safe_output` only while open and never raising, an idempotent
+    `close` that applies the safe output first, and the context manager. A backend
+    writes only its own I/O: `_open_io`, `_read`, `_write`, `_safe_output`, `_close_io`
+    (and `stats`, `from_config`, the optional lifecycle hooks).
+    """
 
     name: ClassVar[str] = "abstract"
     # A simulated backend sets this and keeps `plant_s`, the seconds this period spent
     # integrating its plant, which the service keeps out of the loop's compute time.
     simulates_physics: ClassVar[bool] = False
     plant_s: float = 0.0
+    is_open: bool = False
 
     @classmethod
     @abstractmethod
     def from_config(cls, config: Config) -> Rig:
         """Build the backend from the whole service config (it reads what it needs)."""
 
+    # --- the backend's own I/O -----------------------------------------------------------
     @abstractmethod
-    def open(self) -> None:
+    def _open_io(self) -> None:
         """Bring the I/O up with the valve at null. Raise RigError on failure."""
 
     @abstractmethod
-    def read(self) -> Measurement:
-        """Return this period's sample. Must not block longer than a period."""
+    def _read(self) -> Measurement:
+        """This period's sample. Must not block longer than a period."""
 
     @abstractmethod
-    def write(self, command: Command) -> None:
+    def _write(self, command: Command) -> None:
         """Send this period's valve command."""
 
     @abstractmethod
-    def safe_output(self) -> None:
+    def _safe_output(self) -> None:
         """Drive the valve to its defined safe state (spool null, enable off) by itself."""
 
     @abstractmethod
+    def _close_io(self) -> None:
+        """Release the I/O (the valve is already at null)."""
+
+    # --- shared behaviour ----------------------------------------------------------------
+    def open(self) -> None:
+        if self.is_open:
+            self.close()  # re-open: release the old I/O first
+        self._open_io()
+        self.is_open = True
+
+    def read(self) -> Measurement:
+        if not self.is_open:
+            raise RigError("not_open", f"{self.name} rig read before open()")
+        return self._read()
+
+    def write(self, command: Command) -> None:
+        if not self.is_open:
+            raise RigError("not_open", f"{self.name} rig write before open()")
+        self._write(command)
+
+    def safe_output(self) -> None:
+        """The valve to its safe state, while open; an I/O error here is raised for the
+        caller to count (the supervisor counts it and keeps the fault latched)."""
+        if self.is_open:
+            self._safe_output()
+
     def close(self) -> None:
-        """Leave the valve at null and release the I/O. Safe to call twice."""
+        """Valve at null, then the I/O released (even if the safe output failed: that
+        error is raised afterwards). Closing a closed rig does nothing."""
+        if not self.is_open:
+            return
+        self.is_open = False
+        try:
+            self._safe_output()
+        finally:
+            self._close_io()
+
+    def __enter__(self) -> Rig:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def stats(self) -> dict[str, Any]:
         """Backend counters for health telemetry (frames, rejects, ...)."""

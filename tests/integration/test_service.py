@@ -94,10 +94,15 @@ def test_stop_and_hold_references(svc: Service) -> None:
         with pytest.raises(ServiceError) as ei:
             svc.call("start")
         assert ei.value.code == "trajectory_start"
-    svc.call("start", {"approach": True})  # from its t = 0 again, after the approach
-    assert svc.status()["reference"]["t"] < 0.1
+    # from its t = 0 again, after an approach that starts where the axis holds (read
+    # from telemetry: in lock-step the loop runs on while this thread looks)
+    started = svc.call("start", {"approach": True})
+    k0 = round(started["t0"] / svc.period)
+    first = sample(svc, k0 + 1)
+    assert started["approach_s"] > 0.0 and first["state"] == ACTIVE
+    assert first["ref"] == pytest.approx(sample(svc, k0)["x"], abs=5e-4)
     h = svc.call("hold")["hold_x"]
-    assert h == pytest.approx(svc.status()["x"], abs=5e-4)
+    assert svc.status()["reference"] == {"mode": "hold", "hold_x": h}
 
 
 def test_bumpless_controller_switch_while_active(svc: Service) -> None:
@@ -241,7 +246,7 @@ def test_status_health_and_stop(svc: Service) -> None:
     final = svc.stop()
     assert final["status"]["state"] == "shutdown"
     assert final["health"]["loop"]["periods"] >= h["loop"]["periods"]
-    assert not svc.rig._open and svc.rig._u == 0.0  # rig closed, valve null
+    assert not svc.rig.is_open and svc.rig._u == 0.0  # rig closed, valve null
     assert svc.stop() is final  # idempotent
     with pytest.raises(ServiceError) as ei:
         svc.call("activate")

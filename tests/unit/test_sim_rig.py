@@ -96,3 +96,26 @@ def test_valve_receive_timeout_nulls_the_spool_after_a_long_stall() -> None:
     time.sleep(0.01)
     rig.read()
     assert abs(rig.plant.y - x) < 1e-4  # the spool is at null: the piston has stopped
+
+
+def test_rig_base_guards_open_closes_once_and_nulls_on_close() -> None:
+    """The Rig base's shared behaviour, on the real sim backend: I/O before open is a
+    RigError (not_open), the context manager opens and closes, close applies the safe
+    output and is idempotent, a closed rig's safe_output does nothing."""
+    from ehss_rt.rig import RigError
+
+    rig = _rig(mode="lockstep")
+    with pytest.raises(RigError) as ei:
+        rig.read()
+    assert ei.value.code == "not_open"
+    with pytest.raises(RigError):
+        rig.write(Command(u=1.0, enable=True))
+    with rig:
+        assert rig.is_open
+        rig.write(Command(u=2.0, enable=True))
+        assert rig._u == 2.0
+        n = rig.safe_outputs
+    assert not rig.is_open and rig._u == 0.0 and rig.safe_outputs == n + 1  # null on close
+    rig.close()
+    rig.safe_output()
+    assert rig.safe_outputs == n + 1  # closed: nothing more reaches the valve
