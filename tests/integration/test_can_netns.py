@@ -13,10 +13,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import tomli_w
 from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
 from ehss_drivers.options import UDP_MULTICAST_GROUP
-
-from ehss_rt.cli.bench_can import _toml
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
 
@@ -47,7 +46,7 @@ def write_config(tmp_path: Path, stale_limit: int = 5, **emulator: Any) -> Path:
         "channel": {"enabled": False},
     }
     p = tmp_path / "can.toml"
-    p.write_text(_toml(data))
+    p.write_text(tomli_w.dumps(data))
     return p
 
 

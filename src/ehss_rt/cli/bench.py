@@ -1,7 +1,7 @@
-"""`ehss-rt bench {loop,can,channel}`: benchmarks that print JSON (never asserted in tests).
-
-Each kind lives in its own module ``ehss_rt.cli.bench_<kind>`` with
-``add_arguments(parser)`` and ``run(args) -> int``.
+"""`ehss-rt bench {loop,can,channel,controllers}`: the arguments; the benchmarks
+themselves live in the ehss_rt.bench package (one module per kind, each with
+``add_arguments(parser)`` and ``run(args) -> int``). They print JSON and are never
+asserted in tests.
 """
 
 from __future__ import annotations
@@ -18,13 +18,19 @@ KINDS = {
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmarks printing JSON")
+    p = sub.add_parser(
+        "bench",
+        help="measure the loop, the CAN link, the host link or the controllers (JSON)",
+        description="Benchmarks that print one JSON object each (--json: only that). "
+        "Run them on the machine the rig will use; a shared machine varies between "
+        "minutes, so compare figures from one run.",
+    )
     kinds = p.add_subparsers(dest="kind", required=True)
     for kind, help_text in KINDS.items():
         try:
-            mod = importlib.import_module(f"ehss_rt.cli.bench_{kind}")
+            mod = importlib.import_module(f"ehss_rt.bench.{kind}")
         except ModuleNotFoundError as exc:
-            if exc.name == f"ehss_rt.cli.bench_{kind}":
+            if exc.name == f"ehss_rt.bench.{kind}":
                 continue  # not written yet
             raise
         kp = kinds.add_parser(kind, help=help_text)

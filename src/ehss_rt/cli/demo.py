@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
 import re
 import signal
 import subprocess
@@ -27,6 +26,8 @@ import time
 import tomllib
 from pathlib import Path
 from typing import Any
+
+import tomli_w
 
 REFERENCE = "sim-multisine"
 CONTROLLER = "proposed"
@@ -44,42 +45,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 # ------------------------------------------------------------------ TOML out
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else
-                                                 ("inf" if v > 0 else "-inf"))
-    if isinstance(v, str):
-        return json.dumps(v)  # a JSON string is a valid TOML basic string
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{json.dumps(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def dump_toml(data: dict[str, Any], prefix: str = "") -> str:
-    """A small TOML writer for config dicts (tables, scalars, lists, inline tables)."""
-    lines: list[str] = []
-    tables: list[tuple[str, dict[str, Any]]] = []
-    for k, v in data.items():
-        if isinstance(v, dict):
-            tables.append((k, v))
-        else:
-            lines.append(f"{json.dumps(k)} = {_toml_value(v)}")
-    out = ""
-    if prefix and (lines or not tables):
-        out += f"[{prefix}]\n"
-    out += "".join(line + "\n" for line in lines)
-    for k, v in tables:
-        name = f"{prefix}.{json.dumps(k)}" if prefix else json.dumps(k)
-        out += ("\n" if out else "") + dump_toml(v, name)
-    return out
 
 
 # ------------------------------------------------------------------ the service process
@@ -178,7 +143,7 @@ def service_config(path: str | None, out: Path) -> tuple[Path, str]:
     config_from_dict(data, source)  # refuse a bad file here, with the key named
     cfg_path = out / "service.toml"
     cfg_path.write_text(f"# written by `ehss-rt demo` from {source} + scenario 'nominal'\n"
-                        + dump_toml(data))
+                        + tomli_w.dumps(data))
     return cfg_path, source
 
 

@@ -29,6 +29,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import tomli_w
 from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
 from ehss_drivers.options import UDP_MULTICAST_GROUP
 
@@ -146,37 +147,6 @@ def _bench_config(path: str | None, group: str, port: int, fifo: int = 0) -> dic
     return data
 
 
-def _toml(data: dict[str, Any]) -> str:
-    """Minimal TOML writer for the bench config (tables of scalars, lists, sub-tables)."""
-    out: list[str] = []
-
-    def val(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, int | float):
-            return repr(v)
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, list):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        if isinstance(v, dict):
-            return "{" + ", ".join(f"{json.dumps(k)} = {val(x)}" for k, x in v.items()) + "}"
-        raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-    def table(prefix: str, d: dict[str, Any]) -> None:
-        scalars = {k: v for k, v in d.items() if not isinstance(v, dict)}
-        subs = {k: v for k, v in d.items() if isinstance(v, dict)}
-        if prefix:
-            out.append(f"[{prefix}]")
-        for k, v in scalars.items():
-            out.append(f"{json.dumps(k)} = {val(v)}")
-        for k, v in subs.items():
-            table(f"{prefix}.{json.dumps(k)}" if prefix else json.dumps(k), v)
-
-    table("", data)
-    return "\n".join(out) + "\n"
-
-
 def _py() -> list[str]:
     return [sys.executable, "-m"]
 
@@ -218,13 +188,13 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
 
     cfg = config_from_dict(data, "bench config")  # one clear error before any process
     rate = cfg.loop.rate_hz
-    me = "ehss_rt.cli.bench_can"
+    me = "ehss_rt.bench.can"
     with (
         tempfile.TemporaryDirectory(prefix="ehss-bench-can-") as tmp,
         PrivateNetns("ehss-bench") as ns,
     ):
         cpath = Path(tmp) / "bench.toml"
-        cpath.write_text(_toml(data))
+        cpath.write_text(tomli_w.dumps(data))
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "EHSS_BENCH_FIFO": str(args.sched_fifo)}
         # --- phase 1: raw echo between two processes
         srv = subprocess.Popen(
