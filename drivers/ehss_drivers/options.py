@@ -10,6 +10,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from ehss_rt.config import ConfigError
+from ehss_rt.errors import first_error
 
 # The IPv4 group of the project's udp_multicast bus. IPv6 default groups did not loop back
 # over `lo` in a network namespace (../shared/notes/socketcan-in-a-vm.md).
@@ -87,7 +88,5 @@ def parse_options(options: dict[str, Any]) -> CanRigOptions:
     try:
         return CanRigOptions.model_validate(options)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        key = ".".join(str(p) for p in err["loc"])
-        where = f"rig.options.{key}" if key else "rig.options"
-        raise ConfigError(f"{where}: {err['msg']}") from None
+        key, msg = first_error(exc, "rig.options")
+        raise ConfigError(f"{key}: {msg}") from None

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from ehss_rt.errors import first_error
 from ehss_rt.rig import Command, Measurement, Rig
 from ehss_sim.plant import Plant
 
@@ -93,9 +94,8 @@ class SimRig(Rig):
         try:
             opts = SimRigOptions.model_validate(config.rig.options)
         except ValidationError as exc:
-            err = exc.errors()[0]
-            key = ".".join(str(p) for p in err["loc"])
-            raise ConfigError(f"rig.options.{key}: {err['msg']}") from None
+            key, msg = first_error(exc, "rig.options")
+            raise ConfigError(f"{key}: {msg}") from None
         mode = config.loop.mode if opts.mode == "auto" else opts.mode
         plant = Plant(config.plant, config.disturbance, config.sensor, seed=opts.seed)
         return cls(plant, config.loop.period, mode, opts.y0, opts.max_gap_s, opts.valve_timeout_s)

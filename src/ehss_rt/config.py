@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ehss_rt.channel.config import ChannelConfig
 from ehss_rt.controllers import ControllerConfig
+from ehss_rt.errors import first_error
 from ehss_rt.loop import LoopConfig
 from ehss_rt.model import HydraulicParams
 from ehss_rt.reference import ReferenceConfig
@@ -44,10 +45,9 @@ class Config(BaseModel):
 
 
 def _first_error(exc: ValidationError) -> str:
-    err = exc.errors()[0]
-    key = ".".join(str(p) for p in err["loc"]) or "<top>"
+    key, msg = first_error(exc)
     more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
-    return f"{key}: {err['msg']}{more}"
+    return f"{key or '<top>'}: {msg}{more}"
 
 
 def config_from_dict(data: dict[str, Any], source: str = "<config>") -> Config:

@@ -24,18 +24,14 @@ import zmq.auth
 
 from ehss_rt.channel.codec import CodecError, decode, encode
 from ehss_rt.channel.messages import PROTOCOL_VERSION
+from ehss_rt.errors import CodedError
 
 DEFAULT_COMMAND = "tcp://127.0.0.1:7410"
 DEFAULT_TELEMETRY = "tcp://127.0.0.1:7411"
 
 
-class ChannelError(Exception):
+class ChannelError(CodedError):
     """An error reply (or a timeout, code ``timeout``) from the service."""
-
-    def __init__(self, code: str, message: str) -> None:
-        super().__init__(f"{code}: {message}")
-        self.code = code
-        self.message = message
 
 
 def _curve(sock: zmq.Socket, server_key: str | Path | None, client_secret: str | Path | None

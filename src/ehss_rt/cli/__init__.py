@@ -1,6 +1,8 @@
-"""`ehss-rt ...`: the composition root, the one place that wires the core, drivers/ and
-sim_backend/ together. Each subcommand lives in its own module here, which registers
-itself with `add_parser(subparsers)` and runs through the function it sets as `func`.
+"""`ehss-rt`: a real-time position controller for electro-hydraulic servo axes.
+
+This package only parses arguments and calls: each subcommand's module registers
+itself with `add_parser(subparsers)` and runs through the function it sets as `func`;
+the work is in the core (ehss_rt.service, ehss_sim.study, ehss_rt.bench, ...).
 """
 
 from __future__ import annotations
@@ -11,12 +13,18 @@ import sys
 
 from ehss_rt import __version__
 
+DESCRIPTION = (
+    "A real-time position controller for electro-hydraulic servo axes (RBF-NN adaptive "
+    "backstepping with DSC, and PID/DSC/NN baselines). Develop against the simulated rig, "
+    "then point the same service at a CAN valve by changing the config file."
+)
+
 # Each module defines add_parser(subparsers) -> None.
 COMMAND_MODULES = ("study", "serve", "bench", "emulator", "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="ehss-rt", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="ehss-rt", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=__version__)
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMAND_MODULES:

@@ -33,7 +33,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             if exc.name == f"ehss_rt.bench.{kind}":
                 continue  # not written yet
             raise
-        kp = kinds.add_parser(kind, help=help_text)
+        kp = kinds.add_parser(kind, help=help_text, description=help_text)
         kp.add_argument("--seconds", type=float, default=10.0, help="measured duration")
         kp.add_argument("--config", default=None, help="TOML config (default: built-in)")
         kp.add_argument("--json", action="store_true", help="print only the JSON object")

@@ -35,7 +35,13 @@ _ENDPOINTS = re.compile(r"host link: commands (\S+), telemetry (\S+)")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="the main job: service + host app + offline comparison")
+    p = sub.add_parser(
+        "demo",
+        help="the main job: service + host app + offline comparison",
+        description="Start the service on the simulated rig, drive a recorded run through "
+        "the host link as a user would, and compare it with the offline runner; writes a "
+        "recording, a figure and the logs.",
+    )
     p.add_argument("--out", default="out/demo", help="directory for recording, figure, logs")
     p.add_argument("--duration", type=float, default=10.0, help="recorded run time [s]")
     p.add_argument("--config", default=None,

@@ -26,6 +26,7 @@ from ehss_sim.plant import Plant
 from pydantic import ValidationError
 
 from ehss_rt.config import Config, ConfigError, load_config
+from ehss_rt.errors import first_error
 from ehss_rt.rig import RigError
 
 _FAULT_FLAGS = {
@@ -48,9 +49,8 @@ def emulator_options(
     try:
         return EmulatorOptions.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        key = ".".join(str(p) for p in err["loc"])
-        raise ConfigError(f"rig.options.emulator.{key}: {err['msg']}") from None
+        key, msg = first_error(exc, "rig.options.emulator")
+        raise ConfigError(f"{key}: {msg}") from None
 
 
 def make_emulator(
@@ -89,7 +89,11 @@ def _sched_fifo(prio: int) -> None:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "rig-emulator", help="simulated plant behind the CAN frames (valve + sensor nodes)"
+        "rig-emulator",
+        help="simulated plant behind the CAN frames (valve + sensor nodes)",
+        description="The simulated plant behind the valve's and the sensor's CAN frames, as "
+        "a stand-in for a real axis: point `ehss-rt serve` at the same config to close "
+        "the loop over CAN; faults can be injected to test the service's reactions.",
     )
     p.add_argument("--config", required=True, help="the service's TOML config ([rig] backend can)")
     p.add_argument("--seconds", type=float, default=None, help="stop after this long")

@@ -24,7 +24,13 @@ from ehss_rt.telemetry import STATE_NAMES
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("serve", help="run the 1 kHz controller service")
+    p = sub.add_parser(
+        "serve",
+        help="run the 1 kHz controller service",
+        description="Run the controller service on the rig the config names (the simulated "
+        "rig by default, a CAN valve with [rig] backend = \"can\") with the host link; "
+        "Ctrl-C or SIGTERM stops it with the valve at null and prints the final statistics.",
+    )
     p.add_argument("--config", default=None, help="TOML config (default: built-in sim rig)")
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     p.add_argument("--activate", action="store_true", help="activate and track [reference]")

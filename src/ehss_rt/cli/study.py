@@ -279,7 +279,13 @@ def _tune(args: argparse.Namespace) -> int:
 
 # --- registration -----------------------------------------------------------------
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("simulate", help="one closed-loop run on the simulated plant")
+    p = sub.add_parser(
+        "simulate",
+        help="one closed-loop run on the simulated plant",
+        description="One closed-loop run of a controller on the simulated plant, with the "
+        "service's own period and start-up; prints the tracking indices (M_e, mu, sigma), "
+        "optionally a CSV trace and a figure.",
+    )
     p.add_argument("--controller", choices=CONTROLLERS, default="proposed")
     p.add_argument(
         "--reference",
@@ -298,7 +304,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", default=None, help="write a PNG (tracking, error, u) here")
     p.set_defaults(func=_simulate)
 
-    p = sub.add_parser("compare", help="the paper's Table 1/2 comparison (both scenarios)")
+    p = sub.add_parser(
+        "compare",
+        help="the paper's Table 1/2 comparison (both scenarios)",
+        description="Every controller on every reference of a suite in the nominal and the "
+        "uncertain scenario (the paper's Tables 1-2); prints the indices as a table or "
+        "JSON and writes the figures.",
+    )
     p.add_argument("--suite", choices=tuple(SUITES), default="sim")
     p.add_argument("--config", default=None, help="TOML laid over both scenario presets")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -313,7 +325,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     p.set_defaults(func=_compare)
 
-    p = sub.add_parser("tune", help="search PID and DSC gains on the SIL model")
+    p = sub.add_parser(
+        "tune",
+        help="search PID and DSC gains on the SIL model",
+        description="Search the baselines' gains (PID, DSC) on the simulated plant with the "
+        "same effort budget, and store them for the -tuned controllers.",
+    )
     p.add_argument("--controllers", default="pid,dsc", help="comma list of pid, dsc")
     p.add_argument("--config", default=None, help="TOML laid over both scenario presets")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPUs)")
