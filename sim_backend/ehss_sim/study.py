@@ -11,8 +11,9 @@ service's start-up (tests/integration/test_parity.py checks the two sample by sa
   trajectory runs from the next period on, sampled at run time dt, 2 dt, ... (the
   service applies `start` at the end of a period; its first trajectory period is one
   period later);
-- one period: plant.measure -> Period.observe -> Period.control -> Supervisor.limit ->
-  plant.step (dt = 1 ms, zero-order hold), as SimRig in lock-step. The supervisor's
+- one period: plant.measure -> Period.observe -> Period.control (as `Period.steady`:
+  no command comes) -> Supervisor.limit -> plant.step (dt = 1 ms, zero-order hold), as
+  SimRig in lock-step. The supervisor's
   trips are left out: a run that diverges is reported as such (`diverged`), not
   nulled, so the comparison's indices stay what the laws do.
 
@@ -157,7 +158,6 @@ def run_case(case: RunCase, config: Config | None = None) -> RunResult:
         observe(meas)
         pstep(limit(control(k * dt)), dt)
     core.start(Trajectory(ref, None, case.reference_spec, (0.0, 0.0, 0.0, 0.0)), k * dt)
-    k0 = k + 1  # the first trajectory period
     t_plant0 = plant.t  # plant time of the first trajectory period
     # The service's Supervisor.limit (|u|, slew) on every command. It cannot bind when
     # the controller saturates within u_max and one period's slew spans the whole range
@@ -169,18 +169,21 @@ def run_case(case: RunCase, config: Config | None = None) -> RunResult:
     m_rec = n if rec else 0
     T = array("d")  # run time (k + 1) dt: `start` came a period earlier
     T.frombytes((np.arange(1, n + 1, dtype=np.float64) * dt).tobytes())
-    TL = (np.arange(k0, k0 + n, dtype=np.float64) * dt).tolist()  # loop time k dt
     XD = array("d", bytes(8 * n))
     Y = array("d", bytes(8 * n))
     U = array("d", bytes(8 * n))
     XM = array("d", bytes(8 * m_rec))
     X2 = array("d", bytes(8 * m_rec))
     r, s = core.r, core.s
+    steady = core.steady()  # no command comes: control is the trajectory and the law
+    assert steady is not None  # a trajectory without an end, no switch pending
+    sample, step = steady
     t0 = time.perf_counter()
     for k in range(n):
         measure(meas)
         observe(meas)
-        u = control(TL[k])
+        sample(T[k], r)  # trajectory time: the loop's k dt less the start's t0
+        u = step(s, r)
         if limited:
             u = limit(u)
         XD[k] = r.xd

@@ -14,19 +14,24 @@ first good sample (the estimator starts there), `activate` (hold the measured po
 the law reset with the valve at null), `start` (a trajectory from loop time t0).
 
 Everything per period is plain floats on preallocated records (State, RefSample): no
-allocation, no lookups beyond attributes, so the loop can bind the callables it needs
-(`observe`, `selector.sample`, `slot.step`) to locals.
+allocation, no lookups beyond attributes. While nothing changes (no command, no end,
+no switch), `control` is just two calls (`steady`), which a batch binds to locals.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from ehss_rt.config import Config
 from ehss_rt.controller_slot import ControllerSlot
 from ehss_rt.estimator import StateEstimator
-from ehss_rt.reference.selector import ReferenceSelector, Trajectory
+from ehss_rt.reference.selector import REF_TRAJ, ReferenceSelector, Trajectory
 from ehss_rt.rig import Measurement
 from ehss_rt.signals import RefSample, State
 from ehss_rt.supervisor import Supervisor
+
+Sampler = Callable[[float, RefSample], None]  # reference: (t, out) -> None
+Stepper = Callable[[State, RefSample], float]  # law: (state, reference) -> u
 
 
 class Period:
@@ -76,6 +81,21 @@ class Period:
         """The reference at loop time t and the law's command (before the limit)."""
         self.selector.sample(t, self.r)
         return self.slot.step(self.s, self.r, self.sup.u_last)
+
+    def steady(self) -> tuple[Sampler, Stepper] | None:
+        """What `control` reduces to while nothing changes: the running trajectory's
+        sample at trajectory time t - t0 and the law's step, when the trajectory has no
+        end and no switch (reset or fade) is pending; None otherwise. A batch that
+        issues no commands (the offline runner) steps these two directly; a compiled or
+        vectorised kernel can replace them one for one. tests/integration/test_parity.py
+        checks them against the service's `control`, sample by sample."""
+        sel, slot = self.selector, self.slot
+        traj = sel.traj
+        if sel.mode != REF_TRAJ or traj is None or traj.duration is not None:
+            return None
+        if slot.arm or slot.old is not None:
+            return None
+        return traj.ref.sample, slot.ctrl.step
 
     # --- start-up (loop thread, between periods) -----------------------------------------
     def activate(self, t: float) -> None:
