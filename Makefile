@@ -5,7 +5,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 
-.PHONY: venv demo test test-host test-vcan lint compare clean
+.PHONY: venv demo test test-host test-vcan lint typecheck compare clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -22,6 +22,10 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+# mypy on src/, drivers/, sim_backend/ (configured in pyproject.toml [tool.mypy])
+typecheck: $(STAMP)
+	$(BIN)/mypy
+
 test-host: $(STAMP)
 	$(BIN)/python -m pytest -m "not vcan" tests
 
@@ -29,7 +33,7 @@ test-host: $(STAMP)
 test-vcan: $(STAMP)
 	bash tests/vcan/run-suite.sh
 
-test: lint test-host test-vcan
+test: lint typecheck test-host test-vcan
 
 compare: $(STAMP)
 	$(BIN)/ehss-rt compare --suite all --out out/compare

@@ -302,7 +302,10 @@ class CanRig(Rig):
         self._pending.append((code, message))
 
     def _drain(self) -> None:
-        recv = self.bus.recv  # type: ignore[union-attr]
+        bus = self.bus
+        if bus is None:  # not open: nothing to drain
+            return
+        recv = bus.recv
         while True:
             msg = recv(0.0)
             if msg is None:
@@ -310,8 +313,11 @@ class CanRig(Rig):
             self._handle(msg)
 
     def _send(self, msg: can.Message) -> None:
+        bus = self.bus
+        if bus is None:  # not open: nothing is sent
+            return
         try:
-            self.bus.send(msg, timeout=self._timeout)  # type: ignore[union-attr]
+            bus.send(msg, timeout=self._timeout)
             self.count["frames_tx"] += 1
         except Exception as exc:  # CanError, OSError(ENOBUFS/ENETDOWN), ...
             self.count["tx_errors"] += 1
@@ -358,8 +364,10 @@ class CanRig(Rig):
 
     def _sensor_frame(self, d: F.Decoded, bit: int) -> None:
         c = F.counter_of(d)
+        if c is None:  # sensor frames always carry one (frames.py's layout)
+            return
         if c != self.counter:
-            age = (self.counter - c) % F.COUNTER_MODULO  # type: ignore[operator]
+            age = (self.counter - c) % F.COUNTER_MODULO
             if age == 1 and self._prev_got & bit:
                 self._reject("repeated")  # a second answer to the SYNC already served
             elif 0 < age <= self.opts.late_window:

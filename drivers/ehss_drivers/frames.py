@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import can
 import cantools
@@ -80,7 +80,9 @@ class Decoded:
 
 
 def load_dbc(path: str | Path = DBC_PATH) -> cantools.database.can.Database:
-    return cantools.database.load_file(str(path))
+    db = cantools.database.load_file(str(path))
+    assert isinstance(db, cantools.database.can.Database)  # a .dbc file loads as one
+    return db
 
 
 def _key(kind: str, role: str) -> str:
@@ -240,7 +242,8 @@ class FrameCodec:
         if msg.dlc != m.length or len(msg.data) != m.length:
             raise FrameError("length", kind, f"{len(msg.data)} bytes, DBC says {m.length}")
         try:
-            values = m.decode(bytes(msg.data), decode_choices=False)
+            # decode_choices=False: every signal decodes to a number
+            values = cast(dict[str, float], m.decode(bytes(msg.data), decode_choices=False))
         except Exception as exc:  # cantools raises several types; all mean "undecodable"
             raise FrameError("decode", kind, str(exc)) from None
         key = _key(kind, role)
@@ -248,7 +251,7 @@ class FrameCodec:
             lo, hi = self.limits[(key, name)]
             if not (lo <= v <= hi):  # also catches NaN
                 raise FrameError("range", kind, f"{name}={v} outside [{lo}, {hi}]")
-        return Decoded(kind, role, values)  # type: ignore[arg-type]
+        return Decoded(kind, role, values)
 
 
 def counter_of(decoded: Decoded) -> int | None:

@@ -226,7 +226,8 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
         try:
             time.sleep(0.5)
             if emu.poll() is not None:
-                raise RuntimeError(f"rig-emulator exited: {emu.stderr.read()[-2000:]}")
+                err = emu.stderr.read() if emu.stderr is not None else ""
+                raise RuntimeError(f"rig-emulator exited: {err[-2000:]}")
             svc = subprocess.Popen(
                 ns.cmd(
                     [

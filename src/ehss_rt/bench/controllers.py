@@ -13,6 +13,7 @@ import argparse
 import json
 import math
 import time
+from collections.abc import Callable
 
 from ehss_rt.config import load_config
 from ehss_rt.controllers import REGISTRY, make_controller
@@ -39,7 +40,7 @@ def _inputs(n: int) -> list[tuple[State, RefSample]]:
     return out
 
 
-def _time(fn, args: list, batches: int = 5) -> dict[str, float]:  # type: ignore[no-untyped-def]
+def _time(fn: Callable[..., object], args: list, batches: int = 5) -> dict[str, float]:
     perf = time.perf_counter_ns
     for a in args[:200]:  # warm-up
         fn(*a)
@@ -85,6 +86,6 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(report))
     else:
         for k, v in res.items():
-            print(f"{k:10s} {v}")  # type: ignore[index]
+            print(f"{k:10s} {v}")
         print(json.dumps(report))
     return 0

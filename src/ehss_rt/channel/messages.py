@@ -8,7 +8,7 @@ so a value that reaches the service is exactly what the host meant.
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Final, Literal
 
 from pydantic import (
     BaseModel,
@@ -23,7 +23,7 @@ from pydantic import (
 
 from ehss_rt.errors import CodedError
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION: Final = 1
 
 # Limits a client can rely on (also in docs/protocol.md).
 MAX_ID_LEN = 64
@@ -57,6 +57,7 @@ class Envelope(_Strict):
 class _Request(_Strict):
     v: Literal[1] = PROTOCOL_VERSION
     id: RequestId = 0
+    type: str  # each request narrows it to its own Literal name
 
 
 # --- read-only requests (any client) -------------------------------------------------

@@ -17,7 +17,7 @@ import threading
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import zmq
 import zmq.auth
@@ -183,7 +183,7 @@ class ChannelServer:
         phase = self._phase
         # The socket's FD (edge-triggered: check EVENTS after each wake) lets us wait with
         # sub-millisecond timeouts, so the wait can end before the loop's quiet window.
-        fd = router.getsockopt(zmq.FD)
+        fd = cast(int, router.getsockopt(zmq.FD))  # pyzmq types options as int | bytes
         try:
             while self._running.is_set():
                 now = time.monotonic()
@@ -197,7 +197,7 @@ class ChannelServer:
                     continue
                 if phase is not None:
                     phase.wait_free()  # never runnable around the loop's deadline
-                if router.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                if cast(int, router.getsockopt(zmq.EVENTS)) & zmq.POLLIN:
                     for _ in range(min(20, int(tokens))):  # short bursts: the GIL goes back
                         if phase is not None and phase.free_for() < 60e-6:
                             break

@@ -161,7 +161,8 @@ def make_controller(name: str, config: Config, dt: float) -> Controller:
     else:
         gains = getattr(cfg, section)
         source = f"config [controller.{section}]"
-    ctrl = cls(gains, config.nominal, dt, cfg.u_max)  # type: ignore[call-arg]
+    # the laws take (gains, nominal, dt, u_max); the registry is typed by their base
+    ctrl = cls(gains, config.nominal, dt, cfg.u_max)  # type: ignore[call-arg, arg-type]
     ctrl.gains_source = source
     return ctrl
 

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypeVar
 
 from pydantic import BaseModel
 
+G = TypeVar("G", bound=BaseModel)
 
-def merge_gains(current: BaseModel, update: BaseModel | dict[str, Any]) -> BaseModel:
+
+def merge_gains(current: G, update: BaseModel | dict[str, Any]) -> G:
     """Validate `update` (a model of current's class, or a partial dict) against the
     bounds of current's class, keeping current's values for keys not given. Raises
     pydantic.ValidationError naming the offending key."""

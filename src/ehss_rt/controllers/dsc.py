@@ -50,6 +50,7 @@ class DSC(Controller):
 
     name: ClassVar[str] = "dsc"
     Gains: ClassVar[type[BaseModel]] = DSCGains
+    gains: DSCGains
 
     def __init__(
         self, gains: DSCGains, nominal: HydraulicParams, dt: float, u_max: float = 10.0

@@ -48,6 +48,7 @@ class PID(Controller):
 
     name: ClassVar[str] = "pid"
     Gains: ClassVar[type[BaseModel]] = PIDGains
+    gains: PIDGains
 
     def __init__(
         self, gains: PIDGains, nominal: HydraulicParams, dt: float, u_max: float = 10.0

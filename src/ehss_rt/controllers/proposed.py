@@ -115,6 +115,7 @@ class ProposedGains(NetworkGains):
 
 
 class RBFBackstepping(Controller):
+
     """The law above, shared by `Proposed` and `nn.NNBackstepping` (not registered itself).
 
     `compensated` (class attribute, fixed per subclass): True runs z_i (16)(26)(36), the
@@ -128,6 +129,8 @@ class RBFBackstepping(Controller):
     reads are a fourth tuple (_cz), unpacked in its branch alone. The switch is one
     local bool, tested twice.
     """
+
+    gains: NetworkGains
 
     compensated: ClassVar[bool] = True
 
@@ -144,7 +147,9 @@ class RBFBackstepping(Controller):
         self.s1 = self.v_max  # d1 scale [m/s]
         self.s2 = self.F_max * n.c2  # d2 scale [m/s^2]
         self.s3 = n.kg3 * math.sqrt(n.Ps) * u_max  # d3 scale [N/s]
-        self._apply(self.Gains.model_validate(gains))
+        g = self.Gains.model_validate(gains)
+        assert isinstance(g, NetworkGains)  # every Gains of this family is one
+        self._apply(g)
         self._clear()
 
     def _compensation_gains(self, g: Any) -> tuple[float, ...]:

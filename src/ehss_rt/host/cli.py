@@ -204,7 +204,7 @@ def cmd_stream(args: argparse.Namespace) -> int:
             t0 = time.monotonic()
             while sent < len(pts):
                 horizon = time.monotonic() - t0 + args.lead
-                chunk = []
+                chunk: list[list[float]] = []
                 while sent < len(pts) and pts[sent][0] <= horizon and len(chunk) < \
                         MAX_STREAM_POINTS:
                     chunk.append(pts[sent])

@@ -83,7 +83,9 @@ class Recording:
                 **self.meta}
         if p.suffix == ".npz":
             arrays = {f: self.array(f) for f in self.fields}
-            np.savez_compressed(p, meta=np.array(json.dumps(meta, default=str)), **arrays)
+            arrays["meta"] = np.array(json.dumps(meta, default=str))
+            # numpy's stub types **kwds against its allow_pickle: bool keyword
+            np.savez_compressed(p, **arrays)  # type: ignore[arg-type]
             return p
         with p.open("w", newline="") as fh:
             for k, v in meta.items():
@@ -101,12 +103,12 @@ class Recording:
         p = Path(path)
         if p.suffix == ".npz":
             with np.load(p) as z:
-                meta = json.loads(str(z["meta"]))
+                meta_npz: dict[str, Any] = json.loads(str(z["meta"]))
                 fields = tuple(k for k in z.files if k != "meta")
-                rec = cls(fields, meta)
+                rec = cls(fields, meta_npz)
                 for f in fields:
                     rec.cols[f] = z[f].tolist()
-            rec.lost = int(meta.get("lost", 0))
+            rec.lost = int(meta_npz.get("lost", 0))
             return rec
         meta: dict[str, Any] = {}
         with p.open(newline="") as fh:

@@ -17,7 +17,6 @@ it; playback resumes if later points arrive.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 from ehss_rt.errors import CodedError
 from ehss_rt.reference.base import Reference
@@ -106,7 +105,7 @@ class StreamReference(Reference):
     # --- producer (caller thread, serialised by the caller) -------------------------
     def validate(
         self,
-        points: Sequence[Sequence[float]],
+        points: object,
         x_lo: float,
         x_hi: float,
         v_max: float,
