@@ -13,7 +13,7 @@ from ehss_rt.config import ConfigError
 from ehss_rt.errors import first_error
 
 # The IPv4 group of the project's udp_multicast bus. IPv6 default groups did not loop back
-# over `lo` in a network namespace (../shared/notes/socketcan-in-a-vm.md).
+# over `lo` in a network namespace (measured on the development VMs).
 UDP_MULTICAST_GROUP = "239.74.163.2"
 
 

@@ -2,7 +2,7 @@
 compute histograms, overrun policy. It knows no controller: it calls a body once per
 period and measures it.
 
-Wake-up (see ../shared/notes/timing-on-these-machines.md): `time.sleep` alone wakes
+Wake-up (measured on the development VMs; README "Benchmarks"): `time.sleep` alone wakes
 ~100 us late with a long tail; sleeping until `spin_us` before the deadline and spinning
 on `perf_counter` for the rest gives sub-microsecond median lateness on these VMs.
 

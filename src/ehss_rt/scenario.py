@@ -43,10 +43,6 @@ class PlantConfig(HydraulicParams):
             raise ValueError(f"y_min ({self.y_min}) must be below y_max ({self.y_max})")
         return self
 
-    def nominal_part(self) -> HydraulicParams:
-        """The eq. (1)-(5) parameters alone (what a matched controller would be given)."""
-        return HydraulicParams(**{k: getattr(self, k) for k in HydraulicParams.model_fields})
-
 
 class LoadStep(BaseModel):
     """A step of the load force: F_L jumps by dF at time t (and stays)."""

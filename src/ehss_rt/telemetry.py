@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from ehss_rt.controllers import REGISTRY
+
 # The state and fault tables are the supervisor's; imported here for readers that decode
 # telemetry (and for code that imported them from here).
 from ehss_rt.supervisor import (
@@ -35,16 +37,7 @@ _BASE_CONTROLLERS = ("pid", "pid-tuned", "dsc", "dsc-tuned", "nn", "proposed", "
 
 
 def _controller_names() -> tuple[str, ...]:
-    names = list(_BASE_CONTROLLERS)
-    try:
-        from ehss_rt import controllers
-
-        reg = getattr(controllers, "CONTROLLERS", None) or getattr(controllers, "REGISTRY", None)
-        if isinstance(reg, dict):
-            names += sorted(n for n in reg if n not in names)
-    except Exception:  # the table must exist even if the registry cannot be imported
-        pass
-    return tuple(names)
+    return (*_BASE_CONTROLLERS, *sorted(n for n in REGISTRY if n not in _BASE_CONTROLLERS))
 
 
 CONTROLLER_NAMES: tuple[str, ...] = _controller_names()

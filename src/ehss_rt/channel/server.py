@@ -31,6 +31,7 @@ from ehss_rt.channel.config import ChannelConfig
 from ehss_rt.commands import OPS
 from ehss_rt.controllers import gains_model
 from ehss_rt.errors import ServiceError, first_error
+from ehss_rt.telemetry import CONTROLLER_NAMES, FAULT_CODES, STATE_NAMES, TelemetryRing
 
 log = logging.getLogger(__name__)
 
@@ -404,8 +405,6 @@ class ChannelServer:
         return dict(data or {})
 
     def _hello(self, ident: bytes) -> dict[str, Any]:
-        from ehss_rt.telemetry import TelemetryRing
-
         info: dict[str, Any] = {
             "server": "ehss-rt", "version": __version__, "protocol": m.PROTOCOL_VERSION,
             "telemetry_fields": list(TelemetryRing.FIELDS),
@@ -494,14 +493,6 @@ def _loop_phase(service: Any) -> Any:
 
 
 def _telemetry_tables() -> dict[str, Any]:
-    """The small-int tables of telemetry (state, fault, controller), if the ring has them."""
-    import ehss_rt.telemetry as tm
-
-    out: dict[str, Any] = {}
-    for attr in ("STATE_NAMES", "FAULT_CODES", "CONTROLLER_NAMES"):
-        val = getattr(tm, attr, None)
-        if val is not None:
-            # str keys: msgpack maps with int keys are refused by strict decoders (ours too)
-            out[attr.lower()] = ({str(k): v for k, v in val.items()} if isinstance(val, dict)
-                                 else list(val))
-    return out
+    """The small-int tables of telemetry (state, fault, controller), for `hello`."""
+    return {"state_names": list(STATE_NAMES), "fault_codes": list(FAULT_CODES),
+            "controller_names": list(CONTROLLER_NAMES)}

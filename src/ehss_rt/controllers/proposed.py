@@ -212,13 +212,6 @@ class RBFBackstepping(Controller):
     def W3_hat(self) -> list[float]:
         return list(self._W[14:21])
 
-    def set_weights(self, W1: list[float], W2: list[float], W3: list[float]) -> None:
-        """Load weights (e.g. from a previous run); 7 finite values each."""
-        w = tuple(float(v) for v in (*W1, *W2, *W3))
-        if len(w) != 3 * rbf.N_NODES or not all(math.isfinite(v) for v in w):
-            raise ValueError("need 3 x 7 finite weights")
-        self._W = w
-
     def _clear(self) -> None:
         self._s = (0.0,) * 8  # x2c, x3c, z1, z2, z3, x1_hat, x2_hat, x3_hat
         self._W = (0.0,) * (3 * rbf.N_NODES)

@@ -3,8 +3,7 @@
 Why: the development and CI machines' kernel has no CAN (socket(AF_CAN) fails with
 errno 97, no /lib/modules), so the suite boots Debian's own kernel under QEMU/TCG, gives
 it the host's whole / over 9p (read-only, with a RAM overlay inside the guest), brings
-vcan0 up and runs the host's own venv and checkout there. Facts behind each choice:
-../shared/notes/socketcan-in-a-vm.md.
+vcan0 up and runs the host's own venv and checkout there (README "The vcan suite").
 
 Usage (normally through tests/vcan/run-suite.sh):
     python tests/vcan/vm/harness.py run [--timeout S] -- [pytest args, e.g. -k smoke]
