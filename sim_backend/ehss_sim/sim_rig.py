@@ -21,6 +21,7 @@ on a real rig the physics costs the controller nothing.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -68,6 +69,8 @@ class SimRig(Rig):
         valve_timeout_s: float = 0.05,
     ) -> None:
         self.plant = plant
+        # the wall clock realtime mode integrates [s]; a test may put a fake one here
+        self.clock: Callable[[], float] = time.perf_counter
         self.period = period
         self.mode = mode
         self.y0 = y0
@@ -103,13 +106,14 @@ class SimRig(Rig):
     def _open_io(self) -> None:
         self.plant.reset(self.y0)
         self._u = 0.0
-        self._t_last = self._t_write = time.perf_counter()
+        self._t_last = self._t_write = self.clock()
 
     def _read(self) -> Measurement:
         c = time.perf_counter()
         if self.mode == "realtime":
-            gap = c - self._t_last
-            self._t_last = c
+            now = self.clock()
+            gap = now - self._t_last
+            self._t_last = now
             if gap > self.max_gap:
                 self.max_gap = gap
             if gap > self.max_gap_s:
@@ -118,7 +122,7 @@ class SimRig(Rig):
             u = self._u
             to = self.valve_timeout_s
             if to > 0.0 and u != 0.0:
-                held = self._t_write + to - (c - gap)  # command still held this long
+                held = self._t_write + to - (now - gap)  # command still held this long
                 if held < gap:
                     self._advance(u, max(0.0, held))
                     gap -= max(0.0, held)
@@ -142,7 +146,7 @@ class SimRig(Rig):
     def _write(self, command: Command) -> None:
         u = command.u if command.enable else 0.0
         self._u = u
-        self._t_write = time.perf_counter() if self.mode == "realtime" else 0.0
+        self._t_write = self.clock() if self.mode == "realtime" else 0.0
         self.writes += 1
         if self.mode == "lockstep":
             c = time.perf_counter()

@@ -12,7 +12,9 @@ from service_doubles import lockstep_config, make_service, sample, samples, wait
 
 from ehss_rt.config import ConfigError, config_from_dict, load_config
 from ehss_rt.service import OPS, Service, ServiceError
-from ehss_rt.telemetry import ACTIVE, CONTROLLER_INDEX, INACTIVE, STATE_NAMES
+from ehss_rt.telemetry import ACTIVE, CONTROLLER_INDEX, INACTIVE, STATE_NAMES, TelemetryRing
+
+TIMELESS_FIELDS = [f for f in TelemetryRing.FIELDS if f not in ("lateness_us", "compute_us")]
 
 SINE = {"spec": {"name": "exp-sine"}}
 ROOT = Path(__file__).resolve().parents[2]
@@ -45,20 +47,27 @@ def test_lifecycle_and_refusals(svc: Service) -> None:
     assert svc.call("reset")["state"] == "active"  # nothing to reset
     assert svc.call("deactivate")["state"] == "inactive"
     assert svc.call("deactivate")["state"] == "inactive"
-    assert set(OPS) >= {
-        "activate",
-        "deactivate",
-        "select_controller",
-        "set_gains",
-        "load_trajectory",
-        "start",
-        "stop",
-        "hold",
-        "stream_setpoints",
-        "reset",
-        "heartbeat",
-        "set_host_watchdog",
-    }
+
+
+def test_every_op_of_the_table_answers_and_the_host_link_forwards_the_claimed_ones(
+    svc: Service,
+) -> None:
+    """Each op in the one table gets exactly one answer (a result or a coded refusal),
+    never a crash; the channel server's list is the table's claimed ops, and every
+    claimed op is a request of the host-link protocol."""
+    from ehss_rt.channel.messages import REQUEST_MODELS
+    from ehss_rt.channel.server import SERVICE_OPS
+
+    for name in OPS:
+        try:
+            out = svc.call(name, {})
+            assert isinstance(out, dict)
+        except ServiceError as exc:
+            assert exc.code != "internal", (name, exc)
+    assert svc.status()["fault"] is None
+    assert {n for n, op in OPS.items() if op.claimed} == SERVICE_OPS
+    assert set(REQUEST_MODELS) >= SERVICE_OPS
+    assert all(OPS[n].request_model is REQUEST_MODELS[n] for n in SERVICE_OPS)
 
 
 def test_tracks_the_trajectory_then_holds_at_its_end(svc: Service) -> None:
@@ -302,24 +311,32 @@ def test_deploy_sim_toml_is_the_default() -> None:
     assert cfg.loop == config_from_dict({}).loop
 
 
-def test_lockstep_runs_are_deterministic() -> None:
-    def run() -> list[float]:
-        svc = Service(lockstep_config())
-        svc.start()
-        try:
-            svc.call("activate")
-            svc.call("load_trajectory", SINE)
-            svc.call("start")
-            k = svc.telemetry.head
-            cols = samples(svc, k, k + 300)
-            return cols["u"]
-        finally:
-            svc.stop()
+def _driven(n: int = 600) -> dict[str, list]:
+    """The service's own period and ops stepped on this thread (no loop thread), so the
+    commands land in the same periods every time: activate at 10, start at 20."""
+    svc = Service(lockstep_config(controller={"name": "proposed"}))
+    svc.rig.open()
+    svc.sup.transition("start")
+    for k in range(n):
+        svc._period(k, k * 1e-3, 0.0)
+        if k == 10:
+            OPS["activate"].apply(svc, {}, None)
+            OPS["load_trajectory"].apply(svc, {}, OPS["load_trajectory"].prepare(svc, SINE))
+        elif k == 20:
+            OPS["start"].apply(svc, {}, None)
+    cols, _ = svc.telemetry.read(0, n)
+    svc.rig.close()
+    return cols
 
-    # the phase at which commands land differs between runs, but the same controller on
-    # the same plant gives the same command for the same state: check it is well-formed
-    u = run()
-    assert len(u) == 300 and all(abs(v) <= 10.0 for v in u)
+
+def test_lockstep_runs_are_deterministic() -> None:
+    """Two runs, the same commands in the same periods: the same traces to the last bit
+    (every field but the two timing ones)."""
+    a, b = _driven(), _driven()
+    for f in TIMELESS_FIELDS:
+        assert a[f] == b[f], f
+    assert max(a["ref"]) - min(a["ref"]) > 5e-3 and max(abs(u) for u in a["u"]) > 0.1
+    assert a["state"][11:] == [ACTIVE] * (len(a["state"]) - 11)
 
 
 def test_no_allocation_per_period_once_the_ring_has_wrapped() -> None:

@@ -4,8 +4,6 @@ lock-step advances exactly one period per write, real-time integrates wall-clock
 
 from __future__ import annotations
 
-import time
-
 import pytest
 
 from ehss_rt.config import ConfigError, config_from_dict
@@ -15,6 +13,25 @@ from ehss_rt.rig import Command, load_backend
 def _rig(**options):
     cfg = config_from_dict({"rig": {"backend": "sim", "options": options}})
     return load_backend("sim").from_config(cfg)
+
+
+class FakeClock:
+    """The wall clock a real-time rig integrates, advanced by the test (no sleeping)."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, s: float) -> None:
+        self.now += s
+
+
+def _realtime_rig(**options):
+    rig = _rig(mode="realtime", **options)
+    rig.clock = FakeClock()
+    return rig, rig.clock
 
 
 def test_found_by_name_and_lockstep_one_period_per_write() -> None:
@@ -39,25 +56,26 @@ def test_found_by_name_and_lockstep_one_period_per_write() -> None:
 
 
 def test_realtime_integrates_wall_clock_so_a_late_period_moves_the_plant() -> None:
-    rig = _rig(mode="realtime")
+    rig, clock = _realtime_rig()
     rig.open()
     rig.read()
     rig.write(Command(u=2.0, enable=True))
     t0 = rig.plant.t
-    time.sleep(0.02)  # a 20 ms stall of the loop
+    clock.sleep(0.02)  # a 20 ms stall of the loop
     rig.read()
     gap = rig.plant.t - t0
-    assert gap >= 0.02  # the plant lived through the stall with the old command held
-    assert rig.stats()["max_gap_ms"] >= 20.0
+    assert gap == pytest.approx(0.02)  # the plant lived through the stall, command held
+    assert rig.plant.u == 2.0
+    assert rig.stats()["max_gap_ms"] == pytest.approx(20.0)
     assert rig.plant_s > 0.0  # the physics' cost is reported apart
 
 
 def test_realtime_caps_a_huge_gap() -> None:
-    rig = _rig(mode="realtime", max_gap_s=0.01)
+    rig, clock = _realtime_rig(max_gap_s=0.01)
     rig.open()
     rig.read()
     t0 = rig.plant.t
-    time.sleep(0.05)
+    clock.sleep(0.05)
     rig.read()
     assert rig.plant.t - t0 == pytest.approx(0.01)
     assert rig.stats()["gaps_capped"] == 1
@@ -84,16 +102,16 @@ def test_bad_options_name_the_key(options: dict, key: str) -> None:
 
 
 def test_valve_receive_timeout_nulls_the_spool_after_a_long_stall() -> None:
-    rig = _rig(mode="realtime", valve_timeout_s=0.01)
+    rig, clock = _realtime_rig(valve_timeout_s=0.01)
     rig.open()
     rig.read()
     rig.write(Command(u=3.0, enable=True))
-    time.sleep(0.05)  # the loop stalls 50 ms; the valve gives up after 10 ms
+    clock.sleep(0.05)  # the loop stalls 50 ms; the valve gives up after 10 ms
     rig.read()
     assert rig.stats()["valve_timeouts"] == 1
     assert rig.plant.u == 0.0
     x = rig.plant.y
-    time.sleep(0.01)
+    clock.sleep(0.01)
     rig.read()
     assert abs(rig.plant.y - x) < 1e-4  # the spool is at null: the piston has stopped
 

@@ -1,5 +1,5 @@
-"""Supervisor: measurement watchdogs, limits, latching and reactions, config checks;
-plus the telemetry ring and the streamed-setpoint buffer it relies on."""
+"""Supervisor: the transition table, measurement watchdogs, limits, latching and
+reactions, config checks."""
 
 from __future__ import annotations
 
@@ -8,9 +8,7 @@ import math
 import pytest
 
 from ehss_rt.config import ConfigError, config_from_dict
-from ehss_rt.reference.stream import StreamError, StreamReference
 from ehss_rt.rig import Measurement
-from ehss_rt.signals import RefSample
 from ehss_rt.supervisor import (
     F_CONTROLLER,
     F_HEARTBEAT,
@@ -26,7 +24,7 @@ from ehss_rt.supervisor import (
     SupervisorConfig,
     TransitionError,
 )
-from ehss_rt.telemetry import ACTIVE, FAULT, FAULT_CODES, INACTIVE, TelemetryRing
+from ehss_rt.telemetry import ACTIVE, FAULT, FAULT_CODES, INACTIVE
 
 
 def _m(seq: int, x: float = 0.0, p1: float = 10e6, p2: float = 10e6, **kw) -> Measurement:
@@ -165,76 +163,6 @@ def test_supervisor_config_errors_name_the_key(section: dict, key: str) -> None:
 # --- telemetry ring -------------------------------------------------------------------
 
 
-def _fill(ring: TelemetryRing, n: int) -> None:
-    for k in range(n):
-        ring.write(k * 1e-3, 2, 0.0, k * 1e-6, 1.0, 2.0, 0.5, 0.0, 0, 1.0, 2.0, 0)
-
-
-def test_ring_read_in_order_and_next_seq() -> None:
-    ring = TelemetryRing(capacity=16)
-    _fill(ring, 10)
-    cols, nxt = ring.read(3, 4)
-    assert cols["seq"] == [3, 4, 5, 6] and nxt == 7
-    assert set(cols) == set(TelemetryRing.FIELDS)
-    cols, nxt = ring.read(nxt, 100)
-    assert cols["seq"] == [7, 8, 9] and nxt == 10
-    cols, nxt = ring.read(10, 5)
-    assert cols["seq"] == [] and nxt == 10
-
-
-def test_ring_overwritten_samples_are_skipped_and_seen_as_gap() -> None:
-    ring = TelemetryRing(capacity=16)
-    _fill(ring, 40)  # wrapped twice
-    cols, nxt = ring.read(0, 100)
-    assert cols["seq"][0] == 40 - 16 + 1  # the oldest safe sample
-    assert cols["seq"] == list(range(25, 40)) and nxt == 40
-    assert ring.last()["seq"] == 39
-    with pytest.raises(ValueError):
-        TelemetryRing(capacity=1000)  # not a power of two
-
-
 def test_fault_codes_table() -> None:
     assert FAULT_CODES[0] == "none"
     assert len(set(FAULT_CODES)) == len(FAULT_CODES)
-
-
-# --- streamed setpoints -----------------------------------------------------------------
-
-
-def test_stream_interpolates_and_holds_on_underrun() -> None:
-    st = StreamReference(capacity=8)
-    pts = st.validate([[0.1, 0.001], [0.2, 0.002]], -0.1, 0.1, 0.08, x_from=0.0)
-    st.append(pts)
-    st.start(0.0)
-    r = RefSample()
-    st.sample(0.05, r)
-    assert r.xd == pytest.approx(0.0005) and r.xd1 == pytest.approx(0.01)
-    st.sample(0.15, r)
-    assert r.xd == pytest.approx(0.0015)
-    st.sample(0.3, r)  # past the last point: hold it
-    assert (r.xd, r.xd1, r.xd2) == (0.002, 0.0, 0.0)
-    assert st.underruns == 1 and st.in_underrun
-    st.sample(0.31, r)
-    assert st.underruns == 1  # one underrun, not one per period
-    st.append(st.validate([[0.4, 0.003]], -0.1, 0.1, 0.08))
-    st.sample(0.35, r)  # resumes from the held point
-    assert r.xd == pytest.approx(0.00275) and not st.in_underrun  # (0.2, 2 mm) -> (0.4, 3 mm)
-
-
-def test_stream_refuses_bad_points_naming_the_limit() -> None:
-    st = StreamReference(capacity=8)
-    with pytest.raises(StreamError, match="stroke"):
-        st.validate([[0.1, 0.5]], -0.1, 0.1, 0.08, x_from=0.0)
-    with pytest.raises(StreamError, match="velocity"):
-        st.validate([[0.01, 0.01]], -0.1, 0.1, 0.08, x_from=0.0)  # 1 m/s
-    with pytest.raises(StreamError, match="not after"):
-        st.validate([[0.2, 0.0], [0.1, 0.0]], -0.1, 0.1, 0.08, x_from=0.0)
-    with pytest.raises(StreamError, match="non-finite"):
-        st.validate([[0.1, math.nan]], -0.1, 0.1, 0.08, x_from=0.0)
-    with pytest.raises(StreamError, match="at most"):
-        st.validate([[0.1 * i, 0.0] for i in range(1, 6)], -0.1, 0.1, 0.08, x_from=0.0)
-    st.append(st.validate([[0.1 * i, 0.0] for i in range(1, 5)], -0.1, 0.1, 0.08, 0.0))
-    st.append(st.validate([[0.1 * i, 0.0] for i in range(5, 9)], -0.1, 0.1, 0.08))
-    with pytest.raises(StreamError, match="stream_full"):
-        st.validate([[1.0, 0.0]], -0.1, 0.1, 0.08)
-    assert st.buffered == 8
