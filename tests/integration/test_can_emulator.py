@@ -17,7 +17,7 @@ from ehss_drivers.can_rig import ST_EMCY, CanRig
 from ehss_drivers.options import parse_options
 from ehss_sim.can_emulator import CanEmulator
 
-from ehss_rt.cli.emulator import make_emulator
+from ehss_rt.apps.emulator import make_emulator
 from ehss_rt.config import Config, config_from_dict
 from ehss_rt.rig import Command, RigError
 from ehss_rt.service import Service

@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from ehss_rt.cli.demo import ServeProcess, _python_cmd
+from ehss_rt.apps.demo import ServeProcess, _python_cmd
 from ehss_rt.host.recording import Recording
 
 pytestmark = pytest.mark.slow
