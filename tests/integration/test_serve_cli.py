@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import shutil
 import signal
 import socket
@@ -95,12 +96,14 @@ def test_signal_stops_cleanly_with_final_stats(tmp_path: Path, sig: signal.Signa
     try:
         deadline = time.monotonic() + 30
         seen = ""
-        while "active, tracking" not in seen:
+        while "active, tracking" not in seen and "refused" not in seen:
+            # bounded: a serve that stays silent fails the test instead of hanging it
+            ready, _, _ = select.select([proc.stderr], [], [], deadline - time.monotonic())
+            assert ready, f"no 'active, tracking' within 30 s: {seen}"
             line = proc.stderr.readline()  # type: ignore[union-attr]
             if not line:
                 break
             seen += line
-            assert time.monotonic() < deadline, seen
         assert "active, tracking" in seen, seen
         time.sleep(0.5)
         os.kill(proc.pid, sig)
