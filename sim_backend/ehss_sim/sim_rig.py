@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ehss_rt.errors import first_error
 from ehss_rt.rig import Command, Measurement, Rig
+from ehss_sim.drill import FaultDrill
 from ehss_sim.plant import Plant
 
 if TYPE_CHECKING:
@@ -53,6 +54,10 @@ class SimRigOptions(BaseModel):
         le=10.0,
         description="realtime: the valve drops to null when no command came for this long "
         "(a CiA 408 valve's setpoint receive timeout); 0 = never",
+    )
+    fault_file: str | None = Field(
+        None, description="fault drill: a file whose appearance spoils one sample "
+        "(ehss_sim.drill; for rehearsing a fault from the console)"
     )
 
 
@@ -87,6 +92,7 @@ class SimRig(Rig):
         self.safe_outputs = 0
         self.gaps_capped = 0
         self.max_gap = 0.0
+        self.drill: FaultDrill | None = None
 
     simulates_physics = True  # plant_s is the plant's share of each period
 
@@ -101,7 +107,10 @@ class SimRig(Rig):
             raise ConfigError(f"{key}: {msg}") from None
         mode = config.loop.mode if opts.mode == "auto" else opts.mode
         plant = Plant(config.plant, config.disturbance, config.sensor, seed=opts.seed)
-        return cls(plant, config.loop.period, mode, opts.y0, opts.max_gap_s, opts.valve_timeout_s)
+        rig = cls(plant, config.loop.period, mode, opts.y0, opts.max_gap_s, opts.valve_timeout_s)
+        if opts.fault_file:
+            rig.drill = FaultDrill(opts.fault_file)
+        return rig
 
     def _open_io(self) -> None:
         self.plant.reset(self.y0)
@@ -130,6 +139,8 @@ class SimRig(Rig):
                     self.valve_timeouts += 1
             self._advance(u, gap)
         self.plant.measure(self._m)
+        if self.drill is not None:
+            self.drill.apply(self._m)
         self.reads += 1
         self.plant_s = time.perf_counter() - c
         return self._m
@@ -172,4 +183,5 @@ class SimRig(Rig):
             "max_gap_ms": round(self.max_gap * 1e3, 3),
             "gaps_capped": self.gaps_capped,
             "valve_timeouts": self.valve_timeouts,
+            **({"drills": self.drill.drills} if self.drill is not None else {}),
         }

@@ -1,6 +1,7 @@
 """ehss-host: the host PC's side of the ehss-rt link (run, record, watch, stream, keys).
 
-Subcommands: status, run and record, watch, stream setpoints, keygen, send. Everything
+Subcommands: status, run and record, watch, stream setpoints, console (web page), keygen,
+send. Everything
 here is also usable as a library:
 ehss_rt.channel.client (Client, Telemetry), ehss_rt.host.run (run_trajectory),
 ehss_rt.host.recording (Recording), ehss_rt.host.plot (plot_recording).
@@ -263,6 +264,13 @@ def cmd_send(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_console(args: argparse.Namespace) -> int:
+    from ehss_rt.host.console.server import serve_console
+
+    return serve_console(endpoints_from_args(args), args.host, args.port, args.token,
+                         args.open, args.record_dir, args.window)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ehss-host", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=__version__)
@@ -312,6 +320,20 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--force", action="store_true", help="replace existing keys")
     k.add_argument("--json", action="store_true")
     k.set_defaults(func=cmd_keygen)
+
+    con = sub.add_parser("console", help="the operator's web page: live plots and controls "
+                         "(needs the 'console' extra)")
+    add_connection_args(con)
+    con.add_argument("--host", default="127.0.0.1",
+                     help="address to bind (default loopback; any other needs the token)")
+    con.add_argument("--port", type=int, default=8080, help="HTTP port (0: any free one)")
+    con.add_argument("--token", default=None,
+                     help="access token (default: none on loopback, a random one elsewhere)")
+    con.add_argument("--open", action="store_true", help="open the page in a browser")
+    con.add_argument("--record-dir", default="console-recordings",
+                     help="where the page's recordings are saved")
+    con.add_argument("--window", type=float, default=10.0, help="plot window [s]")
+    con.set_defaults(func=cmd_console)
 
     q = sub.add_parser("send", help="claim, send one request, release")
     add_connection_args(q)
