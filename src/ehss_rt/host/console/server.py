@@ -22,6 +22,14 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def choose_token(host: str, token: str | None) -> str | None:
+    """The token the console requires: the one given, else a fresh one for any bind that
+    is not loopback, else none."""
+    if token:
+        return token
+    return None if is_loopback(host) else secrets.token_urlsafe(24)
+
+
 def serve_console(ep: Endpoints, host: str = "127.0.0.1", port: int = 8080,
                   token: str | None = None, open_browser: bool = False,
                   record_dir: str | Path = "console-recordings", window_s: float = 10.0
@@ -37,8 +45,7 @@ def serve_console(ep: Endpoints, host: str = "127.0.0.1", port: int = 8080,
               f" {exc}", file=sys.stderr)
         return 2
     loopback = is_loopback(host)
-    if not loopback and not token:
-        token = secrets.token_urlsafe(24)  # any other bind needs one
+    token = choose_token(host, token)
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
