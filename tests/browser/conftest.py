@@ -65,13 +65,14 @@ def free_ports(n: int) -> list[int]:
 class Service:
     """`ehss-rt serve` that can be stopped and started again on the same ports."""
 
-    def __init__(self, d: Path) -> None:
+    def __init__(self, d: Path, channel_extra: str = "") -> None:
         self.dir = d
         self.drill = d / "drill"
         cmd, tlm = free_ports(2)
         self.command, self.telemetry = f"tcp://127.0.0.1:{cmd}", f"tcp://127.0.0.1:{tlm}"
         self.config = d / "service.toml"
-        self.config.write_text(SERVICE_TOML.format(drill=self.drill, cmd=cmd, tlm=tlm))
+        self.config.write_text(SERVICE_TOML.format(drill=self.drill, cmd=cmd, tlm=tlm)
+                               + channel_extra)
         self.proc: ServeProcess | None = None
         self.starts = 0
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import urllib.error
 import urllib.request
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -101,6 +102,38 @@ def test_token_is_required_on_http_and_websocket(token_console: Any) -> None:
     assert "token" in refused(ws_url(base))
     with websockets_sync.connect(ws_url(base, "?token=s3cret"), open_timeout=10) as ws:
         assert json.loads(ws.recv(timeout=10))["type"] == "frame"
+
+
+def test_console_talks_to_a_curve_service_with_the_host_keys(
+        tmp_path_factory: pytest.TempPathFactory) -> None:
+    import zmq
+    from conftest import ConsoleProcess, Service
+
+    from ehss_rt.host.keys import keygen
+
+    if not zmq.has("curve"):
+        pytest.skip("libzmq was built without CURVE support (zmq.has('curve') is False)")
+    d = tmp_path_factory.mktemp("curve")
+    keys = keygen(d / "keys", client="operator")
+    svc = Service(d, f'curve = true\ncurve_server_secret = "{keys["server_secret"]}"\n'
+                     f'curve_allow_dir = "{Path(keys["allowed"]).parent}"\n')
+    svc.start()
+    try:
+        c = ConsoleProcess(svc, d / "console.log", "--server-key", keys["server_public"],
+                           "--client-key", keys["client_secret"])
+        try:
+            with websockets_sync.connect(ws_url(c.base), open_timeout=10) as ws:
+                for _ in range(500):
+                    m = json.loads(ws.recv(timeout=10))
+                    snap = m.get("snap") or {}
+                    if snap.get("connected") and m.get("k"):
+                        break
+                assert snap["connected"] and snap["server"]["curve"] is True
+                assert m["k"] and m["mm"]["x"][0]  # encrypted telemetry arrives, decimated
+        finally:
+            c.stop()
+    finally:
+        svc.stop()
 
 
 def test_a_token_is_made_for_any_bind_but_loopback() -> None:

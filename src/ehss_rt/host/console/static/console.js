@@ -28,7 +28,7 @@ const bins = { k: [], mm: {} };
 const plots = [];
 let pending = null; // the frame waiting for the next animation frame
 let rafQueued = false;
-const latencies = [];
+const latencies = (stats.lat_log = []); // the last 200 paints' latencies [ms]
 let paintsThisSecond = 0;
 let gainsValues = {};
 let lastSchema = {};
