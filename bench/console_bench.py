@@ -4,13 +4,16 @@
 
 One `ehss-rt serve` (deploy/sim.toml, 1 kHz, the sim rig tracking exp-sine with PID so
 the loop does real work) runs throughout. A probe subscribes to its telemetry and keeps
-every period's lateness_us and compute_us. Windows alternate, off / on / off / on ...
-(`--rounds` of each, `--seconds` per condition in total), so a machine that gets busier
-or quieter during the run affects both conditions alike:
+every period's lateness_us and compute_us. Windows alternate, off / link / page / off /
+link / page ... (`--rounds` of each, `--seconds` per condition in total), so a machine
+that gets busier or quieter during the run affects all conditions alike:
 
 - off: no console;
-- on: `ehss-host console` + headless Chromium showing the page (started before the
-  window opens, stopped after it).
+- link: `ehss-host console` running with no page open (its host-link load on the
+  service: one more subscriber, `status` at 5 Hz);
+- page: `ehss-host console` + headless Chromium showing the page (read-only: the bench
+  itself holds the claim), on the same 2 cores as the service. On a rig the page, and
+  usually the console, run on the operator's PC, not on the controller.
 
 Reported: loop lateness p50/p99/p99.9 and compute p99 for each condition and their
 ratio (target: lateness p99 on/off <= 1.2), the page's update rate (paints/s) and its
@@ -118,6 +121,21 @@ def start_console(command: str, telemetry: str, log: Path) -> tuple[subprocess.P
     return proc, url
 
 
+def link_window(ep: tuple[str, str], probe: Probe, seconds: float, tmp: Path
+                ) -> dict[str, Any]:
+    proc, _ = start_console(*ep, tmp / "console.log")
+    try:
+        time.sleep(2.0)  # connected, first status and batches received
+        c0, w0, t0 = own_cpu_s(proc.pid), time.monotonic(), probe.now()
+        time.sleep(seconds)
+        wall = time.monotonic() - w0
+        t1, c1 = probe.now(), own_cpu_s(proc.pid)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    return {"t": (t0, t1), "console_cpu_pct": 100 * (c1 - c0) / wall}
+
+
 def on_window(pw: Any, ep: tuple[str, str], probe: Probe, seconds: float, tmp: Path,
               chromium: str) -> dict[str, Any]:
     proc, url = start_console(*ep, tmp / "console.log")
@@ -161,7 +179,7 @@ def on_window(pw: Any, ep: tuple[str, str], probe: Probe, seconds: float, tmp: P
 
 def _browser_pid(profile: str) -> int | None:
     """The Chromium browser process that uses this (fresh, unique) profile directory."""
-    out = subprocess.run(["pgrep", "-o", "-f", f"--user-data-dir={profile}"],
+    out = subprocess.run(["pgrep", "-o", "-f", "--", f"--user-data-dir={profile}"],
                          capture_output=True, text=True).stdout.split()
     return int(out[0]) if out else None
 
@@ -185,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
                    + "\n[channel]\ncommand_port = 0\ntelemetry_port = 0\n")
     per = args.seconds / args.rounds
     off: list[tuple[float, float]] = []
+    link: list[dict[str, Any]] = []
     on: list[dict[str, Any]] = []
     with ServeProcess(cfg, tmp / "serve.log") as serve, sync_playwright() as pw:
         probe = Probe(serve.telemetry)
@@ -199,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
                 t0 = probe.now()
                 time.sleep(per)
                 off.append((t0, probe.now()))
+                link.append(link_window((serve.command, serve.telemetry), probe, per, tmp))
                 on.append(on_window(pw, (serve.command, serve.telemetry), probe, per, tmp,
                                     args.chromium))
             c.release()
@@ -208,7 +228,9 @@ def main(argv: list[str] | None = None) -> int:
     def loop_stats(windows: list[tuple[float, float]]) -> dict[str, Any]:
         late = np.concatenate([probe.window(*w)[0] for w in windows])
         comp = np.concatenate([probe.window(*w)[1] for w in windows])
-        return {"periods": int(late.size), "lateness_us": {
+        span = sum(w[1] - w[0] for w in windows)
+        return {"periods": int(late.size), "periods_per_s": late.size / span if span else None,
+                "lateness_us": {
             "p50": pct(late, 50), "p99": pct(late, 99), "p999": pct(late, 99.9),
             "max": float(late.max()) if late.size else None},
             "compute_us_p99": pct(comp, 99), "late_over_1ms": int((late > 1000).sum())}
@@ -217,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     res = {
         "benchmark": "console", "seconds_per_condition": args.seconds, "rounds": args.rounds,
         "loop_without_console": loop_stats(off),
+        "loop_with_console_no_page": loop_stats([w["t"] for w in link]),
         "loop_with_console": loop_stats([w["t"] for w in on]),
         "page": {"paints_per_s": float(np.mean([w["paints_per_s"] for w in on])),
                  "paints_per_s_min_window": float(min(w["paints_per_s"] for w in on)),
@@ -224,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
                  "latency_ms": {"p50": pct(lat, 50), "p95": pct(lat, 95), "p99": pct(lat, 99),
                                 "max": max(lat) if lat else None, "n": len(lat)}},
         "console_server_cpu_pct": float(np.mean([w["console_cpu_pct"] for w in on])),
+        "console_server_cpu_pct_no_page": float(np.mean([w["console_cpu_pct"] for w in link])),
         "browser_cpu_pct": (float(np.mean([w["browser_cpu_pct"] for w in on]))
                             if on[0]["browser_cpu_pct"] is not None else None),
         "load_avg": os.getloadavg(), "cpus": os.cpu_count(),
@@ -232,6 +256,8 @@ def main(argv: list[str] | None = None) -> int:
     a = res["loop_without_console"]["lateness_us"]["p99"]
     b = res["loop_with_console"]["lateness_us"]["p99"]
     res["lateness_p99_ratio"] = b / a if a else None
+    c = res["loop_with_console_no_page"]["lateness_us"]["p99"]
+    res["lateness_p99_ratio_no_page"] = c / a if a else None
     if args.json:
         print(json.dumps(res))
     else:

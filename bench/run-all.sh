@@ -23,6 +23,7 @@ run loop-rt     "$bin/ehss-rt" bench loop --seconds "$secs" --sched-fifo 50 --cp
 run can         "$bin/ehss-rt" bench can --seconds "$secs" --json
 run can-rt      "$bin/ehss-rt" bench can --seconds "$secs" --sched-fifo 50 --json
 run channel     "$bin/ehss-rt" bench channel --seconds "$((secs / 3))" --json
+run console     "$bin/python" bench/console_bench.py --seconds "$secs" --json
 "$bin/python" - "$dir" <<'PY'
 import json, pathlib, sys
 d = pathlib.Path(sys.argv[1])
