@@ -26,6 +26,7 @@ and of the browser (percent of one core). Needs the `console` and `browser` extr
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -38,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from ehss_rt.channel.client import Client, Telemetry
+from ehss_rt.channel.client import ChannelError, Client, Telemetry
 from ehss_rt.cli.demo import ServeProcess, _python_cmd
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -149,6 +150,7 @@ def on_window(pw: Any, ep: tuple[str, str], probe: Probe, seconds: float, tmp: P
         page.wait_for_function("() => window.consoleStats.paints > 10", timeout=60_000)
         browser_pid = _browser_pid(profile)
         lat: list[float] = []
+        j0 = page.evaluate("() => window.consoleStats.paint_js_ms_total")
         p0 = page.evaluate("() => window.consoleStats.paints")
         f0 = page.evaluate("() => window.consoleStats.frames")
         seen = p0
@@ -167,13 +169,15 @@ def on_window(pw: Any, ep: tuple[str, str], probe: Probe, seconds: float, tmp: P
         t1 = probe.now()
         c1, b1 = own_cpu_s(proc.pid), tree_cpu_s(browser_pid)
         p1 = page.evaluate("() => window.consoleStats.paints")
+        j1 = page.evaluate("() => window.consoleStats.paint_js_ms_total")
         f1 = page.evaluate("() => window.consoleStats.frames")
     finally:
         ctx.close()
         proc.terminate()
         proc.wait(10)
     return {"t": (t0, t1), "paints_per_s": (p1 - p0) / wall, "frames_per_s": (f1 - f0) / wall,
-            "latency_ms": lat, "console_cpu_pct": 100 * (c1 - c0) / wall,
+            "latency_ms": lat, "js_ms_per_paint": (j1 - j0) / max(1, p1 - p0),
+            "console_cpu_pct": 100 * (c1 - c0) / wall,
             "browser_cpu_pct": None if b0 is None or b1 is None else 100 * (b1 - b0) / wall}
 
 
@@ -200,7 +204,9 @@ def main(argv: list[str] | None = None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="console-bench-"))
     cfg = tmp / "sim.toml"
     cfg.write_text((ROOT / "deploy" / "sim.toml").read_text()
-                   + "\n[channel]\ncommand_port = 0\ntelemetry_port = 0\n")
+                   + "\n[channel]\ncommand_port = 0\ntelemetry_port = 0\n"
+                   # a stalled machine must not take the bench's claim mid-run
+                   + "heartbeat_timeout_s = 10.0\n")
     per = args.seconds / args.rounds
     off: list[tuple[float, float]] = []
     link: list[dict[str, Any]] = []
@@ -221,7 +227,9 @@ def main(argv: list[str] | None = None) -> int:
                 link.append(link_window((serve.command, serve.telemetry), probe, per, tmp))
                 on.append(on_window(pw, (serve.command, serve.telemetry), probe, per, tmp,
                                     args.chromium))
-            c.release()
+            claim_lost = c.claim_lost
+            with contextlib.suppress(ChannelError):
+                c.release()
         probe.close()
         final = serve.stop()
 
@@ -244,6 +252,7 @@ def main(argv: list[str] | None = None) -> int:
         "page": {"paints_per_s": float(np.mean([w["paints_per_s"] for w in on])),
                  "paints_per_s_min_window": float(min(w["paints_per_s"] for w in on)),
                  "frames_per_s": float(np.mean([w["frames_per_s"] for w in on])),
+                 "js_ms_per_paint": float(np.mean([w["js_ms_per_paint"] for w in on])),
                  "latency_ms": {"p50": pct(lat, 50), "p95": pct(lat, 95), "p99": pct(lat, 99),
                                 "max": max(lat) if lat else None, "n": len(lat)}},
         "console_server_cpu_pct": float(np.mean([w["console_cpu_pct"] for w in on])),
@@ -251,6 +260,7 @@ def main(argv: list[str] | None = None) -> int:
         "browser_cpu_pct": (float(np.mean([w["browser_cpu_pct"] for w in on]))
                             if on[0]["browser_cpu_pct"] is not None else None),
         "load_avg": os.getloadavg(), "cpus": os.cpu_count(),
+        "claim_lost_during_run": claim_lost,
         "service_loop_error": (final or {}).get("health", {}).get("loop_error"),
     }
     a = res["loop_without_console"]["lateness_us"]["p99"]

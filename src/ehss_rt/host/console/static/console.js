@@ -16,7 +16,7 @@ const PLOTS = [
 // what the tests and the benchmark read (window.consoleStats)
 const stats = (window.consoleStats = {
   frames: 0, paints: 0, rate_hz: 0, latency_ms: null, ws_open: false, replies: [],
-  t_last: null, bins: 0, snap: null, resets: 0,
+  t_last: null, bins: 0, snap: null, resets: 0, paint_js_ms_total: 0,
 });
 
 let ws = null;
@@ -53,7 +53,7 @@ function makePlots() {
       title: def.title, width, height: 165,
       scales: { x: { time: false, range: () => xRange() } },
       series: [{ label: "t [s]", value: (u, v) => (v == null ? "-" : v.toFixed(3)) },
-        ...def.series.map(([, label, color]) => ({ label, stroke: color, width: 1.25,
+        ...def.series.map(([, label, color]) => ({ label, stroke: color, width: 1, points: { show: false },
           value: (u, v) => (v == null ? "-" : v.toFixed(4)) }))],
       axes: [{ size: 28 }, { size: 56 }],
       legend: { show: true },
@@ -92,7 +92,8 @@ function paint() {
   if (bins.k.length) xMax = (bins.k[bins.k.length - 1] + 1) * dt;
   const c0 = performance.now();
   for (const p of plots) p.u.setData(plotData(p.def));
-  stats.draw_ms = performance.now() - c0;
+  // uPlot commits in a microtask queued before this one: this is data + draw time
+  queueMicrotask(() => { stats.paint_js_ms_total += performance.now() - c0; });
   // the canvas is drawn; the browser paints it right after this task
   setTimeout(() => {
     stats.paints++;
