@@ -52,7 +52,7 @@ def replies(ws: Any, n: int = 200) -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def token_console(service: Any, tmp_path_factory: pytest.TempPathFactory) -> Any:
-    from conftest import ConsoleProcess
+    from console_harness import ConsoleProcess
 
     c = ConsoleProcess(service, tmp_path_factory.mktemp("console-token") / "console.log",
                        "--token", "s3cret")
@@ -107,7 +107,7 @@ def test_token_is_required_on_http_and_websocket(token_console: Any) -> None:
 def test_console_talks_to_a_curve_service_with_the_host_keys(
         tmp_path_factory: pytest.TempPathFactory) -> None:
     import zmq
-    from conftest import ConsoleProcess, Service
+    from console_harness import ConsoleProcess, Service
 
     from ehss_rt.host.keys import keygen
 
