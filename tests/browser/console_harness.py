@@ -24,7 +24,8 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
 _URL = re.compile(r"ehss-host console: (http://\S+)")
 
 # Timing is not under test: a loaded machine may miss many periods in a row, which must
-# not latch an overrun fault in the middle of a console test.
+# not latch an overrun fault in the middle of a console test, and may starve the page's
+# heartbeats for more than a second (the claim would go, as designed, mid-test).
 SERVICE_TOML = """
 [loop]
 max_consecutive_overruns = 100000
@@ -33,7 +34,7 @@ fault_file = "{drill}"
 [channel]
 command_port = {cmd}
 telemetry_port = {tlm}
-heartbeat_timeout_s = 1.0
+heartbeat_timeout_s = 5.0
 """
 
 
