@@ -39,8 +39,8 @@ from typing import Any
 
 import numpy as np
 
+from ehss_rt.apps.demo import ServeProcess, _python_cmd
 from ehss_rt.channel.client import ChannelError, Client, Telemetry
-from ehss_rt.cli.demo import ServeProcess, _python_cmd
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",

@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from ehss_rt.cli.demo import ServeProcess, _python_cmd
+from ehss_rt.apps.demo import ServeProcess, _python_cmd
 
 CHROMIUM = os.environ.get("EHSS_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",

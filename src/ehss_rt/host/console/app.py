@@ -17,6 +17,7 @@ import contextlib
 import json
 import tempfile
 import time
+from collections.abc import AsyncIterator
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -281,7 +282,7 @@ def make_app(link: ServiceLink) -> Starlette:
     ]
 
     @contextlib.asynccontextmanager
-    async def lifespan(app: Starlette):  # type: ignore[no-untyped-def]
+    async def lifespan(app: Starlette) -> AsyncIterator[None]:
         link.start()
         yield
         await to_thread.run_sync(link.close)

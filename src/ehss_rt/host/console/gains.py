@@ -31,7 +31,7 @@ def gains_form(link: ServiceLink, name: str) -> dict[str, Any]:
     try:
         config = config_from_dict(link.ro.request("config", timeout=1.0), "service config")
         ctrl = make_controller(name, config, config.loop.period)
-        values = ctrl.gains.model_dump()  # type: ignore[attr-defined]
+        values = ctrl.gains.model_dump()
         source = getattr(ctrl, "gains_source", "service config")
     except (ChannelError, ConfigError, ValueError, AttributeError) as exc:
         source = f"model defaults (service config unavailable: {exc})"
