@@ -78,6 +78,16 @@ def test_loopback_console_refuses_other_hosts_and_origins(console: Any) -> None:
         # only the operations of the page are relayed
         ws.send(json.dumps({"op": "cmd", "id": 2, "type": "claim"}))
         assert replies(ws)["ok"] is True
+        # a waypoint file as the page uploads it, read as `ehss-host run --waypoints` does
+        ws.send(json.dumps({"op": "waypoints", "id": 5, "control": "wp", "rate": 100,
+                            "text": "# x [m]\n" + "\n".join(str(i * 1e-5) for i in range(50)),
+                            "filename": "ramp.txt", "duration": None, "approach": True}))
+        r = replies(ws)
+        assert r["ok"] is True and r["data"]["name"] == "waypoints", r
+        ws.send(json.dumps({"op": "waypoints", "id": 6, "control": "wp", "rate": None,
+                            "text": "0.0\n0.001\n", "filename": "ramp.txt"}))
+        r = replies(ws)
+        assert r["code"] == "bad_trajectory" and "needs the rate" in r["message"], r
         ws.send(json.dumps({"op": "cmd", "id": 3, "type": "stream_setpoints", "fields": {}}))
         r = replies(ws)
         assert r["code"] == "unknown_type" and "does not relay" in r["message"]

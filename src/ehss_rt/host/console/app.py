@@ -246,9 +246,11 @@ def _waypoints(msg: dict[str, Any]) -> dict[str, Any]:
         fh.flush()
         try:
             return waypoints_spec(fh.name, float(rate) if rate else None)
-        except SystemExit as exc:  # the CLI's readable message
-            raise ChannelError("bad_trajectory",
-                               str(exc).replace(fh.name, msg.get("filename") or "file")) from None
+        except SystemExit as exc:  # the CLI's readable message, in the page's words
+            text = str(exc).replace(fh.name, str(msg.get("filename") or "file")).replace(
+                "--waypoints with one column needs --rate HZ",
+                "a file of one column (positions) needs the rate [Hz]")
+            raise ChannelError("bad_trajectory", text) from None
 
 
 def _static(name: str) -> str:
