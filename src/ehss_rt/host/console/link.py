@@ -216,6 +216,7 @@ class ServiceLink:
     def _reconnected(self, restarted: bool) -> None:
         try:
             hello = self.ro.hello()
+            self.cmd.hello()  # the commanding client's name, shown as commander in health
         except ChannelError:
             return
         was = self.state.hello

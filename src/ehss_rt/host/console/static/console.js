@@ -273,7 +273,7 @@ function showHealth(s) {
     ["compute p50/p99/max", `${fmt(cmp.p50)} / ${fmt(cmp.p99)} / ${fmt(cmp.max)} us`],
     ["overruns (late > 1 ms)", `${loop.overruns ?? "-"} (${loop.late_over_1ms ?? "-"})`],
     ["telemetry lost (here / service)", `${s.lost_samples} / ${ch.telemetry_server_dropped ?? "-"}`],
-    ["commander, clients", `${ch.commander ?? "none"}, ${ch.clients ?? "-"}`],
+    ["commander, clients", `${ch.commander || "none"}, ${ch.clients ?? "-"}`],
     ["faults, refused commands", `${h.faults ?? "-"}, ${(h.commands || {}).refused ?? "-"}`],
   ];
   const tb = $("health").tBodies[0];
@@ -466,6 +466,10 @@ setInterval(() => {
     const q = (p) => s[Math.min(s.length - 1, Math.floor(p * s.length))];
     stats.latency_ms = { p50: q(0.5), p95: q(0.95), max: s[s.length - 1], n: s.length };
   }
+  const lm = stats.latency_ms;
+  $("disp").textContent = `${stats.rate_hz} updates/s, display latency ` +
+    (lm ? `p50 ${lm.p50.toFixed(0)} ms, p95 ${lm.p95.toFixed(0)} ms` : "-") +
+    ` (${stats.frames} frames received)`;
   const rid = ++reqId;
   send({ op: "stats", id: rid, rate_hz: stats.rate_hz, latency_ms: stats.latency_ms, paints: stats.paints, frames: stats.frames });
 }, 1000);
