@@ -32,9 +32,10 @@ import can
 
 from ehss_drivers import frames as F
 from ehss_drivers.bus import open_bus
+from ehss_drivers.conditions import Conditions
 from ehss_drivers.options import CanRigOptions, parse_options
 from ehss_rt.loop import Histogram
-from ehss_rt.rig import Command, Measurement, Rig, RigError
+from ehss_rt.rig import Command, Measurement, Rig
 
 # Driver status bits in Measurement.status (the sensor's own 8 bits sit below).
 ST_STALE = 0x100
@@ -95,8 +96,8 @@ class CanRig(Rig):
         self._consecutive_stale = 0
         self._rejects: deque[int] = deque(maxlen=self.opts.reject_limit)
         self._bus_errors: deque[int] = deque(maxlen=self.opts.bus_error_limit)
-        self._pending: list[tuple[str, str]] = []  # (code, message) raised at end of read
-        self._active: set[str] = set()  # persistent conditions (edge-raised once)
+        self.cond = Conditions()
+        self._active = self.cond.active  # persistent conditions (edge-raised once)
         self._emcy: dict[str, int] = {}
         self._nmt: dict[str, int] = {}
         self._bus_off = False
@@ -189,12 +190,9 @@ class CanRig(Rig):
 
     def _raise_pending(self) -> None:
         """One RigError for everything that started this period (the first code leads)."""
-        if self._pending:
-            code = self._pending[0][0]
-            message = "; ".join(f"{c}: {m}" if i else m for i, (c, m) in enumerate(self._pending))
-            self.count["faults"] += len(self._pending)
-            self._pending.clear()
-            raise RigError(code, message)
+        if self.cond.pending:
+            self.count["faults"] += len(self.cond.pending)
+            self.cond.raise_pending()
 
     def _write(self, command: Command) -> None:
         u = command.u
@@ -259,34 +257,10 @@ class CanRig(Rig):
         return ", ".join(names) if names else "none (repeated/suspect frame)"
 
     def _check_conditions(self, now: float) -> None:
-        hb_to = self.opts.heartbeat_timeout_s
-        if hb_to > 0.0:
-            for role, last in self._last_hb.items():
-                key = f"heartbeat_lost_{role}"
-                if now - last > hb_to:
-                    self._raise_once(key, f"no {role} heartbeat for {now - last:.3f} s "
-                                     f"(heartbeat_timeout_s {hb_to})")
-                else:
-                    self._active.discard(key)
-        k = self.periods
-        if self._rejects and len(self._rejects) == self._rejects.maxlen:
-            if k - self._rejects[0] < self.opts.reject_window:
-                self._rejects.clear()
-                self._active.add("rejects")
-                self._queue("rejects", f"{self.opts.reject_limit} frames rejected within "
-                            f"{self.opts.reject_window} periods: {self._reject_summary()}")
-        elif "rejects" in self._active and (not self._rejects or
-                                             k - self._rejects[-1] >= self.opts.reject_window):
-            self._active.discard("rejects")
-        if self._bus_errors and len(self._bus_errors) == self._bus_errors.maxlen:
-            if k - self._bus_errors[0] < self.opts.reject_window:
-                self._bus_errors.clear()
-                self._active.add("bus_error")
-                self._queue("bus_error", f"{self.opts.bus_error_limit} bus errors within "
-                            f"{self.opts.reject_window} periods")
-        elif "bus_error" in self._active and (not self._bus_errors or
-                                               k - self._bus_errors[-1] >= self.opts.reject_window):
-            self._active.discard("bus_error")
+        c, k, w = self.cond, self.periods, self.opts.reject_window
+        c.heartbeats(self._last_hb, now, self.opts.heartbeat_timeout_s)
+        c.window("rejects", self._rejects, k, w, "frames rejected", self._reject_summary)
+        c.window("bus_error", self._bus_errors, k, w, "bus errors")
 
     def _reject_summary(self) -> str:
         return ", ".join(
@@ -294,12 +268,10 @@ class CanRig(Rig):
         )
 
     def _raise_once(self, key: str, message: str) -> None:
-        if key not in self._active:
-            self._active.add(key)
-            self._queue(key, message)
+        self.cond.raise_once(key, message)
 
     def _queue(self, code: str, message: str) -> None:
-        self._pending.append((code, message))
+        self.cond.queue(code, message)
 
     def _drain(self) -> None:
         bus = self.bus

@@ -116,6 +116,7 @@ class CanEmulator:
             "failsafe_events": 0,
         }
         self.last_sync_counter = -1
+        self.heartbeat_period = options.heartbeat_period_s  # a subclass may follow its OD
         plant.reset(options.y0)
 
     # ------------------------------------------------------------------ run
@@ -141,7 +142,7 @@ class CanEmulator:
             if self.inject.should_die(elapsed):
                 os._exit(17)  # a crash: no null setpoint, no goodbye heartbeat
             if now >= self.next_hb:
-                self.next_hb = now + self.opts.heartbeat_period_s
+                self.next_hb = now + self.heartbeat_period
                 if not self.inject.heartbeat_stopped(elapsed):
                     self._heartbeats(now, NMT_OPERATIONAL)
             wait = min(self.next_hb - now, 0.01, end - now)

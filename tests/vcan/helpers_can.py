@@ -41,9 +41,9 @@ def vcan_config() -> Config:
 class Emulator:
     """`ehss-rt rig-emulator --config deploy/vcan.toml [flags]` in its own process."""
 
-    def __init__(self, *flags: str) -> None:
+    def __init__(self, *flags: str, config: Path = VCAN_TOML) -> None:
         self.proc = subprocess.Popen(
-            [*EHSS_RT, "rig-emulator", "--config", str(VCAN_TOML), "--stats", *flags],
+            [*EHSS_RT, "rig-emulator", "--config", str(config), "--stats", *flags],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )
         self.stderr: list[str] = []
@@ -80,8 +80,8 @@ class Emulator:
 
 
 @contextlib.contextmanager
-def emulator(*flags: str) -> Iterator[Emulator]:
-    emu = Emulator(*flags)
+def emulator(*flags: str, config: Path = VCAN_TOML) -> Iterator[Emulator]:
+    emu = Emulator(*flags, config=config)
     try:
         yield emu
     finally:

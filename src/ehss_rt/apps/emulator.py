@@ -87,20 +87,30 @@ def _sched_fifo(prio: int) -> None:
         print(f"rig-emulator: SCHED_FIFO {prio} refused: {exc}", file=sys.stderr)
 
 
-
-
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     overrides = {
         key: getattr(args, flag) for flag, key in _FAULT_FLAGS.items()
         if getattr(args, flag) is not None
     }
+    profile = args.profile or ("canopen" if config.rig.backend == "canopen" else "dbc")
     try:
-        emu = make_emulator(config, overrides)
+        if profile == "canopen":
+            from ehss_rt.apps.emulator_canopen import make_canopen_emulator, where
+
+            for flag in ("wrong_identity", "refuse_mapping", "valve_fault_after_s"):
+                if getattr(args, flag, None) is not None:
+                    overrides[flag] = getattr(args, flag)
+            emu: CanEmulator = make_canopen_emulator(config, overrides)
+            ready = where(config)
+        else:
+            emu = make_emulator(config, overrides)
+            opts = parse_options(config.rig.options)
+            ready = (f"{opts.interface}:{opts.channel} (valve node {opts.nodes.valve}, "
+                     f"sensor node {opts.nodes.sensor}")
     except RigError as exc:
         print(f"ehss-rt rig-emulator: {exc.message}", file=sys.stderr)
         return 2
-    opts = parse_options(config.rig.options)
 
     def _stop(signum: int, frame: object) -> None:
         emu.stop()
@@ -110,8 +120,7 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     print(
-        f"rig-emulator: ready on {opts.interface}:{opts.channel} (valve node "
-        f"{opts.nodes.valve}, sensor node {opts.nodes.sensor}, time {emu.opts.time})",
+        f"rig-emulator: ready on {ready}, time {emu.opts.time})",
         file=sys.stderr,
         flush=True,
     )

@@ -46,6 +46,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--port", type=int, default=43113, help="udp_multicast port")
     p.add_argument(
+        "--profile",
+        choices=["dbc", "canopen"],
+        default="dbc",
+        help="dbc: the project's DBC frames (backend can); canopen: CiA 408 valve and CiA "
+        "406/404 sensors brought up by the canopen library (backend canopen)",
+    )
+    p.add_argument(
         "--sched-fifo",
         type=int,
         default=0,
@@ -130,12 +137,14 @@ def _echo_client(group: str, port: int, seconds: float, rate_hz: float) -> int:
 
 
 # ---------------------------------------------------------------------- parent
-def _bench_config(path: str | None, group: str, port: int, fifo: int = 0) -> dict[str, Any]:
+def _bench_config(
+    path: str | None, group: str, port: int, fifo: int = 0, profile: str = "dbc"
+) -> dict[str, Any]:
     data: dict[str, Any] = {}
     if path is not None:
         data = tomllib.loads(Path(path).read_text())
     rig = data.setdefault("rig", {})
-    rig["backend"] = "can"
+    rig["backend"] = "canopen" if profile == "canopen" else "can"
     opts = rig.setdefault("options", {})
     opts["interface"] = "udp_multicast"
     opts["channel"] = group
@@ -183,7 +192,8 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
     seconds = float(args.seconds)
     echo_s = args.echo_seconds if args.echo_seconds is not None else min(seconds, 10.0)
     group, port = UDP_MULTICAST_GROUP, args.port
-    data = _bench_config(args.config, group, port, args.sched_fifo)
+    profile = getattr(args, "profile", "dbc")
+    data = _bench_config(args.config, group, port, args.sched_fifo, profile)
     from ehss_rt.config import config_from_dict
 
     cfg = config_from_dict(data, "bench config")  # one clear error before any process
@@ -298,6 +308,11 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
         "transport": f"udp_multicast {group}:{port} in a private netns",
         "sched_fifo": args.sched_fifo,
     }
+    if profile == "canopen":
+        from ehss_rt.bench.canopen_load import canopen_bus_load
+
+        result["profile"] = "canopen"
+        result["bus_load"] = canopen_bus_load(data, rate)
     ratio = rtt["p50"] / raw["p50"] if raw["p50"] else float("inf")
     result["targets"] = {
         "period_rtt_p50_over_raw_echo_p50": round(ratio, 2),

@@ -18,6 +18,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", required=True, help="the service's TOML config ([rig] backend can)")
     p.add_argument("--seconds", type=float, default=None, help="stop after this long")
     p.add_argument("--stats", action="store_true", help="print a JSON line of counters at exit")
+    p.add_argument("--profile", choices=["dbc", "canopen"], default=None,
+                   help="dbc: the project's DBC frames (backend can); canopen: CiA 408 valve + "
+                   "CiA 406/404 sensors (backend canopen); default: from rig.backend")
     g = p.add_argument_group("fault injection (override [rig.options.emulator.faults])")
     g.add_argument("--drop", type=float, help="drop this fraction of frames (0..1)")
     g.add_argument("--delay-s", type=float, help="send the sensor frames this late [s]")
@@ -26,4 +29,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--faults-after-s", type=float, help="drop/delay/freeze start after [s]")
     g.add_argument("--stop-heartbeat-after-s", type=float, help="stop heartbeats after [s]")
     g.add_argument("--die-after-s", type=float, help="exit abruptly after [s]")
+    g.add_argument("--wrong-identity", action="append", choices=["valve", "position", "pressure"],
+                   help="canopen: this node answers 0x1018 with a wrong product code")
+    g.add_argument("--refuse-mapping", action="append",
+                   choices=["valve", "position", "pressure"],
+                   help="canopen: this node aborts PDO mapping writes (0x06040041)")
+    g.add_argument("--valve-fault-after-s", type=float,
+                   help="canopen: the valve detects a device fault (EMCY 0xFF00) after [s]")
     p.set_defaults(func=run)

@@ -1,0 +1,490 @@
+"""``CanopenRig``: the Rig backend for a CiA 408 servo valve, a CiA 406 position transducer
+and a CiA 404 pressure transducer (entry point ``canopen``).
+
+``open()`` lets the ``canopen`` library bring the axis up (ehss_drivers.canopen_bringup:
+NMT, identity, heartbeat times, PDO mapping by SDO, NMT start). From then on the period
+runs on the bus directly, with no SDO and no per-frame allocation of ours:
+
+1. ``read()`` drains what arrived since the last period (late TPDOs, heartbeats, EMCY),
+   sends the pre-built SYNC (COB-ID 0x080) and waits up to ``response_timeout`` of a
+   period for the three synchronous TPDOs (valve status word + spool actual value,
+   position value, pressure process values), unpacked by structs compiled from the maps
+   the devices hold.
+2. ``write()`` packs control word + spool setpoint into the pre-built RPDO; the valve
+   applies it at the next SYNC (transmission type 1).
+
+Lifecycle: ``on_activate`` walks the valve's device state machine up DISABLED -> HOLD ->
+DEVICE MODE ACTIVE, one step per confirmed status word; ``on_deactivate`` and
+``safe_output`` go down at once (to HOLD or DISABLED, ``fault_reaction``); ``on_reset``
+acknowledges a valve fault (rising edge of control word bit 3) and restarts nodes that
+left NMT operational. The setpoint is effective only in ACTIVE: the valve itself ignores
+it elsewhere.
+
+Faults (``RigError`` once at onset, the loop latches them; the condition also keeps the
+sample not fresh while it lasts): stale periods, rejected frames, a valve fault state in
+the status word, an EMCY with a non-zero code, a heartbeat missing or not
+"operational", a node's boot-up (it was reset), a state walk that does not complete.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections import deque
+from typing import Any, ClassVar
+
+import can
+
+from ehss_drivers import cia
+from ehss_drivers.bus import open_bus
+from ehss_drivers.canopen_bringup import Axis, bring_up
+from ehss_drivers.canopen_options import ROLES, CanopenRigOptions, parse_canopen_options
+from ehss_drivers.conditions import Conditions
+from ehss_rt.errors import ServiceError
+from ehss_rt.loop import Histogram
+from ehss_rt.rig import Command, Measurement, Rig, RigError
+
+# Driver status bits in Measurement.status (0 = all good; the valve's status word is in
+# stats()["status_word"])
+ST_STALE = 0x100
+ST_REJECTS = 0x200
+ST_VALVE_FAULT = 0x400
+ST_HEARTBEAT = 0x1000
+ST_EMCY = 0x2000
+ST_NMT = 0x4000
+
+_BIT = {"valve": 1, "position": 2, "pressure": 4}
+_NEED = 7
+# the DSM ladder: control word sent -> status word (RMHD) that confirms it
+_LADDER = (cia.CW_DISABLED, cia.CW_HOLD, cia.CW_ACTIVE)
+_CONFIRM = (cia.SW_DISABLED, cia.SW_HOLD, cia.SW_ACTIVE)
+DISABLED, HOLD, ACTIVE = 0, 1, 2
+
+
+class CanopenRig(Rig):
+    name: ClassVar[str] = "canopen"
+
+    def __init__(self, opts: CanopenRigOptions, rate_hz: float = 1000.0) -> None:
+        self.opts = opts
+        self.rate_hz = rate_hz
+        self.period = 1.0 / rate_hz
+        self._timeout = (opts.response_timeout_s if opts.response_timeout_s is not None
+                         else opts.response_timeout * self.period)
+        self._fault_level = HOLD if opts.fault_reaction == "hold" else DISABLED
+        # a reset is acknowledged within: the state walk limit, two heartbeats
+        self._reset_grace = max(opts.dsm_timeout_s, 2e-3 * opts.heartbeat_producer_ms,
+                                10 * self.period)
+        self.bus: can.BusABC | None = None
+        self.axis: Axis | None = None
+        self._meas = Measurement(fresh=False)
+        self.rtt_us = Histogram(max_us=20_000.0, bin_us=2.0)
+        self._reset_state()
+
+    @classmethod
+    def from_config(cls, config: Any) -> CanopenRig:
+        opts = parse_canopen_options(config.rig.options)
+        return cls(opts, rate_hz=float(getattr(config.loop, "rate_hz", 1000.0)))
+
+    def _reset_state(self) -> None:
+        self.periods = 0
+        self._got = 0
+        self._suspect = False
+        self._x = self._p1 = self._p2 = 0.0
+        self.status_word = 0
+        self.spool_actual = 0
+        self._level = DISABLED  # control word step now sent
+        self._target = DISABLED
+        self._walk_t0 = 0.0
+        self._reset_edge = 0  # periods left with the fault-reset bit set
+        self._reset_until = 0.0  # on_reset's grace ends (perf_counter), 0 = none
+        self._have_sw = False  # a valve status word has arrived since open
+        self._consecutive_stale = 0
+        self._rejects: deque[int] = deque(maxlen=self.opts.reject_limit)
+        self.cond = Conditions()
+        self._active = self.cond.active
+        self._emcy: dict[str, int] = {}
+        self._nmt: dict[str, int] = {}
+        now = time.perf_counter()
+        self._t0 = now
+        self._last_hb = dict.fromkeys(ROLES, now)
+        self._next_own_hb = now
+        self.last_bus_error = ""
+        self.count: dict[str, int] = dict.fromkeys((
+            "syncs", "setpoints_tx", "frames_tx", "frames_rx", "fresh_periods",
+            "stale_periods", "frames_missing", "late", "own_echo", "unknown_ids",
+            "rejected_length", "rejected_repeated", "tx_errors", "error_frames",
+            "heartbeats_rx", "emcy_rx", "faults", "dsm_steps"), 0)
+
+    # ------------------------------------------------------------------ lifecycle
+    def _open_io(self) -> None:
+        self._reset_state()
+        self.axis = None
+        self.bus = open_bus(self.opts)  # type: ignore[arg-type]  # same bus fields
+        try:
+            self.axis = bring_up(self.bus, self.opts)
+        except RigError:
+            with contextlib.suppress(Exception):
+                self.bus.shutdown()
+            self.bus = None
+            raise
+        self._build_frames(self.axis)
+        self._drain()
+        now = time.perf_counter()
+        self._last_hb = dict.fromkeys(ROLES, now)  # grace: one timeout from start
+
+    def _build_frames(self, ax: Axis) -> None:
+        """Every frame the period sends, built once; write() packs into their data."""
+        ids = ax.node_ids
+        self._sync = can.Message(arbitration_id=cia.COB_SYNC, data=b"", is_extended_id=False)
+        self._rpdo = can.Message(arbitration_id=ax.rpdo.cob_id,
+                                 data=bytearray(ax.rpdo.size), is_extended_id=False)
+        self._rpdo_pack = ax.rpdo.codec.pack_into
+        self._cw_slot = ax.rpdo.slot(cia.OD_CONTROL_WORD)
+        self._hb = can.Message(arbitration_id=cia.COB_HEARTBEAT + self.opts.nodes.controller,
+                               data=bytes([cia.HB_OPERATIONAL]), is_extended_id=False)
+        t = ax.tpdo
+        # arbitration id -> (kind, role, unpack_from, expected size)
+        self._route: dict[int, tuple[int, str, Any, int]] = {}
+        for role in ROLES:
+            lay = t[role]
+            self._route[lay.cob_id] = (0, role, lay.codec.unpack_from, lay.size)
+            self._route[cia.COB_HEARTBEAT + ids[role]] = (1, role, None, 1)
+            self._route[cia.COB_EMCY + ids[role]] = (2, role, None, 8)
+        self._own = {cia.COB_SYNC, ax.rpdo.cob_id, self._hb.arbitration_id}
+        v = t["valve"]
+        self._sw_i, self._act_i = v.slot(cia.OD_STATUS_WORD), v.slot(cia.OD_SPOOL_ACTUAL, 1)
+        self._pos_i = t["position"].slot(cia.OD_POSITION_VALUE)
+        pv = cia.OD_AI_PV_INT if self.opts.pressure_objects == "integer" else cia.OD_AI_PV_REAL
+        self._p_i = (t["pressure"].slot(pv, 1), t["pressure"].slot(pv, 2))
+        self._step = ax.position_step_m
+        self._pscale = ax.pressure_scale
+        self._ref = ax.spool_reference
+        self._inc_per_volt = ax.spool_reference / self.opts.u_full_scale
+
+    def _close_io(self) -> None:
+        """After the base's safe output: the valve DISABLED, then the bus released."""
+        bus = self.bus
+        if bus is None:
+            return
+        self._target = self._level = DISABLED
+        if self.axis is not None:
+            self._send_rpdo(0)
+        with contextlib.suppress(Exception):  # closing must not raise
+            bus.shutdown()
+
+    def _safe_output(self) -> None:
+        """The fault reaction: valve to HOLD (its hold setpoint) or DISABLED (fail-safe
+        spool position) at once, setpoint 0. Best effort: errors are counted."""
+        if self.bus is None or self.axis is None:
+            return
+        self._target = min(self._target, self._fault_level)
+        self._level = min(self._level, self._fault_level)
+        self._send_rpdo(0)
+
+    def on_activate(self) -> None:
+        """Refused unless the valve reports a ready, bus-controlled state; then the walk
+        up starts (one confirmed step per period, in write())."""
+        sw = self.status_word
+        why = ("no valve status word received yet" if not self._have_sw else
+               f"valve in {cia.valve_state(sw)} (status word 0x{sw:04X}): reset first"
+               if cia.valve_faulted(sw) else
+               f"valve in local mode (status word 0x{sw:04X} bit 4)" if sw & cia.SW_LOCAL
+               else "")
+        if why:
+            raise ServiceError("valve_not_ready", why)
+        self._walk(ACTIVE)
+
+    def on_deactivate(self) -> None:
+        self._target = self._level = DISABLED  # down transitions are taken at once
+        if self.bus is not None and self.axis is not None:
+            self._send_rpdo(0)
+
+    def on_reset(self) -> None:
+        """Acknowledge a valve fault (bit 3 rising edge, for two periods), restart nodes
+        that left NMT operational; driver conditions clear when the devices say so."""
+        self._target = self._level = DISABLED
+        if cia.valve_faulted(self.status_word):
+            self._reset_edge = 2
+        if self._emcy or self._nmt or cia.valve_faulted(self.status_word):
+            self._reset_until = time.perf_counter() + self._reset_grace
+        if self.axis is not None:
+            for role in list(self._nmt):
+                self._send(can.Message(arbitration_id=cia.COB_NMT, is_extended_id=False,
+                                       data=bytes([cia.NMT_START, self.axis.node_ids[role]])))
+
+    def _walk(self, level: int) -> None:
+        self._target = level
+        self._walk_t0 = time.perf_counter()
+
+    # ------------------------------------------------------------------ per period
+    def _read(self) -> Measurement:
+        assert self.bus is not None and self.axis is not None  # open (Rig.read guards)
+        self.periods += 1
+        self._got = 0
+        self._suspect = False
+        t_sync = time.perf_counter()
+        try:
+            self._drain()  # frames of earlier periods: late TPDOs, heartbeats, EMCY
+            t_sync = time.perf_counter()
+            self._send(self._sync)
+            self.count["syncs"] += 1
+            deadline = t_sync + self._timeout
+            recv = self.bus.recv
+            while self._got != _NEED:
+                remaining = deadline - time.perf_counter()
+                if remaining <= 0.0:
+                    break
+                msg = recv(remaining)
+                if msg is not None:
+                    self._handle(msg, True)
+        except Exception as exc:  # a bus fault must never escape as a crash
+            self._got = 0
+            self.last_bus_error = f"read: {type(exc).__name__}: {exc}"
+            self.count["tx_errors"] += 1
+        t_done = time.perf_counter()
+        if t_done >= self._next_own_hb:
+            self._next_own_hb = t_done + self.opts.own_heartbeat_s
+            self._send(self._hb)
+        self._fill(t_sync, t_done)
+        self._check(t_done)
+        self._raise_pending()
+        return self._meas
+
+    def _write(self, command: Command) -> None:
+        self._step_dsm()
+        sp = 0
+        u = command.u
+        if self._level == ACTIVE and command.enable and math.isfinite(u):
+            sp = round(u * self._inc_per_volt)  # NaN never reaches the valve (above)
+            ref = self._ref
+            sp = ref if sp > ref else -ref if sp < -ref else sp
+        self._send_rpdo(sp)
+        self._raise_pending()
+
+    def _step_dsm(self) -> None:
+        """One step up the ladder per period once the status word confirms the last."""
+        lvl, tgt = self._level, self._target
+        if lvl < tgt:
+            if self.status_word & cia.STATE_MASK == _CONFIRM[lvl]:
+                self._level = lvl + 1
+                self.count["dsm_steps"] += 1
+            elif time.perf_counter() - self._walk_t0 > self.opts.dsm_timeout_s:
+                self._target = self._level
+                self._queue("valve_state", f"valve did not reach "
+                            f"{cia.valve_state(_CONFIRM[tgt])} within "
+                            f"{self.opts.dsm_timeout_s} s: status word 0x{self.status_word:04X}"
+                            f" ({cia.valve_state(self.status_word)}), control word "
+                            f"0x{_LADDER[lvl]:02X}")
+
+    def _send_rpdo(self, setpoint: int) -> None:
+        cw = _LADDER[self._level]
+        if self._reset_edge:
+            self._reset_edge -= 1
+            cw = cia.CW_DISABLED | (cia.CW_RESET_FAULT if self._reset_edge else 0)
+        if self._cw_slot == 0:
+            self._rpdo_pack(self._rpdo.data, 0, cw, setpoint)
+        else:
+            self._rpdo_pack(self._rpdo.data, 0, setpoint, cw)
+        self._send(self._rpdo)
+        self.count["setpoints_tx"] += 1
+
+    # ------------------------------------------------------------------ frames
+    def _drain(self) -> None:
+        recv = self.bus.recv  # type: ignore[union-attr]
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                return
+            self._handle(msg, False)
+
+    def _send(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg, timeout=self._timeout)  # type: ignore[union-attr]
+            self.count["frames_tx"] += 1
+        except Exception as exc:  # CanError, OSError(ENOBUFS/ENETDOWN), ...
+            self.count["tx_errors"] += 1
+            self.last_bus_error = f"send 0x{msg.arbitration_id:03X}: {exc}"
+
+    def _handle(self, msg: can.Message, this_period: bool) -> None:
+        self.count["frames_rx"] += 1
+        if msg.is_error_frame:
+            self.count["error_frames"] += 1
+            return
+        aid = msg.arbitration_id
+        route = self._route.get(aid)
+        if route is None or msg.is_extended_id or msg.is_remote_frame:
+            if aid in self._own:
+                self.count["own_echo"] += 1  # udp_multicast hears its own frames
+            else:
+                self.count["unknown_ids"] += 1  # SDO, NMT, other nodes: not ours
+            return
+        kind, role, unpack, size = route
+        data = msg.data
+        if kind == 0:
+            if len(data) != size:
+                self._reject("length")
+            elif not this_period:
+                self.count["late"] += 1  # answer to an earlier SYNC
+            else:
+                self._tpdo(role, unpack(data))
+        elif kind == 1:
+            self._heartbeat(role, data[0] & 0x7F if data else -1)
+        else:
+            self._emergency(role, data)
+
+    def _tpdo(self, role: str, v: tuple[Any, ...]) -> None:
+        bit = _BIT[role]
+        if self._got & bit:
+            self._reject("repeated")  # two answers to one SYNC: which one is true?
+            self._suspect = True
+            return
+        if bit == 1:
+            sw = v[self._sw_i]
+            if not cia.valve_faulted(sw):
+                self._active.discard("valve_fault")
+            elif "valve_fault" not in self._active:
+                self._active.add("valve_fault")
+                self._queue("valve_fault", f"valve reports {cia.valve_state(sw)} "
+                            f"(status word 0x{sw:04X})")
+            if not sw & cia.SW_LOCAL:
+                self._active.discard("valve_local")
+            else:  # the valve follows its local control word, not ours
+                self.cond.raise_once("valve_local", f"valve in local mode (status word "
+                                     f"0x{sw:04X} bit 4, 0x604F): the bus has no control")
+            self.status_word = sw
+            self._have_sw = True
+            self.spool_actual = v[self._act_i]
+        elif bit == 2:
+            self._x = v[self._pos_i] * self._step
+        else:
+            s1, s2 = self._pscale
+            self._p1 = v[self._p_i[0]] * s1
+            self._p2 = v[self._p_i[1]] * s2
+        self._got |= bit
+
+    def _heartbeat(self, role: str, state: int) -> None:
+        self.count["heartbeats_rx"] += 1
+        self._last_hb[role] = time.perf_counter()
+        if state == cia.HB_OPERATIONAL:
+            self._nmt.pop(role, None)
+            return
+        if role not in self._nmt:
+            what = "rebooted (boot-up)" if state == cia.HB_BOOTUP else (
+                f"left NMT operational: {cia.HB_NAMES.get(state, hex(state))}")
+            self._queue(f"nmt_{role}", f"{role} node {self.axis.node_ids[role]} "  # type: ignore[union-attr]
+                        f"{what}")
+        self._nmt[role] = state
+
+    def _emergency(self, role: str, data: bytes | bytearray) -> None:
+        self.count["emcy_rx"] += 1
+        code = int.from_bytes(data[0:2], "little") if len(data) >= 2 else -1
+        if code == cia.EMCY_NO_ERROR:
+            self._emcy.pop(role, None)  # the device reset its error
+            return
+        if role not in self._emcy:
+            reg = data[2] if len(data) > 2 else 0
+            self._queue(f"emcy_{role}", f"{role} node {self.axis.node_ids[role]} emergency "  # type: ignore[union-attr]
+                        f"0x{code & 0xFFFF:04X} (error register 0x{reg:02X}, "
+                        f"data {bytes(data[3:8]).hex()})")
+        self._emcy[role] = code
+
+    def _reject(self, reason: str) -> None:
+        self.count[f"rejected_{reason}"] += 1
+        self._rejects.append(self.periods)
+
+    # ------------------------------------------------------------------ conditions
+    def _fill(self, t_sync: float, t_done: float) -> None:
+        m = self._meas
+        m.t = t_sync - self._t0
+        complete = self._got == _NEED and not self._suspect
+        if complete:
+            m.seq = self.periods
+            m.x, m.p1, m.p2 = self._x, self._p1, self._p2
+            self.rtt_us.add((t_done - t_sync) * 1e6)
+            self.count["fresh_periods"] += 1
+            self._consecutive_stale = 0
+        else:
+            self.count["stale_periods"] += 1
+            missing = _NEED & ~self._got
+            self.count["frames_missing"] += bin(missing).count("1")
+            self._consecutive_stale += 1
+            if self._consecutive_stale == self.opts.stale_limit:
+                names = [r for r, b in _BIT.items() if missing & b] or ["none (repeated)"]
+                self._queue("stale", f"{self._consecutive_stale} stale periods in a row "
+                            f"(stale_limit {self.opts.stale_limit}); missing TPDOs: "
+                            f"{', '.join(names)}")
+        status = 0  # any bit set is a fault for the supervisor: only conditions go here
+        blocking = False
+        if self._consecutive_stale >= self.opts.stale_limit:
+            status |= ST_STALE
+        # while a reset is being acknowledged (on_reset until the devices confirm, at most
+        # reset_grace), the device conditions it clears do not block: their answers lag
+        # the reset by a few periods and must not latch the fault again
+        device = t_done >= self._reset_until
+        sw = self.status_word
+        if self._have_sw and device and (cia.valve_faulted(sw) or sw & cia.SW_LOCAL):
+            status |= ST_VALVE_FAULT
+            blocking = True
+        if any(k.startswith("heartbeat_lost_") for k in self._active):
+            status |= ST_HEARTBEAT
+            blocking = True
+        if self._emcy and device:
+            status |= ST_EMCY
+            blocking = True
+        if self._nmt and device:
+            status |= ST_NMT
+            blocking = True
+        if "rejects" in self._active:
+            status |= ST_REJECTS
+        m.status = status
+        m.fresh = complete and not blocking
+
+    def _check(self, now: float) -> None:
+        if self._reset_until:
+            cleared = not (self._emcy or self._nmt or cia.valve_faulted(self.status_word))
+            if cleared:
+                self._reset_until = 0.0
+            elif now >= self._reset_until:
+                self._reset_until = 0.0
+                self._queue("reset_refused", f"devices did not clear their faults within "
+                            f"{self._reset_grace:.2f} s of the reset: "
+                            f"{', '.join(self.conditions())} (valve {self.valve_state})")
+        c = self.cond
+        c.heartbeats(self._last_hb, now, self.opts.heartbeat_timeout_s)
+        c.window("rejects", self._rejects, self.periods, self.opts.reject_window,
+                 "frames rejected")
+
+    def _queue(self, code: str, message: str) -> None:
+        self.cond.queue(code, message)
+
+    def _raise_pending(self) -> None:
+        if self.cond.pending:
+            self.count["faults"] += len(self.cond.pending)
+            self.cond.raise_pending()
+
+    # ------------------------------------------------------------------ telemetry
+    def conditions(self) -> list[str]:
+        """The conditions now active (cheap: no histogram summary, unlike stats())."""
+        return sorted(
+            self._active | {f"emcy_{r}" for r in self._emcy} | {f"nmt_{r}" for r in self._nmt}
+        )
+
+    @property
+    def valve_state(self) -> str:
+        return cia.valve_state(self.status_word)
+
+    def stats(self) -> dict[str, Any]:
+        d: dict[str, Any] = dict(self.count)
+        d["periods"] = self.periods
+        d["period_rtt_us"] = self.rtt_us.summary((50.0, 99.0))
+        d["conditions"] = self.conditions()
+        d["valve_state"] = self.valve_state
+        d["status_word"] = self.status_word
+        d["control_word"] = _LADDER[self._level]
+        d["spool_actual_pct"] = 100.0 * self.spool_actual / self._ref if self.axis else 0.0
+        d["bus"] = f"{self.opts.interface}:{self.opts.channel}"
+        d["last_bus_error"] = self.last_bus_error
+        if self.axis is not None:
+            d["identity"] = self.axis.identity
+        return d

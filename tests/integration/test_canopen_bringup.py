@@ -1,0 +1,209 @@
+"""The CANopen backend against the CANopen emulator, both on the canopen library, over a
+python-can ``virtual`` bus in one process (the emulator on a thread): bring-up, the
+valve's device state machine, and every bring-up failure as one clear error. The same
+pair over real SocketCAN (vcan, in the VM) and between processes (netns) is in
+tests/vcan/test_canopen_vcan.py and tests/integration/test_canopen_netns.py."""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import can
+import pytest
+from ehss_drivers import cia
+from ehss_drivers.canopen_rig import CanopenRig
+from ehss_sim.canopen_emulator import CanopenEmulator
+
+from ehss_rt.apps.emulator_canopen import make_canopen_emulator
+from ehss_rt.config import Config, config_from_dict
+from ehss_rt.errors import ServiceError
+from ehss_rt.rig import Command, RigError
+
+_channels = itertools.count()
+
+
+def config(channel: str, **options: Any) -> Config:
+    opts = {"interface": "virtual", "channel": channel, "response_timeout_s": 0.02,
+            "heartbeat_timeout_s": 2.0, "rpdo_timeout_ms": 2000, "bootup_timeout_s": 2.0,
+            "sdo_timeout_s": 1.0, **options}
+    return config_from_dict({"rig": {"backend": "canopen", "options": opts},
+                             "loop": {"rate_hz": 100.0}}, "test")
+
+
+class Pair:
+    """The emulator on a thread, a CanopenRig in the test; both on one virtual channel."""
+
+    def __init__(self, **emulator: Any) -> None:
+        self.channel = f"canopen-test-{next(_channels)}"
+        opts = emulator.pop("options", {})
+        self.cfg = config(self.channel, emulator=emulator, **opts)
+        # the emulator plays the default node ids whatever the rig's options expect
+        emu_cfg = config(self.channel, emulator=emulator,
+                         **{k: v for k, v in opts.items() if k != "nodes"})
+        self.emu: CanopenEmulator = make_canopen_emulator(
+            emu_cfg, bus=can.Bus(interface="virtual", channel=self.channel))
+        self.thread = threading.Thread(target=self.emu.run, args=(60.0,), daemon=True)
+        self.thread.start()
+        time.sleep(0.05)
+        self.rig = CanopenRig.from_config(self.cfg)
+        self.cmd = Command()
+
+    def periods(self, n: int, u: float = 0.0, enable: bool = False) -> list[RigError]:
+        errors = []
+        self.cmd.u, self.cmd.enable = u, enable
+        for _ in range(n):
+            try:
+                self.rig.read()
+                self.rig.write(self.cmd)
+            except RigError as exc:
+                errors.append(exc)
+            time.sleep(0.002)
+        return errors
+
+    def close(self) -> None:
+        self.rig.close()
+        self.emu.stop()
+        self.thread.join(5)
+        self.emu.bus.shutdown()
+
+
+@pytest.fixture
+def pair_factory() -> Iterator[Any]:
+    made: list[Pair] = []
+
+    def make(**emulator: Any) -> Pair:
+        p = Pair(**emulator)
+        made.append(p)
+        return p
+
+    yield make
+    for p in made:
+        p.close()
+
+
+def test_bringup_reads_identity_maps_pdos_and_walks_the_valve_state_machine(pair_factory):
+    p = pair_factory()
+    p.rig.open()
+    ax = p.rig.axis
+    assert ax.identity["valve"]["product_code"] == 0x408  # 0x1018:02 from the EDS
+    assert ax.rpdo.cob_id == 0x202 and ax.tpdo["valve"].cob_id == 0x182
+    assert ax.tpdo["position"].cob_id == 0x183 and ax.tpdo["pressure"].cob_id == 0x184
+    assert ax.rpdo.fields == {(0x6040, 0): 0, (0x6300, 1): 1}  # as the device read back
+    assert ax.position_step_m == pytest.approx(1e-6)  # 0x6005:01 = 1000 nm
+    # the emulated devices hold what the master wrote by SDO
+    assert int(p.emu.valve.od(0x1017)) == 100 and int(p.emu.valve.od(0x1400, 5)) == 2000
+    assert p.emu.stats()["nmt"] == dict.fromkeys(("valve", "position", "pressure"),
+                                                 "operational")
+    assert not p.periods(20)
+    st = p.rig.stats()
+    assert st["valve_state"] == "DISABLED" and st["fresh_periods"] >= 10  # first RPDO: D
+    # activate: DISABLED -> HOLD -> ACTIVE, one confirmed step per period
+    p.rig.on_activate()
+    assert not p.periods(20, u=2.0, enable=True)
+    assert p.rig.stats()["valve_state"] == "ACTIVE" and p.rig.count["dsm_steps"] == 2
+    assert p.emu.sp == round(2.0 / 10.0 * cia.SPOOL_FULL_SCALE)  # 20 % of 16384
+    # the pressures and the position are the plant's, through 0x9130 / 0x6004 scaling
+    m = p.rig.read()
+    assert 0.0 < m.p1 < 30e6 and 0.0 < m.p2 < 30e6
+    assert m.x == pytest.approx(p.emu.plant.y, abs=2e-4)
+    # the fault reaction: HOLD at once, setpoint no longer effective
+    p.rig.safe_output()
+    assert not p.periods(5, u=2.0, enable=True)
+    assert p.rig.stats()["valve_state"] == "HOLD" and p.emu.sp == 0
+    p.rig.on_deactivate()
+    assert not p.periods(5)
+    assert p.rig.stats()["valve_state"] == "DISABLED"
+
+
+def test_wrong_identity_is_one_error_naming_node_object_and_values(pair_factory):
+    p = pair_factory(wrong_identity=["position"])
+    with pytest.raises(RigError) as ei:
+        p.rig.open()
+    assert ei.value.code == "wrong_identity"
+    msg = ei.value.message
+    assert "position node 3" in msg and "0x1018 product_code = 0x00000407" in msg
+    assert "expected 0x00000406" in msg and "valve left disabled" in msg
+    assert p.emu.sw == cia.SW_INIT and p.emu.cw == 0  # no control word ever reached it
+
+
+def test_sdo_abort_during_mapping_names_the_object_and_abort_code(pair_factory):
+    p = pair_factory(refuse_mapping=["valve"])
+    with pytest.raises(RigError) as ei:
+        p.rig.open()
+    assert ei.value.code == "sdo_abort"
+    msg = ei.value.message
+    assert "valve node 2: SDO abort 0x06040041" in msg
+    assert "Object cannot be mapped to the PDO" in msg
+    assert "writing 0x1600:01 (RPDO1 mapping 1: 0x6040:00)" in msg
+    assert p.emu.stats()["nmt"]["valve"] == "pre-operational" and p.emu.cw == 0
+
+
+def test_missing_node_and_bad_identity_config(pair_factory):
+    p = pair_factory(options={"nodes": {"pressure": {"node_id": 9}}})
+    with pytest.raises(RigError) as ei:
+        p.rig.open()  # nobody is node 9: its NMT reset gets no boot-up
+    assert ei.value.code == "node_missing" and "pressure node 9: no boot-up" in ei.value.message
+    q = pair_factory(options={"nodes": {"valve": {"node_id": 2,
+                                                  "identity": {"vendor_id": 0x2E}}}})
+    with pytest.raises(RigError) as ei:
+        q.rig.open()
+    assert ei.value.code == "wrong_identity" and "vendor_id" in ei.value.message
+
+
+def test_valve_fault_emcy_latches_and_reset_acknowledges_it(pair_factory):
+    p = pair_factory(valve_fault_after_s=0.6)
+    p.rig.open()
+    with pytest.raises(ServiceError, match="no valve status word"):
+        p.rig.on_activate()  # refused: nothing known of the valve yet
+    p.periods(5)
+    p.rig.on_activate()
+    errors: list[RigError] = []
+    deadline = time.monotonic() + 10.0  # the fault comes 0.6 s after the emulator started
+    while not errors and time.monotonic() < deadline:
+        errors = p.periods(10, u=1.0, enable=True)
+    assert errors, "the injected valve fault raised nothing"
+    errors += p.periods(5)  # the status word follows the EMCY
+    text = "; ".join(e.message for e in errors)
+    assert "valve node 2 emergency 0xFF00" in text and "FAULT_DISABLED" in text
+    assert p.rig.read().fresh is False  # blocking while the valve is faulted
+    p.rig.write(p.cmd)
+    with pytest.raises(ServiceError, match="FAULT_DISABLED"):
+        p.rig.on_activate()  # refused while the valve is faulted
+    # reset: rising edge of control word bit 3; the valve answers EMCY 0x0000, DISABLED
+    p.rig.on_reset()
+    assert not p.periods(20)
+    st = p.rig.stats()
+    assert st["valve_state"] == "DISABLED" and st["conditions"] == [], st
+    n = p.rig.count["fresh_periods"]
+    assert not p.periods(10)
+    assert p.rig.count["fresh_periods"] > n  # fresh samples again (not blocked)
+
+
+def test_rpdo_deadline_and_nmt_stop_fault_the_axis(pair_factory):
+    p = pair_factory(options={"rpdo_timeout_ms": 150})
+    p.rig.open()
+    assert not p.periods(10)
+    # the master goes silent (no RPDO) longer than the 0x1400:05 deadline
+    time.sleep(0.5)
+    for _ in range(30):
+        p.rig._drain()
+    assert p.emu.count["failsafe_events"] == 1 and cia.valve_faulted(p.emu.sw)
+    errors = p.periods(10)
+    assert any("0x8250" in e.message for e in errors), errors
+    p.rig.on_reset()
+    p.periods(10)
+    assert p.rig.stats()["conditions"] == []
+    # NMT stop of the valve from another master: its heartbeat says stopped
+    stopper = can.Bus(interface="virtual", channel=p.channel)
+    stopper.send(can.Message(arbitration_id=0, data=[cia.NMT_STOP, 2], is_extended_id=False))
+    stopper.shutdown()
+    errors = p.periods(40)
+    assert any(e.code in ("nmt_valve", "stale") for e in errors), errors
+    assert "nmt_valve" in p.rig.stats()["conditions"]
+    p.rig.on_reset()  # restarts the node (NMT start)
+    p.periods(30)
+    assert p.rig.stats()["conditions"] == []
