@@ -20,6 +20,7 @@ control word has been sent by then: the valve stays pre-operational and DISABLED
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -138,8 +139,8 @@ class _Node:
         """CiA 301 PDO (re)configuration by SDO, then the library reads the map back."""
         com, mapi = (0x1400, 0x1600) if kind == "rpdo" else (0x1800, 0x1A00)
         name = f"{kind.upper()}1"
-        od_cob = self.node.object_dictionary[com][1].default
-        cob = int(od_cob) & 0x7FF
+        comm: Any = self.node.object_dictionary[com]
+        cob = int(comm[1].default) & 0x7FF  # the EDS's COB-ID ($NODEID resolved)
         self.write(com, 1, cob | cia.PDO_COB_INVALID, f"{name} COB-ID, disable")
         self.write(com, 2, cia.TRANS_SYNC_EVERY, f"{name} transmission type")
         if event_timer_ms is not None and self.has(com, 5):
@@ -166,11 +167,18 @@ class _Node:
             raise RigError("mapping_refused", f"{self.where()}: {name}: {exc}") from None
 
 
+def _on_bootup(ev: threading.Event) -> Callable[[int], None]:
+    def seen(state: int) -> None:
+        if state == cia.HB_BOOTUP:
+            ev.set()
+
+    return seen
+
+
 def _wait_bootups(nodes: dict[str, _Node], network: canopen.Network, timeout: float) -> None:
     booted = {role: threading.Event() for role in nodes}
     for role, n in nodes.items():
-        ev = booted[role]
-        n.node.nmt.add_heartbeat_callback(lambda state, ev=ev: state == 0 and ev.set())
+        n.node.nmt.add_heartbeat_callback(_on_bootup(booted[role]))
     for n in nodes.values():
         n.node.nmt.send_command(cia.NMT_RESET_COMMUNICATION)
     for role, n in nodes.items():
@@ -265,7 +273,7 @@ def _configure(nodes: dict[str, _Node], opts: CanopenRigOptions) -> Axis:
             for ch in (1, 2)
         )
     return Axis(
-        node_ids={role: n.node.id for role, n in nodes.items()},
+        node_ids={role: int(n.node.id or 0) for role, n in nodes.items()},
         rpdo=rpdo, tpdo=tpdo, spool_reference=ref, position_step_m=step_nm * 1e-9,
         pressure_scale=scale, identity=identity,
     )

@@ -71,7 +71,8 @@ class Devices(BaseModel):
         return self
 
     def of(self, role: str) -> Device:
-        return getattr(self, role)  # type: ignore[no-any-return]
+        dev: Device = getattr(self, role)
+        return dev
 
 
 class CanopenRigOptions(BaseModel):

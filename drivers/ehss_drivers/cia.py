@@ -112,8 +112,9 @@ class PdoLayout:
     def size(self) -> int:
         return self.codec.size
 
-    def slot(self, index: int, subindex: int = 0) -> int | None:
-        return self.fields.get((index, subindex))
+    def slot(self, index: int, subindex: int = 0) -> int:
+        """Position of a mapped object (KeyError if the map does not hold it)."""
+        return self.fields[(index, subindex)]
 
 
 def layout_of(pdo_map: object) -> PdoLayout:

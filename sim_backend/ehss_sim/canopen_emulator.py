@@ -80,16 +80,18 @@ class _NoTask:
 class Device:
     """One emulated node: the library's LocalNode plus NMT state and its TPDO layout."""
 
-    def __init__(self, role: Role, node: canopen.LocalNode) -> None:
-        self.role, self.node, self.id = role, node, node.id
+    def __init__(self, role: str, node: canopen.LocalNode) -> None:
+        self.role, self.node = role, node
+        self.id: int = int(node.id or 0)
         self.nmt = cia.HB_PRE_OPERATIONAL
         self.tpdo: cia.PdoLayout | None = None
         self.rpdo: cia.PdoLayout | None = None
         self.order: list[tuple[int, int]] = []  # TPDO1 fields in packing order
+        self.rpdo_slots = (0, 1)  # valve RPDO1: control word, spool setpoint
         self.params: dict[tuple[int, int], int] = {}  # parameters the SYNC path reads
 
     def od(self, index: int, sub: int = 0) -> Any:
-        obj = self.node.sdo[index]
+        obj: Any = self.node.sdo[index]
         return (obj if sub == 0 and not hasattr(obj, "__getitem__") else obj[sub]).raw
 
     def start(self) -> None:
@@ -101,6 +103,12 @@ class Device:
         if self.role == "valve":
             self.node.rpdo.read()
             self.rpdo = cia.layout_of(self.node.rpdo[1]) if self.node.rpdo[1].enabled else None
+            if self.rpdo is not None:
+                try:  # a map without control word and setpoint: the valve cannot run it
+                    self.rpdo_slots = (self.rpdo.slot(cia.OD_CONTROL_WORD),
+                                       self.rpdo.slot(cia.OD_SPOOL_SETPOINT, 1))
+                except KeyError:
+                    self.rpdo = None
         # what the master configured before NMT start, read once (an SDO-server read per
         # SYNC would cost more than the rest of the SYNC answer)
         for key in _PARAMS[self.role]:
@@ -136,7 +144,7 @@ class CanopenEmulator(CanEmulator):
         for role in ROLES:
             node = canopen.LocalNode(node_ids[role], canopen.import_od(eds[role], node_ids[role]))
             self.network.add_node(node)
-            self.dev[role] = Device(role, node)  # type: ignore[arg-type]
+            self.dev[role] = Device(role, node)
             node.add_read_callback(self._make_reader(role))
             node.add_write_callback(self._make_writer(role))
         self._sdo_ids = {cia.COB_SDO_RX + d.id: d for d in self.dev.values()}
@@ -257,8 +265,9 @@ class CanopenEmulator(CanEmulator):
         self.count["setpoints"] += 1
         self.last_setpoint_t = now
         self.armed = self.rx_timeout < math.inf
-        self.cw_pending = v[lay.slot(cia.OD_CONTROL_WORD)]
-        self.sp = v[lay.slot(cia.OD_SPOOL_SETPOINT, 1)]
+        cw_i, sp_i = self.valve.rpdo_slots
+        self.cw_pending = v[cw_i]
+        self.sp = v[sp_i]
 
     def _apply_control_word(self, cw: int, now: float) -> None:
         """CiA 408 device state machine, the control word's RMHD (Moog ACV TR2-TR7,
