@@ -88,6 +88,7 @@ class Device:
         self.rpdo: cia.PdoLayout | None = None
         self.order: list[tuple[int, int]] = []  # TPDO1 fields in packing order
         self.rpdo_slots = (0, 1)  # valve RPDO1: control word, spool setpoint
+        self.hb_ms = int(self.od(cia.OD_HEARTBEAT_PRODUCER))  # 0x1017, kept by the writer
         self.params: dict[tuple[int, int], int] = {}  # parameters the SYNC path reads
 
     def od(self, index: int, sub: int = 0) -> Any:
@@ -121,6 +122,7 @@ class Device:
             if index < 0x2000 or not communication_only:
                 del store[index]
         self.tpdo = self.rpdo = None
+        self.hb_ms = int(self.od(cia.OD_HEARTBEAT_PRODUCER))  # back to the EDS default
         self.nmt = cia.HB_PRE_OPERATIONAL
 
 
@@ -178,6 +180,9 @@ class CanopenEmulator(CanEmulator):
         def write(index: int, subindex: int, od: Any, data: bytes) -> None:
             if role in self.copts.refuse_mapping and index in (0x1600, 0x1A00) and subindex:
                 raise SdoAbortedError(ABORT_NOT_MAPPABLE)
+            if index == cia.OD_HEARTBEAT_PRODUCER:  # cached: read every heartbeat
+                self.dev[role].hb_ms = int.from_bytes(data[:2], "little")
+                self._update_heartbeat_period()
 
         return write
 
@@ -233,8 +238,7 @@ class CanopenEmulator(CanEmulator):
         self.fault_code = 0
 
     def _update_heartbeat_period(self) -> None:
-        times = [int(d.od(cia.OD_HEARTBEAT_PRODUCER)) for d in self.dev.values()]
-        on = [t for t in times if t > 0]
+        on = [d.hb_ms for d in self.dev.values() if d.hb_ms > 0]
         self.heartbeat_period = min(on) / 1000.0 if on else 0.1
         self.next_hb = min(self.next_hb, self.clock() + self.heartbeat_period)
 
@@ -243,7 +247,7 @@ class CanopenEmulator(CanEmulator):
         for d in self.dev.values():
             if state == cia.HB_BOOTUP:
                 s = cia.HB_BOOTUP  # power on
-            elif int(d.od(cia.OD_HEARTBEAT_PRODUCER)) > 0:
+            elif d.hb_ms > 0:
                 s = d.nmt
             else:
                 continue
