@@ -15,7 +15,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "a stand-in for a real axis: point `ehss-rt serve` at the same config to close "
         "the loop over CAN; faults can be injected to test the service's reactions.",
     )
-    p.add_argument("--config", required=True, help="the service's TOML config ([rig] backend can)")
+    p.add_argument("--config", required=True,
+                   help="the service's TOML config ([rig] backend can or canopen)")
     p.add_argument("--seconds", type=float, default=None, help="stop after this long")
     p.add_argument("--stats", action="store_true", help="print a JSON line of counters at exit")
     p.add_argument("--profile", choices=["dbc", "canopen"], default=None,
