@@ -91,6 +91,7 @@ class CanopenRig(Rig):
         self._got = 0
         self._suspect = False
         self._x = self._p1 = self._p2 = 0.0
+        self._x_t = 0.0
         self.status_word = 0
         self.spool_actual = 0
         self._level = DISABLED  # control word step now sent
@@ -357,6 +358,7 @@ class CanopenRig(Rig):
             self.spool_actual = v[self._act_i]
         elif bit == 2:
             self._x = v[self._pos_i] * self._step
+            self._x_t = time.perf_counter()  # arrival: the sample's time, see _fill
         else:
             s1, s2 = self._pscale
             self._p1 = v[self._p_i[0]] * s1
@@ -401,6 +403,12 @@ class CanopenRig(Rig):
         if complete:
             m.seq = self.periods
             m.x, m.p1, m.p2 = self._x, self._p1, self._p2
+            # A TPDO carries no SYNC counter (the DBC frames do): an answer to the previous
+            # SYNC that comes in this period's window cannot be told from this one's. So
+            # the sample is stamped with its arrival, which follows its sampling by the
+            # device's answer time whichever SYNC it answered; a velocity taken over these
+            # stamps stays right across such a period.
+            m.t = self._x_t - self._t0
             self.rtt_us.add((t_done - t_sync) * 1e6)
             self.count["fresh_periods"] += 1
             self._consecutive_stale = 0
