@@ -4,7 +4,8 @@
     ctrl = make_controller("proposed", config, dt=0.001)
     u = ctrl.step(state, ref)
 
-Names: pid, pid-tuned, dsc, dsc-tuned, nn, nn-tuned, proposed, proposed-tuned. The
+Names: pid, pid-tuned, dsc, dsc-tuned, nn, nn-tuned, proposed, proposed-tuned, and
+sysid (the identification experiment of `ehss-rt identify`, not a tracking law). The
 ``-tuned`` variants take their gains from package data ``ehss_rt/data/tuned_gains.json``
 (written by ``ehss-rt tune``: ``{"pid": {...}, "dsc": {...}, "command": "...", ...}``);
 while that file is missing or unusable they fall back to the paper's gains, and say so
@@ -26,6 +27,7 @@ from ehss_rt.controllers.dsc import DSC, DSCGains
 from ehss_rt.controllers.nn import NNBackstepping, NNGains
 from ehss_rt.controllers.pid import PID, PIDGains
 from ehss_rt.controllers.proposed import Proposed, ProposedGains
+from ehss_rt.controllers.sysid import Sysid, SysidGains
 
 if TYPE_CHECKING:
     from ehss_rt.config import Config
@@ -66,6 +68,7 @@ REGISTRY: dict[str, type[Controller]] = {
     "nn-tuned": NNTuned,
     "proposed": Proposed,
     "proposed-tuned": ProposedTuned,
+    "sysid": Sysid,  # the identification experiment (ehss-rt identify), not a tracking law
 }
 
 # the [controller.<section>] each name reads its (untuned) gains from
@@ -78,6 +81,7 @@ _SECTION = {
     "nn-tuned": "nn",
     "proposed": "proposed",
     "proposed-tuned": "proposed",
+    "sysid": "sysid",
 }
 BACKBONE = ("k1", "k2", "k3", "alpha2", "alpha3")
 # tuned variants: the key in tuned_gains.json and the fields taken from it (None = all)
@@ -104,6 +108,7 @@ class ControllerConfig(BaseModel):
     dsc: DSCGains = Field(default_factory=DSCGains)
     nn: NNGains = Field(default_factory=NNGains)
     proposed: ProposedGains = Field(default_factory=ProposedGains)
+    sysid: SysidGains = Field(default_factory=SysidGains)
 
     @field_validator("name")
     @classmethod

@@ -1,0 +1,353 @@
+"""Fit the paper's model to a recorded experiment: equation-error start, output-error
+refinement, intervals, validation (needs scipy: the ``commission`` extra).
+
+What the data can tell (x, p1, p2, u measured; geometry A, Vt, rho, Cd, w given):
+- identifiable: the flow gain Kq = Cd w Ksv / sqrt(rho) (one group: eq. (2) has Cd, w
+  and Ksv only as a product, so Ksv is reported for the given Cd, w, rho), c = 4 beta_e /
+  Vt (beta_e for the given Vt: oil stiffness and volume are one group), Ctl, and the
+  force balance m, B, K, Fc, F0 for the given A (eq. (4) is linear in P_L A: with A
+  free only m/A, B/A, ... would be), the spool time constant tau, and the supply Ps
+  (p1 + p2 = Ps in the symmetric model: its mean, not fitted);
+- fixed, not fitted: the friction smoothing velocity v_s (the plant's tanh(v / v_s));
+- weakly identifiable on a stiff hydraulic axis: K (1.5 kN/m moves P_L by 15 N per
+  10 mm) and F0; they are reported with their intervals, and not required.
+
+1. Equation error (linear least squares, numpy): on zero-phase low-passed signals and
+   their central differences, eq. (3) is linear in (c Kq, c A, c Ctl) given the spool
+   signal s (u through the lag; tau from a grid, the one with the smallest residual),
+   and eq. (4) is linear in (m, B, K, Fc, F0).
+2. Output error (scipy.optimize.least_squares, trust-region reflective with bounds):
+   the model (ehss_rt.ident.model_sim) is simulated on the recorded command over
+   segments of `segment_s`, each started from the smoothed measured state (the axis
+   integrates: a single 30 s open-loop run would drift on any flow-gain error), and the
+   residuals are x and P_L against the measurement after a short burn-in, each channel
+   scaled by its own spread. The Jacobian is by forward differences, all parameter sets
+   and segments in one vectorised simulation.
+3. Intervals: 95 %, from the Jacobian, cov = (J'J)^-1 (sum_g J_g' r_g r_g' J_g) (J'J)^-1
+   with the segments as clusters (output-error residuals are correlated in time, so
+   s^2 (J'J)^-1 alone would be far too narrow), never below s^2 (J'J)^-1, with Student's
+   t on (segments - 1) degrees of freedom.
+4. Validation: the identified model in closed loop with the same `sysid` law and
+   excitation (the one implementation in ehss_rt.ident.excitation), free run from the
+   measured state at the start of each part: fit part and the held-out last
+   `validation_share` of the record; 1 - NRMSE of x and of p1, p2.
+
+A fit that does not converge, or whose required parameters (REQUIRED) come out with an
+interval wider than +-MAX_REL_HALF_WIDTH of the estimate, or a singular J'J, is a
+FitError that says which: nothing is written.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ehss_rt.ident.excitation import excitation
+from ehss_rt.ident.experiment import Recording
+from ehss_rt.ident.model_sim import PARAMS, P, simulate
+from ehss_rt.model import HydraulicParams
+
+REQUIRED = ("Kq", "c", "Ctl", "m", "B")  # what the model-based laws depend on most
+MAX_REL_HALF_WIDTH = 0.5
+TAU_GRID_S = (0.0, 0.5e-3, 1e-3, 2e-3, 3e-3, 4e-3, 5e-3, 7e-3, 10e-3)
+V_S = 1e-3  # friction smoothing velocity [m/s] (PlantConfig's default), not fitted
+
+
+class FitError(RuntimeError):
+    """The data do not determine the model (the message says what and why)."""
+
+
+@dataclass
+class FitOptions:
+    validation_share: float = 0.2  # the last part of the record, never fitted
+    segment_s: float = 1.0
+    burn_in_s: float = 0.05
+    cutoff_hz: float = 80.0  # equation-error low-pass (zero phase)
+    max_nfev: int = 40
+
+
+@dataclass
+class FitResult:
+    params: dict[str, float]  # PARAMS, SI
+    half_width: dict[str, float]  # 95 % interval half-widths
+    derived: dict[str, dict[str, float]]  # beta_e, Ksv (value, half_width)
+    Ps: float
+    start: dict[str, float]  # the equation-error estimate
+    fit: dict[str, float]  # 1 - NRMSE on the fitted part (closed-loop free run)
+    validation: dict[str, float]  # 1 - NRMSE on the held-out part
+    identifiable: dict[str, bool]
+    correlation_max: dict[str, Any]
+    nfev: int
+    cost: float
+    message: str
+    geometry: dict[str, float] = field(default_factory=dict)
+
+    def interval(self, name: str) -> tuple[float, float]:
+        v, h = self.params[name], self.half_width[name]
+        return v - h, v + h
+
+
+# --- helpers ---------------------------------------------------------------------
+def _lowpass(sig: np.ndarray, fs: float, fc: float) -> np.ndarray:
+    from scipy.signal import butter, sosfiltfilt
+
+    sos = butter(4, min(fc, 0.4 * fs), fs=fs, output="sos")
+    return sosfiltfilt(sos, sig)
+
+
+def _lag(u: np.ndarray, tau: float, dt: float) -> np.ndarray:
+    """u through the spool's first-order lag, exact for u held over each period."""
+    if tau <= 0.0:
+        return u.copy()
+    from scipy.signal import lfilter
+
+    a = math.exp(-dt / tau)
+    return lfilter([1.0 - a], [1.0, -a], u, zi=[a * u[0]])[0]
+
+
+def _nrmse_fit(meas: np.ndarray, sim: np.ndarray) -> float:
+    """1 - ||meas - sim|| / ||meas - mean(meas)|| (1 = perfect; the goodness of fit of
+    system identification toolboxes, as a fraction)."""
+    den = float(np.linalg.norm(meas - meas.mean()))
+    return 1.0 - float(np.linalg.norm(meas - sim)) / den if den > 0 else float("nan")
+
+
+@dataclass
+class _Data:
+    dt: float
+    x: np.ndarray
+    PL: np.ndarray
+    u: np.ndarray
+    xs: np.ndarray  # smoothed
+    vs: np.ndarray
+    PLs: np.ndarray
+    const: dict[str, float]
+
+
+def _prepare(rec: Recording, nominal: HydraulicParams, opt: FitOptions) -> tuple[_Data, float]:
+    if rec.lost:
+        raise FitError(f"the recording lost {rec.lost} samples: refit needs a gap-free record")
+    if rec.n < round(4.0 / rec.dt):
+        raise FitError(f"only {rec.n * rec.dt:.2f} s recorded: at least 4 s are needed")
+    fs = 1.0 / rec.dt
+    x, PL, u = rec.x, rec.p1 - rec.p2, rec.u
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(PL)) and np.all(np.isfinite(u))):
+        raise FitError("the recording holds non-finite samples")
+    Ps = float(np.mean(rec.p1 + rec.p2))
+    xs = _lowpass(x, fs, opt.cutoff_hz)
+    const = {"A": nominal.A, "Ps": Ps, "v_s": V_S, "u_max": 10.0}
+    d = _Data(rec.dt, x, PL, u, xs, np.gradient(xs, rec.dt), _lowpass(PL, fs, opt.cutoff_hz),
+              const)  # fmt: skip
+    return d, Ps
+
+
+# --- 1. equation error -------------------------------------------------------------
+def equation_error(d: _Data, n_fit: int, opt: FitOptions) -> dict[str, float]:
+    """Linear least squares on eq. (3) and eq. (4) (module docstring, step 1)."""
+    dt, A, Ps = d.dt, d.const["A"], d.const["Ps"]
+    edge = min(round(0.2 / dt), n_fit // 10)
+    sl = slice(edge, n_fit - edge)
+    v, PL = d.vs, d.PLs
+    acc = np.gradient(v, dt)
+    PLd = np.gradient(PL, dt)
+    # u[k] acts over [t_k, t_k+1]: at t_k the valve has seen the mean of u[k-1], u[k]
+    uc = np.concatenate([[d.u[0]], 0.5 * (d.u[1:] + d.u[:-1])])
+    uf = _lowpass(uc, 1.0 / dt, 1e9)
+    best: tuple[float, float, np.ndarray] | None = None
+    for tau in TAU_GRID_S:
+        s = _lag(uf, tau, dt)
+        dp = np.where(s > 0.0, Ps - PL, Ps + PL)
+        Phi = np.column_stack([s * np.sqrt(np.maximum(dp, 0.0)), -v, -PL])[sl]
+        coef, *_ = np.linalg.lstsq(Phi, PLd[sl], rcond=None)
+        res = float(np.sum((Phi @ coef - PLd[sl]) ** 2))
+        if best is None or res < best[0]:
+            best = (res, tau, coef)
+    assert best is not None
+    _, tau, (cKq, cA, cCtl) = best
+    c = cA / A
+    Phi = np.column_stack([acc, v, d.xs, np.tanh(v / V_S), np.ones_like(v)])[sl]
+    (m, B, K, Fc, F0), *_ = np.linalg.lstsq(Phi, (PL * A)[sl], rcond=None)
+    out = {"Kq": cKq / c, "c": c, "Ctl": cCtl / c, "m": m, "B": B, "K": K, "Fc": Fc,
+           "F0": F0, "tau": tau}  # fmt: skip
+    return {k: float(v) for k, v in out.items()}
+
+
+# --- 2. output error ---------------------------------------------------------------
+def _scales(nom: HydraulicParams) -> np.ndarray:
+    """Typical magnitudes: the fit works on theta / scale, all of order 1."""
+    Kq = nom.Cd * nom.w * nom.Ksv / math.sqrt(nom.rho)
+    return np.array([Kq, 4.0 * nom.beta_e / nom.Vt, nom.Ctl, nom.m, nom.B,
+                     max(nom.K, 1000.0), 100.0, 100.0, 1e-3])  # fmt: skip
+
+
+class _Segments:
+    """The fit part cut into segments, each simulated from its smoothed measured state."""
+
+    def __init__(self, d: _Data, n_fit: int, opt: FitOptions) -> None:
+        L = max(10, round(opt.segment_s / d.dt))
+        self.burn = min(L // 2, round(opt.burn_in_s / d.dt))
+        first = 1  # u[start - 1] is the spool's start
+        starts = np.arange(first, n_fit - L + 1, L)
+        if len(starts) < 3:
+            raise FitError("the fit part is shorter than three segments")
+        self.starts, self.L = starts, L
+        idx = starts[:, None] + np.arange(L)[None, :]
+        self.U = d.u[idx]
+        self.Xm = d.x[idx][:, self.burn :]
+        self.Pm = d.PL[idx][:, self.burn :]
+        self.x0 = np.vstack([d.xs[starts], d.vs[starts], d.PLs[starts], d.u[starts - 1]])
+        self.wx = 1.0 / max(float(np.std(self.Xm)), 1e-9)
+        self.wp = 1.0 / max(float(np.std(self.Pm)), 1.0)
+        self.d = d
+
+    def residuals(self, theta: np.ndarray) -> np.ndarray:
+        """(S, G, R) residuals of S parameter sets, per segment G."""
+        X, PL = simulate(theta, self.U, self.x0, self.d.const, self.d.dt)
+        rx = (X[:, :, self.burn :] - self.Xm) * self.wx
+        rp = (PL[:, :, self.burn :] - self.Pm) * self.wp
+        return np.concatenate([rx, rp], axis=2)
+
+
+def output_error(
+    d: _Data, n_fit: int, start: dict[str, float], nom: HydraulicParams, opt: FitOptions
+) -> tuple[np.ndarray, np.ndarray, Any, _Segments]:
+    from scipy.optimize import least_squares
+
+    seg = _Segments(d, n_fit, opt)
+    sc = _scales(nom)
+    lo = np.array([1e-3, 1e-3, 0.0, 1e-3, 0.0, 0.0, 0.0, -np.inf, 0.0])
+    hi = np.array([np.inf, np.inf, np.inf, np.inf, np.inf, np.inf, np.inf, np.inf, 20.0])
+    th0 = np.array([start[k] for k in PARAMS]) / sc
+    if not np.all(np.isfinite(th0)):
+        raise FitError(f"the equation-error start is not finite: {start}")
+    th0 = np.clip(th0, lo + 1e-6, np.minimum(hi - 1e-6, 1e6))
+    th0[[0, 1, 3]] = np.maximum(th0[[0, 1, 3]], 0.05)  # a start at a bound cannot move
+    cache: dict[bytes, np.ndarray] = {}
+
+    def jac_sets(th: np.ndarray) -> np.ndarray:
+        key = th.tobytes()
+        if key not in cache:
+            cache.clear()
+            steps = 1e-6 * np.maximum(np.abs(th), 1e-2)
+            sets = np.vstack([th, th + np.diag(steps)]) * sc
+            R = seg.residuals(sets).reshape(P + 1, -1)
+            J = (R[1:] - R[0]) / steps[:, None]
+            cache[key] = np.vstack([R[:1], J])
+        return cache[key]
+
+    def fun(th: np.ndarray) -> np.ndarray:
+        return jac_sets(th)[0]
+
+    def jac(th: np.ndarray) -> np.ndarray:
+        return jac_sets(th)[1:].T
+
+    res = least_squares(fun, th0, jac=jac, bounds=(lo, hi), method="trf",
+                        x_scale=1.0, max_nfev=opt.max_nfev)  # fmt: skip
+    return res.x * sc, sc, res, seg
+
+
+def _intervals(
+    seg: _Segments, res: Any, sc: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """95 % half-widths (module docstring, step 3) and the correlation matrix."""
+    from scipy.stats import t as student
+
+    J = res.jac  # (n_res, P) in theta / scale
+    r = res.fun
+    n, G = len(r), len(seg.starts)
+    JtJ = J.T @ J
+    d = np.sqrt(np.diag(JtJ))
+    if np.any(d == 0.0):
+        bad = [PARAMS[i] for i in np.flatnonzero(d == 0.0)]
+        raise FitError(f"the data do not depend on {bad}: not identifiable")
+    Jn = J / d
+    cond = np.linalg.cond(Jn.T @ Jn)
+    if not cond < 1e12:
+        raise FitError(f"J'J is singular (condition {cond:.3g}): parameters not identifiable")
+    Hinv = np.linalg.inv(JtJ)
+    s2 = float(r @ r) / max(1, n - P)
+    Jg = J.reshape(G, -1, P)
+    rg = r.reshape(G, -1)
+    sg = np.einsum("gnp,gn->gp", Jg, rg)
+    meat = sg.T @ sg * (G / max(1, G - 1))
+    cov = Hinv @ meat @ Hinv
+    var = np.maximum(np.diag(cov), s2 * np.diag(Hinv))
+    tq = float(student.ppf(0.975, max(1, G - 1)))
+    sd = np.sqrt(var)
+    corr = cov / np.outer(np.sqrt(np.diag(cov)), np.sqrt(np.diag(cov)))
+    return tq * sd * sc, corr
+
+
+# --- 4. validation -----------------------------------------------------------------
+def free_run(
+    theta: np.ndarray, rec: Recording, d: _Data, k0: int, k1: int
+) -> dict[str, float]:
+    """The model in closed loop with the sysid law over samples [k0, k1), from the
+    smoothed measured state at k0: 1 - NRMSE of x, p1, p2."""
+    g = rec.design
+    exc = excitation(g, rec.dt, k1)[None, k0:k1]
+    x0 = np.array([[d.xs[k0]], [d.vs[k0]], [d.PLs[k0]], [d.u[max(0, k0 - 1)]]])
+    fb = (g.kp, rec.ref[k0:k1])
+    X, PL = simulate(theta[None, :], exc, x0, d.const, rec.dt, feedback=fb)
+    Ps = d.const["Ps"]
+    x_sim, pl_sim = X[0, 0], PL[0, 0]
+    return {
+        "x": _nrmse_fit(rec.x[k0:k1], x_sim),
+        "p1": _nrmse_fit(rec.p1[k0:k1], 0.5 * (Ps + pl_sim)),
+        "p2": _nrmse_fit(rec.p2[k0:k1], 0.5 * (Ps - pl_sim)),
+    }
+
+
+# --- the whole fit -------------------------------------------------------------------
+def fit(rec: Recording, nominal: HydraulicParams, opt: FitOptions | None = None) -> FitResult:
+    """Equation error -> output error -> intervals -> validation (module docstring)."""
+    opt = opt or FitOptions()
+    d, Ps = _prepare(rec, nominal, opt)
+    n_fit = round(rec.n * (1.0 - opt.validation_share))
+    start = equation_error(d, n_fit, opt)
+    theta, sc, res, seg = output_error(d, n_fit, start, nominal, opt)
+    if res.status <= 0:
+        raise FitError(f"the output-error fit did not converge: {res.message}")
+    half, corr = _intervals(seg, res, sc)
+    params = {k: float(v) for k, v in zip(PARAMS, theta, strict=True)}
+    hw = {k: float(v) for k, v in zip(PARAMS, half, strict=True)}
+    ident = {k: bool(hw[k] <= MAX_REL_HALF_WIDTH * abs(params[k])) for k in PARAMS}
+    bad = [k for k in REQUIRED if not ident[k]]
+    if bad:
+        detail = ", ".join(f"{k} = {params[k]:.4g} +- {hw[k]:.3g}" for k in bad)
+        raise FitError(
+            f"not identifiable from these data: {detail} (95 % interval wider than "
+            f"+-{MAX_REL_HALF_WIDTH:.0%}); raise the excitation amplitude or length"
+        )
+    c_off = np.abs(corr - np.diag(np.diag(corr)))
+    i, j = np.unravel_index(int(np.argmax(c_off)), c_off.shape)
+    n_val0 = n_fit
+    fit_q = free_run(theta, rec, d, 0, n_fit)
+    val_q = free_run(theta, rec, d, n_val0, rec.n)
+    Vt = nominal.Vt
+    cdw = nominal.Cd * nominal.w / math.sqrt(nominal.rho)
+    derived = {
+        "beta_e": {"value": params["c"] * Vt / 4.0, "half_width": hw["c"] * Vt / 4.0},
+        "Ksv": {"value": params["Kq"] / cdw, "half_width": hw["Kq"] / cdw},
+    }
+    return FitResult(
+        params=params,
+        half_width=hw,
+        derived=derived,
+        Ps=Ps,
+        start=start,
+        fit=fit_q,
+        validation=val_q,
+        identifiable=ident,
+        correlation_max={"pair": [PARAMS[i], PARAMS[j]], "r": float(corr[i, j])},
+        nfev=int(res.nfev),
+        cost=float(res.cost),
+        message=str(res.message),
+        geometry={
+            "A": nominal.A, "Vt": Vt, "rho": nominal.rho, "Cd": nominal.Cd, "w": nominal.w,
+            "v_s": V_S,
+        },
+    )
