@@ -17,13 +17,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ehss_rt.config import Config, config_from_dict
 from ehss_rt.ident.excitation import SysidGains, check_design
 from ehss_rt.telemetry import ACTIVE, CONTROLLER_INDEX, FAULT
+
+if TYPE_CHECKING:
+    from ehss_rt.rig import Rig
 
 FIELDS = ("t", "x", "p1", "p2", "u", "ref")
 
@@ -110,13 +113,15 @@ def run_experiment(
     design: SysidGains,
     log: Callable[[str], None] | None = None,
     poll_s: float = 0.005,
+    rig: Rig | None = None,
 ) -> Recording:
-    """Start a Service on the config's rig, check the design, run and record it."""
+    """Start a Service on the config's rig (or on `rig`), check the design, run and
+    record it."""
     from ehss_rt.service import Service, ServiceError  # the service only when running one
 
     say = log or (lambda _m: None)
     cfg = experiment_config(config, design)
-    svc = Service(cfg)
+    svc = Service(cfg, rig)
     dt = svc.period
     try:
         svc.start()

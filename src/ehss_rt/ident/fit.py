@@ -84,6 +84,8 @@ class FitResult:
     cost: float
     message: str
     geometry: dict[str, float] = field(default_factory=dict)
+    validation_from: int = 0  # first sample of the held-out part
+    validation_sim: dict[str, np.ndarray] = field(default_factory=dict)  # x, PL simulated
 
     def interval(self, name: str) -> tuple[float, float]:
         v, h = self.params[name], self.half_width[name]
@@ -183,8 +185,14 @@ def _scales(nom: HydraulicParams) -> np.ndarray:
                      max(nom.K, 1000.0), 100.0, 100.0, 1e-3])  # fmt: skip
 
 
+SX, SV = 1e-5, 1e-3  # scales of the segments' free start position [m] and velocity [m/s]
+
+
 class _Segments:
-    """The fit part cut into segments, each simulated from its smoothed measured state."""
+    """The fit part cut into segments. Each starts from the smoothed measured state plus
+    its own free start position and velocity offsets (multiple shooting: an error in a
+    segment's start velocity integrates into its whole position trace, which would
+    otherwise bias the model parameters); P_L and the spool start as measured."""
 
     def __init__(self, d: _Data, n_fit: int, opt: FitOptions) -> None:
         L = max(10, round(opt.segment_s / d.dt))
@@ -193,7 +201,7 @@ class _Segments:
         starts = np.arange(first, n_fit - L + 1, L)
         if len(starts) < 3:
             raise FitError("the fit part is shorter than three segments")
-        self.starts, self.L = starts, L
+        self.starts, self.L, self.G = starts, L, len(starts)
         idx = starts[:, None] + np.arange(L)[None, :]
         self.U = d.u[idx]
         self.Xm = d.x[idx][:, self.burn :]
@@ -203,9 +211,14 @@ class _Segments:
         self.wp = 1.0 / max(float(np.std(self.Pm)), 1.0)
         self.d = d
 
-    def residuals(self, theta: np.ndarray) -> np.ndarray:
-        """(S, G, R) residuals of S parameter sets, per segment G."""
-        X, PL = simulate(theta, self.U, self.x0, self.d.const, self.d.dt)
+    def residuals(self, theta: np.ndarray, dx0: np.ndarray, dv0: np.ndarray) -> np.ndarray:
+        """(S, G, R) residuals of S parameter sets with start offsets dx0, dv0 (S, G)
+        in units of SX, SV."""
+        S = theta.shape[0]
+        x0 = np.broadcast_to(self.x0[:, None, :], (4, S, self.G)).copy()
+        x0[0] += dx0 * SX
+        x0[1] += dv0 * SV
+        X, PL = simulate(theta, self.U, x0, self.d.const, self.d.dt)
         rx = (X[:, :, self.burn :] - self.Xm) * self.wx
         rp = (PL[:, :, self.burn :] - self.Pm) * self.wp
         return np.concatenate([rx, rp], axis=2)
@@ -214,39 +227,54 @@ class _Segments:
 def output_error(
     d: _Data, n_fit: int, start: dict[str, float], nom: HydraulicParams, opt: FitOptions
 ) -> tuple[np.ndarray, np.ndarray, Any, _Segments]:
+    """least_squares over z = (theta / scale, dx0, dv0); the Jacobian by forward
+    differences in one simulation: P sets for theta, and one set each moving every
+    segment's start at once (the segments are independent, so each segment's rows give
+    that segment's own column)."""
     from scipy.optimize import least_squares
 
     seg = _Segments(d, n_fit, opt)
+    G = seg.G
     sc = _scales(nom)
-    lo = np.array([1e-3, 1e-3, 0.0, 1e-3, 0.0, 0.0, 0.0, -np.inf, 0.0])
-    hi = np.array([np.inf, np.inf, np.inf, np.inf, np.inf, np.inf, np.inf, np.inf, 20.0])
+    lo = np.concatenate([[1e-3, 1e-3, 0.0, 1e-3, 0.0, 0.0, 0.0, -np.inf, 0.0],
+                         np.full(2 * G, -np.inf)])  # fmt: skip
+    hi = np.concatenate([[np.inf] * 8 + [20.0], np.full(2 * G, np.inf)])
     th0 = np.array([start[k] for k in PARAMS]) / sc
     if not np.all(np.isfinite(th0)):
         raise FitError(f"the equation-error start is not finite: {start}")
-    th0 = np.clip(th0, lo + 1e-6, np.minimum(hi - 1e-6, 1e6))
+    th0 = np.clip(th0, lo[:P] + 1e-6, np.minimum(hi[:P] - 1e-6, 1e6))
     th0[[0, 1, 3]] = np.maximum(th0[[0, 1, 3]], 0.05)  # a start at a bound cannot move
-    cache: dict[bytes, np.ndarray] = {}
+    z0 = np.concatenate([th0, np.zeros(2 * G)])
+    cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+    h_ic = 1e-3
 
-    def jac_sets(th: np.ndarray) -> np.ndarray:
-        key = th.tobytes()
+    def evaluate(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        key = z.tobytes()
         if key not in cache:
             cache.clear()
+            th, ex, ev = z[:P], z[P : P + G], z[P + G :]
             steps = 1e-6 * np.maximum(np.abs(th), 1e-2)
-            sets = np.vstack([th, th + np.diag(steps)]) * sc
-            R = seg.residuals(sets).reshape(P + 1, -1)
-            J = (R[1:] - R[0]) / steps[:, None]
-            cache[key] = np.vstack([R[:1], J])
+            sets = np.vstack([th, th + np.diag(steps), th, th]) * sc
+            dx = np.tile(ex, (P + 3, 1))
+            dv = np.tile(ev, (P + 3, 1))
+            dx[P + 1] += h_ic
+            dv[P + 2] += h_ic
+            R = seg.residuals(sets, dx, dv)  # (P + 3, G, R)
+            r0 = R[0].ravel()
+            J = np.zeros((r0.size, P + 2 * G))
+            J[:, :P] = ((R[1 : P + 1] - R[0]).reshape(P, -1) / steps[:, None]).T
+            Rr = R.shape[2]
+            for g in range(G):
+                rows = slice(g * Rr, (g + 1) * Rr)
+                J[rows, P + g] = (R[P + 1, g] - R[0, g]) / h_ic
+                J[rows, P + G + g] = (R[P + 2, g] - R[0, g]) / h_ic
+            cache[key] = (r0, J)
         return cache[key]
 
-    def fun(th: np.ndarray) -> np.ndarray:
-        return jac_sets(th)[0]
-
-    def jac(th: np.ndarray) -> np.ndarray:
-        return jac_sets(th)[1:].T
-
-    res = least_squares(fun, th0, jac=jac, bounds=(lo, hi), method="trf",
-                        x_scale=1.0, max_nfev=opt.max_nfev)  # fmt: skip
-    return res.x * sc, sc, res, seg
+    res = least_squares(lambda z: evaluate(z)[0], z0, jac=lambda z: evaluate(z)[1],
+                        bounds=(lo, hi), method="trf", x_scale=1.0,
+                        max_nfev=opt.max_nfev)  # fmt: skip
+    return res.x[:P] * sc, sc, res, seg
 
 
 def _intervals(
@@ -255,26 +283,27 @@ def _intervals(
     """95 % half-widths (module docstring, step 3) and the correlation matrix."""
     from scipy.stats import t as student
 
-    J = res.jac  # (n_res, P) in theta / scale
+    J = res.jac  # (n_res, P + 2 G): theta / scale, then the segments' start offsets
     r = res.fun
-    n, G = len(r), len(seg.starts)
+    n, G = len(r), seg.G
+    Q = J.shape[1]
     JtJ = J.T @ J
     d = np.sqrt(np.diag(JtJ))
     if np.any(d == 0.0):
-        bad = [PARAMS[i] for i in np.flatnonzero(d == 0.0)]
+        bad = [PARAMS[i] if i < P else f"segment start {i - P}" for i in np.flatnonzero(d == 0)]
         raise FitError(f"the data do not depend on {bad}: not identifiable")
     Jn = J / d
     cond = np.linalg.cond(Jn.T @ Jn)
     if not cond < 1e12:
         raise FitError(f"J'J is singular (condition {cond:.3g}): parameters not identifiable")
     Hinv = np.linalg.inv(JtJ)
-    s2 = float(r @ r) / max(1, n - P)
-    Jg = J.reshape(G, -1, P)
+    s2 = float(r @ r) / max(1, n - Q)
+    Jg = J.reshape(G, -1, Q)
     rg = r.reshape(G, -1)
-    sg = np.einsum("gnp,gn->gp", Jg, rg)
+    sg = np.einsum("gnq,gn->gq", Jg, rg)
     meat = sg.T @ sg * (G / max(1, G - 1))
-    cov = Hinv @ meat @ Hinv
-    var = np.maximum(np.diag(cov), s2 * np.diag(Hinv))
+    cov = (Hinv @ meat @ Hinv)[:P, :P]
+    var = np.maximum(np.diag(cov), s2 * np.diag(Hinv)[:P])
     tq = float(student.ppf(0.975, max(1, G - 1)))
     sd = np.sqrt(var)
     corr = cov / np.outer(np.sqrt(np.diag(cov)), np.sqrt(np.diag(cov)))
@@ -284,9 +313,9 @@ def _intervals(
 # --- 4. validation -----------------------------------------------------------------
 def free_run(
     theta: np.ndarray, rec: Recording, d: _Data, k0: int, k1: int
-) -> dict[str, float]:
+) -> tuple[dict[str, float], np.ndarray, np.ndarray]:
     """The model in closed loop with the sysid law over samples [k0, k1), from the
-    smoothed measured state at k0: 1 - NRMSE of x, p1, p2."""
+    smoothed measured state at k0: 1 - NRMSE of x, p1, p2, and the simulated x, P_L."""
     g = rec.design
     exc = excitation(g, rec.dt, k1)[None, k0:k1]
     x0 = np.array([[d.xs[k0]], [d.vs[k0]], [d.PLs[k0]], [d.u[max(0, k0 - 1)]]])
@@ -294,11 +323,12 @@ def free_run(
     X, PL = simulate(theta[None, :], exc, x0, d.const, rec.dt, feedback=fb)
     Ps = d.const["Ps"]
     x_sim, pl_sim = X[0, 0], PL[0, 0]
-    return {
+    scores = {
         "x": _nrmse_fit(rec.x[k0:k1], x_sim),
         "p1": _nrmse_fit(rec.p1[k0:k1], 0.5 * (Ps + pl_sim)),
         "p2": _nrmse_fit(rec.p2[k0:k1], 0.5 * (Ps - pl_sim)),
     }
+    return scores, x_sim, pl_sim
 
 
 # --- the whole fit -------------------------------------------------------------------
@@ -324,9 +354,8 @@ def fit(rec: Recording, nominal: HydraulicParams, opt: FitOptions | None = None)
         )
     c_off = np.abs(corr - np.diag(np.diag(corr)))
     i, j = np.unravel_index(int(np.argmax(c_off)), c_off.shape)
-    n_val0 = n_fit
-    fit_q = free_run(theta, rec, d, 0, n_fit)
-    val_q = free_run(theta, rec, d, n_val0, rec.n)
+    fit_q, _, _ = free_run(theta, rec, d, 0, n_fit)
+    val_q, x_val, pl_val = free_run(theta, rec, d, n_fit, rec.n)
     Vt = nominal.Vt
     cdw = nominal.Cd * nominal.w / math.sqrt(nominal.rho)
     derived = {
@@ -350,4 +379,6 @@ def fit(rec: Recording, nominal: HydraulicParams, opt: FitOptions | None = None)
             "A": nominal.A, "Vt": Vt, "rho": nominal.rho, "Cd": nominal.Cd, "w": nominal.w,
             "v_s": V_S,
         },
+        validation_from=n_fit,
+        validation_sim={"x": x_val, "PL": pl_val},
     )
