@@ -72,7 +72,7 @@ class Recording:
         }
         cols = np.column_stack([getattr(self, f) for f in FIELDS])
         header = "# " + json.dumps(meta) + "\n" + ",".join(FIELDS)
-        np.savetxt(p, cols, delimiter=",", header=header, comments="", fmt="%.10g")
+        np.savetxt(p, cols, delimiter=",", header=header, comments="", fmt="%.17g")
         return p
 
     @classmethod

@@ -1,0 +1,169 @@
+"""`ehss-rt identify` on the simulated rig, lock-step, through the real Service: refusal
+before start (naming the limit), a fault mid-experiment (valve null, recording kept), a
+fit that cannot identify (nothing written), and identification of true plants unlike the
+nominal one: estimates within their intervals of the truth and within the issue's
+tolerances, and the proposed controller tracking better on the identified nominal."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from ehss_sim.commission import commission_case, draw_plant
+from service_doubles import FaultyRig
+
+from ehss_rt.cli import main
+from ehss_rt.config import config_from_dict, load_config
+from ehss_rt.ident.excitation import ExcitationRefused, SysidGains
+from ehss_rt.ident.experiment import Recording, run_experiment
+from ehss_rt.rig import Command
+
+pytest.importorskip("scipy")
+pytest.importorskip("tomli_w")
+
+RIG = """
+[loop]
+mode = "lockstep"
+[plant]
+beta_e = 4.2e8
+B = 2400.0
+Ctl = 8e-13
+m = 600.0
+Fc = 300.0
+tau_v = 0.003
+[sensor]
+x_noise_std = 2e-6
+x_quant = 1e-6
+p_noise_std = 2e4
+p_quant = 5e3
+seed = 1
+"""
+
+
+def _rig(tmp_path: Path, extra: str = "") -> Path:
+    p = tmp_path / "rig.toml"
+    p.write_text(RIG + extra)
+    return p
+
+
+@pytest.mark.parametrize(
+    ("extra", "excitation", "limit"),
+    [
+        ("[supervisor]\nstroke_min = -0.003\nstroke_max = 0.003\n", "", "stroke_min/stroke_max"),
+        ("[supervisor]\nvelocity_trip = 0.05\n", "", "supervisor.velocity_trip"),
+        ("", "amplitude=9.5", "supervisor.u_max"),
+        ("[supervisor]\nslew_v_per_s = 200.0\n", "", "supervisor.slew_v_per_s"),
+    ],
+)
+def test_unsafe_excitation_is_refused_before_start_naming_the_limit(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: str, excitation: str, limit: str
+) -> None:
+    out = tmp_path / "identified.toml"
+    rc = main(["identify", "--config", str(_rig(tmp_path, extra)), "--duration", "5",
+               "--excitation", excitation, "--out", str(out), "--json"])  # fmt: skip
+    assert rc == 3
+    res = json.loads(capsys.readouterr().out)
+    assert res["error"]["kind"] == "refused"
+    assert limit in res["error"]["message"]
+    assert not out.exists() and not out.with_suffix(".csv").exists()
+
+
+def test_refused_design_never_moves_the_valve(tmp_path: Path) -> None:
+    cfg = load_config(_rig(tmp_path, "[supervisor]\nstroke_min = -0.003\nstroke_max = 0.003\n"))
+    rig = FaultyRig.from_config(cfg)
+    with pytest.raises(ExcitationRefused) as ei:
+        run_experiment(cfg, SysidGains(duration_s=5.0), rig=rig)
+    assert ei.value.limit == "supervisor.stroke_min/stroke_max"
+    assert rig.writes > 0 and rig.plant.xv == 0.0 and rig.plant.y == 0.0  # never excited
+
+
+class NanAfterActive(FaultyRig):
+    """p1 = NaN from the 3000th period after the valve was first enabled."""
+
+    def write(self, command: Command) -> None:
+        if command.enable and self.arm_at < 0:
+            self.arm("nan", ahead=3000)
+        super().write(command)
+
+
+def test_fault_stops_the_experiment_nulls_the_valve_and_keeps_the_recording(
+    tmp_path: Path,
+) -> None:
+    cfg = load_config(_rig(tmp_path))
+    rig = NanAfterActive.from_config(cfg)
+    rec = run_experiment(cfg, SysidGains(duration_s=10.0), rig=rig)
+    assert rec.fault is not None and rec.fault["code"] == "nonfinite_measurement"
+    assert 2990 < rec.n <= 3001  # everything up to the fault, nothing after it
+    assert not rec.complete
+    assert rig.safe_outputs >= 1 and rig._u == 0.0  # valve at null
+    path = rec.save(tmp_path / "rec.csv")
+    back = Recording.load(path)
+    assert back.n == rec.n and back.fault == rec.fault
+    assert (back.u == rec.u).all()
+
+
+def test_fit_without_excitation_is_refused_and_writes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "identified.toml"
+    rc = main(["identify", "--config", str(_rig(tmp_path)), "--duration", "6",
+               "--excitation", "amplitude=0", "--out", str(out), "--json"])  # fmt: skip
+    assert rc == 5
+    res = json.loads(capsys.readouterr().out)
+    assert res["error"]["kind"] == "fit"
+    assert "identifiable" in res["error"]["message"] or "converge" in res["error"]["message"]
+    assert not out.exists()
+    assert out.with_suffix(".csv").exists()  # the recording is kept to look at
+
+
+def test_identify_writes_a_config_that_serve_tune_and_simulate_take(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "identified.toml"
+    rc = main(["identify", "--config", str(_rig(tmp_path)), "--duration", "12",
+               "--out", str(out), "--json"])  # fmt: skip
+    assert rc == 0, capsys.readouterr().err
+    res = json.loads(capsys.readouterr().out)
+    cfg = load_config(out)  # serve's loader
+    assert cfg.nominal.beta_e == pytest.approx(4.2e8, rel=0.1)
+    assert cfg.nominal.m == pytest.approx(600.0, rel=0.1)
+    assert cfg.plant.Fc == pytest.approx(300.0, rel=0.2)
+    assert cfg.nominal.model_dump() == res["nominal"]
+    assert res["validation"]["x"] >= 0.95
+    assert "+-" in out.read_text().splitlines()[2]  # intervals in the header comment
+    # tune and simulate lay it over their scenario presets
+    from ehss_sim.study import build_config
+
+    for sc in ("nominal", "uncertain"):
+        assert build_config(sc, config_from_dict.__globals__["tomllib"].loads(out.read_text()))
+    assert main(["simulate", "--config", str(out), "--controller", "proposed", "--reference",
+                 "sim-multisine", "--duration", "1.5", "--json"]) == 0  # fmt: skip
+    capsys.readouterr()
+    # the same fit again from the kept recording: the same parameters
+    rc = main(["identify", "--config", str(_rig(tmp_path)), "--from-recording",
+               str(out.with_suffix(".csv")), "--json"])  # fmt: skip
+    assert rc == 0
+    again = json.loads(capsys.readouterr().out)
+    for k, p in res["params"].items():
+        assert again["params"][k]["value"] == pytest.approx(p["value"], rel=1e-9, abs=1e-12)
+
+
+# Tolerances of the issue's targets: beta_e, Ctl, m, B, flow gain 10 %, friction 20 %.
+TOLERANCE = {"Kq": 0.10, "c": 0.10, "Ctl": 0.10, "m": 0.10, "B": 0.10, "Fc": 0.20}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [2, 5])
+def test_identified_plant_within_intervals_and_tracks_better(seed: int) -> None:
+    truth = draw_plant(seed)
+    row = commission_case(seed, duration=20.0, track_s=6.0, truth=truth)
+    assert "error" not in row, row.get("error")
+    for k, tol in TOLERANCE.items():
+        p = row["params"][k]
+        assert abs(p["rel_error"]) <= tol, (k, p)
+    for k in ("Kq", "c", "Ctl", "m", "B", "K", "F0"):
+        p = row["params"][k]
+        assert abs(p["value"] - p["truth"]) <= p["half_width"], (k, p)
+    assert row["validation"]["x"] >= 0.95
+    assert row["Me_identified_mm"] < row["Me_paper_mm"], row
