@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         if rec_path:
             out["recording"] = str(rec.save(rec_path))
     out.update(samples=rec.n, period_s=rec.dt, prediction=rec.prediction, fault=rec.fault,
-               lost=rec.lost)  # fmt: skip
+               lost=rec.lost, rig_stats=rec.rig_stats)  # fmt: skip
     if rec.fault is not None:
         kept = f"; recording kept in {out['recording']}" if "recording" in out else ""
         return _fail(args, out, 4, "fault", f"a fault stopped the experiment: {rec.fault}{kept}")
@@ -120,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
         for k, v in res.params.items()
     }
     out.update(derived=res.derived, Ps=res.Ps, fit=res.fit, validation=res.validation,
+               delay_periods=res.delay_periods,
                correlation_max=res.correlation_max, nfev=res.nfev,
                nominal=nominal_section(res, cfg.nominal))  # fmt: skip
     if args.out:

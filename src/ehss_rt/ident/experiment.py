@@ -46,6 +46,7 @@ class Recording:
     backend: str = ""
     fault: dict[str, Any] | None = None
     lost: int = 0  # samples overwritten in the ring before they were read
+    rig_stats: dict[str, Any] = field(default_factory=dict)  # the backend's counters at the end
     prediction: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -69,6 +70,7 @@ class Recording:
             "fault": self.fault,
             "lost": self.lost,
             "prediction": self.prediction,
+            "rig_stats": self.rig_stats,
         }
         cols = np.column_stack([getattr(self, f) for f in FIELDS])
         header = "# " + json.dumps(meta) + "\n" + ",".join(FIELDS)
@@ -92,6 +94,7 @@ class Recording:
             fault=meta.get("fault"),
             lost=int(meta.get("lost", 0)),
             prediction=meta.get("prediction", {}),
+            rig_stats=meta.get("rig_stats", {}),
             **data,
         )
 
@@ -143,7 +146,10 @@ def run_experiment(
         )
         ring = svc.telemetry
         seq = ring.head
-        svc.call("activate", timeout=5.0)
+        try:
+            svc.call("activate", timeout=5.0)
+        except ServiceError as exc:  # e.g. a fault latched while the valve was at null
+            raise ExperimentError(f"activate refused: {exc}") from None
         n_total = round(design.duration_s / dt)
         idx = CONTROLLER_INDEX["sysid"]
         cols: dict[str, list[float]] = {f: [] for f in FIELDS}
@@ -182,7 +188,9 @@ def run_experiment(
         else:
             say(f"experiment stopped by a fault: {fault}")
     finally:
-        svc.stop()
+        final = svc.stop()
     arr = {f: np.asarray(v, float) for f, v in cols.items()}
+    # e.g. a CAN rig's stale_periods: samples within the freshness limit repeat the last value
+    stats = final.get("health", {}).get("rig", {})
     return Recording(dt, design, backend=cfg.rig.backend, fault=fault, lost=lost,
-                     prediction=pred, **arr)  # fmt: skip
+                     prediction=pred, rig_stats=stats, **arr)  # fmt: skip

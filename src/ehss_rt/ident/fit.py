@@ -53,6 +53,7 @@ from ehss_rt.model import HydraulicParams
 REQUIRED = ("Kq", "c", "Ctl", "m", "B")  # what the model-based laws depend on most
 MAX_REL_HALF_WIDTH = 0.5
 TAU_GRID_S = (0.0, 0.5e-3, 1e-3, 2e-3, 3e-3, 4e-3, 5e-3, 7e-3, 10e-3)
+DELAYS = (0, 1, 2, 3)  # whole periods of I/O dead time tried (a CAN rig's SYNC cycle: 1)
 V_S = 1e-3  # friction smoothing velocity [m/s] (PlantConfig's default), not fitted
 
 
@@ -84,6 +85,7 @@ class FitResult:
     cost: float
     message: str
     geometry: dict[str, float] = field(default_factory=dict)
+    delay_periods: int = 0  # I/O dead time found: commands act this many periods later
     validation_from: int = 0  # first sample of the held-out part
     validation_sim: dict[str, np.ndarray] = field(default_factory=dict)  # x, PL simulated
 
@@ -127,6 +129,7 @@ class _Data:
     vs: np.ndarray
     PLs: np.ndarray
     const: dict[str, float]
+    delay: int = 0  # I/O dead time [periods]; u above is then the input acting on the plant
 
 
 def _prepare(rec: Recording, nominal: HydraulicParams, opt: FitOptions) -> tuple[_Data, float]:
@@ -147,33 +150,42 @@ def _prepare(rec: Recording, nominal: HydraulicParams, opt: FitOptions) -> tuple
 
 
 # --- 1. equation error -------------------------------------------------------------
+def _delayed(u: np.ndarray, delay: int) -> np.ndarray:
+    """The input acting on the plant when the rig applies each command `delay` periods
+    after it was written (the valve at null before the first)."""
+    return u if delay == 0 else np.concatenate([np.zeros(delay), u[:-delay]])
+
+
 def equation_error(d: _Data, n_fit: int, opt: FitOptions) -> dict[str, float]:
-    """Linear least squares on eq. (3) and eq. (4) (module docstring, step 1)."""
+    """Linear least squares on eq. (3) and eq. (4) (module docstring, step 1); the I/O
+    dead time (whole periods) and tau from grids, the pair with the smallest residual."""
     dt, A, Ps = d.dt, d.const["A"], d.const["Ps"]
     edge = min(round(0.2 / dt), n_fit // 10)
     sl = slice(edge, n_fit - edge)
     v, PL = d.vs, d.PLs
     acc = np.gradient(v, dt)
     PLd = np.gradient(PL, dt)
-    # u[k] acts over [t_k, t_k+1]: at t_k the valve has seen the mean of u[k-1], u[k]
-    uc = np.concatenate([[d.u[0]], 0.5 * (d.u[1:] + d.u[:-1])])
-    uf = _lowpass(uc, 1.0 / dt, 1e9)
-    best: tuple[float, float, np.ndarray] | None = None
-    for tau in TAU_GRID_S:
-        s = _lag(uf, tau, dt)
-        dp = np.where(s > 0.0, Ps - PL, Ps + PL)
-        Phi = np.column_stack([s * np.sqrt(np.maximum(dp, 0.0)), -v, -PL])[sl]
-        coef, *_ = np.linalg.lstsq(Phi, PLd[sl], rcond=None)
-        res = float(np.sum((Phi @ coef - PLd[sl]) ** 2))
-        if best is None or res < best[0]:
-            best = (res, tau, coef)
+    best: tuple[float, float, int, np.ndarray] | None = None
+    for delay in DELAYS:
+        u = _delayed(d.u, delay)
+        # u[k] acts over [t_k, t_k+1]: at t_k the valve has seen the mean of u[k-1], u[k]
+        uc = np.concatenate([[u[0]], 0.5 * (u[1:] + u[:-1])])
+        uf = _lowpass(uc, 1.0 / dt, opt.cutoff_hz)
+        for tau in TAU_GRID_S:
+            s = _lag(uf, tau, dt)
+            dp = np.where(s > 0.0, Ps - PL, Ps + PL)
+            Phi = np.column_stack([s * np.sqrt(np.maximum(dp, 0.0)), -v, -PL])[sl]
+            coef, *_ = np.linalg.lstsq(Phi, PLd[sl], rcond=None)
+            res = float(np.sum((Phi @ coef - PLd[sl]) ** 2))
+            if best is None or res < best[0]:
+                best = (res, tau, delay, coef)
     assert best is not None
-    _, tau, (cKq, cA, cCtl) = best
+    _, tau, delay, (cKq, cA, cCtl) = best
     c = cA / A
     Phi = np.column_stack([acc, v, d.xs, np.tanh(v / V_S), np.ones_like(v)])[sl]
     (m, B, K, Fc, F0), *_ = np.linalg.lstsq(Phi, (PL * A)[sl], rcond=None)
     out = {"Kq": cKq / c, "c": c, "Ctl": cCtl / c, "m": m, "B": B, "K": K, "Fc": Fc,
-           "F0": F0, "tau": tau}  # fmt: skip
+           "F0": F0, "tau": tau, "delay": delay}  # fmt: skip
     return {k: float(v) for k, v in out.items()}
 
 
@@ -319,7 +331,7 @@ def free_run(
     g = rec.design
     exc = excitation(g, rec.dt, k1)[None, k0:k1]
     x0 = np.array([[d.xs[k0]], [d.vs[k0]], [d.PLs[k0]], [d.u[max(0, k0 - 1)]]])
-    fb = (g.kp, rec.ref[k0:k1])
+    fb = (g.kp, rec.ref[k0:k1], d.delay, d.u[k0 : k0 + d.delay])
     X, PL = simulate(theta[None, :], exc, x0, d.const, rec.dt, feedback=fb)
     Ps = d.const["Ps"]
     x_sim, pl_sim = X[0, 0], PL[0, 0]
@@ -338,6 +350,8 @@ def fit(rec: Recording, nominal: HydraulicParams, opt: FitOptions | None = None)
     d, Ps = _prepare(rec, nominal, opt)
     n_fit = round(rec.n * (1.0 - opt.validation_share))
     start = equation_error(d, n_fit, opt)
+    d.delay = int(start.pop("delay"))
+    d.u = _delayed(d.u, d.delay)
     theta, sc, res, seg = output_error(d, n_fit, start, nominal, opt)
     if res.status <= 0:
         raise FitError(f"the output-error fit did not converge: {res.message}")
@@ -379,6 +393,7 @@ def fit(rec: Recording, nominal: HydraulicParams, opt: FitOptions | None = None)
             "A": nominal.A, "Vt": Vt, "rho": nominal.rho, "Cd": nominal.Cd, "w": nominal.w,
             "v_s": V_S,
         },
+        delay_periods=d.delay,
         validation_from=n_fit,
         validation_sim={"x": x_val, "PL": pl_val},
     )

@@ -30,7 +30,7 @@ def simulate(
     x0: np.ndarray,
     const: dict[str, float],
     dt: float,
-    feedback: tuple[float, np.ndarray] | None = None,
+    feedback: tuple[float, np.ndarray, int, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """x and P_L at the sample instants, for every parameter set and segment.
 
@@ -39,8 +39,10 @@ def simulate(
     per segment; const: A, Ps, v_s, u_max. Returns (x, P_L), each (S, G, N): sample j is
     the state before u[:, j] is applied, as the rig measures it.
 
-    feedback = (kp, xd): closed loop u_j = clip(kp (xd_j - x_j) + u[:, j])
-    (the `sysid` law on the model's own position), for the free-run validation.
+    feedback = (kp, xd, delay, u_pre): closed loop, the `sysid` law on the model's own
+    position, c_j = clip(kp (xd_j - x_j) + u[:, j]), acting `delay` samples later (the
+    rig's I/O dead time; u_pre: the inputs acting before, `delay` of them), for the
+    free-run validation.
     """
     S, G, N = theta.shape[0], u.shape[0], u.shape[1]
     col = [theta[:, i : i + 1] for i in range(P)]  # (S, 1): broadcast over segments
@@ -65,14 +67,16 @@ def simulate(
         F = PL * A - K * y - B * v - Fc * np.tanh(v * inv_vs) - F0
         return F * inv_m, c * (QL - A * v - Ctl * PL)
 
+    sent: list[np.ndarray] = []
     for j in range(N):
         X[:, :, j] = y
         PLo[:, :, j] = PL
         if feedback is None:
             uc = u[:, j]
         else:
-            kp, xd = feedback
-            uc = np.clip(kp * (xd[j] - y) + u[:, j], -umax, umax)
+            kp, xd, delay, u_pre = feedback
+            sent.append(np.clip(kp * (xd[j] - y) + u[:, j], -umax, umax))
+            uc = sent[j - delay] if j >= delay else np.full((S, G), u_pre[j])
         for _ in range(n_sub):
             s1 = s
             s2 = uc + (s - uc) * e_half

@@ -1,0 +1,79 @@
+"""`ehss-rt identify` over CAN: the service with the CAN driver in one process, the rig
+emulator (`ehss-rt rig-emulator`) in another, python-can udp_multicast between them
+inside a private network namespace the test creates (as tests/integration/
+test_can_netns.py). Short: an 8 s experiment at 200 Hz on a true plant unlike the
+nominal one; the emulator's plant advances one period per SYNC (its lock-step time), so
+a loaded machine does not change the physics, and applies each setpoint at the next
+SYNC: the fit must find that one period of dead time. As in test_can_netns.py, the
+freshness limits are generous (0.5 s stale, 2 s setpoint timeout, 1000
+overruns in a row, 50 late frames per 1000 periods, 5 s heartbeats): on a loaded
+2-core machine either process can be descheduled for tens of ms; this test is about
+function across two processes, not timing."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
+from ehss_drivers.options import UDP_MULTICAST_GROUP
+
+pytestmark = [pytest.mark.netns, pytest.mark.slow]
+pytest.importorskip("scipy")
+tomli_w = pytest.importorskip("tomli_w")
+
+EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+TRUTH = {"beta_e": 5.0e8, "B": 2000.0, "Ctl": 1.2e-12, "m": 650.0, "Fc": 200.0, "tau_v": 0.002}
+
+
+@pytest.fixture
+def netns() -> Iterator[PrivateNetns]:
+    reason = netns_unavailable_reason()
+    if reason is not None:
+        pytest.skip(f"no private network namespace for udp_multicast: {reason}")
+    with PrivateNetns("ehss-ident") as ns:
+        yield ns
+
+
+def test_identify_over_the_can_rig_emulator(netns: PrivateNetns, tmp_path: Path) -> None:
+    cfg = tmp_path / "can.toml"
+    cfg.write_text(tomli_w.dumps({
+        "rig": {"backend": "can",
+                "options": {"interface": "udp_multicast", "channel": UDP_MULTICAST_GROUP,
+                            "stale_limit": 100, "reject_limit": 50,
+                            "late_window": 64, "heartbeat_timeout_s": 5.0,
+                            "emulator": {"time": "lockstep", "rx_timeout_s": 2.0}}},
+        "loop": {"rate_hz": 200.0, "max_consecutive_overruns": 1000},
+        "supervisor": {"max_stale_periods": 100},
+        "plant": TRUTH,
+        "sensor": {"x_quant": 1e-6, "p_quant": 5e3, "p_noise_std": 2e4, "x_noise_std": 2e-6},
+        "channel": {"enabled": False},
+    }))  # fmt: skip
+    out = tmp_path / "identified.toml"
+    emu = subprocess.Popen(netns.cmd([*EHSS_RT, "rig-emulator", "--config", str(cfg)]),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        r = subprocess.run(
+            netns.cmd([*EHSS_RT, "identify", "--config", str(cfg), "--duration", "8",
+                       "--out", str(out), "--json"]),
+            capture_output=True, text=True, timeout=180,
+        )  # fmt: skip
+    finally:
+        if emu.poll() is None:
+            emu.terminate()
+        emu.communicate(timeout=10)
+    assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-2000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["backend"] == "can" and res["period_s"] == pytest.approx(0.005)
+    assert res["samples"] == 1600 and res["lost"] == 0
+    p = res["params"]
+    assert p["m"]["value"] == pytest.approx(TRUTH["m"], rel=0.10)
+    assert p["Fc"]["value"] == pytest.approx(TRUTH["Fc"], rel=0.20)
+    assert res["derived"]["beta_e"]["value"] == pytest.approx(TRUTH["beta_e"], rel=0.10)
+    assert res["validation"]["x"] >= 0.9
+    assert res["delay_periods"] == 1
+    assert out.exists() and "[nominal]" in out.read_text()
