@@ -44,6 +44,9 @@ def draw_plant(seed: int) -> dict[str, Any]:
     rng = np.random.default_rng([seed, 12])
     plant = {k: float(getattr(PAPER, k) * rng.uniform(*b)) for k, b in BOX.items()}
     plant.update({k: float(rng.uniform(*b)) for k, b in ABSOLUTE.items()})
+    # the plant's RK4 is stable on the spool lag only for a step h < 2.78 tau_v: substeps
+    # so that h <= 2 tau_v (a 0.2 ms spool at 1 kHz diverges with one step per period)
+    plant["substeps"] = max(1, min(100, math.ceil(1e-3 / (2.0 * plant["tau_v"]))))
     sensor = {"x_noise_std": float(rng.uniform(*X_NOISE)), "x_quant": 1e-6,
               "p_noise_std": 2e4, "p_quant": 5e3, "seed": seed}  # fmt: skip
     return {"plant": plant, "sensor": sensor}
@@ -86,6 +89,9 @@ def commission_case(seed: int, duration: float = 30.0, track_s: float = 10.0,
     t1 = time.perf_counter()
     row: dict[str, Any] = {"seed": seed, "truth": truth, "samples": rec.n,
                            "fault": rec.fault, "experiment_wall_s": t1 - t0}  # fmt: skip
+    if rec.fault is not None:
+        row["error"] = f"fault during the experiment: {rec.fault}"
+        return row
     try:
         res = fit(rec, cfg.nominal)
     except FitError as exc:

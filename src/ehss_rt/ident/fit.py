@@ -67,7 +67,7 @@ class FitOptions:
     segment_s: float = 1.0
     burn_in_s: float = 0.05
     cutoff_hz: float = 80.0  # equation-error low-pass (zero phase)
-    max_nfev: int = 40
+    max_nfev: int = 100
 
 
 @dataclass
@@ -257,34 +257,40 @@ def output_error(
     th0 = np.clip(th0, lo[:P] + 1e-6, np.minimum(hi[:P] - 1e-6, 1e6))
     th0[[0, 1, 3]] = np.maximum(th0[[0, 1, 3]], 0.05)  # a start at a bound cannot move
     z0 = np.concatenate([th0, np.zeros(2 * G)])
-    cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
     h_ic = 1e-3
+    last: dict[str, Any] = {}  # the residual at the last point: the Jacobian reuses it
 
-    def evaluate(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        key = z.tobytes()
-        if key not in cache:
-            cache.clear()
-            th, ex, ev = z[:P], z[P : P + G], z[P + G :]
-            steps = 1e-6 * np.maximum(np.abs(th), 1e-2)
-            sets = np.vstack([th, th + np.diag(steps), th, th]) * sc
-            dx = np.tile(ex, (P + 3, 1))
-            dv = np.tile(ev, (P + 3, 1))
-            dx[P + 1] += h_ic
-            dv[P + 2] += h_ic
-            R = seg.residuals(sets, dx, dv)  # (P + 3, G, R)
-            r0 = R[0].ravel()
-            J = np.zeros((r0.size, P + 2 * G))
-            J[:, :P] = ((R[1 : P + 1] - R[0]).reshape(P, -1) / steps[:, None]).T
-            Rr = R.shape[2]
-            for g in range(G):
-                rows = slice(g * Rr, (g + 1) * Rr)
-                J[rows, P + g] = (R[P + 1, g] - R[0, g]) / h_ic
-                J[rows, P + G + g] = (R[P + 2, g] - R[0, g]) / h_ic
-            cache[key] = (r0, J)
-        return cache[key]
+    def split(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return z[:P], z[P : P + G], z[P + G :]
 
-    res = least_squares(lambda z: evaluate(z)[0], z0, jac=lambda z: evaluate(z)[1],
-                        bounds=(lo, hi), method="trf", x_scale=1.0,
+    def fun(z: np.ndarray) -> np.ndarray:
+        th, ex, ev = split(z)
+        r = seg.residuals((th * sc)[None, :], ex[None, :], ev[None, :])[0]
+        last.update(key=z.tobytes(), r=r)
+        return r.ravel()
+
+    def jac(z: np.ndarray) -> np.ndarray:
+        th, ex, ev = split(z)
+        if last.get("key") != z.tobytes():
+            fun(z)
+        r0 = last["r"]  # (G, R)
+        steps = 1e-6 * np.maximum(np.abs(th), 1e-2)
+        sets = np.vstack([th + np.diag(steps), th, th]) * sc
+        dx = np.tile(ex, (P + 2, 1))
+        dv = np.tile(ev, (P + 2, 1))
+        dx[P] += h_ic
+        dv[P + 1] += h_ic
+        R = seg.residuals(sets, dx, dv)  # (P + 2, G, R)
+        J = np.zeros((r0.size, P + 2 * G))
+        J[:, :P] = ((R[:P] - r0).reshape(P, -1) / steps[:, None]).T
+        Rr = R.shape[2]
+        for g in range(G):
+            rows = slice(g * Rr, (g + 1) * Rr)
+            J[rows, P + g] = (R[P, g] - r0[g]) / h_ic
+            J[rows, P + G + g] = (R[P + 1, g] - r0[g]) / h_ic
+        return J
+
+    res = least_squares(fun, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0,
                         max_nfev=opt.max_nfev)  # fmt: skip
     return res.x[:P] * sc, sc, res, seg
 
