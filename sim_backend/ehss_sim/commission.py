@@ -54,7 +54,8 @@ def draw_plant(seed: int) -> dict[str, Any]:
 
 def truth_groups(plant: dict[str, Any]) -> dict[str, float]:
     """The fitted groups (ehss_rt.ident.model_sim.PARAMS) of a true plant."""
-    p = PAPER.model_copy(update={k: v for k, v in plant.items() if k in HydraulicParams.model_fields})
+    fields = HydraulicParams.model_fields
+    p = PAPER.model_copy(update={k: v for k, v in plant.items() if k in fields})
     return {
         "Kq": p.Cd * p.w * p.Ksv / math.sqrt(p.rho),
         "c": 4.0 * p.beta_e / p.Vt,

@@ -11,7 +11,7 @@ activation), so t = k dt; the excitation is precomputed once per multisine perio
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from pydantic import BaseModel
 
@@ -27,6 +27,7 @@ class Sysid(Controller):
 
     name: ClassVar[str] = "sysid"
     Gains: ClassVar[type[BaseModel]] = SysidGains
+    gains: SysidGains
 
     def __init__(
         self, gains: SysidGains, nominal: HydraulicParams, dt: float, u_max: float = 10.0
@@ -43,7 +44,8 @@ class Sysid(Controller):
         # the whole ramped excitation as a table: one list index per period
         self._table = excitation(g, self.dt, self.n_total).tolist()
 
-    def set_gains(self, gains: BaseModel | dict) -> None:
+    def set_gains(self, gains: BaseModel | dict[str, Any]) -> None:
+        """A new design: the excitation table is rebuilt (takes effect at once)."""
         self._apply(merge_gains(self.gains, gains))
 
     @property
