@@ -15,7 +15,8 @@ What the data can tell (x, p1, p2, u measured; geometry A, Vt, rho, Cd, w given)
 1. Equation error (linear least squares, numpy): on zero-phase low-passed signals and
    their central differences, eq. (3) is linear in (c Kq, c A, c Ctl) given the spool
    signal s (u through the lag; tau from a grid, the one with the smallest residual),
-   and eq. (4) is linear in (m, B, K, Fc, F0).
+   and eq. (4) is linear in (m, B, K, Fc, F0); whole periods of I/O dead time from a
+   grid too (output error then decides between that delay and one period less).
 2. Output error (scipy.optimize.least_squares, trust-region reflective with bounds):
    the model (ehss_rt.ident.model_sim) is simulated on the recorded command over
    segments of `segment_s`, each started from the smoothed measured state (the axis
@@ -356,11 +357,22 @@ def fit(rec: Recording, nominal: HydraulicParams, opt: FitOptions | None = None)
     d, Ps = _prepare(rec, nominal, opt)
     n_fit = round(rec.n * (1.0 - opt.validation_share))
     start = equation_error(d, n_fit, opt)
-    d.delay = int(start.pop("delay"))
-    d.u = _delayed(d.u, d.delay)
-    theta, sc, res, seg = output_error(d, n_fit, start, nominal, opt)
-    if res.status <= 0:
+    u_rec = d.u
+    # The equation error confuses a period of dead time with a millisecond of spool lag;
+    # the output error tells them apart: its fit for the delay found and one period less
+    # (the lag taking the difference), the lower cost wins.
+    best: tuple[Any, ...] | None = None
+    d_ee = int(start.pop("delay"))
+    for delay in sorted({d_ee, max(0, d_ee - 1)}):
+        st = {**start, "tau": start["tau"] + (d_ee - delay) * rec.dt}
+        d.delay, d.u = delay, _delayed(u_rec, delay)
+        theta, sc, res, seg = output_error(d, n_fit, st, nominal, opt)
+        if res.status > 0 and (best is None or res.cost < best[2].cost):
+            best = (theta, sc, res, seg, delay)
+    if best is None:
         raise FitError(f"the output-error fit did not converge: {res.message}")
+    theta, sc, res, seg, d.delay = best
+    d.u = _delayed(u_rec, d.delay)
     half, corr = _intervals(seg, res, sc)
     params = {k: float(v) for k, v in zip(PARAMS, theta, strict=True)}
     hw = {k: float(v) for k, v in zip(PARAMS, half, strict=True)}
