@@ -353,7 +353,8 @@ def test_paper_gains_are_the_defaults() -> None:
 
 def test_registry_names_and_make_controller() -> None:
     assert set(REGISTRY) == {
-        "pid", "pid-tuned", "dsc", "dsc-tuned", "nn", "nn-tuned", "proposed", "proposed-tuned"
+        "pid", "pid-tuned", "dsc", "dsc-tuned", "nn", "nn-tuned", "proposed", "proposed-tuned",
+        "sysid",
     }
     cfg = Config()
     for name in REGISTRY:
