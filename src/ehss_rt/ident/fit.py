@@ -55,6 +55,7 @@ REQUIRED = ("Kq", "c", "Ctl", "m", "B")  # what the model-based laws depend on m
 MAX_REL_HALF_WIDTH = 0.5
 TAU_GRID_S = (0.0, 0.5e-3, 1e-3, 2e-3, 3e-3, 4e-3, 5e-3, 7e-3, 10e-3)
 DELAYS = (0, 1, 2, 3)  # whole periods of I/O dead time tried (a CAN rig's SYNC cycle: 1)
+MIN_U_STD = 0.01  # [V] below this the command excited nothing: refused before fitting
 V_S = 1e-3  # friction smoothing velocity [m/s] (PlantConfig's default), not fitted
 
 
@@ -142,6 +143,12 @@ def _prepare(rec: Recording, nominal: HydraulicParams, opt: FitOptions) -> tuple
     x, PL, u = rec.x, rec.p1 - rec.p2, rec.u
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(PL)) and np.all(np.isfinite(u))):
         raise FitError("the recording holds non-finite samples")
+    u_std = float(np.std(u))
+    if u_std < MIN_U_STD:
+        raise FitError(
+            f"not identifiable from these data: the command's standard deviation is "
+            f"{u_std:.3g} V (< {MIN_U_STD} V), the recording carries no excitation"
+        )
     Ps = float(np.mean(rec.p1 + rec.p2))
     xs = _lowpass(x, fs, opt.cutoff_hz)
     const = {"A": nominal.A, "Ps": Ps, "v_s": V_S, "u_max": 10.0}
