@@ -83,6 +83,8 @@ def run(args: argparse.Namespace) -> int:
                 f"host link: commands {channel.command_endpoint}, "
                 f"telemetry {channel.telemetry_endpoint}"
             )
+            if channel.insecure:
+                _log(channel.insecure)
         if args.activate:
             try:
                 svc.call("activate")

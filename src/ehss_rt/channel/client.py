@@ -23,6 +23,7 @@ import zmq
 import zmq.auth
 
 from ehss_rt.channel.codec import CodecError, decode, encode
+from ehss_rt.channel.guard import check_secret_key
 from ehss_rt.channel.messages import PROTOCOL_VERSION
 from ehss_rt.errors import CodedError
 
@@ -41,6 +42,7 @@ def _curve(sock: zmq.Socket, server_key: str | Path | None, client_secret: str |
         return
     if server_key is None or client_secret is None:
         raise ValueError("CURVE needs both the server public key and the client secret key")
+    check_secret_key(client_secret)  # a secret readable by others is refused (issue 9)
     server_pub, _ = zmq.auth.load_certificate(str(server_key))
     pub, sec = zmq.auth.load_certificate(str(client_secret))
     if sec is None:

@@ -29,6 +29,10 @@ class ChannelConfig(BaseModel):
     curve_allow_dir: str = Field(
         "keys/allowed", description="directory of allowed client *.key public key files"
     )
+    # issue 9: a non-loopback bind without CURVE is refused unless this says otherwise
+    allow_insecure_network: bool = Field(
+        False, description="allow a non-loopback bind without CURVE (banner and health warn)"
+    )
 
     max_message_bytes: int = Field(
         1_048_576, ge=1024, le=64 * 1_048_576,

@@ -28,6 +28,7 @@ from ehss_rt import __version__
 from ehss_rt.channel import messages as m
 from ehss_rt.channel.codec import CodecError, decode, encode
 from ehss_rt.channel.config import ChannelConfig
+from ehss_rt.channel.guard import check_exposure
 from ehss_rt.commands import OPS
 from ehss_rt.controllers import gains_model
 from ehss_rt.errors import ServiceError, first_error
@@ -95,6 +96,7 @@ class ChannelServer:
         self.telemetry_endpoint = ""
         self.last_published_seq = -1
         self._phase = _loop_phase(service)
+        self.insecure: str | None = None  # the warning of an allowed insecure bind
 
     # ----------------------------------------------------------------- lifecycle
 
@@ -109,6 +111,7 @@ class ChannelServer:
         sock.curve_server = True
 
     def start(self) -> None:
+        self.insecure = check_exposure(self.cfg)  # raises ExposureError (a ValueError)
         if self.cfg.curve:
             from zmq.auth.thread import ThreadAuthenticator
 
@@ -412,6 +415,7 @@ class ChannelServer:
             "heartbeat_timeout_s": self.cfg.heartbeat_timeout_s,
             "max_message_bytes": self.cfg.max_message_bytes,
             "curve": self.cfg.curve,
+            "insecure_network": self.insecure,
             "requests": sorted(m.REQUEST_MODELS),
         }
         info.update(_telemetry_tables())
@@ -429,7 +433,8 @@ class ChannelServer:
         except Exception as exc:  # health must never take the channel down
             svc = {"error": f"{type(exc).__name__}: {exc}"}
         svc["channel"] = {**self.counters.snapshot(), "clients": len(clients),
-                          "commander": commander, "uptime_s": round(now - self._t0, 3)}
+                          "commander": commander, "uptime_s": round(now - self._t0, 3),
+                          "insecure_network": self.insecure}
         return svc
 
     def _telemetry_thread(self) -> None:
