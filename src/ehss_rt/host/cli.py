@@ -104,20 +104,29 @@ def cmd_run(args: argparse.Namespace) -> int:
         spec = {"name": args.reference, "params": _params(args.param)}
     ep = endpoints_from_args(args)
     show = None if (args.quiet or args.json) else progress_bar()
+    writer = None
+    if args.record and args.record.endswith(".mcap"):  # written as it records (issue 9)
+        from ehss_rt.host.mcap_rec import McapWriter
+
+        def writer(fields: tuple[str, ...], meta: dict[str, Any]) -> McapWriter:
+            return McapWriter(args.record, fields, meta)
+
     with ep.client() as c, ep.telemetry_sub() as tlm:
         res = run_trajectory(c, tlm, spec, args.controller, args.duration,
                              t_start=args.t_start, progress=show, approach=args.approach,
-                             meta={"host_command": " ".join(sys.argv)})
+                             meta={"host_command": " ".join(sys.argv)}, writer=writer)
     rec = res.recording
     out: dict[str, Any] = {"controller": args.controller, "reference": spec["name"],
                            "duration_s": args.duration, **res.summary()}
     if args.record:
-        out["record"] = str(rec.save(args.record))
+        out["record"] = args.record if writer else str(rec.save(args.record))
     if args.plot and len(rec):
         from ehss_rt.host.plot import plot_recording
+        from ehss_rt.host.recording import Recording
 
         title = f"{args.controller} on {spec['name']} (service, recorded telemetry)"
-        out["plot"] = str(plot_recording(rec, args.plot, title))
+        shown = Recording.load(args.record) if writer else rec
+        out["plot"] = str(plot_recording(shown, args.plot, title))
     if args.json:
         _print_json(out)
     else:
@@ -134,6 +143,29 @@ def cmd_run(args: argparse.Namespace) -> int:
         for n in res.notes:
             print(f"  note: {n}")
     return 0 if (res.lost == 0 and len(rec) == res.expected) else 1
+
+
+# ---------------------------------------------------------------------------- record
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from ehss_rt.host.record import record, stop_on_signals
+
+    stop = stop_on_signals()
+    ep = endpoints_from_args(args)
+    try:
+        with ep.client() as c, ep.telemetry_sub(health=False) as tlm:
+            out = record(c, tlm, args.out, seconds=args.seconds, rotate_mb=args.rotate_mb,
+                         rotate_s=args.rotate_s, stop=stop)
+    except ValueError as exc:
+        print(f"ehss-host record: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        _print_json(out)
+    else:
+        print(f"recorded {out['samples']} samples ({out['lost']} lost) into "
+              f"{len(out['files'])} file(s): {', '.join(out['files'])}")
+    return 0 if out["lost"] == 0 else 1
 
 
 # ---------------------------------------------------------------------------- watch
@@ -295,11 +327,21 @@ def build_parser() -> argparse.ArgumentParser:
                    "than the service's start_tolerance_m is refused)")
     r.add_argument("--t-start", type=float, default=0.0,
                    help="indices from this many seconds into the run (skip the start-up)")
-    r.add_argument("--record", default=None, help="recording file (.csv, or .npz compact)")
+    r.add_argument("--record", default=None,
+                   help="recording file: .csv, .npz (compact), .mcap (written as it records)")
     r.add_argument("--plot", default=None, help="figure file (PNG/PDF/SVG)")
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
+
+    rc = sub.add_parser("record", help="record the telemetry stream to MCAP until stopped")
+    rc.add_argument("out", help="output .mcap (with rotation: OUT-0000.mcap, ...)")
+    rc.add_argument("--seconds", type=float, default=None, help="stop after S seconds")
+    rc.add_argument("--rotate-mb", type=float, default=None, help="new file every M MB")
+    rc.add_argument("--rotate-s", type=float, default=None, help="new file every S seconds")
+    rc.add_argument("--json", action="store_true")
+    add_connection_args(rc)
+    rc.set_defaults(func=cmd_record)
 
     w = sub.add_parser("watch", help="live view of state and error")
     add_connection_args(w)

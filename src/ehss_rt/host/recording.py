@@ -4,7 +4,8 @@ run on what (config, versions, reference, controller).
 CSV: ``# key: <json>`` header lines, then one header row of field names, then one row per
 sample (``pandas.read_csv(path, comment="#")`` reads it). NPZ (``.npz``): the same columns
 as float64/int64 arrays and the metadata as a JSON string in ``meta`` -- about 10x smaller
-and exact, for long runs.
+and exact. MCAP (``.mcap``): written while recording, crash-safe, for long runs
+(ehss_rt.host.mcap_rec).
 """
 
 from __future__ import annotations
@@ -34,13 +35,18 @@ class Recording:
     cols: dict[str, list[Any]] = field(default_factory=dict)
     lost: int = 0  # samples missing inside the recorded range (sequence gaps)
     _next: int | None = None
+    # issue 9: a sink gets every kept slice as it arrives (a crash-safe file writer);
+    # keep = False then holds nothing in memory (count says how many went through)
+    sink: Any = None
+    keep: bool = True
+    count: int = 0
 
     def __post_init__(self) -> None:
         for f in self.fields:
             self.cols.setdefault(f, [])
 
     def __len__(self) -> int:
-        return len(self.cols["seq"]) if "seq" in self.cols else 0
+        return max(self.count, len(self.cols["seq"]) if "seq" in self.cols else 0)
 
     def add_batch(self, cols: dict[str, list[Any]], from_seq: int | None = None,
                   to_seq: int | None = None) -> int:
@@ -61,8 +67,12 @@ class Recording:
             self.lost += seqs[lo] - from_seq  # the first samples never arrived
         if self._next is not None and seqs[lo] > self._next:
             self.lost += seqs[lo] - self._next
-        for f in self.fields:
-            self.cols[f].extend(cols[f][lo:hi])
+        if self.sink is not None:
+            self.sink({f: cols[f][lo:hi] for f in self.fields})
+        if self.keep:
+            for f in self.fields:
+                self.cols[f].extend(cols[f][lo:hi])
+        self.count += hi - lo
         self._next = seqs[hi - 1] + 1
         return hi - lo
 
@@ -101,6 +111,10 @@ class Recording:
     @classmethod
     def load(cls, path: str | Path) -> Recording:
         p = Path(path)
+        if p.suffix == ".mcap":  # written as recorded (ehss_rt.host.mcap_rec)
+            from ehss_rt.host.mcap_rec import read_mcap
+
+            return read_mcap(p)
         if p.suffix == ".npz":
             with np.load(p) as z:
                 meta_npz: dict[str, Any] = json.loads(str(z["meta"]))

@@ -43,13 +43,18 @@ def _state_is(status: dict[str, Any], *names: str) -> bool:
 def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], controller: str,
                    duration: float, *, rate_hz: float = 1000.0, t_start: float = 0.0,
                    progress: Progress | None = None,
-                   meta: dict[str, Any] | None = None, approach: bool = False) -> RunResult:
+                   meta: dict[str, Any] | None = None, approach: bool = False,
+                   writer: Any = None) -> RunResult:
     """Run `spec` with `controller` for `duration` s and record every telemetry sample.
 
     The recording starts at the sample in which the loop applied `start` (the service
     reports its sequence number) and holds exactly duration * rate_hz samples unless some
     were lost, which is counted, never hidden. The indices use the samples from t_start
     seconds into the run on (0: all of them), as `ehss-rt simulate --t-start` does.
+
+    `writer` (an ehss_rt.host.mcap_rec.McapWriter factory: fields, meta -> writer): every
+    sample goes to the file as it arrives and nothing is kept in memory; the indices are
+    then accumulated as the samples pass (ehss_rt.host.running_indices).
     """
     t_wall = time.monotonic()
     hello = client.hello()
@@ -85,6 +90,23 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
             "status_before": st, "config": config, "versions": _versions(),
             "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **(meta or {}),
         })
+        sink = running = None
+        if writer is not None:
+            from ehss_rt.host.running_indices import RunningIndices
+
+            sink, running = writer(fields, rec.meta), RunningIndices(t_start)
+            t_first: list[float] = []
+
+            def tee(cols: dict[str, list[Any]]) -> None:
+                sink.write(cols)
+                if not t_first:
+                    t_first.append(cols["t"][0] - 1.0 / rate_hz)
+                t_off = t_first[0]
+                for tt, xx, rr, uu in zip(cols["t"], cols["x"], cols["ref"], cols["u"],
+                                          strict=True):
+                    running.add(tt - t_off, xx, rr, uu)
+
+            rec.sink, rec.keep = tee, False
         # The loop applied `start` at the end of the period stamped t0; the trajectory
         # runs from the next sample on. Find that sample's seq in the stream.
         t0 = float(started.get("t0", -1.0)) + float(started.get("approach_s") or 0.0)
@@ -127,6 +149,14 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
     lost = rec.lost + missing_tail
     rec.lost = lost
     indices = None
+    if running is not None:
+        try:
+            indices = running.as_dict() | {"t_start_s": t_start}
+        except ValueError as exc:
+            notes.append(f"indices: {exc}")
+        rec.meta["indices"] = indices
+        sink.close({"lost": lost, "samples": len(rec), "indices": indices, "notes": notes})
+        return RunResult(rec, indices, lost, n_want, time.monotonic() - t_wall, notes)
     if len(rec):
         from ehss_rt.indices import tracking_indices
 
