@@ -30,6 +30,7 @@ from ehss_rt.errors import first_error
 from ehss_rt.rig import Command, Measurement, Rig
 from ehss_sim.drill import FaultDrill
 from ehss_sim.plant import Plant
+from ehss_sim.sim_faults import SimFault
 
 if TYPE_CHECKING:
     from ehss_rt.config import Config
@@ -93,6 +94,7 @@ class SimRig(Rig):
         self.gaps_capped = 0
         self.max_gap = 0.0
         self.drill: FaultDrill | None = None
+        self.fault: SimFault | None = None  # injected fault (ehss_sim.sim_faults)
 
     simulates_physics = True  # plant_s is the plant's share of each period
 
@@ -141,6 +143,8 @@ class SimRig(Rig):
         self.plant.measure(self._m)
         if self.drill is not None:
             self.drill.apply(self._m)
+        if self.fault is not None:
+            self.fault.on_read(self._m)
         self.reads += 1
         self.plant_s = time.perf_counter() - c
         return self._m
@@ -156,6 +160,8 @@ class SimRig(Rig):
 
     def _write(self, command: Command) -> None:
         u = command.u if command.enable else 0.0
+        if self.fault is not None:
+            u = self.fault.valve(u)
         self._u = u
         self._t_write = self.clock() if self.mode == "realtime" else 0.0
         self.writes += 1
@@ -164,10 +170,22 @@ class SimRig(Rig):
             self.plant.step(u, self.period)
             self.plant_s += time.perf_counter() - c
 
+    def inject(self, kind: str, value: float = 0.0) -> SimFault:
+        """Arm one fault (ehss_sim.sim_faults) from now on; replaces any other."""
+        f = SimFault(kind, value)
+        self.fault = f
+        return f
+
+    def clear_faults(self) -> None:
+        self.fault = None
+
     def _safe_output(self) -> None:
         # the valve's own null: spool centred regardless of what the loop does next
-        self._u = 0.0
+        # (a stuck spool stays stuck: that is what makes it a fault)
         self.safe_outputs += 1
+        if self.fault is not None and self.fault.kind == "stuck_valve":
+            return
+        self._u = 0.0
 
     def _close_io(self) -> None:
         self._u = 0.0

@@ -14,6 +14,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from ehss_rt.blackbox import BlackBoxConfig
 from ehss_rt.channel.config import ChannelConfig
 from ehss_rt.controllers import ControllerConfig
 from ehss_rt.errors import first_error
@@ -42,6 +43,7 @@ class Config(BaseModel):
     loop: LoopConfig = Field(default_factory=LoopConfig)
     supervisor: SupervisorConfig = Field(default_factory=SupervisorConfig)
     channel: ChannelConfig = Field(default_factory=ChannelConfig)
+    blackbox: BlackBoxConfig = Field(default_factory=BlackBoxConfig)  # issue 9
 
 
 def _first_error(exc: ValidationError) -> str:

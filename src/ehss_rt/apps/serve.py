@@ -55,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     channel = None
+    blackbox = None
     crashed = False
     try:
         try:
@@ -69,6 +70,12 @@ def run(args: argparse.Namespace) -> int:
             f"rt: "
             + ", ".join(f"{k} asked {v['asked']} granted {v['granted']}" for k, v in rt.items())
         )
+        if cfg.blackbox.dir:  # issue 9: every latched fault leaves a file
+            from ehss_rt.blackbox import BlackBox
+
+            blackbox = BlackBox(svc, cfg.blackbox)
+            blackbox.start()
+            _log(f"black box: {cfg.blackbox.dir}")
         if cfg.channel.enabled and not args.no_channel:
             from ehss_rt.channel.server import ChannelServer
 
@@ -118,6 +125,9 @@ def run(args: argparse.Namespace) -> int:
         if channel is not None:
             channel.stop()
         final = svc.stop()
+        if blackbox is not None:
+            blackbox.stop()
+            final["blackbox"] = blackbox.health()
         for s, h in old.items():
             signal.signal(s, h)
     final["tracking"] = _tracking(svc)

@@ -168,6 +168,31 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0 if out["lost"] == 0 else 1
 
 
+# ---------------------------------------------------------------------------- blackbox
+
+
+def cmd_blackbox(args: argparse.Namespace) -> int:
+    from ehss_rt.blackbox import list_files
+
+    if args.action == "list":
+        rows = list_files(args.target)
+        if args.json:
+            _print_json(rows)
+        for r in [] if args.json else rows:
+            print(f"{r['file']}  {r['code']} at period {r['period']}  {r['samples']} samples"
+                  f"  lost {r['lost']}  {r['message']}")
+        return 0
+    from ehss_rt.host.plot import plot_recording
+    from ehss_rt.host.recording import Recording
+
+    rec = Recording.load(args.target)
+    bb = rec.meta.get("blackbox") or {}
+    out = args.out or str(Path(args.target).with_suffix(".png"))
+    title = f"black box: {bb.get('code')} at period {bb.get('period')}"
+    print(plot_recording(rec, out, title))
+    return 0
+
+
 # ---------------------------------------------------------------------------- watch
 
 
@@ -342,6 +367,13 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--json", action="store_true")
     add_connection_args(rc)
     rc.set_defaults(func=cmd_record)
+
+    bb = sub.add_parser("blackbox", help="list or plot the service's fault black-box files")
+    bb.add_argument("action", choices=("list", "plot"))
+    bb.add_argument("target", help="list: the [blackbox] dir; plot: one fault-*.mcap file")
+    bb.add_argument("--out", default=None, help="plot: figure file (default FILE.png)")
+    bb.add_argument("--json", action="store_true")
+    bb.set_defaults(func=cmd_blackbox)
 
     w = sub.add_parser("watch", help="live view of state and error")
     add_connection_args(w)

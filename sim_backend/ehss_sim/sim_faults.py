@@ -1,0 +1,67 @@
+"""Fault injection for the in-process simulated rig: what a broken sensor or valve does to
+the samples and the spool, injected while the axis runs (the fault benchmark's seam).
+
+`SimRig.inject(kind, ...)` arms one fault; `SimRig.clear_faults()` removes it. Each kind
+changes what `read` returns or what the spool does, never the service's own code:
+
+- ``freeze``: position value frozen, counter still advancing (a stuck read-out)
+- ``missing``: no fresh sample (``fresh = False``, counter repeated)
+- ``nan``: position NaN
+- ``x_range``: position jumps by `value` metres (beyond the stroke)
+- ``p_range``: P1 reads `value` Pa (beyond the pressure range)
+- ``stuck_valve``: the spool stays at `value` V whatever is written (a stuck spool)
+- ``read_error``: `read` raises, as a broken device would
+- ``status``: the rig reports status bits `value`
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ehss_rt.rig import Measurement, RigError
+
+KINDS = ("freeze", "missing", "nan", "x_range", "p_range", "stuck_valve", "read_error", "status")
+
+
+@dataclass
+class SimFault:
+    kind: str
+    value: float = 0.0
+    _frozen: float = math.nan
+    _seq: int = -1
+    injected: int = 0  # samples touched
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"sim fault: unknown kind {self.kind!r}; known: {list(KINDS)}")
+
+    def on_read(self, m: Measurement) -> None:
+        """Change this period's sample in place (SimRig.read)."""
+        k = self.kind
+        if k == "stuck_valve":
+            return
+        self.injected += 1
+        if k == "freeze":
+            if self._frozen != self._frozen:
+                self._frozen = m.x
+            m.x = self._frozen
+        elif k == "missing":
+            if self._seq < 0:
+                self._seq = m.seq
+            m.seq = self._seq
+            m.fresh = False
+        elif k == "nan":
+            m.x = math.nan
+        elif k == "x_range":
+            m.x += self.value
+        elif k == "p_range":
+            m.p1 = self.value
+        elif k == "read_error":
+            raise RigError("injected", "sim rig: injected read failure")
+        elif k == "status":
+            m.status = int(self.value)
+
+    def valve(self, u: float) -> float:
+        """The spool command that really takes effect (SimRig.write)."""
+        return self.value if self.kind == "stuck_valve" else u

@@ -1,0 +1,80 @@
+"""The fault black box (issue 9) on a real lock-step Service on the simulated rig: a fault
+injected through the rig latches, and the black-box thread writes the pre_s before and
+the post_s after it (1 s and 0.5 s here; 10 s and 1 s by default) with the fault record
+and the config; disk use is bounded (oldest removed first); `ehss-host blackbox
+list|plot` read the files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from ehss_sim.sim_rig import SimRig
+
+from ehss_rt.blackbox import BlackBox, list_files
+from ehss_rt.config import config_from_dict
+from ehss_rt.host.recording import Recording
+from ehss_rt.service import Service
+from ehss_rt.telemetry import FAULT_INDEX
+
+HOST = [sys.executable, "-c", "import sys; from ehss_rt.host.cli import main; sys.exit(main())"]
+
+
+def _fault_and_reset(svc: Service, rig: SimRig, kind: str, value: float = 0.0) -> int:
+    """Let 1.2 s run, inject `kind`, wait for the latch, clear it, reset; the period."""
+    svc.wait_periods(1_200, timeout=60.0)
+    n = svc.sup.faults
+    rig.inject(kind, value)
+    deadline = time.monotonic() + 10.0
+    while svc.sup.faults == n and time.monotonic() < deadline:
+        time.sleep(0.001)
+    k = svc.sup.fault_period
+    rig.clear_faults()
+    svc.wait_periods(700, timeout=60.0)  # the post_s after the fault
+    svc.call("reset")
+    return k
+
+
+def test_each_latched_fault_leaves_a_bounded_file(tmp_path: Path) -> None:
+    bb_dir = tmp_path / "bb"
+    cfg = config_from_dict({"loop": {"mode": "lockstep"}, "controller": {"name": "pid"},
+                            "blackbox": {"dir": str(bb_dir), "max_files": 2,
+                                         "pre_s": 1.0, "post_s": 0.5}})
+    rig = SimRig.from_config(cfg)
+    svc = Service(cfg, rig)
+    svc.start()
+    box = BlackBox(svc, cfg.blackbox)
+    box.start()
+    try:
+        ks = [_fault_and_reset(svc, rig, kind, v)
+              for kind, v in (("nan", 0.0), ("p_range", 30e6), ("x_range", 0.5))]
+        deadline = time.monotonic() + 10.0
+        while len(box.written) < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        box.stop()
+        svc.stop()
+    assert len(box.written) == 3 and box.removed == 1 and not box.errors
+    files = list_files(bb_dir)
+    assert [f["code"] for f in files] == ["out_of_range", "out_of_range"]  # oldest went
+    rec = Recording.load(files[-1]["file"])
+    bb = rec.meta["blackbox"]
+    assert bb["period"] == ks[-1] and bb["fault"]["code"] == "out_of_range"
+    assert "position x=" in bb["fault"]["message"]
+    assert rec.meta["config"]["blackbox"]["max_files"] == 2
+    seq = rec.cols["seq"]
+    assert seq == list(range(ks[-1] - 1_000, ks[-1] + 501)) and rec.lost == 0
+    i = seq.index(ks[-1])
+    assert rec.cols["fault"][i] == FAULT_INDEX["out_of_range"] and rec.cols["fault"][i - 1] == 0
+    r = subprocess.run([*HOST, "blackbox", "list", str(bb_dir), "--json"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert [x["file"] for x in json.loads(r.stdout)] == [f["file"] for f in files]
+    png = tmp_path / "f.png"
+    r = subprocess.run([*HOST, "blackbox", "plot", files[-1]["file"], "--out", str(png)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert png.stat().st_size > 10_000
