@@ -12,16 +12,19 @@ changes what `read` returns or what the spool does, never the service's own code
 - ``stuck_valve``: the spool stays at `value` V whatever is written (a stuck spool)
 - ``read_error``: `read` raises, as a broken device would
 - ``status``: the rig reports status bits `value`
+- ``slow``: every `read` takes `value` seconds longer (an I/O stall: loop overruns)
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 from ehss_rt.rig import Measurement, RigError
 
-KINDS = ("freeze", "missing", "nan", "x_range", "p_range", "stuck_valve", "read_error", "status")
+KINDS = ("freeze", "missing", "nan", "x_range", "p_range", "stuck_valve", "read_error", "status",
+         "slow")
 
 
 @dataclass
@@ -31,6 +34,7 @@ class SimFault:
     _frozen: float = math.nan
     _seq: int = -1
     injected: int = 0  # samples touched
+    first_read: int = -1  # the rig's read count when the fault first touched a sample
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -61,6 +65,8 @@ class SimFault:
             raise RigError("injected", "sim rig: injected read failure")
         elif k == "status":
             m.status = int(self.value)
+        elif k == "slow":
+            time.sleep(self.value)
 
     def valve(self, u: float) -> float:
         """The spool command that really takes effect (SimRig.write)."""

@@ -63,7 +63,7 @@ class Service:
                 raise ConfigError(str(exc)) from None
             rig = cls.from_config(config)
         self.rig = rig
-        self.sup = Supervisor(config.supervisor, dt, rig)
+        self.sup = Supervisor(config.supervisor, dt, rig, config.nominal)
         self.period = dt  # [s]
         self.core = Period(config, dt, self.sup)
         self.telemetry = TelemetryRing()
@@ -262,6 +262,9 @@ class Service:
             code, msg = sup.check_active(t, p.v_meas if ok else 0.0)
             if code:
                 self._trip(code, msg, k)
+        code = sup.check_motion(m, ok and sup.state == ACTIVE)  # frozen sensor (issue 9)
+        if code and sup.motion is not None:
+            self._trip(code, sup.motion.describe(), k)
         # --- reference and control, or the fault's output
         enable = False
         u = 0.0

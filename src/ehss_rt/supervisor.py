@@ -46,8 +46,10 @@ from typing import TYPE_CHECKING, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ehss_rt.errors import CodedError
+from ehss_rt.plausibility import MotionPlausibility
 
 if TYPE_CHECKING:
+    from ehss_rt.model import HydraulicParams
     from ehss_rt.rig import Measurement, Rig
 
 # Lifecycle states: the telemetry's `state` column indexes STATE_NAMES.
@@ -68,6 +70,7 @@ FAULT_CODES: tuple[str, ...] = (
     "rig_status",  # backend reported status bits
     "velocity",  # measured |dx/dt| beyond velocity_trip
     "internal",  # an exception in the service's own per-period code
+    "frozen_sensor",  # measured motion disagrees with valve flow and pressures (issue 9)
 )
 FAULT_INDEX: dict[str, int] = {c: i for i, c in enumerate(FAULT_CODES)}
 
@@ -82,10 +85,11 @@ F_HEARTBEAT = FAULT_INDEX["host_heartbeat"]
 F_STATUS = FAULT_INDEX["rig_status"]
 F_VELOCITY = FAULT_INDEX["velocity"]
 F_INTERNAL = FAULT_INDEX["internal"]
+F_FROZEN = FAULT_INDEX["frozen_sensor"]
 
 # faults after which the measurement or the rig cannot be trusted to close a hold loop
 _NULL_ONLY = frozenset(
-    (F_RIG_READ, F_RIG_WRITE, F_STALE, F_NONFINITE, F_RANGE, F_STATUS, F_INTERNAL)
+    (F_RIG_READ, F_RIG_WRITE, F_STALE, F_NONFINITE, F_RANGE, F_STATUS, F_INTERNAL, F_FROZEN)
 )
 
 Event = Literal["start", "activate", "deactivate", "fault", "reset", "stop"]
@@ -168,6 +172,26 @@ class SupervisorConfig(BaseModel):
     )
     hold_kp: float = Field(2000.0, ge=0.0, le=1e6, description="hold law gain [V/m]")
     hold_kd: float = Field(0.0, ge=0.0, le=1e4, description="hold law damping [V s/m]")
+    # frozen position sensor (ehss_rt.plausibility): measured vs flow-implied motion
+    frozen_window_s: float = Field(
+        0.03, ge=0.0, le=1.0, description="sliding window of the frozen-sensor check [s]; 0 = off"
+    )
+    frozen_min_motion_m: float = Field(
+        0.15e-3, gt=0.0, le=0.1,
+        description="check only when the valve flow implies more motion than this per window [m]",
+    )
+    frozen_spool_tau_s: float = Field(
+        0.003, ge=0.0, le=0.1, description="valve spool time constant in the flow prediction [s]"
+    )
+    frozen_model_factor: float = Field(
+        3.0, ge=1.0, le=100.0,
+        description="beta_e and Ctl may be off by this factor either way: the check uses the "
+        "smallest motion any of them implies",
+    )
+    frozen_ratio: float = Field(
+        0.2, gt=0.0, lt=1.0,
+        description="frozen_sensor when the measured motion is below this share of the implied",
+    )
 
     @model_validator(mode="after")
     def _ordered(self) -> SupervisorConfig:
@@ -193,7 +217,13 @@ class Supervisor:
     plain attributes other threads may read for status. `rig` (None offline) gets the
     lifecycle hooks and the safe output."""
 
-    def __init__(self, cfg: SupervisorConfig, period: float, rig: Rig | None = None) -> None:
+    def __init__(
+        self,
+        cfg: SupervisorConfig,
+        period: float,
+        rig: Rig | None = None,
+        nominal: HydraulicParams | None = None,
+    ) -> None:
         self.cfg = cfg
         self.period = period
         self.rig = rig
@@ -205,6 +235,7 @@ class Supervisor:
         self.faults = 0  # latched faults so far
         self.fault_counts = [0] * len(FAULT_CODES)
         self.suppressed = 0  # fault conditions seen while already latched
+        self.last_fault: dict | None = None  # kept past a reset (the black box reads it)
         self.rig_errors = 0  # rig I/O errors once a fault has latched (safe output kept on)
         self.holding = False  # latched fault with reaction hold still holding
         self.x_hold = 0.0
@@ -225,6 +256,14 @@ class Supervisor:
             (F_STALE, self._stale, self._stale_msg),
             (F_RANGE, self._out_of_range, self._range_msg),
         ]
+        # frozen-sensor check: needs the nominal model (the service passes it)
+        self.motion: MotionPlausibility | None = None
+        n = round(cfg.frozen_window_s / period)
+        if nominal is not None and n > 0:
+            self.motion = MotionPlausibility(
+                nominal, period, n, cfg.frozen_min_motion_m, cfg.frozen_ratio,
+                cfg.frozen_spool_tau_s, cfg.frozen_model_factor,
+            )
         self.ACTIVE: list[ActiveTrip] = [
             (F_HEARTBEAT, self._heartbeat_lost, self._heartbeat_msg),
             (F_VELOCITY, self._too_fast, self._velocity_msg),
@@ -284,6 +323,7 @@ class Supervisor:
         reaction = self.cfg.heartbeat_reaction if code == F_HEARTBEAT else self.cfg.fault_reaction
         self.holding = reaction == "hold" and code not in _NULL_ONLY
         self.x_hold = x_good
+        self.last_fault = self.fault_dict()
         if self.rig is not None:
             try:
                 self.rig.on_fault()
@@ -330,6 +370,18 @@ class Supervisor:
             if test(t, v_meas):
                 return code, msg(t, v_meas)
         return 0, ""
+
+    def check_motion(self, m: Measurement, active: bool) -> int:
+        """F_FROZEN if the measured motion disagrees with the valve flow (plausibility);
+        `active`: a good sample while ACTIVE (else the window starts again)."""
+        mp = self.motion
+        if mp is None:
+            return 0
+        if not active:
+            if mp._filled:
+                mp.reset()
+            return 0
+        return F_FROZEN if mp.update(m.x, m.p1, m.p2, self.u_last) else 0
 
     def _nonfinite(self, m: Measurement) -> bool:
         x, p1, p2 = m.x, m.p1, m.p2

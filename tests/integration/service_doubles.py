@@ -18,7 +18,8 @@ class FaultyRig(SimRig):
     """The real sim rig; from read number `arm_at` on it misbehaves as `mode` says:
     read_raises, write_raises, out_of_range, nan, stale, status, slow (sleep in read)."""
 
-    mode: str = ""
+    # not `mode`: that is SimRig's lockstep/realtime switch (shadowing it froze the plant)
+    fault_mode: str = ""
     arm_at: int = -1
     slow_s: float = 0.003
     slow_periods: int = 1 << 30
@@ -28,11 +29,11 @@ class FaultyRig(SimRig):
         for k, v in kw.items():
             setattr(self, k, v)
         self.arm_at = self.reads + ahead
-        self.mode = mode
+        self.fault_mode = mode
         return self.arm_at
 
     def _armed(self, n: int) -> bool:
-        return self.mode != "" and 0 <= self.arm_at <= n
+        return self.fault_mode != "" and 0 <= self.arm_at <= n
 
     def read(self) -> Measurement:
         n = self.reads  # index of this read == loop period
@@ -41,7 +42,7 @@ class FaultyRig(SimRig):
             return m
         if self.failed_at < 0:
             self.failed_at = n
-        mode = self.mode
+        mode = self.fault_mode
         if mode == "read_raises":
             raise RigError("io", f"injected read failure at read {n}")
         if mode == "out_of_range":
@@ -57,7 +58,7 @@ class FaultyRig(SimRig):
         return m
 
     def write(self, command: Any) -> None:
-        if self.mode == "write_raises" and self._armed(self.reads - 1):
+        if self.fault_mode == "write_raises" and self._armed(self.reads - 1):
             if self.failed_at < 0:
                 self.failed_at = self.reads - 1
             raise RigError("io", "injected write failure")

@@ -47,7 +47,7 @@ def _assert_refused_then_reset(svc) -> None:
     with pytest.raises(ServiceError) as ei:
         svc.call("activate")
     assert ei.value.code == "faulted"
-    svc.rig.mode = ""  # the backend recovers
+    svc.rig.fault_mode = ""  # the backend recovers
     assert svc.call("reset")["state"] == "inactive"
     assert svc.wait_periods(20)
     assert svc.status()["state"] == "inactive"
@@ -107,7 +107,7 @@ def test_consecutive_overruns_fault_and_isolated_one_does_not() -> None:
         assert svc.health()["overruns"] >= 1
         assert sample(svc, at)["state"] == ACTIVE
         # three in a row: fault at the third
-        svc.rig.mode = ""
+        svc.rig.fault_mode = ""
         at = svc.rig.arm("slow", slow_periods=10)
         f = _assert_latched(svc, "overruns", at + 2, lag=1)
         assert "3 consecutive overruns" in f["message"]

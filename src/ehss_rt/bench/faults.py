@@ -1,0 +1,375 @@
+"""`ehss-rt bench faults [--repeat N] [--kinds a,b] [--json]`: the fault matrix.
+
+The service runs in real time on the simulated rig with its real host link, the axis
+tracking exp-sine with the proposed controller, a telemetry subscriber on the link
+counting every sample, and the black box on. Each fault is injected through a real seam
+while the axis tracks:
+
+- the simulated rig's fault injection (ehss_sim.sim_faults): a frozen position with
+  its counter advancing, missing samples, NaN, position and pressure out of range, a
+  read that raises, rig status bits, a stuck-open spool, a stalled read (overruns);
+- real processes: the commanding host app (`ehss-host run`, its own process) killed
+  with SIGKILL and frozen with SIGSTOP mid-run;
+- each config section invalid at start (`ehss-rt serve` as a process).
+
+Measured per kind from the telemetry ring and the rig: the period the fault became
+observable (the rig's first faulty sample; for the host app, its last message), the
+detection window where detection needs one (`max_stale_periods`, the frozen-sensor
+window, `max_consecutive_overruns`, the heartbeat timeout, the velocity reaching
+`velocity_trip`), the period the valve output is safe (null: u = 0 with enable off; or
+the closed-loop hold), periods to safe counted from the end of that window, the fault
+code latched, telemetry samples lost on the link, the black-box file, and that
+reset -> activate -> tracking works again. Targets: safe within 3 periods after the
+window; reset works every time; 0 samples lost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from ehss_rt.telemetry import CONTROLLER_INDEX, FAULT, FAULT_CODES, STATE_NAMES
+
+EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+HOST = [sys.executable, "-c", "import sys; from ehss_rt.host.cli import main; sys.exit(main())"]
+
+# kind -> (SimFault kind, value, expected code, detection window name)
+SIL = {
+    "position_frozen": ("freeze", 0.0, "frozen_sensor", "frozen_window"),
+    "position_missing": ("missing", 0.0, "stale", "max_stale_periods"),
+    "position_nan": ("nan", 0.0, "nonfinite_measurement", None),
+    "position_out_of_range": ("x_range", 0.5, "out_of_range", None),
+    "pressure_out_of_range": ("p_range", 30e6, "out_of_range", None),
+    "rig_read_raises": ("read_error", 0.0, "rig_read", None),
+    "rig_status_bits": ("status", 4.0, "rig_status", None),
+    "valve_stuck_open": ("stuck_valve", 10.0, "velocity", "velocity_trip"),
+    "overrun_burst": ("slow", 0.0025, "overruns", "max_consecutive_overruns"),
+}
+PROCESS = ("host_app_killed", "host_app_frozen")
+CONFIG_SECTIONS = {  # one invalid key per section, and the key the message must name
+    "rig": ("[rig]\nbackend = \"nope\"\n", "rig.backend"),
+    "plant": ("[plant]\nbeta_e = -1.0\n", "plant.beta_e"),
+    "nominal": ("[nominal]\nm = 0.0\n", "nominal.m"),
+    "disturbance": ("[disturbance]\nF_freq = \"x\"\n", "disturbance.F_freq"),
+    "sensor": ("[sensor]\nx_quant = -1.0\n", "sensor.x_quant"),
+    "controller": ("[controller]\nname = \"nope\"\n", "controller.name"),
+    "reference": ("[reference]\nname = 42\n", "reference.name"),
+    "loop": ("[loop]\nrate_hz = 0\n", "loop.rate_hz"),
+    "supervisor": ("[supervisor]\nstroke_min = 0.2\n", "supervisor"),
+    "channel": ("[channel]\ncommand_port = 70000\n", "channel.command_port"),
+    "blackbox": ("[blackbox]\npre_s = -1\n", "blackbox.pre_s"),
+}
+QUICK = ("position_frozen", "position_nan", "host_app_killed")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--repeat", type=int, default=3, help="tries per kind (>= 1)")
+    p.add_argument("--sched-fifo", type=int, default=50,
+                   help="SCHED_FIFO priority of the service's loop (0 = off)")
+    p.add_argument("--kinds", default="all",
+                   help="comma list of kinds, 'quick' or 'all' (see the module doc)")
+
+
+def _kinds(arg: str) -> list[str]:
+    every = [*SIL, *PROCESS, "config_invalid"]
+    if arg == "all":
+        return every
+    if arg == "quick":
+        return list(QUICK)
+    ks = [k for k in arg.split(",") if k]
+    bad = sorted(set(ks) - set(every))
+    if bad or not ks:
+        raise SystemExit(f"ehss-rt bench faults: unknown kinds {bad}; known: {every}")
+    return ks
+
+
+class _Counter(threading.Thread):
+    """A telemetry subscriber on the real link, counting lost samples."""
+
+    def __init__(self, endpoint: str) -> None:
+        super().__init__(daemon=True, name="bench-faults-sub")
+        from ehss_rt.channel.client import Telemetry
+
+        self.tlm = Telemetry(endpoint, health=False)
+        self.stop_ev = threading.Event()
+
+    def run(self) -> None:
+        while not self.stop_ev.is_set():
+            self.tlm.recv(0.05)
+        self.tlm.close()
+
+
+class Rig:
+    """One real-time Service + host link + black box + subscriber, reused across trials."""
+
+    def __init__(self, workdir: Path, sched_fifo: int = 50) -> None:
+        from ehss_sim.sim_rig import SimRig
+
+        from ehss_rt.blackbox import BlackBox
+        from ehss_rt.channel.server import ChannelServer
+        from ehss_rt.config import config_from_dict
+        from ehss_rt.service import Service
+
+        self.cfg = config_from_dict({
+            "controller": {"name": "proposed"},
+            "channel": {"command_port": 0, "telemetry_port": 0},
+            # as on a rig (deploy/README.md): the loop under SCHED_FIFO, so that on this
+            # shared, loaded machine only the injected stall latches `overruns`
+            "loop": {"sched_fifo": sched_fifo, "gc": "freeze"},
+            # velocity_trip below the valve's top speed (95 mm/s at 10 V) and above the
+            # trajectories' (velocity_max): a runaway is caught before the stroke end
+            "supervisor": {"velocity_max": 0.04, "velocity_trip": 0.07},
+            "blackbox": {"dir": str(workdir / "blackbox"), "max_files": 1000},
+        })
+        self.rig = SimRig.from_config(self.cfg)
+        self.svc = Service(self.cfg, self.rig)
+        self.svc.start()
+        self.srv = ChannelServer(self.svc, self.cfg.channel)
+        self.srv.start()
+        self.box = BlackBox(self.svc, self.cfg.blackbox)
+        self.box.start()
+        self.sub = _Counter(self.srv.telemetry_endpoint)
+        self.sub.tlm.wait_connected(3.0)  # before its thread owns the socket
+        self.sub.start()
+        self.dt = self.svc.period
+        self.last_error = ""
+        self.work = workdir
+
+    def close(self) -> None:
+        self.sub.stop_ev.set()
+        self.sub.join(2.0)
+        self.srv.stop()
+        self.svc.stop()
+        self.box.stop()
+
+    def track(self) -> bool:
+        """reset (if faulted) -> activate -> exp-sine -> tracking 0.5 s; True if it works."""
+        from ehss_rt.service import ServiceError
+
+        svc = self.svc
+        try:
+            if STATE_NAMES[svc.sup.state] == "fault":
+                svc.call("reset")
+            x = svc.status()["x"]
+            sc = self.cfg.supervisor
+            if not sc.stroke_min <= x <= sc.stroke_max:
+                # a runaway left the piston at an end stop: the operator moves it back
+                # (here: the simulated plant is put back at 0), as on a rig before arming
+                self.rig.plant.reset(0.0)
+                time.sleep(0.05)
+            if STATE_NAMES[svc.sup.state] != "active":
+                svc.call("activate")
+            svc.call("load_trajectory", {"spec": {"name": "exp-sine"}, "duration": 600.0,
+                                         "approach": True})
+            for _ in range(20):
+                try:
+                    svc.call("start", {"approach": True})
+                    break
+                except ServiceError as exc:
+                    if exc.code != "trajectory_start":
+                        raise
+                    time.sleep(0.05)
+        except ServiceError as exc:
+            self.last_error = str(exc)
+            return False
+        time.sleep(1.0)
+        st = svc.status()
+        last = svc.telemetry.last() or {}
+        return (st["state"] == "active" and st["reference"]["mode"] == "trajectory"
+                and abs(last.get("e", 1.0)) < 2e-3)
+
+    def ring(self, lo: int, hi: int) -> dict[str, list]:
+        cols, _ = self.svc.telemetry.read(lo, hi - lo)
+        return cols
+
+
+def _safe(cols: dict[str, list], i: int) -> bool:
+    """Sample i is at the safe output: null (u = 0 in fault) or the closed-loop hold."""
+    if cols["state"][i] != FAULT:
+        return False
+    return cols["u"][i] == 0.0 or cols["controller"][i] == CONTROLLER_INDEX["hold"]
+
+
+def sil_trial(r: Rig, kind: str) -> dict[str, Any]:
+    fk, value, code, window = SIL[kind]
+    sup = r.svc.sup
+    ok = r.track()
+    lost0, files0, faults0 = r.sub.tlm.lost, len(r.box.written), sup.faults
+    f = r.rig.inject(fk, value)
+    deadline = time.monotonic() + 5.0
+    while sup.faults == faults0 and time.monotonic() < deadline:
+        time.sleep(0.001)
+    time.sleep(0.1)
+    r.rig.clear_faults()
+    k_obs = f.first_read
+    cols = r.ring(k_obs - 1, k_obs + 3000)
+    seq = cols["seq"]
+    base = seq[0] if seq else k_obs
+    i_obs = k_obs - base
+    n = len(seq)
+    # the detection window: where detection needs one, its end (in periods)
+    w = 0
+    if window == "max_stale_periods":
+        w = r.cfg.supervisor.max_stale_periods
+    elif window == "frozen_window":
+        w = round(r.cfg.supervisor.frozen_window_s / r.dt)
+    elif window == "max_consecutive_overruns":
+        w = r.cfg.loop.max_consecutive_overruns
+    elif window == "velocity_trip":  # the physics: until the piston is that fast
+        vt = r.cfg.supervisor.velocity_trip
+        ts, xs = cols["t"], cols["x"]
+        w = next((j - i_obs for j in range(i_obs + 1, n)
+                  if abs(xs[j] - xs[j - 1]) > vt * (ts[j] - ts[j - 1])), 0)
+    i_latch = next((j for j in range(i_obs, n) if cols["fault"][j]), None)
+    i_safe = next((j for j in range(i_obs, n) if _safe(cols, j)), None)
+    latched = FAULT_CODES[cols["fault"][i_latch]] if i_latch is not None else None
+    # the black box writes its file after the post-fault second
+    deadline = time.monotonic() + r.cfg.blackbox.post_s + 10.0
+    while len(r.box.written) == files0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    reset_ok = r.track()
+    return {
+        "tracking_before": ok, "expected": code, "latched": latched,
+        "window_periods": w,
+        "from_observable": None if i_safe is None else i_safe - i_obs,
+        "after_window": None if i_safe is None else max(0, i_safe - i_obs - w),
+        "reset_ok": reset_ok, "reset_error": None if reset_ok else r.last_error,
+        "lost": r.sub.tlm.lost - lost0,
+        "blackbox_file": len(r.box.written) > files0,
+    }
+
+
+def host_trial(r: Rig, kind: str) -> dict[str, Any]:
+    """The commanding host app (a real `ehss-host run` process) killed or frozen."""
+    ep = ["--command", r.srv.command_endpoint, "--telemetry", r.srv.telemetry_endpoint]
+    svc = r.svc
+    if STATE_NAMES[svc.sup.state] == "fault":
+        svc.call("reset")
+    if STATE_NAMES[svc.sup.state] == "active":
+        svc.call("deactivate")
+    lost0 = r.sub.tlm.lost
+    log = open(r.work / f"{kind}.log", "w")  # noqa: SIM115 (closed below)
+    p = subprocess.Popen([*HOST, "run", "--reference", "exp-sine", "--controller", "proposed",
+                          "--duration", "60", "--approach", "--quiet", *ep],
+                         stdout=log, stderr=log)
+    k_sig = k_hold = None
+    try:
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            st = svc.status()
+            if st["state"] == "active" and st["reference"]["mode"] == "trajectory":
+                break
+            time.sleep(0.02)
+        time.sleep(0.5)
+        k_sig = svc.k
+        p.send_signal(signal.SIGKILL if kind == "host_app_killed" else signal.SIGSTOP)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            if svc.status()["reference"]["mode"] == "hold":
+                k_hold = svc.k
+                break
+            time.sleep(0.0005)
+    finally:
+        if p.poll() is None:
+            p.send_signal(signal.SIGCONT)
+            p.kill()
+        p.wait(10)
+        log.close()
+    w = round(r.cfg.channel.heartbeat_timeout_s / r.dt)
+    st = svc.status()
+    after = None if k_hold is None else max(0, k_hold - k_sig - w)
+    reset_ok = r.track()
+    return {"tracking_before": k_sig is not None, "expected": "claim lost -> hold",
+            "latched": None if k_hold is None else "hold (claim lost; not a latched fault)",
+            "window_periods": w,
+            "from_observable": None if k_hold is None else k_hold - k_sig,
+            "after_window": after, "reset_ok": reset_ok and st["state"] == "active",
+            "reset_error": None if reset_ok else r.last_error,
+            "host_log": (r.work / f"{kind}.log").read_text()[-300:],
+            "lost": r.sub.tlm.lost - lost0, "blackbox_file": None}
+
+
+def config_trials(workdir: Path) -> list[dict[str, Any]]:
+    out = []
+    for section, (toml, key) in CONFIG_SECTIONS.items():
+        p = workdir / f"bad-{section}.toml"
+        p.write_text(toml + "[channel]\ncommand_port = 0\ntelemetry_port = 0\n"
+                     if section != "channel" else toml)
+        r = subprocess.run([*EHSS_RT, "serve", "--config", str(p), "--duration", "0.2"],
+                           capture_output=True, text=True, timeout=60)
+        out.append({"section": section, "exit": r.returncode,
+                    "refused": r.returncode == 2 and key in r.stderr,
+                    "message": r.stderr.strip().splitlines()[-1] if r.stderr else ""})
+    return out
+
+
+def _p50(v: list[int]) -> int | None:
+    return sorted(v)[len(v) // 2] if v else None
+
+
+def summarise(kind: str, tries: list[dict[str, Any]], window: str | None) -> dict[str, Any]:
+    safe = [t["after_window"] for t in tries if t["after_window"] is not None]
+    obs = [t["from_observable"] for t in tries if t["from_observable"] is not None]
+    return {
+        "kind": kind, "path": "sil" if kind in SIL else "process",
+        "detected_by": sorted({str(t["latched"]) for t in tries}),
+        "expected": tries[0]["expected"], "window": window,
+        "window_periods": max(t["window_periods"] for t in tries),
+        "periods_to_safe_p50": _p50(safe), "periods_to_safe_max": max(safe) if safe else None,
+        "from_observable_p50": _p50(obs), "from_observable_max": max(obs) if obs else None,
+        "safe_every_time": len(safe) == len(tries),
+        "latched_every_time": all(t["latched"] == t["expected"] for t in tries),
+        "reset_ok": sum(bool(t["reset_ok"]) for t in tries), "tries": len(tries),
+        "samples_lost": sum(t["lost"] for t in tries),
+        "blackbox_files": None if tries[0]["blackbox_file"] is None
+        else sum(bool(t["blackbox_file"]) for t in tries),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.repeat < 1:
+        raise SystemExit("ehss-rt bench faults: --repeat must be >= 1")
+    kinds = _kinds(args.kinds)
+    t0 = time.perf_counter()
+    rows: list[dict[str, Any]] = []
+    config_rows: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory(prefix="ehss-faults-") as tmp:
+        work = Path(tmp)
+        need = any(k in SIL or k in PROCESS for k in kinds)
+        r = Rig(work, args.sched_fifo) if need else None
+        try:
+            for kind in kinds:
+                if kind == "config_invalid":
+                    config_rows = config_trials(work)
+                    continue
+                assert r is not None
+                trial = sil_trial if kind in SIL else host_trial
+                tries = [trial(r, kind) for _ in range(args.repeat)]
+                window = SIL[kind][3] if kind in SIL else "heartbeat_timeout_s"
+                rows.append(summarise(kind, tries, window))
+        finally:
+            if r is not None:
+                r.close()
+    out = {
+        "repeat": args.repeat, "rows": rows, "config_invalid": config_rows,
+        "targets": {
+            "safe_within_3_after_window": all(
+                x["periods_to_safe_max"] is not None and x["periods_to_safe_max"] <= 3
+                for x in rows),
+            "reset_every_time": all(x["reset_ok"] == x["tries"] for x in rows),
+            "samples_lost": sum(x["samples_lost"] for x in rows),
+            "config_refused": all(c["refused"] for c in config_rows),
+        },
+        "cpu_count": os.cpu_count(), "wall_s": round(time.perf_counter() - t0, 1),
+    }
+    print(json.dumps(out) if args.json else json.dumps(out, indent=1))
+    return 0

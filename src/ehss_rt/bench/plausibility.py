@@ -1,0 +1,138 @@
+"""`ehss-rt bench plausibility [--suite all] [--json]`: the frozen-sensor check
+(ehss_rt.plausibility) on every run of the paper's comparison, through the service
+itself (a lock-step Service on the simulated rig, every controller x reference x
+scenario), and on a frozen sensor injected mid-run.
+
+Per run: faults latched (target: none), and `closest_mm`, the largest implied motion of
+a window whose measured path length was below the ratio: the check trips only above
+`frozen_min_motion_m`, so min_motion / closest is the safety margin. Per frozen run:
+periods from the freeze to the trip, the freeze injected at the first moment after
+`--freeze-at` when the reference moves at half its top speed or more (the valve open;
+target <= 50 periods, the window of 30 periods being the detection time itself).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from typing import Any
+
+from ehss_sim.sim_rig import SimRig
+from ehss_sim.study import CONTROLLERS, SUITES
+
+from ehss_rt.config import config_from_dict
+from ehss_rt.scenario import SCENARIO_NAMES, deep_merge, scenario_sections
+from ehss_rt.service import Service
+from ehss_rt.telemetry import FAULT_CODES
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--suite", default="all", choices=sorted(SUITES), help="compare suite")
+    p.add_argument("--controllers", default=",".join(CONTROLLERS), help="comma list")
+    p.add_argument("--freeze-at", type=float, default=2.0,
+                   help="frozen runs: freeze the position this long into the trajectory [s]")
+
+
+def _moving_after(reference: str, t: float) -> float:
+    """The first time >= t at which the reference moves at half its top speed or more
+    (a frozen sensor is observable only while the valve is open)."""
+    from ehss_rt.reference import build_reference
+    from ehss_rt.signals import RefSample
+
+    ref, r = build_reference({"name": reference}), RefSample()
+    ts = [i * 1e-3 for i in range(20000)]
+    v = []
+    for ti in ts:
+        ref.sample(ti, r)
+        v.append(abs(r.xd1))
+    top = max(v)
+    return next((ti for ti, vi in zip(ts, v, strict=True) if ti >= t and vi >= 0.5 * top), t)
+
+
+def _start(svc: Service) -> dict[str, Any]:
+    """start with an approach move; in lock-step the axis may move on between planning
+    (caller's thread) and applying (loop), so a refusal is retried a few times."""
+    from ehss_rt.service import ServiceError
+
+    for _ in range(20):
+        try:
+            return svc.call("start", {"approach": True})
+        except ServiceError as exc:
+            if exc.code != "trajectory_start":
+                raise
+            svc.wait_periods(50, timeout=60.0)
+    return svc.call("start", {"approach": True})
+
+
+def lockstep_run(scenario: str, controller: str, reference: str, duration: float,
+                 freeze_at: float | None = None, overlay: dict | None = None) -> dict[str, Any]:
+    """One run through a lock-step Service; optionally freeze the position sensor."""
+    data = deep_merge(scenario_sections(scenario), overlay or {})
+    data = deep_merge(data, {"loop": {"mode": "lockstep"}, "controller": {"name": controller}})
+    cfg = config_from_dict(data)
+    rig = SimRig.from_config(cfg)
+    svc = Service(cfg, rig)
+    svc.start()
+    try:
+        svc.call("load_trajectory", {"spec": {"name": reference}, "duration": duration})
+        svc.call("activate")
+        svc.wait_periods(300, timeout=60.0)  # the hold settles (the load sags the axis)
+        st = _start(svc)
+        k0 = round((st["t0"] + float(st.get("approach_s") or 0.0)) / svc.period)
+        k_end = k0 + round(duration / svc.period)
+        k_freeze = None
+        if freeze_at is not None:
+            k_target = k0 + round(_moving_after(reference, freeze_at) / svc.period)
+            while svc.k < k_target and svc.running:
+                time.sleep(0.0002)
+            k_freeze = svc.k
+            rig.inject("freeze")
+        while svc.k < k_end and svc.sup.fault_code == 0 and svc.running:
+            time.sleep(0.002)
+        sup = svc.sup
+        out: dict[str, Any] = {
+            "scenario": scenario, "controller": controller, "reference": reference,
+            "fault": FAULT_CODES[sup.fault_code] if sup.fault_code else None,
+            "closest_mm": round(sup.motion.closest * 1e3, 4) if sup.motion else None,
+        }
+        if k_freeze is not None:
+            out["periods_to_trip"] = sup.fault_period - k_freeze if sup.fault_code else None
+        return out
+    finally:
+        svc.stop()
+
+
+def run(args: argparse.Namespace) -> int:
+    ctrls = [c for c in args.controllers.split(",") if c]
+    unknown = sorted(set(ctrls) - set(CONTROLLERS))
+    if unknown:
+        raise SystemExit(f"ehss-rt bench plausibility: unknown controllers {unknown}")
+    t0 = time.perf_counter()
+    healthy, frozen = [], []
+    for sc in SCENARIO_NAMES:
+        for ref, (dur, _) in SUITES[args.suite].items():
+            for c in ctrls:
+                healthy.append(lockstep_run(sc, c, ref, dur))
+                frozen.append(lockstep_run(sc, c, ref, min(dur, args.freeze_at + 1.0),
+                                           freeze_at=args.freeze_at))
+    from ehss_rt.supervisor import SupervisorConfig
+
+    d = SupervisorConfig()
+    lat = [r["periods_to_trip"] for r in frozen if r["periods_to_trip"] is not None]
+    out = {
+        "window_s": d.frozen_window_s, "min_motion_mm": d.frozen_min_motion_m * 1e3,
+        "ratio": d.frozen_ratio, "model_factor": d.frozen_model_factor,
+        "spool_tau_s": d.frozen_spool_tau_s,
+        "healthy_runs": len(healthy),
+        "false_trips": sum(1 for r in healthy if r["fault"] is not None),
+        "closest_mm_max": max(r["closest_mm"] for r in healthy),
+        "frozen_runs": len(frozen),
+        "frozen_detected": sum(1 for r in frozen if r["fault"] == "frozen_sensor"),
+        "periods_to_trip_p50": sorted(lat)[len(lat) // 2] if lat else None,
+        "periods_to_trip_max": max(lat) if lat else None,
+        "healthy": healthy, "frozen": frozen,
+        "wall_s": round(time.perf_counter() - t0, 1),
+    }
+    print(json.dumps(out) if args.json else json.dumps(out, indent=1))
+    return 0

@@ -1,0 +1,155 @@
+"""Frozen position sensor: does the measured motion agree with what the valve opening and
+the chamber pressures imply?
+
+A position sensor can freeze while its frames keep coming with an advancing counter
+(a stuck encoder read-out, a gateway repeating its last value): every freshness check
+passes. Flow continuity says where the piston must have gone. Paper eq. (2)-(3), with
+the nominal model and the valve command written u (Ksv u = x_v, eq. (1)):
+
+    Q_L = Cd w Ksv u sqrt((Ps - sign(u) P_L) / rho)                     eq. (2)
+    A x2 = Q_L - Ctl P_L - Vt / (4 beta_e) dP_L/dt                      eq. (3)
+
+so over one period the piston moves, by the model,
+
+    dx_pred = dt (Q_L - Ctl P_L) / A - Vt / (4 beta_e A) (P_L,k - P_L,k-1)
+
+with Ksv u seen through the spool's first-order lag `spool_tau_s` (a valve's datasheet
+bandwidth; a chattering command makes no net flow through a lagging spool, though the
+sign-dependent root of eq. (2) would say so). The compressibility term makes a piston
+against a stop, where the flow only raises
+the pressure, predict no motion.
+
+Robust to the model: beta_e and Ctl are seldom known better than a factor (the
+uncertain scenario has beta_e -40 %, Ctl +100 %), and with the valve wide open against
+a 12 MPa pressure swing the compressibility term alone is a millimetre. Over a sliding
+window of N periods the prediction is therefore the SMALLEST motion any beta_e in
+[beta_e / f, beta_e f] and Ctl in [Ctl / f, Ctl f] allows (f = `model_factor`): with
+F = sum of the valve-flow term, L = sum of the leakage term, D = P_L,k - P_L,k-N,
+
+    S_pred = min |F - l L - c D| over l in [1/f, f] x leakage, c in [1/f, f] x compress.
+
+(linear in l and c: the minimum sits on a corner of the box, or is 0 when the corners
+differ in sign). The measured path length sum|dx_meas| (not the net displacement: a
+sensor that reports motion of any kind is not frozen, and noise only adds to it) must
+be at least `ratio` of S_pred whenever S_pred > `min_motion_m`. A frozen sensor gives
+sum|dx_meas| -> 0 while the valve keeps moving the piston: it trips after about
+(1 - ratio) N periods of motion. README "Frozen position sensor" has the measured
+margin over the compare suite.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ehss_rt.model import HydraulicParams
+
+
+class MotionPlausibility:
+    """Sliding-window check of measured path vs flow-implied displacement (module doc).
+    Loop thread only; O(1) per period, no allocation."""
+
+    def __init__(
+        self,
+        p: HydraulicParams,
+        dt: float,
+        window: int,
+        min_motion_m: float,
+        ratio: float,
+        spool_tau_s: float = 0.0,
+        model_factor: float = 1.0,
+    ) -> None:
+        self.n = n = max(2, window)
+        self.min_motion = min_motion_m
+        self.ratio = ratio
+        self._kq = dt * p.Cd * p.w * p.Ksv / math.sqrt(p.rho) / p.A  # dt Q_L / (A u sqrt dP)
+        kl = dt * p.Ctl / p.A  # leakage displacement per period per Pa
+        kc = p.Vt / (4.0 * p.beta_e * p.A)  # compressibility [m/Pa], eq. (3)
+        f = max(1.0, model_factor)
+        self._l = (kl / f, kl * f)
+        self._c = (kc / f, kc * f)
+        self._Ps = p.Ps
+        # the spool follows the command with a lag: x_v' = (Ksv u - x_v) / tau (Euler)
+        self._a = dt / (spool_tau_s + dt)
+        self._flow = [0.0] * n  # per-period valve-flow displacement [m]
+        self._leak = [0.0] * n  # per-period P_L (times kl gives the leakage) [Pa]
+        self._pl_hist = [0.0] * n  # P_L of the samples in the window [Pa]
+        self._path = [0.0] * n  # per-period |dx_meas| [m]
+        # the largest implied motion of a disagreeing window so far [m]: how close the
+        # check came to tripping (min_motion_m must stay above it on healthy runs)
+        self.closest = 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the window (after a bad sample, a state change, a reset)."""
+        self._filled = 0
+        self._i = 0
+        self._F = self._L = self._P = 0.0
+        self._x = self._pl = math.nan
+        self._uf = 0.0
+        for j in range(self.n):
+            self._flow[j] = self._leak[j] = self._pl_hist[j] = self._path[j] = 0.0
+        self.last_pred = self.last_meas = 0.0
+
+    def implied(self, F: float, L: float, D: float) -> float:
+        """min |F - l L - c D| over the parameter box (module doc)."""
+        lo = hi = 0.0
+        first = True
+        for lc in self._l:
+            for cc in self._c:
+                s = F - lc * L - cc * D
+                if first:
+                    lo = hi = s
+                    first = False
+                elif s < lo:
+                    lo = s
+                elif s > hi:
+                    hi = s
+        if lo <= 0.0 <= hi:
+            return 0.0
+        return lo if lo > 0.0 else -hi
+
+    def update(self, x: float, p1: float, p2: float, u_prev: float) -> bool:
+        """Add this period's sample; `u_prev` is the command held since the last one.
+        True when the measured motion disagrees with the implied (frozen sensor)."""
+        pl = p1 - p2
+        if self._x != self._x:  # first sample after reset: nothing to difference
+            self._x, self._pl = x, pl
+            return False
+        uf = self._uf = self._uf + self._a * (u_prev - self._uf)  # spool, in volts
+        dp = self._Ps - pl if uf > 0.0 else self._Ps + pl
+        q = self._kq * uf * math.sqrt(dp) if dp > 0.0 else 0.0
+        dpath = abs(x - self._x)
+        self._x = x
+        i = self._i
+        pl_old = self._pl_hist[i] if self._filled >= self.n else self._pl
+        if self._filled < self.n and self._filled == 0:
+            self._pl0 = self._pl  # P_L at the start of the first window
+        self._F += q - self._flow[i]
+        self._L += pl - self._leak[i]
+        self._P += dpath - self._path[i]
+        self._flow[i], self._leak[i], self._path[i] = q, pl, dpath
+        self._pl_hist[i] = pl
+        self._pl = pl
+        self._i = i + 1 if i + 1 < self.n else 0
+        if self._filled < self.n:
+            self._filled += 1
+            if self._filled < self.n:
+                return False
+            pl_old = self._pl0
+        # D = P_L now minus P_L one window ago (the sample before the window's first)
+        sp = self.implied(self._F, self._L, pl - pl_old)
+        sm = self._P
+        self.last_pred, self.last_meas = sp, sm
+        if sm < self.ratio * sp:  # disagreement; a trip if the implied motion is large
+            if sp > self.closest:
+                self.closest = sp
+            return sp > self.min_motion
+        return False
+
+    def describe(self) -> str:
+        return (
+            f"position sensor frozen: measured path {self.last_meas * 1e3:.4g} mm in the last "
+            f"{self.n} periods, valve flow and pressures imply at least "
+            f"{self.last_pred * 1e3:.4g} mm (trip below {self.ratio:g} of it when > "
+            f"{self.min_motion * 1e3:g} mm)"
+        )

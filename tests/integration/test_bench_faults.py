@@ -1,0 +1,49 @@
+"""`ehss-rt bench faults --kinds quick --repeat 1 --json` as a real process: the JSON
+has one row per kind with the documented keys, each fault latched with its code,
+reached the safe output, left a black-box file (latched faults), and reset ->
+activate -> tracking worked afterwards. The full matrix is run for the README, not here."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+KEYS = {"kind", "path", "detected_by", "expected", "window", "window_periods",
+        "periods_to_safe_p50", "periods_to_safe_max", "from_observable_p50",
+        "from_observable_max", "safe_every_time", "latched_every_time", "reset_ok", "tries",
+        "samples_lost", "blackbox_files"}
+
+pytestmark = pytest.mark.slow
+
+
+def test_quick_fault_matrix_structure_and_reset() -> None:
+    r = subprocess.run([*EHSS_RT, "bench", "faults", "--kinds", "quick", "--repeat", "1",
+                        "--json"], capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    rows = {row["kind"]: row for row in out["rows"]}
+    assert set(rows) == {"position_frozen", "position_nan", "host_app_killed"}
+    for row in rows.values():
+        assert set(row) == KEYS
+        assert row["tries"] == 1 and row["reset_ok"] == 1, row
+        assert row["safe_every_time"], row
+    assert rows["position_frozen"]["detected_by"] == ["frozen_sensor"]
+    assert rows["position_nan"]["detected_by"] == ["nonfinite_measurement"]
+    for k in ("position_frozen", "position_nan"):
+        assert rows[k]["latched_every_time"] and rows[k]["blackbox_files"] == 1
+    assert rows["host_app_killed"]["window"] == "heartbeat_timeout_s"
+    assert set(out["targets"]) == {"safe_within_3_after_window", "reset_every_time",
+                                   "samples_lost", "config_refused"}
+
+
+def test_bench_faults_validates_its_arguments() -> None:
+    r = subprocess.run([*EHSS_RT, "bench", "faults", "--repeat", "0"], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode != 0 and "--repeat must be >= 1" in r.stderr
+    r = subprocess.run([*EHSS_RT, "bench", "faults", "--kinds", "nope"], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode != 0 and "unknown kinds ['nope']" in r.stderr

@@ -1,0 +1,44 @@
+"""A position sensor frozen while its counter advances (issue 9): a lock-step Service on
+the simulated rig tracking the paper's multi-sine, the freeze injected through the rig
+while the axis moves; `frozen_sensor` latches within 50 periods with the valve null, and
+the same run without the freeze trips nothing."""
+
+from __future__ import annotations
+
+import pytest
+from ehss_sim.sim_rig import SimRig
+
+from ehss_rt.bench.plausibility import lockstep_run
+from ehss_rt.config import config_from_dict
+from ehss_rt.service import Service
+from ehss_rt.telemetry import FAULT, FAULT_INDEX
+
+
+@pytest.mark.parametrize("scenario", ["nominal", "uncertain"])
+def test_freeze_latches_within_50_periods_and_healthy_runs_do_not(scenario: str) -> None:
+    frozen = lockstep_run(scenario, "proposed", "sim-multisine", 2.5, freeze_at=1.5)
+    assert frozen["fault"] == "frozen_sensor"
+    assert 0 < frozen["periods_to_trip"] <= 50
+    healthy = lockstep_run(scenario, "proposed", "sim-multisine", 2.5)
+    assert healthy["fault"] is None and healthy["closest_mm"] < 0.15
+
+
+def test_frozen_sensor_nulls_the_valve_even_with_reaction_hold() -> None:
+    cfg = config_from_dict({"loop": {"mode": "lockstep"}, "controller": {"name": "pid"},
+                            "supervisor": {"fault_reaction": "hold"}})
+    rig = SimRig.from_config(cfg)
+    svc = Service(cfg, rig)
+    svc.start()
+    try:
+        svc.call("load_trajectory", {"spec": {"name": "exp-sine"}, "duration": 5.0})
+        svc.call("activate")
+        svc.call("start")
+        svc.wait_periods(1200, timeout=60.0)  # the sine at full speed
+        rig.inject("freeze")
+        svc.wait_periods(200, timeout=60.0)
+        cols, _ = svc.telemetry.read(svc.telemetry.head - 50, 50)
+    finally:
+        svc.stop()
+    assert svc.sup.fault_code == FAULT_INDEX["frozen_sensor"]
+    assert not svc.sup.holding  # the measurement is untrusted: no hold on it
+    assert all(s == FAULT for s in cols["state"]) and all(u == 0.0 for u in cols["u"])

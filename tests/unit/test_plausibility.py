@@ -1,0 +1,68 @@
+"""The frozen-sensor check (ehss_rt.plausibility, issue 9) on samples made by the
+nominal model's own equations (2)-(3): a healthy moving piston, a piston held against
+a stop with the valve open (the flow only compresses the oil), and a frozen position
+whose counter keeps coming."""
+
+from __future__ import annotations
+
+import math
+
+from ehss_rt.model import HydraulicParams
+from ehss_rt.plausibility import MotionPlausibility
+
+P = HydraulicParams()
+DT = 1e-3
+
+
+def _check(**kw: float) -> MotionPlausibility:
+    return MotionPlausibility(P, DT, window=30, min_motion_m=0.15e-3, ratio=0.2, **kw)
+
+
+def _flow_velocity(u: float, pl: float) -> float:
+    """Q_L / A of eq. (2) with no compression and no leakage (steady motion)."""
+    dp = P.Ps - pl if u > 0 else P.Ps + pl
+    return P.Cd * P.w * P.Ksv * u * math.sqrt(dp / P.rho) / P.A
+
+
+def test_healthy_motion_never_trips_and_frozen_trips_within_the_window() -> None:
+    chk = _check()
+    u, pl = 3.0, 2e6
+    v = _flow_velocity(u, pl) - P.Ctl * pl / P.A  # eq. (3) at constant P_L
+    x = 0.0
+    for _ in range(500):
+        x += v * DT
+        assert not chk.update(x, (P.Ps + pl) / 2, (P.Ps - pl) / 2, u)
+    assert chk.closest == 0.0  # the measured path matched the flow every window
+    x_frozen = x
+    k = next((k for k in range(1, 100)
+              if chk.update(x_frozen, (P.Ps + pl) / 2, (P.Ps - pl) / 2, u)), None)
+    assert k is not None and k <= 30 and "position sensor frozen" in chk.describe()
+
+
+def test_piston_against_a_stop_with_the_valve_open_does_not_trip() -> None:
+    chk = _check()
+    u, pl, x = 2.0, 0.0, 0.1
+    for _ in range(400):
+        q = _flow_velocity(u, pl) * P.A  # all the flow compresses the oil, eq. (3)
+        pl += 4.0 * P.beta_e / P.Vt * (q - P.Ctl * pl) * DT
+        if pl > 0.95 * P.Ps:
+            break
+        assert not chk.update(x, (P.Ps + pl) / 2, (P.Ps - pl) / 2, u)
+
+
+def test_a_softer_oil_than_the_model_within_the_factor_does_not_trip() -> None:
+    chk = _check(model_factor=3.0)
+    soft = 0.6 * P.beta_e  # the uncertain scenario's -40 %
+    u, pl, x = 2.0, 0.0, 0.1
+    for _ in range(300):
+        q = _flow_velocity(u, pl) * P.A
+        pl += 4.0 * soft / P.Vt * (q - P.Ctl * pl) * DT
+        assert not chk.update(x, (P.Ps + pl) / 2, (P.Ps - pl) / 2, u)
+    exact = _check(model_factor=1.0)  # the same samples with no tolerance: a trip
+    pl = 0.0
+    tripped = False
+    for _ in range(300):
+        q = _flow_velocity(u, pl) * P.A
+        pl += 4.0 * soft / P.Vt * (q - P.Ctl * pl) * DT
+        tripped |= exact.update(x, (P.Ps + pl) / 2, (P.Ps - pl) / 2, u)
+    assert tripped
