@@ -83,7 +83,8 @@ def lockstep_run(scenario: str, controller: str, reference: str, duration: float
         k_end = k0 + round(duration / svc.period)
         k_freeze = None
         if freeze_at is not None:
-            k_target = k0 + round(_moving_after(reference, freeze_at) / svc.period)
+            out_t = _moving_after(reference, freeze_at)
+            k_target = k0 + round(out_t / svc.period)
             while svc.k < k_target and svc.running:
                 time.sleep(0.0002)
             k_freeze = svc.k
@@ -97,6 +98,7 @@ def lockstep_run(scenario: str, controller: str, reference: str, duration: float
             "closest_mm": round(sup.motion.closest * 1e3, 4) if sup.motion else None,
         }
         if k_freeze is not None:
+            out["freeze_t_s"] = round(out_t, 3)
             out["periods_to_trip"] = sup.fault_period - k_freeze if sup.fault_code else None
         return out
     finally:
@@ -114,8 +116,8 @@ def run(args: argparse.Namespace) -> int:
         for ref, (dur, _) in SUITES[args.suite].items():
             for c in ctrls:
                 healthy.append(lockstep_run(sc, c, ref, dur))
-                frozen.append(lockstep_run(sc, c, ref, min(dur, args.freeze_at + 1.0),
-                                           freeze_at=args.freeze_at))
+                t_freeze = _moving_after(ref, args.freeze_at)
+                frozen.append(lockstep_run(sc, c, ref, t_freeze + 1.0, freeze_at=args.freeze_at))
     from ehss_rt.supervisor import SupervisorConfig
 
     d = SupervisorConfig()

@@ -11,6 +11,27 @@ from typing import Any
 
 import msgpack
 
+# Structural limits of a request (issue 9, measured with `ehss-rt bench fuzz`): no request
+# has more than a few dozen keys in a map or nests deeper than a few levels, and beyond
+# them validation runs in C for milliseconds (a 5000-key spec: 108 ms) while holding the
+# GIL that the 1 kHz loop needs. Sequences (waypoints) are not limited here.
+MAX_MAP_LEN = 64
+MAX_DEPTH = 16
+
+
+def _too_deep(obj: Any, limit: int) -> bool:
+    """True if containers nest deeper than `limit` (pure Python: the loop can preempt it)."""
+    stack = [(obj, 1)]
+    while stack:
+        o, d = stack.pop()
+        if d > limit:
+            return True
+        if isinstance(o, dict):
+            stack.extend((v, d + 1) for v in o.values() if isinstance(v, dict | list))
+        elif isinstance(o, list):
+            stack.extend((v, d + 1) for v in o if isinstance(v, dict | list))
+    return False
+
 
 class CodecError(ValueError):
     """The bytes are not one acceptable msgpack object."""
@@ -33,8 +54,9 @@ def decode(data: bytes, max_bytes: int | None = None) -> Any:
         raise CodecError("empty message")
     try:
         # strict_map_key: keys must be str/bytes; raw=False: str must be valid UTF-8.
-        return msgpack.unpackb(
-            data, raw=False, strict_map_key=True, ext_hook=_no_ext, use_list=True
+        obj = msgpack.unpackb(
+            data, raw=False, strict_map_key=True, ext_hook=_no_ext, use_list=True,
+            max_map_len=MAX_MAP_LEN,
         )
     except CodecError:
         raise
@@ -42,8 +64,15 @@ def decode(data: bytes, max_bytes: int | None = None) -> Any:
         raise CodecError("trailing bytes after the msgpack object") from None
     except UnicodeDecodeError:
         raise CodecError("a string is not valid UTF-8") from None
+    except ValueError as exc:
+        if "map_len" in str(exc) or "exceeds max_map_len" in str(exc):
+            raise CodecError(f"a map has more than {MAX_MAP_LEN} keys") from None
+        raise CodecError(f"not msgpack: {type(exc).__name__}: {exc}") from None
     except Exception as exc:  # msgpack raises several kinds (ValueError, StackError, ...)
         raise CodecError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+    if _too_deep(obj, MAX_DEPTH):
+        raise CodecError(f"containers nested deeper than {MAX_DEPTH} levels")
+    return obj
 
 
 def has_nonfinite(obj: Any) -> bool:

@@ -1,0 +1,268 @@
+"""`ehss-rt bench fuzz --messages N [--json]`: the host link under N fuzzed requests.
+
+The service runs in real time on the simulated rig, the axis tracking exp-sine with the
+proposed controller, with its real host link. A fuzzer in ANOTHER process holds the
+claim (so that requests reach the deepest validation) and sends N messages, one at a
+time, each waiting for its reply: mutations of valid requests (bit flips, truncation,
+type swaps of fields, huge and deeply nested structures, odd unicode, NaN/inf, wrong
+protocol versions, oversize) and raw random bytes, seeded. The valid templates are
+chosen so that even an accepted one changes nothing the axis is doing (status,
+health, hello, config, heartbeat, the current controller and its own gains, a
+trajectory loaded but not started).
+
+Measured: every reply is one of the documented replies (`ok`, or `error` with a code
+from the protocol's ERROR_CODES) and an oversize message gets none (the socket drops
+it, as docs/protocol.md says); the axis state, controller, reference and fault, sampled
+every millisecond by the service process, never change; the loop's lateness p99 under
+the fuzz vs an idle window of the same length in the same run; faults latched; the
+service process's RSS before and after. Targets: 100 % answered as specified;
+lateness ratio <= 1.2; 0 faults; RSS growth < 5 MB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import random
+import time
+from typing import Any
+
+import numpy as np
+
+TEMPLATES: list[dict[str, Any]] = [
+    {"type": "status"}, {"type": "health"}, {"type": "hello", "client": "fuzz"},
+    {"type": "config"}, {"type": "heartbeat"}, {"type": "claim"},
+    {"type": "select_controller", "name": "proposed"},
+    {"type": "load_trajectory", "spec": {"name": "exp-sine"}, "duration": 5.0},
+]
+KINDS = ("bitflip", "truncate", "typeswap", "huge", "deep", "unicode", "nonfinite", "version",
+         "oversize", "random", "valid")
+WEIGHTS = (10, 10, 10, 3, 5, 10, 10, 10, 1, 10, 10)  # oversize: each waits for no reply
+ODD = ["\u0000", "\ud7ff", "\U0001f4a5", "e\u0301", "\u202e", "𝔁", "\ufeff", "ß" * 50]
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return math.nan
+
+
+def _deep(n: int) -> Any:
+    v: Any = 0
+    for _ in range(n):
+        v = [v]
+    return v
+
+
+def mutate(rng: random.Random, gains: dict[str, float], max_bytes: int) -> tuple[bytes, str]:
+    """One fuzzed message and its kind."""
+    from ehss_rt.channel.codec import encode
+
+    sg = {"type": "set_gains", "controller": "proposed", "gains": dict(gains)}
+    base = dict(rng.choice([*TEMPLATES, sg]))
+    base.update(v=1, id=rng.randrange(1 << 31))
+    kind = rng.choices(KINDS, WEIGHTS)[0]
+    if kind == "random":
+        return bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))), kind
+    if kind == "oversize":
+        return b"\x91" + b"\xc4" * (max_bytes + 16), kind  # larger than max_message_bytes
+    if kind == "typeswap":
+        k = rng.choice(list(base))
+        base[k] = rng.choice([None, True, -1, 1.5, "x", [], {}, b"\x00"])
+    elif kind == "huge":
+        base[rng.choice(["spec", "gains", "junk"])] = {str(i): i for i in range(5000)}
+    elif kind == "deep":
+        base["spec"] = _deep(rng.randrange(50, 400))
+    elif kind == "unicode":
+        base[rng.choice(["type", "client", "name", "junk"])] = "".join(rng.choices(ODD, k=8))
+    elif kind == "nonfinite":
+        val = rng.choice([math.nan, math.inf, -math.inf])
+        if base["type"] == "set_gains":
+            base["gains"][rng.choice(list(base["gains"]))] = val
+        else:
+            base["duration"] = val
+    elif kind == "version":
+        base["v"] = rng.choice([0, 2, -1, 99, "1", 1.0])
+    try:
+        raw = encode(base)
+    except Exception:
+        raw = b"\xc1"  # never-used msgpack byte
+    if kind == "bitflip":
+        b = bytearray(raw)
+        for _ in range(rng.randrange(1, 4)):
+            i = rng.randrange(len(b))
+            b[i] ^= 1 << rng.randrange(8)
+        raw = bytes(b)
+    elif kind == "truncate":
+        raw = raw[: rng.randrange(len(raw))]
+    return raw, kind
+
+
+def _fuzzer(cmd: str, n: int, seed: int, gains: dict[str, float], max_bytes: int,
+            q: Any) -> None:
+    """Child process: claim, then N fuzzed messages; every reply checked."""
+    from ehss_rt.channel.client import Client
+    from ehss_rt.channel.messages import ERROR_CODES
+
+    rng = random.Random(seed)
+    out: dict[str, Any] = {"sent": 0, "ok": 0, "error": 0, "dropped_oversize": 0,
+                           "unanswered": 0, "bad_replies": [], "codes": {}, "kinds": {},
+                           "reconnects": 0}
+    c = Client(cmd, timeout=2.0, name="fuzz")
+    c.claim(heartbeat=False)  # the fuzzed messages themselves keep it
+    # oversize messages go on a socket of their own: the server drops the message AND
+    # disconnects that peer (ZMQ_MAXMSGSIZE), which would cost the commander its claim
+    side = Client(cmd, timeout=2.0, name="fuzz-oversize")
+    t0 = time.perf_counter()
+    for _ in range(n):
+        raw, kind = mutate(rng, gains, max_bytes)
+        out["kinds"][kind] = out["kinds"].get(kind, 0) + 1
+        out["sent"] += 1
+        if kind == "oversize":
+            side.send_raw(raw)
+            if side.recv_reply(0.05) is None:
+                out["dropped_oversize"] += 1  # as specified: no reply
+            else:
+                out["bad_replies"].append("oversize message answered")
+            continue
+        c.send_raw(raw)
+        reply = c.recv_reply(2.0)
+        if reply is None:
+            out["unanswered"] += 1
+            continue
+        t = reply.get("type")
+        if t == "ok":
+            out["ok"] += 1
+        elif t == "error" and reply.get("code") in ERROR_CODES:
+            out["error"] += 1
+            out["codes"][reply["code"]] = out["codes"].get(reply["code"], 0) + 1
+        else:
+            out["bad_replies"].append(repr(reply)[:200])
+    out["wall_s"] = time.perf_counter() - t0
+    try:
+        c.release()
+    except Exception as exc:
+        out["release_error"] = str(exc)
+    c.close()
+    side.close()
+    q.put(out)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--messages", type=int, default=100_000, help="fuzzed host-link messages")
+    p.add_argument("--seed", type=int, default=1, help="fuzz seed")
+    p.add_argument("--warmup", type=int, default=1000,
+                   help="fuzzed messages before the RSS baseline (first-use allocations)")
+    p.add_argument("--sched-fifo", type=int, default=50,
+                   help="SCHED_FIFO priority of the service's loop (0 = off)")
+
+
+def _lateness(svc: Any, lo: int, hi: int) -> np.ndarray:
+    cols, _ = svc.telemetry.read(lo, hi - lo)
+    return np.asarray(cols["lateness_us"], dtype=float)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.messages < 1:
+        raise SystemExit("ehss-rt bench fuzz: --messages must be >= 1")
+    import tempfile
+    from pathlib import Path
+
+    from ehss_rt.bench.faults import Rig
+
+    t_wall = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="ehss-fuzz-") as tmp:
+        r = Rig(Path(tmp), args.sched_fifo)
+        svc = r.svc
+        try:
+            if not r.track():
+                raise SystemExit(f"ehss-rt bench fuzz: the axis does not track: {r.last_error}")
+            ctx = mp.get_context("spawn")
+            q = ctx.Queue()
+            fargs = (r.srv.command_endpoint, args.warmup, args.seed + 1, _gains(svc),
+                     r.cfg.channel.max_message_bytes, q)
+            if args.warmup > 0:  # first-use allocations (imports, arenas) before RSS
+                w = ctx.Process(target=_fuzzer, args=fargs)
+                w.start()
+                w.join(600)
+                q.get(timeout=30)
+            snap0 = _snapshot(svc)
+            faults0 = svc.sup.faults
+            rss0 = rss_mb()
+            # idle window, the fuzz, an idle window again: lateness from the ring, chunked
+            lat_idle = _collect(svc, 4.0, None)
+            child = ctx.Process(target=_fuzzer, args=(
+                r.srv.command_endpoint, args.messages, args.seed, _gains(svc),
+                r.cfg.channel.max_message_bytes, q))
+            child.start()
+            changed: list[dict[str, Any]] = []
+            lat_fuzz = _collect(svc, None, child, snap0, changed)
+            child.join(30)
+            res = q.get(timeout=30) if not q.empty() else {"error": "fuzzer gave no result"}
+            lat_idle = np.concatenate([lat_idle, _collect(svc, 4.0, None)])
+            rss1 = rss_mb()
+            faults = svc.sup.faults - faults0
+        finally:
+            r.close()
+    p99i = float(np.percentile(lat_idle, 99)) if lat_idle.size else math.nan
+    p99f = float(np.percentile(lat_fuzz, 99)) if lat_fuzz.size else math.nan
+    answered = res.get("ok", 0) + res.get("error", 0) + res.get("dropped_oversize", 0)
+    out = {
+        "messages": args.messages, "fuzz": res,
+        "answered_as_specified": answered, "answered_fraction": answered / args.messages,
+        "rig_changed": changed[:5], "rig_changes": len(changed),
+        "lateness_p99_us": {"idle": round(p99i, 1), "fuzz": round(p99f, 1),
+                            "ratio": round(p99f / p99i, 3) if p99i > 0 else None},
+        "lateness_p50_us": {"idle": round(float(np.median(lat_idle)), 1),
+                            "fuzz": round(float(np.median(lat_fuzz)), 1)},
+        "faults": faults, "rss_mb": {"before": round(rss0, 1), "after": round(rss1, 1),
+                                     "growth": round(rss1 - rss0, 2)},
+        "targets": {"answered_100pct": answered == args.messages and not res.get(
+            "bad_replies") and res.get("unanswered", 1) == 0,
+            "lateness_ratio_le_1_2": p99f <= 1.2 * p99i, "faults_0": faults == 0,
+            "rss_growth_lt_5mb": rss1 - rss0 < 5.0, "rig_unchanged": not changed},
+        "wall_s": round(time.perf_counter() - t_wall, 1),
+    }
+    print(json.dumps(out) if args.json else json.dumps(out, indent=1))
+    return 0
+
+
+def _gains(svc: Any) -> dict[str, float]:
+    """The running controller's own gains (a set_gains of them changes nothing)."""
+    return {k: float(v) for k, v in svc.core.slot.ctrl.gains.model_dump().items()}
+
+
+def _snapshot(svc: Any) -> dict[str, Any]:
+    st = svc.status()
+    ref = st["reference"]
+    return {"state": st["state"], "controller": st["controller"], "fault": st["fault"],
+            "mode": ref["mode"], "name": ref.get("name")}
+
+
+def _collect(svc: Any, seconds: float | None, child: Any, snap0: dict | None = None,
+             changed: list | None = None) -> np.ndarray:
+    """Lateness of the periods in the window (from the ring, in chunks); the rig's
+    snapshot compared every millisecond when `snap0` is given."""
+    out = []
+    nxt = svc.telemetry.head
+    t_end = None if seconds is None else time.monotonic() + seconds
+    while True:
+        done = (t_end is not None and time.monotonic() >= t_end) or (
+            child is not None and not child.is_alive())
+        if snap0 is not None and changed is not None:
+            s = _snapshot(svc)
+            if s != snap0:
+                changed.append(s)
+                snap0 = s
+        head = svc.telemetry.head
+        if head - nxt > 2000 or done:
+            out.append(_lateness(svc, nxt, head))
+            nxt = head
+        if done:
+            break
+        time.sleep(0.001)
+    return np.concatenate(out) if out else np.zeros(0)
