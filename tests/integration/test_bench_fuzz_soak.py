@@ -1,0 +1,51 @@
+"""`ehss-rt bench fuzz` with a small N and `ehss-rt bench soak --minutes 0.2` as real
+processes (CI never runs the 100,000-message fuzz or the 10-minute soak): the JSON
+carries the documented figures, every fuzzed request was answered as the protocol
+says, the rig never changed, and the soak recorded every sample it was sent."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from ehss_drivers.netns import netns_unavailable_reason
+
+EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+
+pytestmark = pytest.mark.slow
+
+
+def test_fuzz_small_n_answers_everything_and_changes_nothing() -> None:
+    r = subprocess.run([*EHSS_RT, "bench", "fuzz", "--messages", "400", "--warmup", "50",
+                        "--json"], capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    f = out["fuzz"]
+    assert f["sent"] == 400 and f["unanswered"] == 0 and f["bad_replies"] == []
+    assert f["ok"] + f["error"] + f["dropped_oversize"] == 400
+    assert out["answered_fraction"] == 1.0 and out["rig_changes"] == 0
+    assert out["faults"] == 0
+    assert set(out["lateness_p99_us"]) == {"idle", "fuzz", "ratio"}
+    assert set(out["targets"]) == {"answered_100pct", "lateness_ratio_le_1_2", "faults_0",
+                                   "rss_growth_lt_5mb", "rig_unchanged"}
+
+
+@pytest.mark.netns
+def test_soak_short_run_structure() -> None:
+    why = netns_unavailable_reason()
+    if why is not None:
+        pytest.skip(f"no private network namespace for the soak's CAN bus: {why}")
+    r = subprocess.run([*EHSS_RT, "bench", "soak", "--minutes", "0.2", "--json"],
+                       capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    assert out["per_minute"] and out["per_minute"][0]["samples"] > 1000
+    assert out["telemetry_lost"] == 0 and out["samples_recorded"] > 1000
+    assert out["can_frames_tx"] > 10_000 and out["can_frames_lost"] is not None
+    assert out["commander"]["cycles"] >= 1
+    assert set(out["targets"]) == {"telemetry_lost_0", "can_frames_lost_0", "faults_0",
+                                   "faults_during_soak_0", "rss_growth_lt_5mb",
+                                   "p99_drift_le_2x"}
+    assert all(v in (0, -15) for v in out["exit"].values()), out["exit"]
