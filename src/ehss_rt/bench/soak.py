@@ -122,10 +122,14 @@ def run(args: argparse.Namespace) -> int:
     from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
     from ehss_drivers.options import UDP_MULTICAST_GROUP
 
-    try:  # the CAN benchmark's config helpers (moving to ehss_rt.bench.can with issue 8)
-        from ehss_rt.bench.can import _bench_config, _toml
+    import importlib
+
+    # the CAN benchmark's config helpers (ehss_rt.cli.bench_can until issue 8 moves it)
+    try:
+        can = importlib.import_module("ehss_rt.bench.can")
     except ImportError:
-        from ehss_rt.cli.bench_can import _bench_config, _toml
+        can = importlib.import_module("ehss_rt.cli.bench_can")
+    _bench_config, _toml = can._bench_config, can._toml
     from ehss_rt.host.mcap_rec import read_mcap
 
     why = netns_unavailable_reason()
@@ -214,7 +218,7 @@ def _last_json(out: str) -> dict[str, Any]:
 
 def _summarise(work: Path, outs: dict[str, tuple[int, str, str]], rss: list[float],
                read_mcap: Any) -> dict[str, Any]:
-    minutes = []
+    minutes: list[dict[str, Any]] = []
     seqs_last = None
     lost = 0
     first_p99: dict[str, float] = {}
