@@ -119,10 +119,10 @@ def _pct(a: np.ndarray) -> dict[str, float]:
 def run(args: argparse.Namespace) -> int:
     if not args.minutes > 0:
         raise SystemExit("ehss-rt bench soak: --minutes must be > 0")
+    import importlib
+
     from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
     from ehss_drivers.options import UDP_MULTICAST_GROUP
-
-    import importlib
 
     # the CAN benchmark's config helpers (ehss_rt.cli.bench_can until issue 8 moves it)
     try:
