@@ -104,12 +104,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         spec = {"name": args.reference, "params": _params(args.param)}
     ep = endpoints_from_args(args)
     show = None if (args.quiet or args.json) else progress_bar()
+    streaming = bool(args.record) and args.record.endswith(".mcap")  # issue 9
     writer = None
-    if args.record and args.record.endswith(".mcap"):  # written as it records (issue 9)
+    if streaming:  # written as it records
         from ehss_rt.host.mcap_rec import McapWriter
 
-        def writer(fields: tuple[str, ...], meta: dict[str, Any]) -> McapWriter:
+        def mcap_writer(fields: tuple[str, ...], meta: dict[str, Any]) -> McapWriter:
             return McapWriter(args.record, fields, meta)
+
+        writer = mcap_writer
 
     with ep.client() as c, ep.telemetry_sub() as tlm:
         res = run_trajectory(c, tlm, spec, args.controller, args.duration,
@@ -119,13 +122,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     out: dict[str, Any] = {"controller": args.controller, "reference": spec["name"],
                            "duration_s": args.duration, **res.summary()}
     if args.record:
-        out["record"] = args.record if writer else str(rec.save(args.record))
+        out["record"] = args.record if streaming else str(rec.save(args.record))
     if args.plot and len(rec):
         from ehss_rt.host.plot import plot_recording
         from ehss_rt.host.recording import Recording
 
         title = f"{args.controller} on {spec['name']} (service, recorded telemetry)"
-        shown = Recording.load(args.record) if writer else rec
+        shown = Recording.load(args.record) if streaming else rec
         out["plot"] = str(plot_recording(shown, args.plot, title))
     if args.json:
         _print_json(out)

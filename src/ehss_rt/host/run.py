@@ -149,7 +149,7 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
     lost = rec.lost + missing_tail
     rec.lost = lost
     indices = None
-    if running is not None:
+    if running is not None and sink is not None:
         try:
             indices = running.as_dict() | {"t_start_s": t_start}
         except ValueError as exc:
