@@ -143,12 +143,13 @@ class SimRig(Rig):
         self.plant.measure(self._m)
         if self.drill is not None:
             self.drill.apply(self._m)
+        n = self.reads
+        self.reads = n + 1  # counted before a fault hook that may raise: one per period
         f = self.fault
         if f is not None:
             if f.first_read < 0:
-                f.first_read = self.reads  # = the loop period that first sees the fault
+                f.first_read = n  # = the loop period that first sees the fault
             f.on_read(self._m)
-        self.reads += 1
         self.plant_s = time.perf_counter() - c
         return self._m
 
