@@ -69,7 +69,10 @@ def lockstep_run(scenario: str, controller: str, reference: str, duration: float
                  freeze_at: float | None = None, overlay: dict | None = None) -> dict[str, Any]:
     """One run through a lock-step Service; optionally freeze the position sensor."""
     data = deep_merge(scenario_sections(scenario), overlay or {})
-    data = deep_merge(data, {"loop": {"mode": "lockstep"}, "controller": {"name": controller}})
+    # lock-step: virtual time, so a late period on a loaded machine must not latch
+    # `overruns` (timing is not what this benchmark measures)
+    data = deep_merge(data, {"loop": {"mode": "lockstep", "max_consecutive_overruns": 100000},
+                             "controller": {"name": controller}})
     cfg = config_from_dict(data)
     rig = SimRig.from_config(cfg)
     svc = Service(cfg, rig)
