@@ -68,6 +68,9 @@ CONFIG_SECTIONS = {  # one invalid key per section, and the key the message must
     "channel": ("[channel]\ncommand_port = 70000\n", "channel.command_port"),
     "blackbox": ("[blackbox]\npre_s = -1\n", "blackbox.pre_s"),
 }
+# velocity_trip below the valve's top speed (95 mm/s at 10 V) and above the trajectories'
+# (velocity_max): a runaway is caught before the stroke end
+FAULTS_SUPERVISOR = {"velocity_max": 0.04, "velocity_trip": 0.07}
 QUICK = ("position_frozen", "position_nan", "host_app_killed")
 
 
@@ -111,7 +114,8 @@ class _Counter(threading.Thread):
 class Rig:
     """One real-time Service + host link + black box + subscriber, reused across trials."""
 
-    def __init__(self, workdir: Path, sched_fifo: int = 50) -> None:
+    def __init__(self, workdir: Path, sched_fifo: int = 50,
+                 supervisor: dict[str, Any] | None = None) -> None:
         from ehss_sim.sim_rig import SimRig
 
         from ehss_rt.blackbox import BlackBox
@@ -125,9 +129,7 @@ class Rig:
             # as on a rig (deploy/README.md): the loop under SCHED_FIFO, so that on this
             # shared, loaded machine only the injected stall latches `overruns`
             "loop": {"sched_fifo": sched_fifo, "gc": "freeze"},
-            # velocity_trip below the valve's top speed (95 mm/s at 10 V) and above the
-            # trajectories' (velocity_max): a runaway is caught before the stroke end
-            "supervisor": {"velocity_max": 0.04, "velocity_trip": 0.07},
+            "supervisor": supervisor if supervisor is not None else FAULTS_SUPERVISOR,
             "blackbox": {"dir": str(workdir / "blackbox"), "max_files": 1000},
         })
         self.rig = SimRig.from_config(self.cfg)

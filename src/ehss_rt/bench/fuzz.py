@@ -176,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
 
     t_wall = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="ehss-fuzz-") as tmp:
-        r = Rig(Path(tmp), args.sched_fifo)
+        r = Rig(Path(tmp), args.sched_fifo, supervisor={})  # the default supervisor
         svc = r.svc
         try:
             if not r.track():
