@@ -119,17 +119,11 @@ def _pct(a: np.ndarray) -> dict[str, float]:
 def run(args: argparse.Namespace) -> int:
     if not args.minutes > 0:
         raise SystemExit("ehss-rt bench soak: --minutes must be > 0")
-    import importlib
-
+    import tomli_w
     from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
     from ehss_drivers.options import UDP_MULTICAST_GROUP
 
-    # the CAN benchmark's config helpers (ehss_rt.cli.bench_can until issue 8 moves it)
-    try:
-        can = importlib.import_module("ehss_rt.bench.can")
-    except ImportError:
-        can = importlib.import_module("ehss_rt.cli.bench_can")
-    _bench_config, _toml = can._bench_config, can._toml
+    from ehss_rt.bench.can import _bench_config  # the CAN benchmark's bus config
     from ehss_rt.host.mcap_rec import read_mcap
 
     why = netns_unavailable_reason()
@@ -147,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
                            "telemetry_port": PORTS[1]}
         data.setdefault("controller", {})["name"] = "proposed"
         cfg = work / "soak.toml"
-        cfg.write_text(_toml(data))
+        cfg.write_text(tomli_w.dumps(data))
         procs: dict[str, subprocess.Popen[str]] = {}
         rss: list[float] = []
         with PrivateNetns("ehss-soak") as ns:
