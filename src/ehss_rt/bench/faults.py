@@ -68,9 +68,11 @@ CONFIG_SECTIONS = {  # one invalid key per section, and the key the message must
     "channel": ("[channel]\ncommand_port = 70000\n", "channel.command_port"),
     "blackbox": ("[blackbox]\npre_s = -1\n", "blackbox.pre_s"),
 }
-# velocity_trip below the valve's top speed (95 mm/s at 10 V) and above the trajectories'
-# (velocity_max): a runaway is caught before the stroke end
-FAULTS_SUPERVISOR = {"velocity_max": 0.04, "velocity_trip": 0.07}
+# trajectories slower than the valve's top speed (95 mm/s at 10 V), so that a velocity_trip
+# between the two catches a runaway before the stroke end (set for that kind only: a
+# late period on a loaded machine makes real velocity spikes of the simulated plant)
+FAULTS_SUPERVISOR = {"velocity_max": 0.04}
+RUNAWAY_TRIP = 0.07  # [m/s] velocity_trip during the valve_stuck_open trials
 QUICK = ("position_frozen", "position_nan", "host_app_killed")
 
 
@@ -206,12 +208,16 @@ def sil_trial(r: Rig, kind: str) -> dict[str, Any]:
     sup = r.svc.sup
     ok = r.track()
     lost0, files0, faults0 = r.sub.tlm.lost, len(r.box.written), sup.faults
+    trip0 = sup.cfg.velocity_trip
+    if kind == "valve_stuck_open":  # a plain float the loop reads each period
+        sup.cfg.velocity_trip = RUNAWAY_TRIP
     f = r.rig.inject(fk, value)
     deadline = time.monotonic() + 5.0
     while sup.faults == faults0 and time.monotonic() < deadline:
         time.sleep(0.001)
     time.sleep(0.1)
     r.rig.clear_faults()
+    sup.cfg.velocity_trip = trip0
     k_obs = f.first_read
     cols = r.ring(k_obs - 1, k_obs + 3000)
     seq = cols["seq"]
@@ -227,7 +233,7 @@ def sil_trial(r: Rig, kind: str) -> dict[str, Any]:
     elif window == "max_consecutive_overruns":
         w = r.cfg.loop.max_consecutive_overruns
     elif window == "velocity_trip":  # the physics: until the piston is that fast
-        vt = r.cfg.supervisor.velocity_trip
+        vt = RUNAWAY_TRIP
         ts, xs = cols["t"], cols["x"]
         w = next((j - i_obs for j in range(i_obs + 1, n)
                   if abs(xs[j] - xs[j - 1]) > vt * (ts[j] - ts[j - 1])), 0)
