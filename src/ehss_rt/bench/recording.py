@@ -26,13 +26,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _batches(cols: dict[str, list], n_samples: int):
-    """Batches of 10 samples with advancing seq and t, values cycled from `cols`."""
+    """Batches of 10 samples with advancing seq and t, values cycled from `cols`, each
+    through msgpack as the host receives it (fresh objects, as off the wire)."""
+    from ehss_rt.channel.codec import decode, encode
+
     n0 = len(cols["seq"])
     for s0 in range(0, n_samples, 10):
         b = {f: [v[(s0 + i) % n0] for i in range(10)] for f, v in cols.items()}
         b["seq"] = list(range(s0, s0 + 10))
         b["t"] = [(s0 + i) * 1e-3 for i in range(10)]
-        yield b
+        yield decode(encode(b))
 
 
 def run(args: argparse.Namespace) -> int:
