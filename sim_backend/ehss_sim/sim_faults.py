@@ -5,7 +5,8 @@ the samples and the spool, injected while the axis runs (the fault benchmark's s
 changes what `read` returns or what the spool does, never the service's own code:
 
 - ``freeze``: position value frozen, counter still advancing (a stuck read-out)
-- ``missing``: no fresh sample (``fresh = False``, counter repeated)
+- ``missing``: no fresh sample (``fresh = False``, counter, time stamp and values
+  repeated, as a driver re-returns its last sample when no frame came)
 - ``nan``: position NaN
 - ``x_range``: position jumps by `value` metres (beyond the stroke)
 - ``p_range``: P1 reads `value` Pa (beyond the pressure range)
@@ -33,6 +34,7 @@ class SimFault:
     value: float = 0.0
     _frozen: float = math.nan
     _seq: int = -1
+    _last: tuple[float, float, float, float] = (math.nan,) * 4
     injected: int = 0  # samples touched
     first_read: int = -1  # the rig's read count when the fault first touched a sample
 
@@ -52,8 +54,9 @@ class SimFault:
             m.x = self._frozen
         elif k == "missing":
             if self._seq < 0:
-                self._seq = m.seq
+                self._seq, self._last = m.seq, (m.t, m.x, m.p1, m.p2)
             m.seq = self._seq
+            m.t, m.x, m.p1, m.p2 = self._last
             m.fresh = False
         elif k == "nan":
             m.x = math.nan

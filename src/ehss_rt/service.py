@@ -262,7 +262,7 @@ class Service:
             code, msg = sup.check_active(t, p.v_meas if ok else 0.0)
             if code:
                 self._trip(code, msg, k)
-        code = sup.check_motion(m, ok and sup.state == ACTIVE)  # frozen sensor (issue 9)
+        code = sup.check_motion(m, ok and sup.state == ACTIVE)  # frozen sensor
         if code and sup.motion is not None:
             self._trip(code, sup.motion.describe(), k)
         # --- reference and control, or the fault's output

@@ -373,11 +373,13 @@ class Supervisor:
 
     def check_motion(self, m: Measurement, active: bool) -> int:
         """F_FROZEN if the measured motion disagrees with the valve flow (plausibility);
-        `active`: a good sample while ACTIVE (else the window starts again)."""
+        `active`: a good sample while ACTIVE (else the window starts again). A stale
+        sample that `max_stale_periods` tolerates repeats an old position: it says nothing
+        about motion, so it restarts the window too (else a late bus reads as frozen)."""
         mp = self.motion
         if mp is None:
             return 0
-        if not active:
+        if not active or self.stale:
             if mp._filled:
                 mp.reset()
             return 0

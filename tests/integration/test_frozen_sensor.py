@@ -42,3 +42,29 @@ def test_frozen_sensor_nulls_the_valve_even_with_reaction_hold() -> None:
     assert svc.sup.fault_code == FAULT_INDEX["frozen_sensor"]
     assert not svc.sup.holding  # the measurement is untrusted: no hold on it
     assert all(s == FAULT for s in cols["state"]) and all(u == 0.0 for u in cols["u"])
+
+
+def test_tolerated_stale_samples_with_the_valve_open_are_not_a_frozen_sensor() -> None:
+    """A late bus repeats the last sample (not fresh, same seq) for a while: within
+    max_stale_periods that is tolerated, and an old position says nothing about motion, so
+    it must not read as a frozen sensor (it did, before: identify over the CAN emulator at
+    200 Hz with a 0.5 s stale tolerance latched frozen_sensor)."""
+    cfg = config_from_dict({"loop": {"mode": "lockstep"}, "controller": {"name": "pid"},
+                            "supervisor": {"max_stale_periods": 100}})
+    rig = SimRig.from_config(cfg)
+    svc = Service(cfg, rig)
+    svc.start()
+    try:
+        svc.call("load_trajectory", {"spec": {"name": "exp-sine"}, "duration": 5.0})
+        svc.call("activate")
+        svc.call("start")
+        svc.wait_periods(1200, timeout=60.0)  # the sine at full speed: the valve is open
+        rig.inject("missing")  # 80 stale periods: fewer than max_stale_periods
+        svc.wait_periods(80, timeout=60.0)
+        rig.clear_faults()
+        svc.wait_periods(200, timeout=60.0)
+        st = svc.status()
+    finally:
+        svc.stop()
+    assert st["state"] == "active", st["fault"]
+    assert svc.sup.faults == 0
