@@ -3,15 +3,18 @@ sample on demand, so an operator (or a browser test) can rehearse a fault and it
 
 ``[rig.options] fault_file = "PATH"``: every `check_every` reads the rig looks for PATH
 (one `stat`, about 1 us). When it exists, its first word names the fault, the file is
-removed and the next sample(s) carry it once:
+removed and the rig arms that fault through its one injection seam,
+`SimRig.inject(kind, value, samples)` (ehss_sim.sim_faults), for the next sample(s) only:
 
-    nan           p1 is NaN                        -> nonfinite_measurement
-    out_of_range  x reads 0.5 m (beyond the stroke) -> out_of_range
-    stale         10 samples flagged not fresh      -> stale
-    status        status bits 0x10 (a device error) -> rig_status
+    word          SimFault (kind, value, samples)   the service trips on
+    nan           nan, -, 1: x is NaN               nonfinite_measurement
+    out_of_range  x_range, +0.5 m, 1 (past stroke)  out_of_range
+    stale         missing, -, 10: not fresh         stale
+    status        status, 0x10, 1 (a device error)  rig_status
 
     echo out_of_range > /tmp/ehss-drill    # the service latches, reset clears it
 
+An unknown or missing word still drills `nan`: a drill asked for is never silently nothing.
 The plant itself is untouched: after the drill the samples are good again, as after a
 real sensor glitch, and only the latched fault remains until `reset`.
 """
@@ -19,58 +22,38 @@ real sensor glitch, and only the latched fault remains until `reset`.
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 
-from ehss_rt.rig import Measurement
-
-DRILLS = ("nan", "out_of_range", "stale", "status")
 STALE_SAMPLES = 10  # more than any sane [supervisor] max_stale_periods
+# drill word -> SimFault (kind, value, samples)
+DRILLS: dict[str, tuple[str, float, int]] = {
+    "nan": ("nan", 0.0, 1),
+    "out_of_range": ("x_range", 0.5, 1),
+    "stale": ("missing", 0.0, STALE_SAMPLES),
+    "status": ("status", float(0x10), 1),
+}
 
 
 class FaultDrill:
+    """The trigger only: `poll` says which fault to arm when the drill file appears."""
+
     def __init__(self, path: str, check_every: int = 100) -> None:
         self.path = path
         self.check_every = check_every
         self._count = 0
-        self._mode = ""
-        self._left = 0  # samples still to spoil
-        self._spoiled = False
         self.drills = 0
 
-    def apply(self, m: Measurement) -> None:
-        """Spoil `m` in place when a drill is running or its file has just appeared."""
+    def poll(self) -> tuple[str, float, int] | None:
+        """Once every `check_every` calls (one per read): the fault the file asks for."""
         self._count += 1
-        if self._left == 0:
-            if self._spoiled:  # the plant refills x, p1, p2 only: undo flags ourselves
-                m.fresh, m.status, self._spoiled = True, 0, False
-            if self._count % self.check_every == 0:
-                self._poll()
-            if self._left == 0:
-                return
-        self._spoiled = True
-        self._left -= 1
-        mode = self._mode
-        if mode == "nan":
-            m.p1 = math.nan
-        elif mode == "out_of_range":
-            m.x = 0.5
-        elif mode == "stale":
-            m.fresh = False
-        else:
-            m.status = 0x10
-
-    def _poll(self) -> None:
+        if self._count % self.check_every:
+            return None
         try:
             with open(self.path) as fh:
                 words = fh.read(64).split()
         except OSError:
-            return  # no drill asked for (the common case)
+            return None  # no drill asked for (the common case)
         with contextlib.suppress(OSError):
             os.remove(self.path)
-        mode = words[0] if words else "nan"
-        if mode not in DRILLS:
-            mode = "nan"  # an unknown word still makes a fault rather than nothing
-        self._mode = mode
-        self._left = STALE_SAMPLES if mode == "stale" else 1
         self.drills += 1
+        return DRILLS.get(words[0] if words else "nan", DRILLS["nan"])

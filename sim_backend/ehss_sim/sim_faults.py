@@ -1,8 +1,10 @@
 """Fault injection for the in-process simulated rig: what a broken sensor or valve does to
 the samples and the spool, injected while the axis runs (the fault benchmark's seam).
 
-`SimRig.inject(kind, ...)` arms one fault; `SimRig.clear_faults()` removes it. Each kind
-changes what `read` returns or what the spool does, never the service's own code:
+`SimRig.inject(kind, value, samples=0)` arms one fault; `SimRig.clear_faults()` removes it.
+With ``samples = N > 0`` the fault spoils the next N reads only and then ends by itself, as a
+sensor glitch would (the file drill, ehss_sim.drill, arms faults that way). Each kind changes
+what `read` returns or what the spool does, never the service's own code:
 
 - ``freeze``: position value frozen, counter still advancing (a stuck read-out)
 - ``missing``: no fresh sample (``fresh = False``, counter, time stamp and values
@@ -32,6 +34,7 @@ KINDS = ("freeze", "missing", "nan", "x_range", "p_range", "stuck_valve", "read_
 class SimFault:
     kind: str
     value: float = 0.0
+    samples: int = 0  # reads to spoil, then the fault ends by itself; 0 = until cleared
     _frozen: float = math.nan
     _seq: int = -1
     _last: tuple[float, float, float, float] = (math.nan,) * 4
@@ -41,6 +44,14 @@ class SimFault:
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"sim fault: unknown kind {self.kind!r}; known: {list(KINDS)}")
+        if self.samples < 0 or (self.samples and self.kind == "stuck_valve"):
+            raise ValueError(f"sim fault: samples={self.samples} for {self.kind!r}; a count "
+                             "of reads >= 0, and only for the sensor kinds (not stuck_valve)")
+
+    @property
+    def spent(self) -> bool:
+        """A bounded fault that has spoiled all its samples (SimRig then drops it)."""
+        return 0 < self.samples <= self.injected
 
     def on_read(self, m: Measurement) -> None:
         """Change this period's sample in place (SimRig.read)."""

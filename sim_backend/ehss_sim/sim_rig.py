@@ -57,8 +57,8 @@ class SimRigOptions(BaseModel):
         "(a CiA 408 valve's setpoint receive timeout); 0 = never",
     )
     fault_file: str | None = Field(
-        None, description="fault drill: a file whose appearance spoils one sample "
-        "(ehss_sim.drill; for rehearsing a fault from the console)"
+        None, description="fault drill: a file whose appearance arms a fault for the next "
+        "sample(s) via SimRig.inject (ehss_sim.drill; for rehearsing a fault from the console)"
     )
 
 
@@ -140,16 +140,20 @@ class SimRig(Rig):
                     u = self._u = 0.0  # the valve's receive timeout: spool to null
                     self.valve_timeouts += 1
             self._advance(u, gap)
-        self.plant.measure(self._m)
-        if self.drill is not None:
-            self.drill.apply(self._m)
+        m = self._m
+        self.plant.measure(m)  # refills t, seq, x, p1, p2, force
+        m.fresh, m.status = True, 0  # a healthy device: undoes an ended fault's flags
+        if self.drill is not None and (d := self.drill.poll()) is not None:
+            self.inject(d[0], d[1], samples=d[2])
         n = self.reads
         self.reads = n + 1  # counted before a fault hook that may raise: one per period
         f = self.fault
         if f is not None:
             if f.first_read < 0:
                 f.first_read = n  # = the loop period that first sees the fault
-            f.on_read(self._m)
+            f.on_read(m)
+            if f.spent:  # a bounded fault (a drill): the next samples are good again
+                self.fault = None
         self.plant_s = time.perf_counter() - c
         return self._m
 
@@ -174,9 +178,10 @@ class SimRig(Rig):
             self.plant.step(u, self.period)
             self.plant_s += time.perf_counter() - c
 
-    def inject(self, kind: str, value: float = 0.0) -> SimFault:
-        """Arm one fault (ehss_sim.sim_faults) from now on; replaces any other."""
-        f = SimFault(kind, value)
+    def inject(self, kind: str, value: float = 0.0, samples: int = 0) -> SimFault:
+        """Arm one fault (ehss_sim.sim_faults) from now on, for `samples` reads
+        (0 = until `clear_faults`); replaces any other."""
+        f = SimFault(kind, value, samples)
         self.fault = f
         return f
 
