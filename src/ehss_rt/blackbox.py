@@ -141,14 +141,17 @@ class BlackBox:
 
 def list_files(directory: str | Path) -> list[dict[str, Any]]:
     """The black-box files in `directory`, oldest first, with their fault records."""
+    files = sorted(Path(directory).glob(f"{PREFIX}*.mcap"), key=lambda p: p.stat().st_mtime)
+    return [list_file(p) for p in files]
+
+
+def list_file(p: Path) -> dict[str, Any]:
+    """One black-box file's row of `list_files` (also the console's list)."""
     from ehss_rt.host.mcap_rec import read_mcap
 
-    out = []
-    for p in sorted(Path(directory).glob(f"{PREFIX}*.mcap"), key=lambda p: p.stat().st_mtime):
-        rec = read_mcap(p)
-        bb = rec.meta.get("blackbox", {})
-        out.append({"file": str(p), "code": bb.get("code"), "period": bb.get("period"),
-                    "message": (bb.get("fault") or {}).get("message"), "samples": len(rec),
-                    "lost": rec.lost, "cut_short": rec.meta.get("cut_short"),
-                    "bytes": p.stat().st_size})
-    return out
+    rec = read_mcap(p)
+    bb = rec.meta.get("blackbox", {})
+    return {"file": str(p), "code": bb.get("code"), "period": bb.get("period"),
+            "message": (bb.get("fault") or {}).get("message"), "samples": len(rec),
+            "lost": rec.lost, "cut_short": rec.meta.get("cut_short"),
+            "bytes": p.stat().st_size}

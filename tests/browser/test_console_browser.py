@@ -12,6 +12,7 @@ Screenshots: out/browser-tests/test_console_browser/*.png (EHSS_ARTEFACTS to mov
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -137,7 +138,8 @@ def test_fault_drill_shows_the_fault_and_reset_clears_it(page: Any, service: Any
     fault = page.locator("#fault")
     expect(fault).to_contain_text("out_of_range:", timeout=TIMEOUT_MS)
     expect(page.locator("#state")).to_have_text("fault", timeout=TIMEOUT_MS)
-    assert "0.5" in fault.inner_text()  # the message names the bad position
+    x = float(re.search(r"x=([-0-9.e]+) m", fault.inner_text()).group(1))  # type: ignore[union-attr]
+    assert abs(x - 0.5) < 0.01  # the message names the bad position (x + 0.5 m)
     shot(page, artefacts, "04-fault")
     page.click("#btn-activate")  # refused while latched, with the service's reason
     expect(page.locator("#msg-axis")).to_contain_text("faulted", timeout=TIMEOUT_MS)

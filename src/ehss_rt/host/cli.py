@@ -328,7 +328,7 @@ def cmd_console(args: argparse.Namespace) -> int:
     from ehss_rt.host.console.server import serve_console
 
     return serve_console(endpoints_from_args(args), args.host, args.port, args.token,
-                         args.open, args.record_dir, args.window)
+                         args.open, args.record_dir, args.window, service_config=args.config)
 
 
 def build_parser() -> argparse.ArgumentParser:

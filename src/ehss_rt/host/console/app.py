@@ -31,6 +31,7 @@ from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from ehss_rt.channel.client import ChannelError
+from ehss_rt.host.console.blackbox_view import BlackBoxView
 from ehss_rt.host.console.decimate import SERIES, to_json_list
 from ehss_rt.host.console.gains import gains_form
 from ehss_rt.host.console.link import ServiceLink
@@ -54,8 +55,9 @@ class Page:
 
 
 class Console:
-    def __init__(self, link: ServiceLink) -> None:
+    def __init__(self, link: ServiceLink, blackbox: BlackBoxView | None = None) -> None:
         self.link = link
+        self.blackbox = blackbox or BlackBoxView(None, "not configured")
         self.owner: Page | None = None  # the page that holds the claim
         self.pages: list[Page] = []
         self._n = 0
@@ -129,7 +131,9 @@ class Console:
 
             return {"type": "hello", "hello": self.link.state.hello,
                     "window_s": self.link.window_s, "frame_period_s": FRAME_PERIOD_S,
-                    "references": [n for n in REFERENCE_NAMES if n != "waypoints"]}
+                    "references": [n for n in REFERENCE_NAMES if n != "waypoints"],
+                    "blackbox": {"available": self.blackbox.available,
+                                 "why": self.blackbox.why}}
         if op == "stats":
             page.stats = self.browser_stats = {k: v for k, v in msg.items() if k != "op"}
             return None
@@ -146,6 +150,10 @@ class Console:
             return await to_thread.run_sync(lambda: gains_form(self.link, str(msg.get("name"))))
         if op == "recordings":
             return self.link.recordings()
+        if op == "blackbox":  # read-only, as the recordings: no claim needed
+            if not self.blackbox.available:
+                raise ChannelError("unavailable", f"black box: {self.blackbox.why}")
+            return await to_thread.run_sync(self.blackbox.rows)
         if op not in ("cmd", "waypoints", "record"):
             raise ChannelError("unknown_type", f"unknown op {op!r}")
         kind = msg.get("type") if op == "cmd" else op
@@ -257,8 +265,8 @@ def _static(name: str) -> str:
     return resources.files("ehss_rt.host.console").joinpath("static", name).read_text()
 
 
-def make_app(link: ServiceLink) -> Starlette:
-    console = Console(link)
+def make_app(link: ServiceLink, blackbox: BlackBoxView | None = None) -> Starlette:
+    console = Console(link, blackbox)
 
     async def index(request: Request) -> Response:
         return HTMLResponse(_static("index.html"), headers={"cache-control": "no-store"})
@@ -267,6 +275,12 @@ def make_app(link: ServiceLink) -> Starlette:
         p = link.recording_path(request.path_params["name"])
         if p is None:
             return Response("no such recording", status_code=404)
+        return FileResponse(p, filename=p.name)
+
+    async def blackbox_file(request: Request) -> Response:
+        p = console.blackbox.path(request.path_params["name"])
+        if p is None:
+            return Response("no such black-box file", status_code=404)
         return FileResponse(p, filename=p.name)
 
     async def stats(request: Request) -> Response:
@@ -278,6 +292,7 @@ def make_app(link: ServiceLink) -> Starlette:
     routes = [
         Route("/", index),
         Route("/api/recordings/{name}", recording),
+        Route("/api/blackbox/{name}", blackbox_file),
         Route("/api/stats", stats),
         WebSocketRoute("/ws", console.websocket),
         Mount("/static", StaticFiles(directory=static_dir), name="static"),

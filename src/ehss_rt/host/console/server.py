@@ -32,12 +32,13 @@ def choose_token(host: str, token: str | None) -> str | None:
 
 def serve_console(ep: Endpoints, host: str = "127.0.0.1", port: int = 8080,
                   token: str | None = None, open_browser: bool = False,
-                  record_dir: str | Path = "console-recordings", window_s: float = 10.0
-                  ) -> int:
+                  record_dir: str | Path = "console-recordings", window_s: float = 10.0,
+                  service_config: str | None = None) -> int:
     try:
         import uvicorn
 
         from ehss_rt.host.console.app import make_app
+        from ehss_rt.host.console.blackbox_view import BlackBoxView
         from ehss_rt.host.console.guard import Guard
         from ehss_rt.host.console.link import ServiceLink
     except ImportError as exc:
@@ -55,7 +56,8 @@ def serve_console(ep: Endpoints, host: str = "127.0.0.1", port: int = 8080,
     allowed = ({f"127.0.0.1:{port}", f"localhost:{port}", f"[::1]:{port}"}
                if loopback and not token else None)
     link = ServiceLink(ep, window_s=window_s, record_dir=record_dir)
-    app = Guard(make_app(link), token, allowed)
+    # the service's black-box files, when its TOML is given and it runs on this machine
+    app = Guard(make_app(link, BlackBoxView.from_config(service_config)), token, allowed)
     shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
     url = f"http://{shown}:{port}/" + (f"?token={token}" if token else "")
     print(f"ehss-host console: {url}  (service {ep.command}, telemetry {ep.telemetry})",

@@ -172,6 +172,7 @@ function onMessage(m) {
     onReply(m);
   } else if (m.type === "hello") {
     windowS = m.window_s;
+    blackboxHello(m.blackbox);
     fillSelect($("sel-reference"), m.references, "exp-sine");
   }
 }
@@ -410,6 +411,47 @@ function showRecordings(files) {
     a.textContent = `${f.name} (${Math.round(f.bytes / 1024)} KiB)`;
     a.setAttribute("download", f.name);
     li.append(a);
+    ul.append(li);
+  }
+}
+
+// ------------------------------------------------------------------ black box
+
+// the service's fault files (console with --config on the service's machine); refreshed
+// every few seconds: a file appears post_s (1 s) after its fault
+let blackboxTimer = null;
+
+function blackboxHello(bb) {
+  clearInterval(blackboxTimer);
+  if (!bb || !bb.available) {
+    $("bb-state").textContent = "not available here: " + ((bb && bb.why) || "old console");
+    $("blackbox").innerHTML = "";
+    return;
+  }
+  const refresh = () => {
+    const id = request({ op: "blackbox" }, "blackbox");
+    replyHandlers[id] = (m) => {
+      if (m.ok) showBlackbox(m.data);
+      else $("bb-state").textContent = `${m.code}: ${m.message}`;
+    };
+  };
+  refresh();
+  blackboxTimer = setInterval(refresh, 3000);
+}
+
+function showBlackbox(files) {
+  $("bb-state").textContent = files.length ? `${files.length} file(s), newest first` : "no fault recorded";
+  const ul = $("blackbox");
+  ul.innerHTML = "";
+  for (const f of files) {
+    const li = document.createElement("li");
+    const a = document.createElement("a");
+    a.href = "api/blackbox/" + encodeURIComponent(f.name);
+    a.textContent = f.name;
+    a.setAttribute("download", f.name);
+    a.title = f.message || "";
+    li.append(a, ` ${f.code} at ${f.time} (${Math.round(f.bytes / 1024)} KiB)`);
+    li.dataset.code = f.code;
     ul.append(li);
   }
 }
