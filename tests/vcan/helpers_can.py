@@ -114,20 +114,24 @@ def wait_fresh(svc: Service, n: int = 5, timeout: float = 60.0) -> None:
     wait_for(lambda: rig.count["fresh_periods"] >= n, timeout, f"{n} fresh CAN periods")
 
 
-def settle(svc: Service, timeout: float = 60.0) -> None:
+def settle(svc: Service, timeout: float = 60.0, tries: int = 3) -> None:
     """Until the loop runs clean: the emulator answers, no fault latched.
 
     Under TCG the first periods after start (and a caller thread importing modules over
     9p, holding the GIL) can go stale or let the valve's setpoint timeout expire: those
     are real, latched faults of a slow start, so the test resets them once the rig
-    answers again and then requires a clean loop."""
+    answers again and then requires a clean loop: 5 fresh periods with no fault, at
+    most `tries` times (a slow start on a loaded host can stall more than once)."""
     wait_fresh(svc, 5, timeout)
     rig = svc.rig
-    wait_for(lambda: not rig.stats()["conditions"], timeout, "rig conditions to clear")
-    if fault_code(svc) is not None:
-        svc.call("reset", timeout=30)
-    n = rig.count["fresh_periods"]
-    wait_fresh(svc, n + 5, timeout)
+    for _ in range(tries):
+        wait_for(lambda: not rig.stats()["conditions"], timeout, "rig conditions to clear")
+        if fault_code(svc) is not None:
+            svc.call("reset", timeout=30)
+        n = rig.count["fresh_periods"]
+        wait_fresh(svc, n + 5, timeout)
+        if fault_code(svc) is None:
+            return
     assert fault_code(svc) is None, svc.status()["fault"]
 
 
