@@ -373,6 +373,7 @@ class Service:
             "faults": sup.faults,
             "fault_counts": {FAULT_CODES[i]: n for i, n in enumerate(sup.fault_counts) if n and i},
             "suppressed_faults": sup.suppressed,
+            "frozen_sensor_check": sup.motion_check,
             "plant_us": self.plant_us.summary((50.0, 99.0)) if self._sim else None,
             "commands": {"applied": self.commands_applied, "refused": self.commands_refused},
             "rig_errors": sup.rig_errors,

@@ -86,6 +86,7 @@ F_STATUS = FAULT_INDEX["rig_status"]
 F_VELOCITY = FAULT_INDEX["velocity"]
 F_INTERNAL = FAULT_INDEX["internal"]
 F_FROZEN = FAULT_INDEX["frozen_sensor"]
+FROZEN_MIN_PERIODS = 5  # the shortest frozen-sensor window that is checked
 
 # faults after which the measurement or the rig cannot be trusted to close a hold loop
 _NULL_ONLY = frozenset(
@@ -258,12 +259,23 @@ class Supervisor:
         ]
         # frozen-sensor check: needs the nominal model (the service passes it)
         self.motion: MotionPlausibility | None = None
+        # A window of fewer than FROZEN_MIN_PERIODS periods cannot tell a frozen sensor
+        # from quantisation and one late sample (at 20 Hz, 30 ms is one period: the vcan
+        # suite false-tripped): the check is then off, and health says why.
         n = round(cfg.frozen_window_s / period)
-        if nominal is not None and n > 0:
+        if nominal is None or n == 0:
+            self.motion_check = "off (frozen_window_s = 0)" if n == 0 else "off (no model)"
+        elif n < FROZEN_MIN_PERIODS:
+            self.motion_check = (
+                f"off: frozen_window_s {cfg.frozen_window_s:g} s is {n} period(s) at this rate, "
+                f"the check needs >= {FROZEN_MIN_PERIODS}"
+            )
+        else:
             self.motion = MotionPlausibility(
                 nominal, period, n, cfg.frozen_min_motion_m, cfg.frozen_ratio,
                 cfg.frozen_spool_tau_s, cfg.frozen_model_factor,
             )
+            self.motion_check = f"on ({n} periods)"
         self.ACTIVE: list[ActiveTrip] = [
             (F_HEARTBEAT, self._heartbeat_lost, self._heartbeat_msg),
             (F_VELOCITY, self._too_fast, self._velocity_msg),

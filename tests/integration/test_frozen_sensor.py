@@ -59,10 +59,8 @@ def test_tolerated_stale_samples_with_the_valve_open_are_not_a_frozen_sensor() -
         svc.call("activate")
         svc.call("start")
         svc.wait_periods(1200, timeout=60.0)  # the sine at full speed: the valve is open
-        rig.inject("missing")  # 80 stale periods: fewer than max_stale_periods
-        svc.wait_periods(80, timeout=60.0)
-        rig.clear_faults()
-        svc.wait_periods(200, timeout=60.0)
+        rig.inject("missing", samples=80)  # 80 stale periods: fewer than max_stale_periods
+        svc.wait_periods(300, timeout=60.0)
         st = svc.status()
     finally:
         svc.stop()

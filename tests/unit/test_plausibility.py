@@ -66,3 +66,18 @@ def test_a_softer_oil_than_the_model_within_the_factor_does_not_trip() -> None:
         pl += 4.0 * soft / P.Vt * (q - P.Ctl * pl) * DT
         tripped |= exact.update(x, (P.Ps + pl) / 2, (P.Ps - pl) / 2, u)
     assert tripped
+
+
+def test_the_check_is_off_where_its_window_is_too_few_periods_and_health_says_why() -> None:
+    from ehss_rt.config import config_from_dict
+    from ehss_rt.service import Service
+    from ehss_rt.supervisor import FROZEN_MIN_PERIODS
+
+    fast = Service(config_from_dict({"loop": {"mode": "lockstep"}}))
+    assert fast.sup.motion is not None
+    assert fast.health()["frozen_sensor_check"] == "on (30 periods)"
+    slow = Service(config_from_dict({"loop": {"mode": "lockstep", "rate_hz": 20.0},
+                                     "controller": {"name": "pid", "observer_bandwidth": 20.0}}))
+    assert slow.sup.motion is None
+    why = slow.health()["frozen_sensor_check"]
+    assert why.startswith("off") and f">= {FROZEN_MIN_PERIODS}" in why
