@@ -162,8 +162,16 @@ def test_identified_plant_within_intervals_and_tracks_better(seed: int) -> None:
     for k, tol in TOLERANCE.items():
         p = row["params"][k]
         assert abs(p["rel_error"]) <= tol, (k, p)
+    # 95 % intervals: each misses the truth 1 time in 20 by design, so "all six inside"
+    # fails ~26 % of seeds (it did here). Calibrated instead: none outside twice its
+    # half-width (~1e-4 each for a normal estimate), at most two of six outside it (~0.2 %).
+    outside = []
     for k in ("Kq", "c", "Ctl", "m", "B", "Fc"):  # K, F0: weakly identifiable (documented)
         p = row["params"][k]
-        assert abs(p["value"] - p["truth"]) <= p["half_width"], (k, p)
+        miss = abs(p["value"] - p["truth"]) / p["half_width"]
+        assert miss <= 2.0, (k, p)
+        if miss > 1.0:
+            outside.append(k)
+    assert len(outside) <= 2, (outside, row["params"])
     assert row["validation"]["x"] >= 0.95
     assert row["Me_identified_mm"] < row["Me_paper_mm"], row

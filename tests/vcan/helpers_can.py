@@ -12,6 +12,7 @@ import re
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -144,8 +145,11 @@ class Candump:
     """`candump -L vcan0` for the duration of a block; `frames()` parses what it logged."""
 
     def __init__(self, channel: str) -> None:
-        self.proc = subprocess.Popen(["candump", "-L", channel], stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
+        # to a file, not a pipe: a pipe read only at stop() fills at 64 KiB, candump then
+        # blocks and the kernel drops what it cannot queue (the CANopen run lost ~50 SYNCs)
+        self._log = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (closed in stop())
+        self.proc = subprocess.Popen(["candump", "-L", channel], stdout=self._log,
+                                     stderr=subprocess.DEVNULL, text=True)
         time.sleep(1.0)  # candump gives no ready signal: let it bind before traffic starts
         self.out = ""
 
@@ -153,10 +157,13 @@ class Candump:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
         try:
-            self.out, _ = self.proc.communicate(timeout=20)
+            self.proc.wait(timeout=20)
         except subprocess.TimeoutExpired:
             self.proc.kill()
-            self.out, _ = self.proc.communicate()
+            self.proc.wait()
+        self._log.seek(0)
+        self.out = self._log.read()
+        self._log.close()
 
     def frames(self) -> list[tuple[float, int, bytes]]:
         out = []

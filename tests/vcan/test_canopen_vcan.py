@@ -88,6 +88,7 @@ def test_bringup_tracking_candump_and_cansend_nmt_stop(
             cansend(vcan_channel, "000#0202")
             wait_for(lambda: fault_code(svc) is not None, FAULT_TIMEOUT_S, "a latched fault")
             stopped = svc.health()["rig"]
+            syncs_sent = svc.rig.count["syncs"]  # SYNCs the driver put on the bus
             svc.call("reset", timeout=30)
             wait_for(lambda: not svc.rig.conditions(), 60, "conditions to clear")
     finally:
@@ -100,7 +101,10 @@ def test_bringup_tracking_candump_and_cansend_nmt_stop(
     by_id = collections.defaultdict(list)
     for _, fid, data in frames:
         by_id[fid].append(data)
-    assert len(by_id[0x080]) >= TRACK_S * rate and all(d == b"" for d in by_id[0x080])  # SYNC
+    # SYNC every period: the driver sent one per period of the run, and candump saw each
+    assert syncs_sent >= TRACK_S * rate, syncs_sent
+    assert len(by_id[0x080]) >= syncs_sent, (len(by_id[0x080]), syncs_sent)
+    assert all(d == b"" for d in by_id[0x080])  # SYNC without a counter (0x1019 = 0)
     for node in (2, 3, 4):
         assert by_id[0x600 + node] and by_id[0x580 + node], node  # SDO both ways
         assert b"\x05" in by_id[0x700 + node] and b"\x00" in by_id[0x700 + node]  # hb, boot
