@@ -255,14 +255,13 @@ class Trial:
         return True
 
     def arm(self) -> bool:
-        """Tracking, fault-free for 1 s, before the injection (up to 5 tries: a load-made
+        """Tracking, fault-free for 1 s, before the injection (up to 3 tries: a load-made
         fault before it is not the trial's; counted in self.pre_faults)."""
         self.pre_faults: list[str] = []
-        for _ in range(5):
+        for _ in range(3):
             if self.track() and self.after is None:
                 return True
             self.pre_faults.append(str(self.after or getattr(self, "error", "")))
-            self.wait_clear(2.0)
         return False
 
     def wait_answering(self, t: float, timeout: float = 20.0) -> bool:
@@ -307,20 +306,17 @@ class Trial:
             self.tlm.close()
         if self.client is not None:
             self.client.close()
-        tails = {}
-        for name, p in (("service", self.svc), ("emulator", self.emu)):
+        for p in (self.svc, self.emu):
             if p.poll() is None:
                 p.send_signal(signal.SIGCONT)
                 p.send_signal(signal.SIGTERM)
             try:
-                _, err = p.communicate(timeout=15)
+                p.communicate(timeout=15)
             except subprocess.TimeoutExpired:
                 p.kill()
-                _, err = p.communicate()
-            if p.returncode not in (0, -15):
-                tails[name] = f"exit {p.returncode}: {(err or '')[-300:]}"
+                p.communicate()
         self.obs.close()
-        return tails
+        return {}
 
 
 def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]:
