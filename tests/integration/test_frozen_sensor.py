@@ -14,6 +14,21 @@ from ehss_rt.service import Service
 from ehss_rt.telemetry import FAULT, FAULT_INDEX
 
 
+def _tracking_at_full_speed(supervisor: dict) -> tuple[Service, SimRig]:
+    """A lock-step service on the sim rig, pid on exp-sine, 1.2 s in: the sine at full
+    speed, the valve open."""
+    cfg = config_from_dict({"loop": {"mode": "lockstep"}, "controller": {"name": "pid"},
+                            "supervisor": supervisor})
+    rig = SimRig.from_config(cfg)
+    svc = Service(cfg, rig)
+    svc.start()
+    svc.call("load_trajectory", {"spec": {"name": "exp-sine"}, "duration": 5.0})
+    svc.call("activate")
+    svc.call("start")
+    svc.wait_periods(1200, timeout=60.0)
+    return svc, rig
+
+
 @pytest.mark.parametrize("scenario", ["nominal", "uncertain"])
 def test_freeze_latches_within_50_periods_and_healthy_runs_do_not(scenario: str) -> None:
     frozen = lockstep_run(scenario, "proposed", "sim-multisine", 2.5, freeze_at=1.5)
@@ -24,16 +39,9 @@ def test_freeze_latches_within_50_periods_and_healthy_runs_do_not(scenario: str)
 
 
 def test_frozen_sensor_nulls_the_valve_even_with_reaction_hold() -> None:
-    cfg = config_from_dict({"loop": {"mode": "lockstep"}, "controller": {"name": "pid"},
-                            "supervisor": {"fault_reaction": "hold"}})
-    rig = SimRig.from_config(cfg)
-    svc = Service(cfg, rig)
-    svc.start()
-    try:
-        svc.call("load_trajectory", {"spec": {"name": "exp-sine"}, "duration": 5.0})
-        svc.call("activate")
-        svc.call("start")
-        svc.wait_periods(1200, timeout=60.0)  # the sine at full speed
+    supervisor = {"fault_reaction": "hold"}
+    svc, rig = _tracking_at_full_speed(supervisor)
+    try:  # the sine at full speed
         rig.inject("freeze")
         svc.wait_periods(200, timeout=60.0)
         cols, _ = svc.telemetry.read(svc.telemetry.head - 50, 50)
@@ -49,16 +57,9 @@ def test_tolerated_stale_samples_with_the_valve_open_are_not_a_frozen_sensor() -
     max_stale_periods that is tolerated, and an old position says nothing about motion, so
     it must not read as a frozen sensor (it did, before: identify over the CAN emulator at
     200 Hz with a 0.5 s stale tolerance latched frozen_sensor)."""
-    cfg = config_from_dict({"loop": {"mode": "lockstep"}, "controller": {"name": "pid"},
-                            "supervisor": {"max_stale_periods": 100}})
-    rig = SimRig.from_config(cfg)
-    svc = Service(cfg, rig)
-    svc.start()
-    try:
-        svc.call("load_trajectory", {"spec": {"name": "exp-sine"}, "duration": 5.0})
-        svc.call("activate")
-        svc.call("start")
-        svc.wait_periods(1200, timeout=60.0)  # the sine at full speed: the valve is open
+    supervisor = {"max_stale_periods": 100}
+    svc, rig = _tracking_at_full_speed(supervisor)
+    try:  # the sine at full speed: the valve is open
         rig.inject("missing", samples=80)  # 80 stale periods: fewer than max_stale_periods
         svc.wait_periods(300, timeout=60.0)
         st = svc.status()
