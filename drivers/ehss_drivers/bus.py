@@ -12,7 +12,7 @@ from typing import Any
 
 import can
 
-from ehss_drivers.options import CanRigOptions
+from ehss_drivers.options import BusOptions
 from ehss_rt.rig import RigError
 
 # Interfaces that take no bitrate argument (the kernel or nothing sets it).
@@ -69,7 +69,7 @@ def check_socketcan_link(channel: str, bitrate: int) -> None:
         )
 
 
-def open_bus(opts: CanRigOptions) -> can.BusABC:
+def open_bus(opts: BusOptions) -> can.BusABC:
     kwargs: dict[str, Any] = dict(opts.bus_kwargs)
     if opts.interface not in _NO_BITRATE:
         kwargs.setdefault("bitrate", opts.bitrate)

@@ -10,11 +10,9 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ehss_drivers.options import UDP_MULTICAST_GROUP
-from ehss_rt.config import ConfigError
-from ehss_rt.errors import first_error
+from ehss_drivers.options import BusOptions, validate_options
 
 ROLES = ("valve", "position", "pressure")
 _SHIPPED = {
@@ -75,16 +73,8 @@ class Devices(BaseModel):
         return dev
 
 
-class CanopenRigOptions(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-    interface: str = Field("socketcan", description='python-can interface')
-    channel: str = Field("can0", description='"can0" on a rig, "vcan0" in the vcan suite')
-    bitrate: int = Field(1_000_000, ge=10_000, le=1_000_000, description="[bit/s]")
-    bus_kwargs: dict[str, Any] = Field(default_factory=dict)
-    check_udp_route: bool = Field(True, description="udp_multicast: only via lo (netns)")
+class CanopenRigOptions(BusOptions):
     nodes: Devices = Field(default_factory=Devices)
-    u_full_scale: float = Field(10.0, gt=0, description="valve input [V] that is 100 % spool")
     pressure_objects: Literal["integer", "real"] = Field(
         "integer", description="CiA 404 process value mapped: 0x9130 INTEGER32 with 0x6132 "
         "decimal digits, or 0x6130 REAL32"
@@ -105,27 +95,9 @@ class CanopenRigOptions(BaseModel):
         100, ge=0, le=65535, description="valve RPDO deadline (0x1400:05): no setpoint for this "
         "long and the valve faults to its fail-safe position (0 = off)"
     )
-    response_timeout: float = Field(0.6, gt=0, lt=1.0, description="TPDO wait, fraction of period")
-    response_timeout_s: float | None = Field(None, gt=0, le=10.0, description="absolute [s]")
-    stale_limit: int = Field(5, ge=1, description="stale periods in a row: a fault")
-    reject_limit: int = Field(5, ge=1, description="rejected frames within reject_window ...")
-    reject_window: int = Field(1000, ge=1, description="... periods: a fault")
     heartbeat_producer_ms: int = Field(100, ge=0, le=65535, description="0x1017 written to all")
-    heartbeat_timeout_s: float = Field(0.5, ge=0, description="no heartbeat: a fault (0 = off)")
     own_heartbeat_s: float = Field(0.1, gt=0, description="this master's heartbeat period [s]")
-    emulator: dict[str, Any] = Field(default_factory=dict, description="rig-emulator only")
-
-    @model_validator(mode="after")
-    def _udp_group(self) -> CanopenRigOptions:
-        if self.interface == "udp_multicast" and self.channel in ("can0", "vcan0"):
-            self.channel = UDP_MULTICAST_GROUP
-        return self
 
 
 def parse_canopen_options(options: dict[str, Any]) -> CanopenRigOptions:
-    """Validate ``[rig.options]``; a bad key is one ConfigError naming it."""
-    try:
-        return CanopenRigOptions.model_validate(options)
-    except ValidationError as exc:
-        key, msg = first_error(exc, "rig.options")
-        raise ConfigError(f"{key}: {msg}") from None
+    return validate_options(CanopenRigOptions, options)

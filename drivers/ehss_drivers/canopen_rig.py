@@ -121,7 +121,7 @@ class CanopenRig(Rig):
     def _open_io(self) -> None:
         self._reset_state()
         self.axis = None
-        self.bus = open_bus(self.opts)  # type: ignore[arg-type]  # same bus fields
+        self.bus = open_bus(self.opts)
         try:
             self.axis = bring_up(self.bus, self.opts)
         except RigError:

@@ -5,7 +5,7 @@ other end of the same bus), whose own settings live in ``[rig.options.emulator]`
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Self, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -31,7 +31,10 @@ class NodeIds(BaseModel):
         return self
 
 
-class CanRigOptions(BaseModel):
+class BusOptions(BaseModel):
+    """The fields every CAN backend's ``[rig.options]`` has: the bus, the valve's scale,
+    the per-period wait and the freshness/rejection/heartbeat limits."""
+
     model_config = ConfigDict(extra="forbid")
 
     interface: str = Field(
@@ -46,8 +49,9 @@ class CanRigOptions(BaseModel):
     bus_kwargs: dict[str, Any] = Field(
         default_factory=dict, description="extra keyword arguments for can.Bus (e.g. port)"
     )
-    nodes: NodeIds = Field(default_factory=NodeIds)
-    use_force: bool = Field(False, description="the sensor node sends the load-force frame")
+    check_udp_route: bool = Field(
+        True, description="udp_multicast: refuse unless the group routes via lo (private netns)"
+    )
     u_full_scale: float = Field(10.0, gt=0, description="valve input [V] that is 100 % spool")
     response_timeout: float = Field(
         0.6, gt=0, lt=1.0, description="wait for the sensor frames, as a fraction of a period"
@@ -61,32 +65,41 @@ class CanRigOptions(BaseModel):
     )
     reject_limit: int = Field(5, ge=1, description="rejected frames within reject_window ...")
     reject_window: int = Field(1000, ge=1, description="... periods: a fault")
-    bus_error_limit: int = Field(5, ge=1, description="bus errors within reject_window: a fault")
-    late_window: int = Field(
-        8, ge=1, le=64, description="a counter up to this many SYNCs old is late, older is bad"
-    )
-    heartbeat_period_s: float = Field(0.1, gt=0, description="own heartbeat period [s]")
     heartbeat_timeout_s: float = Field(
         0.5, ge=0, description="no valve/sensor heartbeat for this long: a fault (0 = off)"
-    )
-    check_udp_route: bool = Field(
-        True, description="udp_multicast: refuse unless the group routes via lo (private netns)"
     )
     emulator: dict[str, Any] = Field(
         default_factory=dict, description="read only by `ehss-rt rig-emulator`"
     )
 
     @model_validator(mode="after")
-    def _udp_group(self) -> CanRigOptions:
+    def _udp_group(self) -> Self:
         if self.interface == "udp_multicast" and self.channel in ("can0", "vcan0"):
             self.channel = UDP_MULTICAST_GROUP  # a CAN channel name means "the default"
         return self
 
 
-def parse_options(options: dict[str, Any]) -> CanRigOptions:
-    """Validate ``[rig.options]``; a bad key is one ConfigError naming it."""
+class CanRigOptions(BusOptions):
+    nodes: NodeIds = Field(default_factory=NodeIds)
+    use_force: bool = Field(False, description="the sensor node sends the load-force frame")
+    bus_error_limit: int = Field(5, ge=1, description="bus errors within reject_window: a fault")
+    late_window: int = Field(
+        8, ge=1, le=64, description="a counter up to this many SYNCs old is late, older is bad"
+    )
+    heartbeat_period_s: float = Field(0.1, gt=0, description="own heartbeat period [s]")
+
+
+Opts = TypeVar("Opts", bound=BusOptions)
+
+
+def validate_options(model: type[Opts], options: dict[str, Any]) -> Opts:
+    """Validate ``[rig.options]`` as `model`; a bad key is one ConfigError naming it."""
     try:
-        return CanRigOptions.model_validate(options)
+        return model.model_validate(options)
     except ValidationError as exc:
         key, msg = first_error(exc, "rig.options")
         raise ConfigError(f"{key}: {msg}") from None
+
+
+def parse_options(options: dict[str, Any]) -> CanRigOptions:
+    return validate_options(CanRigOptions, options)

@@ -48,7 +48,7 @@ def make_canopen_emulator(
     eds = {role: nodes.of(role).eds_path(role) for role in ROLES}
     ids = {role: nodes.of(role).node_id for role in ROLES}
     if bus is None:
-        bus = open_bus(opts)  # type: ignore[arg-type]  # same bus fields as the DBC options
+        bus = open_bus(opts)
     return CanopenEmulator(bus, eds, ids, plant, eopts, period=config.loop.period,
                            u_full_scale=opts.u_full_scale)
 
