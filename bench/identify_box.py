@@ -4,6 +4,8 @@ identified vs the paper's nominal (issue 12's targets; README "Commissioning").
 
     python bench/identify_box.py --plants 10 --duration 30 --json out/identify_box.json
     python bench/identify_box.py --table out/identify_box.json     # the README tables
+    python bench/identify_box.py --plants 2 --first 2 --step 3 --noise-repeats 26 \
+        --duration 20 --json out/identify_noise.json   # interval coverage over noise
 
 Plants: ehss_sim.commission.draw_plant(seed) for seed = 1..N (the robustness box without
 the external load, noisy sensors). The targets: beta_e (c), Ctl, m, B, flow gain (Kq)
@@ -36,6 +38,29 @@ def run(n: int, duration: float, first: int) -> dict:
         print(f"plant {seed}: {status} ratio {ratio:.3f}", file=sys.stderr, flush=True)
     return {"command": "python " + " ".join(sys.argv), "duration_s": duration,
             "wall_s": time.perf_counter() - t0, "rows": rows}  # fmt: skip
+
+
+def noise_repeats(seeds: list[int], k: int, duration: float) -> dict:
+    """Each plant identified `k` times with the sensor noise seed varied (1000 seed + i):
+    how often the truth lies outside the 95 % interval, and by how many half-widths."""
+    from ehss_sim.commission import draw_plant, identify_case
+
+    miss: dict[str, list[float]] = {p: [] for p in TOL}
+    for seed in seeds:
+        for i in range(k):
+            truth = draw_plant(seed)
+            truth["sensor"]["seed"] = 1000 * seed + i
+            row, _ = identify_case(seed, duration, truth)
+            for p in TOL:
+                q = row["params"][p]
+                miss[p].append(abs(q["value"] - q["truth"]) / q["half_width"])
+            print(f"plant {seed} noise {i}: max miss "
+                  f"{max(m[-1] for m in miss.values()):.2f}", file=sys.stderr, flush=True)
+    every = [m for ms in miss.values() for m in ms]
+    return {"command": "python " + " ".join(sys.argv), "plants": seeds, "repeats": k,
+            "duration_s": duration, "estimates": len(every),
+            "outside": sum(m > 1.0 for m in every), "max_half_widths": max(every),
+            "outside_per_param": {p: sum(m > 1.0 for m in ms) for p, ms in miss.items()}}
 
 
 def _pct(x: float | None) -> str:
@@ -82,12 +107,23 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plants", type=int, default=10)
     ap.add_argument("--first", type=int, default=1, help="first plant seed")
+    ap.add_argument("--step", type=int, default=1, help="plant seeds first, first+step, ...")
     ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--noise-repeats", type=int, default=0,
+                    help="identify each plant this many times with the noise varied")  # fmt: skip
     ap.add_argument("--json", default=None, help="write the results here")
     ap.add_argument("--table", default=None, help="print the README tables of this JSON")
     a = ap.parse_args()
     if a.table:
         print(table(json.loads(Path(a.table).read_text())))
+        return 0
+    if a.noise_repeats:
+        seeds = list(range(a.first, a.first + a.step * a.plants, a.step))
+        data = noise_repeats(seeds, a.noise_repeats, a.duration)
+        if a.json:
+            Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(a.json).write_text(json.dumps(data, indent=1))
+        print(json.dumps(data, indent=1))
         return 0
     data = run(a.plants, a.duration, a.first)
     if a.json:

@@ -79,10 +79,10 @@ def tracking_Me(truth: dict[str, Any], nominal: dict[str, Any], seed: int,
     return float(run_case(case).indices["Me_mm"])
 
 
-def commission_case(seed: int, duration: float = 30.0, track_s: float = 10.0,
-                    truth: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
-    """Draw (or take) a plant, identify it on the lock-step simulated rig through the
-    service, and compare tracking on the identified vs the paper's nominal."""
+def identify_case(seed: int, duration: float = 30.0,
+                  truth: dict[str, Any] | None = None) -> tuple[dict[str, Any], Any]:  # fmt: skip
+    """Draw (or take) a plant and identify it on the lock-step simulated rig through the
+    service: the row (estimates against the truth) and the FitResult (None on an error)."""
     truth = truth or draw_plant(seed)
     cfg = config_from_dict({"loop": {"mode": "lockstep"}, **truth}, f"plant {seed}")
     t0 = time.perf_counter()
@@ -92,12 +92,12 @@ def commission_case(seed: int, duration: float = 30.0, track_s: float = 10.0,
                            "fault": rec.fault, "experiment_wall_s": t1 - t0}  # fmt: skip
     if rec.fault is not None:
         row["error"] = f"fault during the experiment: {rec.fault}"
-        return row
+        return row, None
     try:
         res = fit(rec, cfg.nominal)
     except FitError as exc:
         row["error"] = str(exc)
-        return row
+        return row, None
     row["fit_wall_s"] = time.perf_counter() - t1
     tg = truth_groups(truth["plant"])
     row["params"] = {
@@ -107,7 +107,17 @@ def commission_case(seed: int, duration: float = 30.0, track_s: float = 10.0,
         for k, v in res.params.items()
     }
     row["fit"], row["validation"] = res.fit, res.validation
-    nom = nominal_section(res, cfg.nominal)
+    return row, res
+
+
+def commission_case(seed: int, duration: float = 30.0, track_s: float = 10.0,
+                    truth: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
+    """`identify_case`, then tracking compared on the identified vs the paper's nominal."""
+    truth = truth or draw_plant(seed)
+    row, res = identify_case(seed, duration, truth)
+    if res is None:
+        return row
+    nom = nominal_section(res, PAPER)  # the config's [nominal] is the paper's
     row["Me_identified_mm"] = tracking_Me(truth, nom, seed, track_s)
     row["Me_paper_mm"] = tracking_Me(truth, PAPER.model_dump(), seed, track_s)
     row["Me_ratio"] = row["Me_identified_mm"] / row["Me_paper_mm"]

@@ -162,16 +162,16 @@ def test_identified_plant_within_intervals_and_tracks_better(seed: int) -> None:
     for k, tol in TOLERANCE.items():
         p = row["params"][k]
         assert abs(p["rel_error"]) <= tol, (k, p)
-    # 95 % intervals: each misses the truth 1 time in 20 by design, so "all six inside"
-    # fails ~26 % of seeds (it did here). Calibrated instead: none outside twice its
-    # half-width (~1e-4 each for a normal estimate), at most two of six outside it (~0.2 %).
-    outside = []
+    # 95 % intervals. The experiment starts at a wall-clock-dependent period, so each run
+    # sees another noise realisation. Measured over 52 runs of these two plants (sensor seeds
+    # varied): 7 of 312 estimates outside their interval, none beyond 1.63 half-widths; but
+    # the estimates are correlated (Kq-Ctl r = 0.8-0.9), so they leave together and a count
+    # of "outside" is not binomial (3 of 6 outside happened in CI). Checked instead, per
+    # estimate: within twice its half-width (a t(15) tail of ~7e-4) and an interval
+    # narrower than the tolerance (an interval that wide would say nothing).
     for k in ("Kq", "c", "Ctl", "m", "B", "Fc"):  # K, F0: weakly identifiable (documented)
         p = row["params"][k]
-        miss = abs(p["value"] - p["truth"]) / p["half_width"]
-        assert miss <= 2.0, (k, p)
-        if miss > 1.0:
-            outside.append(k)
-    assert len(outside) <= 2, (outside, row["params"])
+        assert abs(p["value"] - p["truth"]) <= 2.0 * p["half_width"], (k, p)
+        assert p["half_width"] <= TOLERANCE[k] * abs(p["value"]), (k, p)
     assert row["validation"]["x"] >= 0.95
     assert row["Me_identified_mm"] < row["Me_paper_mm"], row
