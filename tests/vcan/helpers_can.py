@@ -100,13 +100,15 @@ def service(cfg: Config | None = None) -> Iterator[Service]:
         svc.stop()
 
 
-def wait_for(cond: Callable[[], bool], timeout: float, what: str) -> None:
+def wait_for(cond: Callable[[], bool], timeout: float, what: str,
+             detail: Callable[[], object] | None = None) -> None:  # fmt: skip
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if cond():
             return
         time.sleep(0.2)  # polling holds the GIL the loop thread needs: not too often
-    pytest.fail(f"timed out after {timeout} s waiting for {what}")
+    seen = f" (last seen: {detail()})" if detail is not None else ""
+    pytest.fail(f"timed out after {timeout} s waiting for {what}{seen}")
 
 
 def wait_fresh(svc: Service, n: int = 5, timeout: float = 60.0) -> None:
@@ -126,7 +128,8 @@ def settle(svc: Service, timeout: float = 60.0, tries: int = 3) -> None:
     wait_fresh(svc, 5, timeout)
     rig = svc.rig
     for _ in range(tries):
-        wait_for(lambda: not rig.stats()["conditions"], timeout, "rig conditions to clear")
+        wait_for(lambda: not rig.stats()["conditions"], timeout, "rig conditions to clear",
+                 lambda: rig.stats()["conditions"])
         if fault_code(svc) is not None:
             svc.call("reset", timeout=30)
         n = rig.count["fresh_periods"]
