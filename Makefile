@@ -10,7 +10,7 @@ STAMP   := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test,console,browser]'
+	$(BIN)/pip install -q -e '.[test,console,browser,dask]'
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -123,11 +123,23 @@ class RunResult:
     F_L: array = field(default_factory=lambda: array("d"))
 
 
-def run_case(case: RunCase, config: Config | None = None) -> RunResult:
-    """One closed-loop run. `config` skips building it from the case (tuning reuses one)."""
+@dataclass
+class Started:
+    """A case after the service's start-up: the objects its trajectory periods step."""
+
+    cfg: Config
+    plant: Plant
+    core: Period
+    sup: Supervisor
+    ref: Any  # the case's Reference
+    t_plant0: float  # plant time of the first trajectory period
+
+
+def start_case(case: RunCase, config: Config | None = None) -> Started:
+    """Build the run's objects and run the service's start-up on the plant (shared by
+    `run_case` and the compiled runner, ehss_sim.batch)."""
     cfg = config if config is not None else build_config(case.scenario, case.overlay, case.source)
     dt = case.dt
-    n = round(case.duration / dt)
     ref = build_reference(case.reference_spec)
     plant = Plant(cfg.plant, cfg.disturbance, cfg.sensor, seed=case.seed)
     r0 = RefSample()
@@ -135,7 +147,6 @@ def run_case(case: RunCase, config: Config | None = None) -> RunResult:
     plant.reset(r0.xd)  # at rest on the reference (SimRig.open: plant.reset(y0))
     sup = Supervisor(cfg.supervisor, dt)
     core = Period(cfg, dt, sup, case.controller)  # the service's period, on the plant
-    ctrl = core.slot.ctrl
     meas = Measurement()
     measure, observe, control, pstep, limit = (
         plant.measure, core.observe, core.control, plant.step, sup.limit
@@ -158,7 +169,19 @@ def run_case(case: RunCase, config: Config | None = None) -> RunResult:
         observe(meas)
         pstep(limit(control(k * dt)), dt)
     core.start(Trajectory(ref, None, case.reference_spec, (0.0, 0.0, 0.0, 0.0)), k * dt)
-    t_plant0 = plant.t  # plant time of the first trajectory period
+    return Started(cfg, plant, core, sup, ref, plant.t)
+
+
+def run_case(case: RunCase, config: Config | None = None) -> RunResult:
+    """One closed-loop run. `config` skips building it from the case (tuning reuses one)."""
+    st = start_case(case, config)
+    plant, core, sup = st.plant, st.core, st.sup
+    dt = case.dt
+    n = round(case.duration / dt)
+    ctrl = core.slot.ctrl
+    meas = Measurement()
+    measure, observe, pstep, limit = plant.measure, core.observe, plant.step, sup.limit
+    t_plant0 = st.t_plant0  # plant time of the first trajectory period
     # The service's Supervisor.limit (|u|, slew) on every command. It cannot bind when
     # the controller saturates within u_max and one period's slew spans the whole range
     # (the defaults): then it is left out, the same maths ~1 % faster.
@@ -195,17 +218,7 @@ def run_case(case: RunCase, config: Config | None = None) -> RunResult:
         pstep(u, dt)
     wall = time.perf_counter() - t0
 
-    h = step_height(case.reference_spec)
-    try:
-        ind = tracking_indices(T, Y, XD, U, t_start=case.t_start, step_height=h).as_dict()
-        ind["diverged"] = False
-        ind["Me_full_mm"] = tracking_indices(T, Y, XD).Me_mm  # incl. the start-up window
-    except ValueError:
-        ind = {
-            "Me_mm": math.inf, "mu_mm": math.inf, "sigma_mm": math.inf,
-            "u_max_V": math.nan, "n": n, "du_mean_V": math.nan, "Me_norm": None, "mu_norm": None,
-            "sigma_norm": None, "diverged": True, "Me_full_mm": math.inf,
-        }  # fmt: skip
+    ind = case_indices(case, T, Y, XD, U)
     ind["nonfinite"] = bool(ctrl.nonfinite)
     res = RunResult(case, ind, str(getattr(ctrl, "gains_source", "")), wall, n)
     if case.record:
@@ -215,6 +228,23 @@ def run_case(case: RunCase, config: Config | None = None) -> RunResult:
         fl = plant.load_force
         res.F_L = array("d", (fl(t_plant0 + k * dt) for k in range(n)))
     return res
+
+
+def case_indices(case: RunCase, T: Any, Y: Any, XD: Any, U: Any) -> dict[str, Any]:
+    """The run's indices as a dict (+ "diverged", "Me_full_mm"); shared with the
+    compiled runner (ehss_sim.batch)."""
+    h = step_height(case.reference_spec)
+    try:
+        ind = tracking_indices(T, Y, XD, U, t_start=case.t_start, step_height=h).as_dict()
+        ind["diverged"] = False
+        ind["Me_full_mm"] = tracking_indices(T, Y, XD).Me_mm  # incl. the start-up window
+    except ValueError:
+        ind = {
+            "Me_mm": math.inf, "mu_mm": math.inf, "sigma_mm": math.inf,
+            "u_max_V": math.nan, "n": len(T), "du_mean_V": math.nan, "Me_norm": None,
+            "mu_norm": None, "sigma_norm": None, "diverged": True, "Me_full_mm": math.inf,
+        }  # fmt: skip
+    return ind
 
 
 def run_cases(cases: Iterable[RunCase], executor: Executor | None = None) -> list[RunResult]:

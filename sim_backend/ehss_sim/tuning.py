@@ -21,6 +21,15 @@ Search, in log10 space of each gain, bounded by a box:
      round evaluated as one parallel batch.
 Seeded (`seed`): the same command gives the same gains. Candidates go through any
 concurrent.futures-style executor (default: local processes; see ehss_sim.executor).
+
+Robust tuning (`ehss-rt tune --robust N`, issue 10): instead of the two scenarios, each
+candidate runs on N true plants drawn from the robustness box (ehss_sim.robustness,
+draws seeded by `robust_seed`, default 1: not the plants `robustness --seed 0` judges
+them on) x the same three references, and
+J_robust = the ROBUST_Q = 90th percentile of M_e over those runs [mm] + LAMBDA_DU x mean
+|du| [V per period]; a diverged or non-finite run counts as DIVERGED_MM = 100 mm, so a
+candidate that loses more than 10 % of the plants is never chosen. Every run uses the
+compiled runner (ehss_sim.batch, equal to run_case to rounding).
 """
 
 from __future__ import annotations
@@ -33,15 +42,20 @@ from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from pydantic import ValidationError
 
 from ehss_rt.config import ConfigError
 from ehss_rt.controllers import REGISTRY
 from ehss_rt.scenario import SCENARIO_NAMES, deep_merge
-from ehss_sim.study import RunCase, build_config, run_case
+from ehss_sim.batch import run_case_compiled
+from ehss_sim.robustness import map_tasks
+from ehss_sim.study import RunCase, build_config
 
 PENALTY = 1e6
 LAMBDA_DU = 0.2  # [mm per (V per period)], see the module docstring
+ROBUST_Q = 90.0  # percentile of M_e in the robust objective
+DIVERGED_MM = 100.0  # M_e a diverged run counts as in the robust objective
 
 # controller -> {gain: (low, high)} searched in log10; other gains keep their defaults
 SEARCH_BOX: dict[str, dict[str, tuple[float, float]]] = {
@@ -76,10 +90,15 @@ class Candidate:
     )
     scenarios: tuple[str, ...] = SCENARIO_NAMES
     duration_scale: float = 1.0
+    # robust tuning: sampled plants' overlays laid over `robust_base` (empty: scenarios)
+    plants: tuple[dict[str, Any], ...] = ()
+    robust_base: str = "uncertain"
 
 
 def evaluate(c: Candidate) -> float:
     """J(gains) for one candidate (see module doc). Never raises for bad gains."""
+    if c.plants:
+        return evaluate_robust(c)
     over = deep_merge(c.overlay, {"controller": {c.controller: c.gains}})
     total, n = 0.0, 0
     for sc in c.scenarios:
@@ -92,7 +111,7 @@ def evaluate(c: Candidate) -> float:
             case = RunCase(sc, ref, c.controller, d, over, c.source, record=False,
                            t_start=min(t_start, 0.5 * d))  # fmt: skip
             try:
-                res = run_case(case, config=cfg)
+                res = run_case_compiled(case, config=cfg)
             except (ValueError, ValidationError):
                 return PENALTY  # e.g. a filter constant the controller rejects
             i = res.indices
@@ -101,6 +120,30 @@ def evaluate(c: Candidate) -> float:
             total += i["Me_mm"] + i["mu_mm"] + i["sigma_mm"] + LAMBDA_DU * i["du_mean_V"]
             n += 1
     return total / n if n else PENALTY
+
+
+def evaluate_robust(c: Candidate) -> float:
+    """J_robust(gains): a high percentile of M_e over the sampled plants (module doc)."""
+    me: list[float] = []
+    du: list[float] = []
+    for plant in c.plants:
+        over = deep_merge(deep_merge(c.overlay, plant), {"controller": {c.controller: c.gains}})
+        try:
+            cfg = build_config(c.robust_base, over, c.source)
+        except ConfigError:
+            return PENALTY
+        for ref, (dur, t_start) in c.references.items():
+            d = dur * c.duration_scale
+            case = RunCase(c.robust_base, ref, c.controller, d, over, c.source, record=False,
+                           t_start=min(t_start, 0.5 * d))  # fmt: skip
+            try:
+                i = run_case_compiled(case, config=cfg).indices
+            except (ValueError, ValidationError):
+                return PENALTY
+            bad = i["diverged"] or i["nonfinite"] or not math.isfinite(i["Me_mm"])
+            me.append(DIVERGED_MM if bad else min(i["Me_mm"], DIVERGED_MM))
+            du.append(0.0 if bad else i["du_mean_V"])
+    return float(np.percentile(me, ROBUST_Q)) + LAMBDA_DU * float(np.mean(du))
 
 
 def _to_log(g: dict[str, float], box: dict[str, tuple[float, float]]) -> list[float]:
@@ -114,10 +157,9 @@ def _from_log(z: Iterable[float], box: dict[str, tuple[float, float]]) -> dict[s
     return out
 
 
-def _map(executor: Executor | None, cands: list[Candidate]) -> list[float]:
-    if executor is None:
-        return [evaluate(c) for c in cands]
-    return list(executor.map(evaluate, cands))
+def _map(executor: Executor | None, cands: list[Candidate], progress: bool = False
+         ) -> list[float]:  # fmt: skip
+    return map_tasks(evaluate, cands, executor, progress, desc="tune")
 
 
 def tune_controller(
@@ -132,8 +174,12 @@ def tune_controller(
     seed: int = 0,
     duration_scale: float = 1.0,
     log: Any = None,
+    plants: tuple[dict[str, Any], ...] = (),
+    progress: bool = False,
 ) -> dict[str, Any]:
-    """Search gains for `controller` ("pid" or "dsc"). Returns the result record."""
+    """Search gains for `controller` ("pid" or "dsc"), on the scenarios or, when
+    `plants` (overlays from robustness.draw_samples) are given, robustly on them.
+    Returns the result record."""
     if controller not in SEARCH_BOX:
         raise ValueError(f"tune: no search box for {controller!r}; known: {list(SEARCH_BOX)}")
     box = SEARCH_BOX[controller]
@@ -144,14 +190,15 @@ def tune_controller(
     t0 = time.perf_counter()
 
     def cand(g: dict[str, float]) -> Candidate:
-        return Candidate(controller, g, overlay or {}, source, duration_scale=duration_scale)
+        return Candidate(controller, g, overlay or {}, source, duration_scale=duration_scale,
+                         plants=plants)  # fmt: skip
 
     start = {k: float(defaults[k]) for k in box}
     pts = [start] + [
         _from_log([rng.uniform(lo, hi) for lo, hi in zip(lows, highs, strict=True)], box)
         for _ in range(n_init)
     ]
-    scores = _map(executor, [cand(g) for g in pts])
+    scores = _map(executor, [cand(g) for g in pts], progress)
     history = list(zip(pts, scores, strict=True))
     start_score = scores[0]
     best_g, best_J = min(history, key=lambda h: h[1])
@@ -161,7 +208,7 @@ def tune_controller(
     for rnd in range(rounds):
         z_best = _to_log(best_g, box)
         pts = [_from_log([zi + rng.gauss(0.0, sig) for zi in z_best], box) for _ in range(batch)]
-        scores = _map(executor, [cand(g) for g in pts])
+        scores = _map(executor, [cand(g) for g in pts], progress)
         history += list(zip(pts, scores, strict=True))
         g, J = min(zip(pts, scores, strict=True), key=lambda h: h[1])
         if best_J > J:

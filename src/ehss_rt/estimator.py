@@ -21,7 +21,9 @@ on the paper's sine; the exact Phi removes that.)
 
 L places the three poles of the error dynamics (I - L C) Phi at z = exp(-bandwidth dt)
 (the discrete image of a triple pole at s = -bandwidth), by Ackermann's formula at
-construction. Plain floats per update (~1 us); numpy only in the constructor.
+construction. One update is `eso_update_k` on a flat constant vector: the compiled batch
+runs it numba-compiled, this class (the service) the same source as Python (faster for
+a call this small).
 
 Default bandwidth 200 rad/s: above the hydraulic natural frequency (75 rad/s) and the
 backstepping loops (k_i = 40 1/s), yet 1 um position quantisation gives only ~10 um/s
@@ -34,10 +36,39 @@ import math
 
 import numpy as np
 
+from ehss_rt.jit import njit
 from ehss_rt.model import HydraulicParams
 from ehss_rt.signals import State
 
 DEFAULT_BANDWIDTH = 200.0  # [rad/s]
+
+
+@njit("UniTuple(float64, 5)(float64[::1], float64, float64, float64, float64, float64, "
+      "float64)")  # fmt: skip
+def eso_update_k(
+    c: np.ndarray, p: float, v: float, a: float, x3_prev: float, x1_meas: float, x3_meas: float
+) -> tuple[float, float, float, float, float]:
+    """One period on c = (Phi rows of x1, x2 (6), Gamma (2), L (3)): predict over the
+    last dt, correct with this period's position. Returns the committed state
+    (x1_hat, x2_hat, a_hat, x3_prev), unchanged when anything is non-finite, and the
+    velocity to report."""
+    F = 0.5 * (x3_prev + x3_meas)  # first-order hold of the force
+    # prediction, xh- = Phi xh + Gamma F
+    pp = c[0] * p + c[1] * v + c[2] * a + c[6] * F
+    vp = c[3] * p + c[4] * v + c[5] * a + c[7] * F
+    # correction with this period's position
+    e = x1_meas - pp
+    pn = pp + c[8] * e
+    vn = vp + c[9] * e
+    an = a + c[10] * e
+    if math.isfinite(pn + vn + an + x3_meas):  # a bad sample does not poison the state
+        return pn, vn, an, x3_meas, vn
+    return p, v, a, x3_prev, vn
+
+
+# The service runs the same source as Python on a tuple: the call into compiled code
+# (~0.9 us) costs more than these few lines (0.8 us); the compiled batch runs it compiled.
+_update = eso_update_k.py_func
 
 
 def discretise(nominal: HydraulicParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -87,8 +118,10 @@ class StateEstimator:
         self.nominal = nominal
         self.l1, self.l2, self.l3 = observer_gain(nominal, dt, bandwidth)
         Phi, Gamma = discretise(nominal, dt)
-        self._phi = tuple(float(v) for v in Phi[:2, :].ravel())  # rows of x1, x2
-        self._gam = (float(Gamma[0]), float(Gamma[1]))  # a's row is [0 0 1], Gamma 0
+        # rows of x1, x2 of Phi; Gamma (a's row is [0 0 1], Gamma 0 there); L
+        self._c = np.array([*Phi[:2, :].ravel(), Gamma[0], Gamma[1], self.l1, self.l2,
+                            self.l3], dtype=np.float64)  # fmt: skip
+        self._ct = tuple(self._c.tolist())  # the same numbers for _update (the array: batch)
         self._K = nominal.K
         self._im = 1.0 / nominal.m
         self.x1_hat = 0.0
@@ -109,25 +142,9 @@ class StateEstimator:
 
     def update(self, x1_meas: float, x3_meas: float, out: State) -> None:
         """One period: predict over the last dt, correct with this period's position."""
-        p = self.x1_hat
-        v = self.x2_hat
-        a = self.a_hat
-        f00, f01, f02, f10, f11, f12 = self._phi
-        g0, g1 = self._gam
-        F = 0.5 * (self._x3_prev + x3_meas)  # first-order hold of the force
-        # prediction, xh- = Phi xh + Gamma F
-        pp = f00 * p + f01 * v + f02 * a + g0 * F
-        vp = f10 * p + f11 * v + f12 * a + g1 * F
-        # correction with this period's position
-        e = x1_meas - pp
-        p = pp + self.l1 * e
-        v = vp + self.l2 * e
-        a = a + self.l3 * e
-        if math.isfinite(p + v + a + x3_meas):  # a bad sample does not poison the state
-            self.x1_hat = p
-            self.x2_hat = v
-            self.a_hat = a
-            self._x3_prev = x3_meas
+        self.x1_hat, self.x2_hat, self.a_hat, self._x3_prev, v = _update(
+            self._ct, self.x1_hat, self.x2_hat, self.a_hat, self._x3_prev, x1_meas, x3_meas
+        )
         out.x1 = x1_meas
         out.x2 = v
         out.x3 = x3_meas

@@ -171,13 +171,15 @@ def test_proposed_with_observer_and_quantised_position() -> None:
 def test_nn_parts_learn_the_uncertainty() -> None:
     """Model mismatch (beta_e -30 %, B x2, Ctl x3, K x1.5, Cd -10 %), Coulomb-like friction
     and a varying load, with the observer in the loop. The networks must learn what the
-    nominal model misses: measured late peaks (6-10 s) dsc 1.76, nn 0.35, proposed
-    0.29 mm."""
+    nominal model misses: measured late peaks (6-10 s) dsc 1.76, nn 1.04, proposed
+    0.60 mm on the lattice networks (the former diagonal "bias estimators": nn 0.35,
+    proposed 0.29 mm; this load varies in time, which a bias follows faster than a
+    network of local nodes: docs/paper-notes.md)."""
     peaks = {}
     for name, make in BACKSTEPPING.items():
         e = run(make(), 10.0, plant=UNCERTAIN, load=load_uncertain, observer=True)
         peaks[name] = peak(e, 6.0, 10.0)
     assert peaks["dsc"] < 2.5e-3
-    assert peaks["nn"] < 0.5 * peaks["dsc"]
+    assert peaks["nn"] < 0.75 * peaks["dsc"]
     assert peaks["proposed"] < 0.5 * peaks["dsc"]
-    assert peaks["proposed"] < 0.5e-3
+    assert peaks["proposed"] < 0.8e-3

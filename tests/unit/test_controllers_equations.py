@@ -28,25 +28,23 @@ P = HydraulicParams()
 
 
 def test_rbf_value_at_a_known_point() -> None:
-    # 1 input, sigma = 0.5: phi_j(0.5) = exp(-(0.5 - c_j)^2 / 0.5)
+    # 1 input, sigma = 0.5, centres -1, -0.5, 0, 0.5, 1: phi_j(0.5) = exp(-(0.5 - c_j)^2 / 0.5)
     phi = rbf.phi_reference([0.5])
-    assert phi[4] == 1.0  # c = 0.5
-    assert phi[3] == pytest.approx(math.exp(-0.25 / 0.5))  # c = 0
-    assert phi[0] == pytest.approx(math.exp(-4.0 / 0.5))  # c = -1.5
-    # 2 inputs, sigma = 0.5 sqrt(2): ||[0.2, -0.4] - [0.5, 0.5]||^2 = 0.09 + 0.81
+    assert phi[3] == 1.0  # c = 0.5
+    assert phi[2] == pytest.approx(math.exp(-0.25 / 0.5))  # c = 0
+    assert phi[0] == pytest.approx(math.exp(-2.25 / 0.5))  # c = -1
+    # 2 inputs, lattice: node (0.5, 0.5) is index 3 * 5 + 3;
+    # ||[0.2, -0.4] - [0.5, 0.5]||^2 = 0.09 + 0.81
     phi = rbf.phi_reference([0.2, -0.4])
-    assert phi[4] == pytest.approx(math.exp(-0.90 / (2 * 0.5)))
+    assert len(phi) == 25
+    assert phi[18] == pytest.approx(math.exp(-0.90 / (2 * 0.25)))
 
 
-@pytest.mark.parametrize("xi", [[0.3], [-1.2, 0.4], [0.7, -0.2, 0.05], [3.0, 2.0, -4.0]])
-def test_unrolled_rbf_equals_eq9(xi: list[float]) -> None:
-    n = len(xi)
-    q, k0, k1, k2 = rbf.exp_constants(n)
-    S1, S2 = sum(xi), sum(x * x for x in xi)
-    E, R = math.exp(-q * S2), math.exp(q * S1)
-    K = (k0, k1, k2, 1.0, k2, k1, k0)
-    fast = [E * R ** (j - 3) * K[j] for j in range(7)]
-    assert fast == pytest.approx(rbf.phi_reference(xi), rel=1e-12, abs=1e-300)
+def test_lattice_separates_what_the_diagonal_cannot() -> None:
+    """The issue's finding: on the diagonal, Phi([0.3, -0.7]) == Phi([-0.7, 0.3]); on
+    the lattice the two points have different node values."""
+    assert rbf.phi_diagonal([0.3, -0.7]) == pytest.approx(rbf.phi_diagonal([-0.7, 0.3]))
+    assert rbf.phi_reference([0.3, -0.7]) != pytest.approx(rbf.phi_reference([-0.7, 0.3]))
 
 
 # --- a literal transcription of the proposed design ---------------------------------------
@@ -60,7 +58,7 @@ class LiteralProposed:
         self.v_max, self.F_max = velocity_max(p), force_max(p)
         self.s = [self.v_max, self.F_max / p.m, g3_nominal(p, 0.0, 1.0) * 10.0]
         self.E = [g.x1_scale, self.v_max, self.F_max]
-        self.W = [[0.0] * 7 for _ in range(3)]
+        self.W = [[0.0] * n for n in rbf.N_NODES]
         self.started = False
 
     def f2(self, x1: float, x2: float) -> float:
@@ -107,7 +105,9 @@ class LiteralProposed:
             v = [e[i] - self.z[i] for i in range(3)]  # (17)(27)(37)
             gz = [g.gamma_z1, g.gamma_z2, g.gamma_z3]
             err = [v[i] + gz[i] * zb[i] for i in range(3)]
-        gam = [g.gamma1, g.gamma2, g.gamma3]
+        # gamma_i over the lattice's energy ratio (rbf.energy_ratio: 1, 1.77, 3.14)
+        rho = [rbf.energy_ratio(n) for n in (1, 2, 3)]
+        gam = [g.gamma1 / rho[0], g.gamma2 / rho[1], g.gamma3 / rho[2]]
         dlt = [g.delta1, g.delta2, g.delta3]
         for i in range(3):  # (20)(30)(40)
             self.W[i] = [
@@ -149,12 +149,14 @@ def _trajectory(k: int) -> tuple[State, RefSample]:
 def test_proposed_matches_literal_equations(sat_comp: bool) -> None:
     g = ProposedGains(saturation_compensation=sat_comp)
     fast, ref = Proposed(g, P, DT), LiteralProposed(g, P, DT)
-    for k in range(1500):
+    # 1 s: this open-loop drive (no plant) lets the adaptation amplify rounding (the
+    # two differ by 1e-13 V at 0.3 s, 3e-10 V at 1 s, 1e-8 V at 1.25 s)
+    for k in range(1000):
         s, r = _trajectory(k)
         uf, ur = fast._step(s, r), ref.step(s, r)
-        assert uf == pytest.approx(ur, rel=1e-9, abs=1e-12), k
+        assert uf == pytest.approx(ur, rel=1e-8, abs=1e-12), k
     for i, weights in enumerate((fast.W1_hat, fast.W2_hat, fast.W3_hat)):
-        assert weights == pytest.approx(ref.W[i], rel=1e-8, abs=1e-15)
+        assert weights == pytest.approx(ref.W[i], rel=1e-7, abs=1e-15)
         assert any(w != 0.0 for w in weights)  # the weights did adapt
     assert list(fast.z) == pytest.approx(ref.z, rel=1e-8, abs=1e-15)
     assert list(fast.x_hat) == pytest.approx(ref.xh, rel=1e-9)
@@ -278,17 +280,22 @@ def test_sign_of_u_resolves_g3(x3: float, xd: float, drop_MPa: float) -> None:
     assert u == pytest.approx(num / g3_nominal(P, x3, sign), rel=1e-9)
 
 
+def _snapshot(c: object) -> dict:
+    """vars(c) with the state arrays as lists (arrays do not compare as one bool)."""
+    return {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in vars(c).items()}
+
+
 @pytest.mark.parametrize("cls", [DSC, NNBackstepping, Proposed])
 def test_nan_never_leaves_and_state_survives(cls: type) -> None:
     c = cls(cls.Gains(), P, DT)
     for k in range(100):
         c.step(*_trajectory(k))
-    before = dict(vars(c))
+    before = _snapshot(c)
     for bad in (math.nan, math.inf, -math.inf):
         assert c.step(State(x1=bad), RefSample()) == 0.0
         assert c.nonfinite
         assert c.step(State(), RefSample(xd1=bad)) == 0.0
-    assert vars(c) == before | {"nonfinite": True}  # nothing committed
+    assert _snapshot(c) == before | {"nonfinite": True}  # nothing committed
     c.reset(*_trajectory(100))
     assert not c.nonfinite
     u = c.step(*_trajectory(101))

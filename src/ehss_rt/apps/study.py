@@ -205,6 +205,18 @@ def tuned_gains_path() -> Path:
     return Path(str(resources.files("ehss_rt").joinpath("data", "tuned_gains.json")))
 
 
+def _robust_plants(args: argparse.Namespace) -> tuple[tuple[dict[str, Any], ...], str]:
+    """(plant overlays, kind) for `tune --robust N` (none and "single-scenario" without)."""
+    if not args.robust:
+        return (), "single-scenario (nominal + uncertain)"
+    from ehss_sim.robustness import draw_samples, load_box
+
+    box = load_box(args.box)
+    plants = tuple(s.overlay for s in draw_samples(box, args.robust, args.robust_seed))
+    return plants, (f"robust: {args.robust} plants of {Path(box.source).name} "
+                    f"(seed {args.robust_seed}) over {box.base_scenario!r}")  # fmt: skip
+
+
 def run_tune(args: argparse.Namespace) -> int:
     from ehss_sim.executor import make_executor
     from ehss_sim.tuning import SEARCH_BOX, TUNE_REFERENCES, tune_controller
@@ -216,8 +228,9 @@ def run_tune(args: argparse.Namespace) -> int:
     bad = [c for c in names if c not in SEARCH_BOX]
     if bad:
         raise SystemExit(f"ehss-rt: --controllers: cannot tune {bad}; tunable: {list(SEARCH_BOX)}")
-    executor = make_executor(args.jobs, args.executor)
+    executor = make_executor(args.jobs, args.executor, args.dask)
     log = (lambda msg: print(msg, file=sys.stderr)) if not args.quiet else None
+    plants, kind = _robust_plants(args)
     out_path = Path(args.out) if args.out else tuned_gains_path()
     record: dict[str, Any] = {}
     if out_path.exists():
@@ -233,6 +246,7 @@ def run_tune(args: argparse.Namespace) -> int:
             res = tune_controller(
                 name, executor, overlay, source, n_init=args.n_init, rounds=args.rounds,
                 batch=args.batch, seed=args.seed, duration_scale=args.duration_scale, log=log,
+                plants=plants, progress=not args.quiet,
             )  # fmt: skip
             record[name] = res["gains"]
             record["objective_mm"][name] = res["objective_mm"]
@@ -242,22 +256,29 @@ def run_tune(args: argparse.Namespace) -> int:
                 "wall_s": round(res["wall_s"], 1),
                 "command": record["command"],
                 "box": {k: list(v) for k, v in SEARCH_BOX[name].items()},  # searched in log10
+                "kind": kind,
             }
     finally:
         if executor is not None and hasattr(executor, "shutdown"):
             executor.shutdown()
+    record["kind"] = kind  # which gains these are: single-scenario or robust
     record["objective"] = (
         "mean over cases of M_e + mu + sigma [mm] + 0.2 mm/(V/period) x mean |du| "
-        "(ehss_sim.tuning)"
-    )
+        "(ehss_sim.tuning)" if not plants else
+        "90th percentile of M_e over plants x references [mm] (diverged = 100 mm) + "
+        "0.2 mm/(V/period) x mean |du| (ehss_sim.tuning.evaluate_robust)"
+    )  # fmt: skip
     record["cases"] = {
-        "scenarios": list(SCENARIO_NAMES),
+        "scenarios": list(SCENARIO_NAMES) if not plants else [],
+        "plants": len(plants),
         "references_s": {
             k: round(v[0] * args.duration_scale, 3) for k, v in TUNE_REFERENCES.items()
         },
     }
     record["params"] = {"n_init": args.n_init, "rounds": args.rounds, "batch": args.batch,
-                        "seed": args.seed, "config": source or None}  # fmt: skip
+                        "seed": args.seed, "config": source or None,
+                        "robust": args.robust or None, "box": args.box,
+                        "robust_seed": args.robust_seed}  # fmt: skip
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
     if args.json:

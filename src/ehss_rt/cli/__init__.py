@@ -20,7 +20,7 @@ DESCRIPTION = (
 )
 
 # Each module defines add_parser(subparsers) -> None.
-COMMAND_MODULES = ("study", "serve", "identify", "bench", "emulator", "demo")
+COMMAND_MODULES = ("study", "robustness", "serve", "identify", "bench", "emulator", "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:

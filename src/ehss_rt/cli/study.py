@@ -86,6 +86,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="module:callable(jobs) returning a concurrent.futures-style executor",
     )
+    p.add_argument("--dask", default=None, metavar="ADDRESS",
+                   help="a Dask scheduler, e.g. tcp://10.0.0.5:8786 (extra: dask)")
+    p.add_argument("--robust", type=int, default=0, metavar="N",
+                   help="tune on N plants drawn from the robustness box (default: scenarios)")
+    p.add_argument("--box", default=None, help="robustness box TOML for --robust")
+    p.add_argument("--robust-seed", type=int, default=1,
+                   help="seed of the --robust plants (default 1; robustness judges on 0)")
     p.add_argument("--n-init", type=int, default=47, help="random initial candidates")
     p.add_argument("--rounds", type=int, default=6, help="refinement rounds")
     p.add_argument("--batch", type=int, default=12, help="candidates per round")

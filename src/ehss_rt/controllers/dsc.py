@@ -16,7 +16,8 @@ the NN terms, compensation signals and prediction models of the proposed design:
 g1 = 1; f2_nom, f3_nom, g2, g3 from eq. (7) with the nominal parameters (F_L = 0,
 d_i = 0). V = (e1^2 + e2^2 + e3^2)/2 gives V' = -sum k_i e_i^2 + (filter errors).
 g3 > 0 for every sign, so sign(u) = sign(numerator) resolves g3's sign(u) exactly.
-The filters are integrated by explicit Euler at dt (alpha > dt/2 is enforced).
+The filters are integrated by explicit Euler at dt (alpha > dt/2 is enforced). The
+period is `kernels.dsc_step` (numba-compiled where installed), shared with the batch.
 """
 
 from __future__ import annotations
@@ -24,12 +25,16 @@ from __future__ import annotations
 import math
 from typing import ClassVar
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from ehss_rt.controllers import kernels as K
 from ehss_rt.controllers.base import Controller
 from ehss_rt.controllers.common import check_filter_constant, merge_gains
 from ehss_rt.model import HydraulicParams, NominalCoeffs
 from ehss_rt.signals import RefSample, State
+
+_kernel = K.dsc_step  # the per-period maths (48), shared with the compiled batch
 
 
 class DSCGains(BaseModel):
@@ -70,6 +75,11 @@ class DSC(Controller):
         self.k1, self.k2, self.k3 = g.k1, g.k2, g.k3
         self.inv_alpha2 = 1.0 / g.alpha2
         self.inv_alpha3 = 1.0 / g.alpha3
+        n, dt = self.nom, self.dt
+        c = (g.k1, g.k2, g.k3, self.inv_alpha2, self.inv_alpha3, n.a21, n.a22, n.c2, n.a32,
+             n.a33, n.Ps, n.inv_A, n.dp_min, n.kg3, dt)  # fmt: skip
+        assert len(c) == K.N_DSC  # the layout of kernels.D_*
+        self._c = np.array(c, dtype=np.float64)
 
     def set_gains(self, gains: BaseModel | dict) -> None:
         """Bounded by DSCGains; the filter states are kept, so a new k_i reaches u
@@ -96,30 +106,5 @@ class DSC(Controller):
     def _step(self, s: State, r: RefSample) -> float:
         if not self._started:
             self._reset(s, r, 0.0)
-        n = self.nom
-        x1 = s.x1
-        x2 = s.x2
-        x3 = s.x3
-        x2c = self.x2c
-        x3c = self.x3c
-        c2 = n.c2
-        e1 = x1 - r.xd  # (12)
-        x2d = -self.k1 * e1 + r.xd1  # (13), no NN term
-        x2c_dot = (x2d - x2c) * self.inv_alpha2  # (14)
-        e2 = x2 - x2c  # (22)
-        f2 = -n.a21 * x1 - n.a22 * x2  # (7), nominal
-        x3d = (-self.k2 * e2 - e1 + x2c_dot - f2) / c2  # (23), g1 = 1
-        x3c_dot = (x3d - x3c) * self.inv_alpha3  # (24)
-        e3 = x3 - x3c  # (32)
-        f3 = -n.a32 * x2 - n.a33 * x3  # (7), nominal
-        num = -self.k3 * e3 - c2 * e2 + x3c_dot - f3
-        # g3 > 0 for either sign, so sign(u) = sign(num); pressure drop floored at dp_min
-        dp = n.Ps - x3 * n.inv_A if num > 0.0 else n.Ps + x3 * n.inv_A
-        if not dp > n.dp_min:
-            dp = n.dp_min
-        u = num / (n.kg3 * math.sqrt(dp))  # (48)
-        if u - u == 0.0:  # finite: commit the Euler steps of (14), (24)
-            dt = self.dt
-            self.x2c = x2c + dt * x2c_dot
-            self.x3c = x3c + dt * x3c_dot
+        u, self.x2c, self.x3c = _kernel(self._c, self.x2c, self.x3c, s.x1, s.x2, s.x3, r.xd, r.xd1)
         return u

@@ -15,6 +15,9 @@ Discretisation at the fixed period dt:
   discretised by backward Euler, D_k = (Tf D_{k-1} + e_k - e_{k-1}) / (Tf + dt), which is
   stable for every Tf >= 0. Default cutoff fc = 50 Hz: ten times below Nyquist at 1 kHz,
   far above the loop's bandwidth (a few Hz), so it only removes sensor noise.
+
+The period's arithmetic is `kernels.pid_step` (numba-compiled where installed), which
+the 1 kHz service and the offline batch share.
 """
 
 from __future__ import annotations
@@ -22,12 +25,19 @@ from __future__ import annotations
 import math
 from typing import ClassVar
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from ehss_rt.controllers import kernels as K
 from ehss_rt.controllers.base import Controller
 from ehss_rt.controllers.common import merge_gains
 from ehss_rt.model import HydraulicParams
 from ehss_rt.signals import RefSample, State
+
+# The per-period maths, shared with the compiled batch (which runs it compiled). Here
+# the same source runs as Python on a tuple: for these few lines the call into compiled
+# code (~0.85 us) costs more than the arithmetic (0.60 us, `bench controllers`).
+_kernel = K.pid_step.py_func
 
 
 class PIDGains(BaseModel):
@@ -66,6 +76,10 @@ class PID(Controller):
         self.kp, self.ki, self.kd = g.kp, g.ki, g.kd
         self.Tf = 1.0 / (2.0 * math.pi * g.d_cutoff_hz)
         self.inv_Tf_dt = 1.0 / (self.Tf + self.dt)
+        c = (g.kp, g.ki, g.kd, self.Tf, self.inv_Tf_dt, self.dt, self.u_max)
+        assert len(c) == K.N_PID  # the layout of kernels.P_*
+        self._c = np.array(c, dtype=np.float64)  # for the compiled batch
+        self._ct = c  # for _kernel
 
     def set_gains(self, gains: BaseModel | dict) -> None:
         """New gains (a full PIDGains or a partial dict), bounded by PIDGains, applied
@@ -96,21 +110,5 @@ class PID(Controller):
         if not self._started:  # first call without reset(): start from I = 0, no kick
             self.e_prev = e if e - e == 0.0 else 0.0
             self._started = True
-        kp = self.kp
-        ki = self.ki
-        dt = self.dt
-        D = (self.Tf * self.D + e - self.e_prev) * self.inv_Tf_dt
-        I_new = self.I + e * dt
-        pd = kp * e + self.kd * D
-        u = pd + ki * I_new
-        um = self.u_max
-        if (u > um or u < -um) and e * u > 0.0:
-            # anti-windup (conditional integration): keep the old integral
-            I_new = self.I
-            u = pd + ki * I_new
-        if u - u == 0.0:  # finite: commit; a NaN/inf sample leaves the state untouched
-            self.I = I_new
-            self.D = D
-            self.e_prev = e
+        u, self.I, self.D, self.e_prev = _kernel(self._ct, self.I, self.D, self.e_prev, s.x1, r.xd)
         return u
-

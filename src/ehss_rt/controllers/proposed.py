@@ -49,7 +49,10 @@ compensation signals and prediction models as a construction-time switch
 the prediction models (19)(29)(39) are not stepped, which leaves the classic law
 W_i_hat' = gamma_i ((e_i / E_i) Phi_i - delta_i W_i_hat).
 
-Explicit Euler at dt for filters, compensation signals, prediction models and weights.
+RBF networks: the lattice layout of rbf.py (5, 25 and 125 nodes for X1, X2, X3); the
+per-period maths is kernels.rbf_backstepping_step (one source, numba-compiled where
+installed, see ehss_rt/jit.py). Explicit Euler at dt for filters, compensation signals,
+prediction models and weights.
 sign(u) in g3: g3 > 0 for either sign, so sign(u) = sign(numerator) exactly.
 A non-finite input or result commits nothing (the base class returns 0.0 and flags it);
 reset() zeroes the weights (deterministic restart; a fresh and a reset controller
@@ -61,18 +64,17 @@ from __future__ import annotations
 import math
 from typing import Any, ClassVar
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from ehss_rt.controllers import kernels as K
 from ehss_rt.controllers import rbf
 from ehss_rt.controllers.base import Controller
 from ehss_rt.controllers.common import check_filter_constant, merge_gains
 from ehss_rt.model import HydraulicParams, NominalCoeffs, force_max, velocity_max
 from ehss_rt.signals import RefSample, State
 
-exp = math.exp
-sqrt = math.sqrt
-isfinite = math.isfinite
-nan = math.nan
+_kernel = K.rbf_backstepping_step
 
 
 class NetworkGains(BaseModel):
@@ -121,13 +123,10 @@ class RBFBackstepping(Controller):
     `compensated` (class attribute, fixed per subclass): True runs z_i (16)(26)(36), the
     prediction models (19)(29)(39) and the adaptive laws on v_i + gamma_zi zb_i
     (20)(30)(40); False leaves z_i = x_i_hat = 0, unstepped, and adapts on e_i (49).
-    State: x2c, x3c, z1..z3, x1_hat..x3_hat, W1_hat..W3_hat (7 each).
-
-    The hot path keeps constants (_c), states (_s) and the 21 weights (_W) in three
-    tuples unpacked once per step (one bytecode each instead of ~70 attribute loads);
-    the named attributes are properties over them. The constants only the compensation
-    reads are a fourth tuple (_cz), unpacked in its branch alone. The switch is one
-    local bool, tested twice.
+    State: x2c, x3c, z1..z3, x1_hat..x3_hat (`_s`), W1_hat..W3_hat on the lattice of
+    rbf.py (5 + 25 + 125 weights, `_W`); constants in `_c`. The per-period maths is
+    `kernels.rbf_backstepping_step` on these three float64 arrays (numba-compiled where
+    installed), the one implementation the service and the offline runs share.
     """
 
     gains: NetworkGains
@@ -147,6 +146,8 @@ class RBFBackstepping(Controller):
         self.s1 = self.v_max  # d1 scale [m/s]
         self.s2 = self.F_max * n.c2  # d2 scale [m/s^2]
         self.s3 = n.kg3 * math.sqrt(n.Ps) * u_max  # d3 scale [N/s]
+        self._s = np.zeros(K.N_STATE)
+        self._W = np.zeros(rbf.N_WEIGHTS)
         g = self.Gains.model_validate(gains)
         assert isinstance(g, NetworkGains)  # every Gains of this family is one
         self._apply(g)
@@ -169,22 +170,26 @@ class RBFBackstepping(Controller):
         dt = self.dt
         n = self.nom
         self.gains = g
-        # Euler step of W' = gamma ((q/E) Phi - delta W):  W <- W leak + (rate q) Phi,
-        # leak = 1 - dt gamma delta, rate = dt gamma / E (E_i folded in)
-        self._cz = self._compensation_gains(g)  # read by the compensated branch only
-        self._c = (
-            self.compensated,
+        # Euler step of W' = (gamma/rho) ((q/E) Phi - delta W):  W <- W leak + (rate q) Phi,
+        # leak = 1 - dt gamma delta / rho, rate = dt gamma / (E rho): E_i and the
+        # lattice's energy ratio rho_i (rbf.energy_ratio) folded in
+        rho = [rbf.energy_ratio(n) for n in rbf.N_INPUTS]
+        c = (
+            1.0 if self.compensated else 0.0,
             *(g.k1, g.k2, g.k3, 1.0 / g.alpha2, 1.0 / g.alpha3),
             *(1.0 / g.x1_scale, 1.0 / self.v_max, 1.0 / self.F_max, self.s1, self.s2, self.s3),
-            *(dt * g.gamma1 / g.x1_scale, dt * g.gamma2 / self.v_max),
-            dt * g.gamma3 / self.F_max,
-            *(1.0 - dt * g.gamma1 * g.delta1, 1.0 - dt * g.gamma2 * g.delta2),
-            1.0 - dt * g.gamma3 * g.delta3,
+            dt * g.gamma1 / (g.x1_scale * rho[0]),
+            dt * g.gamma2 / (self.v_max * rho[1]),
+            dt * g.gamma3 / (self.F_max * rho[2]),
+            1.0 - dt * g.gamma1 * g.delta1 / rho[0],
+            1.0 - dt * g.gamma2 * g.delta2 / rho[1],
+            1.0 - dt * g.gamma3 * g.delta3 / rho[2],
             *(n.a21, n.a22, n.c2, n.a32, n.a33, n.Ps, n.inv_A, n.dp_min, n.kg3, dt),
-            *rbf.exp_constants(1),
-            *rbf.exp_constants(2),
-            *rbf.exp_constants(3),
+            *self._compensation_gains(g),
+            self.u_max,
         )
+        assert len(c) == K.N_CONST  # the layout of kernels.C_*
+        self._c = np.array(c, dtype=np.float64)
 
     def set_gains(self, gains: BaseModel | dict) -> None:
         """Bounded by the class's Gains; filters, compensation signals, prediction models
@@ -194,27 +199,27 @@ class RBFBackstepping(Controller):
     # named views of the packed state (for tests, telemetry and the host link)
     @property
     def x2c(self) -> float:
-        return self._s[0]
+        return float(self._s[0])
 
     @property
     def x3c(self) -> float:
-        return self._s[1]
+        return float(self._s[1])
 
     @property
     def W1_hat(self) -> list[float]:
-        return list(self._W[0:7])
+        return self._W[rbf.OFFSETS[0] : rbf.OFFSETS[1]].tolist()
 
     @property
     def W2_hat(self) -> list[float]:
-        return list(self._W[7:14])
+        return self._W[rbf.OFFSETS[1] : rbf.OFFSETS[2]].tolist()
 
     @property
     def W3_hat(self) -> list[float]:
-        return list(self._W[14:21])
+        return self._W[rbf.OFFSETS[2] :].tolist()
 
     def _clear(self) -> None:
-        self._s = (0.0,) * 8  # x2c, x3c, z1, z2, z3, x1_hat, x2_hat, x3_hat
-        self._W = (0.0,) * (3 * rbf.N_NODES)
+        self._s[:] = 0.0  # x2c, x3c, z1, z2, z3, x1_hat, x2_hat, x3_hat
+        self._W[:] = 0.0
         self._started = False
 
     def _reset(self, s: State, r: RefSample, u0: float) -> None:
@@ -234,158 +239,16 @@ class RBFBackstepping(Controller):
         e2 = x2 - x2d
         f2 = -n.a21 * x1 - n.a22 * x2
         x3d = (-g.k2 * e2 - e1 - f2) / n.c2  # (23) with W2_hat = 0, x2c' = 0
+        self._s[0] = x2d
+        self._s[1] = x3d
         if self.compensated:
-            self._s = (x2d, x3d, 0.0, 0.0, 0.0, x1, x2, x3)
-        else:
-            self._s = (x2d, x3d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            self._s[5:8] = (x1, x2, x3)
         self._started = True
 
     def _step(self, s: State, r: RefSample) -> float:
         if not self._started:
             self._reset(s, r, 0.0)
-        (comp, k1, k2, k3, ia2, ia3, iX1, iV, iF, s1, s2, s3,
-         rt1, rt2, rt3, l1, l2, l3, a21, a22, c2, a32, a33, Ps, iA, dpmin, kg3, dt,
-         qa, Ka0, Ka1, Ka2, qb, Kb0, Kb1, Kb2, qc, Kc0, Kc1, Kc2) = self._c  # fmt: skip
-        x2c, x3c, z1, z2, z3, xh1, xh2, xh3 = self._s
-        (w10, w11, w12, w13, w14, w15, w16,
-         w20, w21, w22, w23, w24, w25, w26,
-         w30, w31, w32, w33, w34, w35, w36) = self._W  # fmt: skip
-        x1 = s.x1
-        x2 = s.x2
-        x3 = s.x3
-
-        # RBF networks (8)-(9), normalised inputs; phi_j = E R^(j-3) K_j (rbf.py), the
-        # product E K_j computed once for the pair of nodes at +-c_j (same rounding)
-        xi1 = x1 * iX1
-        xi2 = x2 * iV
-        xi3 = x3 * iF
-        sq1 = xi1 * xi1
-        h = qa * xi1
-        h = 100.0 if h > 100.0 else (-100.0 if h < -100.0 else h)
-        E = exp(-qa * sq1)
-        R = exp(h)
-        Ri = 1.0 / R
-        R2 = R * R
-        Ri2 = Ri * Ri
-        EK = E * Ka0
-        p10 = EK * Ri2 * Ri
-        p16 = EK * R2 * R
-        EK = E * Ka1
-        p11 = EK * Ri2
-        p15 = EK * R2
-        EK = E * Ka2
-        p12 = EK * Ri
-        p14 = EK * R
-        p13 = E
-        d1_hat = s1 * (
-            w10 * p10 + w11 * p11 + w12 * p12 + w13 * p13 + w14 * p14 + w15 * p15 + w16 * p16
-        )
-        sq2 = sq1 + xi2 * xi2
-        h = qb * (xi1 + xi2)
-        h = 100.0 if h > 100.0 else (-100.0 if h < -100.0 else h)
-        E = exp(-qb * sq2)
-        R = exp(h)
-        Ri = 1.0 / R
-        R2 = R * R
-        Ri2 = Ri * Ri
-        EK = E * Kb0
-        p20 = EK * Ri2 * Ri
-        p26 = EK * R2 * R
-        EK = E * Kb1
-        p21 = EK * Ri2
-        p25 = EK * R2
-        EK = E * Kb2
-        p22 = EK * Ri
-        p24 = EK * R
-        p23 = E
-        d2_hat = s2 * (
-            w20 * p20 + w21 * p21 + w22 * p22 + w23 * p23 + w24 * p24 + w25 * p25 + w26 * p26
-        )
-        h = qc * (xi1 + xi2 + xi3)
-        h = 100.0 if h > 100.0 else (-100.0 if h < -100.0 else h)
-        E = exp(-qc * (sq2 + xi3 * xi3))
-        R = exp(h)
-        Ri = 1.0 / R
-        R2 = R * R
-        Ri2 = Ri * Ri
-        EK = E * Kc0
-        p30 = EK * Ri2 * Ri
-        p36 = EK * R2 * R
-        EK = E * Kc1
-        p31 = EK * Ri2
-        p35 = EK * R2
-        EK = E * Kc2
-        p32 = EK * Ri
-        p34 = EK * R
-        p33 = E
-        d3_hat = s3 * (
-            w30 * p30 + w31 * p31 + w32 * p32 + w33 * p33 + w34 * p34 + w35 * p35 + w36 * p36
-        )
-
-        # step 1
-        e1 = x1 - r.xd  # (12)
-        x2d = -d1_hat - k1 * e1 + r.xd1  # (13), sign fixed
-        x2c_dot = (x2d - x2c) * ia2  # (14)
-        # step 2
-        e2 = x2 - x2c  # (22)
-        f2 = -a21 * x1 - a22 * x2  # (7), nominal
-        x3d = (-d2_hat - k2 * e2 - e1 + x2c_dot - f2) / c2  # (23), g1 = 1
-        x3c_dot = (x3d - x3c) * ia3  # (24)
-        # step 3
-        e3 = x3 - x3c  # (32)
-        f3 = -a32 * x2 - a33 * x3  # (7), nominal
-        num = -d3_hat - k3 * e3 - c2 * e2 + x3c_dot - f3
-        # g3 > 0 for either sign of u, so sign(u) = sign(num); drop floored at dp_min
-        dp = Ps - x3 * iA if num > 0.0 else Ps + x3 * iA
-        if not dp > dpmin:
-            dp = dpmin
-        g3 = kg3 * sqrt(dp)
-        u = num / g3  # (49) when not compensated
-
-        if comp:
-            # compensated errors (17)(27)(37), prediction errors (18)(28)(38) -> (20)(30)(40)
-            b1, b2, b3, gz1, gz2, gz3, satc = self._cz
-            zb1 = x1 - xh1
-            zb2 = x2 - xh2
-            zb3 = x3 - xh3
-            q1 = (e1 - z1 + gz1 * zb1) * rt1
-            q2 = (e2 - z2 + gz2 * zb2) * rt2
-            q3 = (e3 - z3 + gz3 * zb3) * rt3
-        else:  # (49): the classic tuning law on e_i (v_i = e_i, no zb_i)
-            q1 = e1 * rt1
-            q2 = e2 * rt2
-            q3 = e3 * rt3
-        if not isfinite(u + q1 + q2 + q3):
-            return nan  # commit nothing: one bad sample cannot poison the weights
-
-        # adaptive laws (20)(30)(40), explicit Euler
-        self._W = (
-            w10 * l1 + q1 * p10, w11 * l1 + q1 * p11, w12 * l1 + q1 * p12,
-            w13 * l1 + q1 * p13, w14 * l1 + q1 * p14, w15 * l1 + q1 * p15,
-            w16 * l1 + q1 * p16,
-            w20 * l2 + q2 * p20, w21 * l2 + q2 * p21, w22 * l2 + q2 * p22,
-            w23 * l2 + q2 * p23, w24 * l2 + q2 * p24, w25 * l2 + q2 * p25,
-            w26 * l2 + q2 * p26,
-            w30 * l3 + q3 * p30, w31 * l3 + q3 * p31, w32 * l3 + q3 * p32,
-            w33 * l3 + q3 * p33, w34 * l3 + q3 * p34, w35 * l3 + q3 * p35,
-            w36 * l3 + q3 * p36,
-        )  # fmt: skip
-        if not comp:  # (49): only the filters (14)(24); z_i, x_i_hat stay 0, unstepped
-            self._s = (x2c + dt * x2c_dot, x3c + dt * x3c_dot, z1, z2, z3, xh1, xh2, xh3)
-            return u
-        um = self.u_max
-        u_sat = um if u > um else (-um if u < -um else u)  # the command actually applied
-        self._s = (
-            x2c + dt * x2c_dot,  # (14)
-            x3c + dt * x3c_dot,  # (24)
-            z1 + dt * (-k1 * z1 + z2 + (x2c - x2d)),  # (16)
-            z2 + dt * (-k2 * z2 - z1 + c2 * z3 + c2 * (x3c - x3d)),  # (26)
-            z3 + dt * (-k3 * z3 - c2 * z2 + satc * g3 * (u_sat - u)),  # (36)
-            xh1 + dt * (d1_hat + x2 + b1 * zb1),  # (19)
-            xh2 + dt * (d2_hat + c2 * x3 + f2 + b2 * zb2),  # (29)
-            xh3 + dt * (d3_hat + g3 * u_sat + f3 + b3 * zb3),  # (39)
-        )
-        return u
+        return _kernel(self._c, self._s, self._W, s.x1, s.x2, s.x3, r.xd, r.xd1)
 
 
 class Proposed(RBFBackstepping):

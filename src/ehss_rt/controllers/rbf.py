@@ -1,66 +1,72 @@
 """Gaussian RBF networks of eq. (8)-(9), with the centres and widths the paper omits.
 
-    f(X) = W^T Phi(X),   phi_j(X) = exp(-||X - c_j||^2 / (2 sigma_j^2))
+    f(X) = W^T Phi(X),   phi_j(X) = exp(-||X - c_j||^2 / (2 sigma^2))
 
-Choices (the paper gives none; see docs/paper-notes.md):
+Choices (the paper gives none; compared in docs/paper-notes.md):
 - inputs are normalised first, xi = x / scale (position by `x1_scale`, velocity by the
   nominal no-load speed at u_max, force by Ps A), so every input lies mostly in [-1, 1]
   whatever the units;
-- 7 nodes per network with centres on the diagonal of the normalised input space,
-  c_j = c_j [1, ..., 1] with c_j in {-1.5, -1, ..., 1.5} (evenly spaced, spacing 0.5),
-  the usual choice for small adaptive RBF controllers;
-- width sigma_n = 0.5 sqrt(n) for an n-input network: along the diagonal neighbouring
-  nodes are 0.5 sqrt(n) apart, so a node has fallen to exp(-1/2) at its neighbour's
-  centre and the network output is smooth between nodes.
+- centres on a **lattice** (tensor grid) covering the normalised input space: every
+  combination of CENTRES = {-1, -0.5, 0, 0.5, 1} per input, so an n-input network has
+  5^n nodes (X1: 5, X2: 25, X3: 125; 155 weights in all). This is the covering layout
+  of Sanner & Slotine's and Ge & Wang's adaptive RBF designs: it can approximate any
+  smooth f(x1, ..., xn) on the covered box, unlike centres on the diagonal
+  c_j [1, ..., 1], where Phi depends only on sum(xi) and sum(xi^2), so
+  Phi([0.3, -0.7]) == Phi([-0.7, 0.3]) and no function of x2 apart from x1 can be
+  represented (kept below as `phi_diagonal` for the comparison test);
+- one width sigma = 0.5 = the lattice spacing for every node and input: a node has
+  fallen to exp(-1/2) at a neighbour's centre and the output is smooth between nodes.
 
-The controllers evaluate eq. (9) unrolled in plain floats, using
-||xi - c_j 1||^2 = S2 - 2 c_j S1 + n c_j^2 with S1 = sum(xi), S2 = sum(xi^2);
-`phi_reference` below is the literal eq. (9) the unit tests compare them with.
+A Gaussian of the Euclidean distance factorises over inputs,
+phi_(i,j,k) = g(xi1 - c_i) g(xi2 - c_j) g(xi3 - c_k) with g(d) = exp(-d^2/(2 sigma^2)):
+the kernels (kernels.py) compute 5 one-dimensional Gaussians per input (15 exp() in
+all) and the 155 node values as products. Node order: the last input varies fastest
+(index = (i n_c + j) n_c + k), as itertools.product; `phi_reference` is the literal
+eq. (9) the unit tests compare the kernels with.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 
-N_NODES = 7
-CENTRES: tuple[float, ...] = (-1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5)
-SPACING = 0.5
+CENTRES: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)  # per input, normalised
+N_C = len(CENTRES)
+SIGMA = 0.5  # width of every node (= the lattice spacing)
+N_INPUTS = (1, 2, 3)  # X1 = [x1], X2 = [x1, x2], X3 = [x1, x2, x3]
+N_NODES: tuple[int, ...] = tuple(N_C**n for n in N_INPUTS)  # (5, 25, 125)
+# where W_i_hat lives in the one flat weight vector of a controller
+OFFSETS: tuple[int, ...] = (0, N_NODES[0], N_NODES[0] + N_NODES[1])
+N_WEIGHTS = sum(N_NODES)
 
 
-def width(n_inputs: int) -> float:
-    """sigma for an n-input network (same for every node)."""
-    return SPACING * math.sqrt(n_inputs)
+def energy_ratio(n_inputs: int) -> float:
+    """rho_n = Phi^T Phi at the origin of the n-input lattice over that of the 1-input
+    one (1, 1.77, 3.14): the adaptive laws divide gamma_i by it, so that the paper's
+    gamma_i gives every network the adaptation speed gamma s Phi^T Phi / E it had on
+    the 7-node diagonal layout (Phi^T Phi ~ 1.77 there for every network)."""
+    one = sum(math.exp(-(c * c) / (SIGMA * SIGMA)) for c in CENTRES)  # Phi^T Phi, 1 input
+    return one ** (n_inputs - 1)
 
 
-def phi_reference(xi: Sequence[float], sigma: float | None = None) -> list[float]:
-    """eq. (9) literally: phi_j = exp(-||xi - c_j||^2 / (2 sigma^2)), c_j = c_j [1..1]."""
-    n = len(xi)
-    s = width(n) if sigma is None else sigma
+def phi_reference(xi: Sequence[float], sigma: float = SIGMA) -> list[float]:
+    """eq. (9) literally over the lattice: phi_j = exp(-||xi - c_j||^2 / (2 sigma^2))."""
     out = []
-    for c in CENTRES:
-        d2 = sum((x - c) ** 2 for x in xi)
-        out.append(math.exp(-d2 / (2.0 * s * s)))
+    for c in itertools.product(CENTRES, repeat=len(xi)):
+        d2 = sum((x - cj) ** 2 for x, cj in zip(xi, c, strict=True))
+        out.append(math.exp(-d2 / (2.0 * sigma * sigma)))
     return out
 
 
-def node_constants(n_inputs: int) -> tuple[float, tuple[float, ...]]:
-    """(q, kappa) for the unrolled form phi_j = exp(q (2 c_j S1 - S2) - kappa_j),
-    q = 1/(2 sigma^2), kappa_j = q n c_j^2."""
-    s = width(n_inputs)
-    q = 1.0 / (2.0 * s * s)
-    return q, tuple(q * n_inputs * c * c for c in CENTRES)
+# --- the former layout, for the comparison (docs/paper-notes.md, tests) ---------------
+DIAGONAL_CENTRES: tuple[float, ...] = (-1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5)
 
 
-def exp_constants(n_inputs: int) -> tuple[float, float, float, float]:
-    """(q, K0, K1, K2) for the hot-path form used by the controllers:
-
-        phi_j = E * R^(j-3) * K_j,  E = exp(-q S2),  R = exp(q S1),  K_j = exp(-kappa_j)
-
-    (since 2 q c_j S1 = (j-3) q S1 for c_j = (j-3)/2), i.e. two exp() per network
-    instead of seven. K0, K1, K2 belong to |c| = 1.5, 1, 0.5 (K for c = 0 is 1).
-    The controllers clip q S1 to +-100: beyond that E underflows to 0 first, so the
-    clip changes nothing but keeps R^3 finite.
-    """
-    q, kap = node_constants(n_inputs)
-    return q, math.exp(-kap[0]), math.exp(-kap[1]), math.exp(-kap[2])
+def phi_diagonal(xi: Sequence[float]) -> list[float]:
+    """The layout used until issue 10: 7 centres c_j [1, ..., 1] on the diagonal,
+    width 0.5 sqrt(n) for n inputs."""
+    s2 = 0.25 * len(xi)
+    return [
+        math.exp(-sum((x - c) ** 2 for x in xi) / (2.0 * s2)) for c in DIAGONAL_CENTRES
+    ]

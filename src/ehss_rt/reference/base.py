@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
+import numpy as np
+
 from ehss_rt.signals import RefSample
 
 
@@ -20,6 +22,17 @@ class Reference(ABC):
         """When a finite reference ends [s] (its start offset plus its length), after
         which it holds its last point; None for one that runs until stopped."""
         return None
+
+    def sample_array(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x1d, x1d') at every time of `t`, for the compiled offline batch. This default
+        calls `sample`; subclasses with a closed form vectorise it (equal to rounding,
+        tests/unit/test_batch.py)."""
+        r = RefSample()
+        xd, xd1 = np.empty(len(t)), np.empty(len(t))
+        for k in range(len(t)):
+            self.sample(float(t[k]), r)
+            xd[k], xd1[k] = r.xd, r.xd1
+        return xd, xd1
 
     def bounds(self, duration: float) -> tuple[float, float, float, float]:
         """(min position, max position, max |velocity|, max |acceleration|) over

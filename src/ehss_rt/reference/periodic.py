@@ -6,6 +6,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
+
 from ehss_rt.reference.base import Reference
 from ehss_rt.signals import RefSample
 
@@ -63,6 +65,16 @@ class MultiSine(Reference):
             x2 -= aw2 * s
             x3 -= aw2 * w * c
         out.xd, out.xd1, out.xd2, out.xd3 = x, x1, x2, x3
+
+    def sample_array(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`sample`'s x1d and x1d' for many times at once (same terms, same order)."""
+        x = np.full(len(t), self.offset)
+        x1 = np.zeros(len(t))
+        for a, w, p in self.terms:
+            th = w * t + p
+            x += a * np.sin(th)
+            x1 += (a * w) * np.cos(th)
+        return x, x1
 
     def bounds(self, duration: float) -> tuple[float, float, float, float]:
         """Conservative (sum of term amplitudes): never narrower than the true range."""

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from ehss_rt.reference.base import Reference
 from ehss_rt.signals import RefSample
 
@@ -82,6 +84,24 @@ class Square(Reference):
         out.xd1 = H * s1 / Tr
         out.xd2 = H * s2 / (Tr * Tr)
         out.xd3 = H * s3 / (Tr * Tr * Tr)
+
+    def sample_array(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`sample`'s x1d and x1d' for many times at once (r clipped to [0, 1] gives
+        smoothstep7's end values exactly: s = 1 or 0, s' = 0)."""
+        A, lo, Tr = self.amplitude, self.offset - self.amplitude, self.rise_time
+        tau = t - self.t0
+        half = 0.5 * self.period
+        k = np.floor(tau / half)
+        r = np.clip((tau - k * half) / Tr, 0.0, 1.0)
+        even = k % 2 == 0
+        H = np.where(even, 2.0 * A, -2.0 * A)
+        start = np.where(even, lo, lo + 2.0 * A)
+        r2 = r * r
+        r3 = r2 * r
+        s = r3 * r * (35.0 - 84.0 * r + 70.0 * r2 - 20.0 * r3)
+        s1 = r3 * (140.0 - 420.0 * r + 420.0 * r2 - 140.0 * r3)
+        before = tau < 0.0
+        return np.where(before, lo, start + H * s), np.where(before, 0.0, H * s1 / Tr)
 
     def bounds(self, duration: float) -> tuple[float, float, float, float]:
         H, Tr = self.step_height, self.rise_time

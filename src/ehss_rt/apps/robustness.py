@@ -1,0 +1,85 @@
+"""The run behind `ehss-rt robustness` (arguments in ehss_rt.cli.robustness): the study
+of ehss_sim.robustness, its JSON, table, figures and the worst samples' TOML."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+from ehss_rt.apps.study import _clean, _controller_list
+
+
+def run_robustness(args: argparse.Namespace) -> int:
+    from ehss_sim.executor import make_executor
+    from ehss_sim.robustness import REFERENCES, load_box, run_study, write_sample_files
+
+    box = load_box(args.box)
+    refs = [r.strip() for r in args.references.split(",")] if args.references else REFERENCES
+    controllers = _controller_list(args.controllers)
+    if args.samples < 1:
+        raise SystemExit("ehss-rt: --samples: must be >= 1")
+    executor = make_executor(args.jobs, args.executor, args.dask) if (
+        args.dask or args.executor or (args.jobs or 1) > 1) else None  # fmt: skip
+    try:
+        study = run_study(args.samples, box, args.seed, refs, controllers, executor,
+                          progress=not args.no_progress, duration=args.duration or 0.0)  # fmt: skip
+    except ValueError as exc:
+        raise SystemExit(f"ehss-rt: {exc}") from None
+    finally:
+        if executor is not None:
+            executor.shutdown()
+    out_dir = Path(args.out) if args.out else None
+    sample_dir = str(out_dir / "samples") if out_dir else "SAMPLE_DIR"
+    out = study.as_dict(sample_dir)
+    out["command"] = "ehss-rt " + shlex.join(sys.argv[1:]) if sys.argv else "ehss-rt robustness"
+    out["jobs"] = args.jobs or 1
+    if out_dir is not None:
+        from ehss_sim.robustness_plots import plot_study
+
+        write_sample_files(study, out_dir / "samples")
+        out["figures"] = plot_study(study, out_dir)
+        (out_dir / "robustness.json").write_text(json.dumps(_clean(out), indent=1))
+        (out_dir / "runs.json").write_text(json.dumps(_clean(study.rows)))
+    if args.json:
+        print(json.dumps(_clean(out)))
+    else:
+        print(format_summary(out))
+    return 0
+
+
+def _f(x: Any, nd: int = 3) -> str:
+    return "  --  " if x is None or not math.isfinite(x) else f"{x:.{nd}f}"
+
+
+def format_summary(out: dict[str, Any]) -> str:
+    rf = out.get("realtime_factor_per_core")
+    lines = [
+        f"{out['samples']} plants x {len(out['references'])} references x "
+        f"{len(out['controllers'])} controllers, seed {out['seed']}, box {out['box']['file']}",
+        f"{out['simulated_s']:.0f} s simulated in {out['wall_s']:.1f} s "
+        f"(x{rf:.0f} real time per core)" if rf else "",
+        "",
+        f"{'reference':14s} {'controller':15s} {'M_e med':>8s} {'p95':>8s} {'max':>8s} "
+        f"{'mu p95':>8s} {'diverge':>8s} {'ring':>6s}",
+    ]
+    for s in out["summary"]:
+        me = s["Me_mm"]
+        lines.append(
+            f"{s['reference']:14s} {s['controller']:15s} {_f(me['median']):>8s} "
+            f"{_f(me['p95']):>8s} {_f(me['max']):>8s} {_f(s['mu_mm']['p95']):>8s} "
+            f"{100 * s['diverged_frac']:7.1f}% {100 * s['ringing_frac']:5.1f}%"
+        )
+    lines.append("")
+    for t in out["targets"]:
+        lines.append(f"[{'met' if t['met'] else 'MISSED'}] {t['reference']}: {t['target']}")
+    worst = max(out["summary"], key=lambda s: s["Me_mm"]["max"] or 0.0, default=None)
+    if worst and worst["worst"]:
+        lines += ["", "replay the worst run:", "  " + worst["worst"][0]["command"]]
+    return "\n".join(lines)
+
+

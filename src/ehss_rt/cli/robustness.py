@@ -1,0 +1,34 @@
+"""`ehss-rt robustness`: Monte Carlo over a family of true plants (ehss_sim.robustness).
+
+    ehss-rt robustness --samples 200 --jobs 2 --out out/robustness
+    ehss-rt robustness --samples 20 --references exp-sine --controllers proposed,pid-tuned
+    ehss-rt robustness --samples 1000 --dask tcp://scheduler:8786 --json > study.json
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from ehss_rt.apps.robustness import run_robustness
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("robustness", help="Monte Carlo over a family of true plants")
+    p.add_argument("--samples", type=int, default=200, help="plants drawn (default 200)")
+    p.add_argument("--box", default=None, help="box TOML (default: the package's)")
+    p.add_argument("--seed", type=int, default=0, help="draws are reproducible from it")
+    p.add_argument("--references", default=None, help="comma list (default: all five)")
+    p.add_argument("--controllers", default=None, help="comma list (default: all)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="seconds per run for every reference (default: as compare)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1)")
+    g.add_argument("--executor", default=None,
+                   help="module:callable(jobs) returning a concurrent.futures executor")
+    g.add_argument("--dask", default=None, metavar="ADDRESS",
+                   help="a Dask scheduler, e.g. tcp://10.0.0.5:8786 (extra: dask)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None,
+                   help="directory: robustness.json, runs.json, figures, worst samples' TOML")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(func=run_robustness)

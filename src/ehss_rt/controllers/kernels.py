@@ -1,0 +1,209 @@
+"""The per-period maths of the RBF backstepping laws, eq. (11)-(40) and (49), written
+once as a function on flat float64 arrays: compiled by numba where it is installed
+(ehss_rt.jit), plain Python otherwise, identical to rounding (tests/unit/test_kernels.py).
+
+`proposed.RBFBackstepping` (the 1 kHz service's controller object) calls it every
+period, and so does every offline run (simulate, compare, tune, robustness) through
+the same object: one implementation of each law.
+
+Arrays (owned by the controller object; the kernel writes `s` and `W` in place):
+- ``c``: constants, laid out by the C_* indices below (gains folded with dt, scales,
+  nominal-model coefficients), rebuilt by `set_gains`;
+- ``s``: x2c, x3c, z1, z2, z3, x1_hat, x2_hat, x3_hat (S_* indices);
+- ``W``: W1_hat, W2_hat, W3_hat end to end (rbf.OFFSETS, 5 + 25 + 125 weights).
+
+A non-finite command or adaptation signal commits nothing (returns NaN, `s` and `W`
+untouched), so one bad sample cannot poison the weights.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ehss_rt.controllers.rbf import CENTRES, N_C, N_WEIGHTS, OFFSETS, SIGMA
+from ehss_rt.jit import njit
+
+# constant-vector layout (see RBFBackstepping._apply for the values)
+(C_COMP, C_K1, C_K2, C_K3, C_IA2, C_IA3, C_IX1, C_IV, C_IF, C_S1, C_S2, C_S3,
+ C_RT1, C_RT2, C_RT3, C_L1, C_L2, C_L3, C_A21, C_A22, C_C2, C_A32, C_A33, C_PS, C_IA,
+ C_DPMIN, C_KG3, C_DT, C_B1, C_B2, C_B3, C_GZ1, C_GZ2, C_GZ3, C_SATC, C_UMAX,
+ N_CONST) = range(37)  # fmt: skip
+N_STATE = 8
+_CENTRES = np.array(CENTRES)
+_Q = 1.0 / (2.0 * SIGMA * SIGMA)
+_O2, _O3 = OFFSETS[1], OFFSETS[2]
+
+
+@njit("float64(float64[::1], float64[::1], float64[::1], float64, float64, float64, "
+      "float64, float64)")  # fmt: skip
+def rbf_backstepping_step(
+    c: np.ndarray, s: np.ndarray, W: np.ndarray,
+    x1: float, x2: float, x3: float, xd: float, xd1: float,
+) -> float:  # fmt: skip
+    """One period of eq. (12)-(40) (compensated, c[C_COMP] = 1) or (49) (c[C_COMP] = 0).
+    Returns the unsaturated command u [V] (NaN: nothing committed)."""
+    # RBF networks (8)-(9) on the lattice: 1-D Gaussians per normalised input, products
+    xi1 = x1 * c[C_IX1]
+    xi2 = x2 * c[C_IV]
+    xi3 = x3 * c[C_IF]
+    g1 = np.empty(N_C)
+    g2 = np.empty(N_C)
+    g3v = np.empty(N_C)
+    for j in range(N_C):
+        cj = _CENTRES[j]
+        g1[j] = math.exp(-_Q * (xi1 - cj) * (xi1 - cj))
+        g2[j] = math.exp(-_Q * (xi2 - cj) * (xi2 - cj))
+        g3v[j] = math.exp(-_Q * (xi3 - cj) * (xi3 - cj))
+    P = np.empty(N_WEIGHTS)  # Phi1 | Phi2 | Phi3
+    acc1 = 0.0
+    acc2 = 0.0
+    acc3 = 0.0
+    for i in range(N_C):
+        p = g1[i]
+        P[i] = p
+        acc1 += W[i] * p
+        for j in range(N_C):
+            pij = p * g2[j]
+            m = _O2 + i * N_C + j
+            P[m] = pij
+            acc2 += W[m] * pij
+            base = _O3 + (i * N_C + j) * N_C
+            for k in range(N_C):
+                pijk = pij * g3v[k]
+                P[base + k] = pijk
+                acc3 += W[base + k] * pijk
+    d1_hat = c[C_S1] * acc1
+    d2_hat = c[C_S2] * acc2
+    d3_hat = c[C_S3] * acc3
+
+    x2c = s[0]
+    x3c = s[1]
+    k1 = c[C_K1]
+    k2 = c[C_K2]
+    k3 = c[C_K3]
+    c2 = c[C_C2]
+    # step 1
+    e1 = x1 - xd  # (12)
+    x2d = -d1_hat - k1 * e1 + xd1  # (13), sign fixed
+    x2c_dot = (x2d - x2c) * c[C_IA2]  # (14)
+    # step 2
+    e2 = x2 - x2c  # (22)
+    f2 = -c[C_A21] * x1 - c[C_A22] * x2  # (7), nominal
+    x3d = (-d2_hat - k2 * e2 - e1 + x2c_dot - f2) / c2  # (23), g1 = 1
+    x3c_dot = (x3d - x3c) * c[C_IA3]  # (24)
+    # step 3
+    e3 = x3 - x3c  # (32)
+    f3 = -c[C_A32] * x2 - c[C_A33] * x3  # (7), nominal
+    num = -d3_hat - k3 * e3 - c2 * e2 + x3c_dot - f3
+    # g3 > 0 for either sign of u, so sign(u) = sign(num); drop floored at dp_min
+    dp = c[C_PS] - x3 * c[C_IA] if num > 0.0 else c[C_PS] + x3 * c[C_IA]
+    if not dp > c[C_DPMIN]:
+        dp = c[C_DPMIN]
+    g3 = c[C_KG3] * math.sqrt(dp)
+    u = num / g3  # (49) when not compensated
+
+    comp = c[C_COMP] != 0.0
+    z1 = s[2]
+    z2 = s[3]
+    z3 = s[4]
+    zb1 = x1 - s[5]  # (18)(28)(38)
+    zb2 = x2 - s[6]
+    zb3 = x3 - s[7]
+    if comp:  # compensated errors (17)(27)(37) plus prediction errors -> (20)(30)(40)
+        q1 = (e1 - z1 + c[C_GZ1] * zb1) * c[C_RT1]
+        q2 = (e2 - z2 + c[C_GZ2] * zb2) * c[C_RT2]
+        q3 = (e3 - z3 + c[C_GZ3] * zb3) * c[C_RT3]
+    else:  # (49): the classic tuning law on e_i (v_i = e_i, no zb_i)
+        q1 = e1 * c[C_RT1]
+        q2 = e2 * c[C_RT2]
+        q3 = e3 * c[C_RT3]
+    if not math.isfinite(u + q1 + q2 + q3 + acc1 + acc2 + acc3):
+        return math.nan  # commit nothing
+
+    # adaptive laws (20)(30)(40), explicit Euler: W <- W (1 - dt gamma delta) + q Phi
+    l1 = c[C_L1]
+    l2 = c[C_L2]
+    l3 = c[C_L3]
+    for m in range(_O2):
+        W[m] = W[m] * l1 + q1 * P[m]
+    for m in range(_O2, _O3):
+        W[m] = W[m] * l2 + q2 * P[m]
+    for m in range(_O3, N_WEIGHTS):
+        W[m] = W[m] * l3 + q3 * P[m]
+
+    dt = c[C_DT]
+    s[0] = x2c + dt * x2c_dot  # (14)
+    s[1] = x3c + dt * x3c_dot  # (24)
+    if not comp:  # (49): only the filters; z_i, x_i_hat stay 0, unstepped
+        return u
+    um = c[C_UMAX]
+    u_sat = um if u > um else (-um if u < -um else u)  # the command actually applied
+    s[2] = z1 + dt * (-k1 * z1 + z2 + (x2c - x2d))  # (16)
+    s[3] = z2 + dt * (-k2 * z2 - z1 + c2 * z3 + c2 * (x3c - x3d))  # (26)
+    s[4] = z3 + dt * (-k3 * z3 - c2 * z2 + c[C_SATC] * g3 * (u_sat - u))  # (36)
+    s[5] = s[5] + dt * (d1_hat + x2 + c[C_B1] * zb1)  # (19)
+    s[6] = s[6] + dt * (d2_hat + c2 * x3 + f2 + c[C_B2] * zb2)  # (29)
+    s[7] = s[7] + dt * (d3_hat + g3 * u_sat + f3 + c[C_B3] * zb3)  # (39)
+    return u
+
+
+
+# --- PID (47) and DSC backstepping (48): the same treatment, scalar state -------------
+(P_KP, P_KI, P_KD, P_TF, P_ITFDT, P_DT, P_UMAX, N_PID) = range(8)
+
+
+@njit("UniTuple(float64, 4)(float64[::1], float64, float64, float64, float64, float64)")
+def pid_step(
+    c: np.ndarray, I: float, D: float, e_prev: float, x1: float, xd: float  # noqa: E741
+) -> tuple[float, float, float, float]:
+    """eq. (47), see pid.py: returns (u, I, D, e_prev), the state unchanged when u is
+    not finite."""
+    e = xd - x1
+    Dn = (c[P_TF] * D + e - e_prev) * c[P_ITFDT]
+    I_new = I + e * c[P_DT]
+    pd = c[P_KP] * e + c[P_KD] * Dn
+    u = pd + c[P_KI] * I_new
+    um = c[P_UMAX]
+    if (u > um or u < -um) and e * u > 0.0:
+        # anti-windup (conditional integration): keep the old integral
+        I_new = I
+        u = pd + c[P_KI] * I_new
+    if u - u == 0.0:  # finite: commit; a NaN/inf sample leaves the state untouched
+        return u, I_new, Dn, e
+    return u, I, D, e_prev
+
+
+(D_K1, D_K2, D_K3, D_IA2, D_IA3, D_A21, D_A22, D_C2, D_A32, D_A33, D_PS, D_IA, D_DPMIN,
+ D_KG3, D_DT, N_DSC) = range(16)  # fmt: skip
+
+
+@njit("UniTuple(float64, 3)(float64[::1], float64, float64, float64, float64, float64, "
+      "float64, float64)")  # fmt: skip
+def dsc_step(
+    c: np.ndarray, x2c: float, x3c: float,
+    x1: float, x2: float, x3: float, xd: float, xd1: float,
+) -> tuple[float, float, float]:  # fmt: skip
+    """eq. (48), see dsc.py: returns (u, x2c, x3c), filters unchanged when u is not
+    finite."""
+    c2 = c[D_C2]
+    e1 = x1 - xd  # (12)
+    x2d = -c[D_K1] * e1 + xd1  # (13), no NN term
+    x2c_dot = (x2d - x2c) * c[D_IA2]  # (14)
+    e2 = x2 - x2c  # (22)
+    f2 = -c[D_A21] * x1 - c[D_A22] * x2  # (7), nominal
+    x3d = (-c[D_K2] * e2 - e1 + x2c_dot - f2) / c2  # (23), g1 = 1
+    x3c_dot = (x3d - x3c) * c[D_IA3]  # (24)
+    e3 = x3 - x3c  # (32)
+    f3 = -c[D_A32] * x2 - c[D_A33] * x3  # (7), nominal
+    num = -c[D_K3] * e3 - c2 * e2 + x3c_dot - f3
+    # g3 > 0 for either sign, so sign(u) = sign(num); pressure drop floored at dp_min
+    dp = c[D_PS] - x3 * c[D_IA] if num > 0.0 else c[D_PS] + x3 * c[D_IA]
+    if not dp > c[D_DPMIN]:
+        dp = c[D_DPMIN]
+    u = num / (c[D_KG3] * math.sqrt(dp))  # (48)
+    if u - u == 0.0:  # finite: commit the Euler steps of (14), (24)
+        dt = c[D_DT]
+        return u, x2c + dt * x2c_dot, x3c + dt * x3c_dot
+    return u, x2c, x3c
