@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import math
 import time
-import tomllib
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Executor, as_completed
 from dataclasses import dataclass, field
@@ -47,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from ehss_rt.config import ConfigError
+from ehss_rt.config import ConfigError, read_toml
 from ehss_rt.model import HydraulicParams
 from ehss_rt.scenario import SCENARIO_NAMES, DisturbanceConfig, PlantConfig, SensorConfig
 from ehss_sim.batch import run_case_compiled
@@ -105,12 +104,7 @@ def _allowed(section: str) -> set[str]:
 def load_box(path: str | Path | None = None) -> Box:
     """Read and check a box TOML (one ConfigError naming the bad key otherwise)."""
     p = Path(path) if path is not None else default_box_path()
-    try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    data = read_toml(p)
     base = data.pop("base_scenario", "uncertain")
     if base not in SCENARIO_NAMES:
         raise ConfigError(f"{p}: base_scenario: unknown {base!r}; known: {list(SCENARIO_NAMES)}")

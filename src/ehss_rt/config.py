@@ -64,10 +64,14 @@ def load_config(path: str | Path | None) -> Config:
     if path is None:
         return Config()
     p = Path(path)
+    return config_from_dict(read_toml(p), str(p))
+
+
+def read_toml(p: Path) -> dict[str, Any]:
+    """A TOML file's data, or one ConfigError saying what is wrong with the file."""
     try:
-        data = tomllib.loads(p.read_text())
+        return tomllib.loads(p.read_text())
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
-    return config_from_dict(data, str(p))
