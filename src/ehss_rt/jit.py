@@ -34,6 +34,9 @@ def njit(signature: str) -> Callable[[Callable[..., Any]], Any]:
         if _numba is None:
             fn.py_func = fn  # type: ignore[attr-defined]  # numba's attribute on a plain function
             return fn
-        return _numba.njit(signature, cache=True, nogil=True, error_model="numpy")(fn)
+        # the GIL is kept (no nogil): releasing it inside the loop's period would hand the
+        # interpreter to other threads mid-period (measured: a lock-step service then
+        # applied a controller switch ~40 periods late)
+        return _numba.njit(signature, cache=True, error_model="numpy")(fn)
 
     return wrap
