@@ -99,8 +99,9 @@ def plant_step_k(
     t: float, y: float, v: float, PL: float, xv: float, u: float, dt: float,
 ) -> tuple[float, float, float, float, float]:  # fmt: skip
     """dt seconds with valve input u held (NaN treated as null, |u| <= u_max): classic
-    RK4 in `substeps` equal steps on (y, v, PL), the spool lag (linear, input held)
-    solved exactly at the stage times; PL kept in [-Ps, Ps].
+    RK4 in `substeps` equal steps on (y, v, PL, xv); a spool lag shorter than half a
+    substep (linear, input held) is solved exactly at the stage times instead, where
+    explicit RK4 would be unstable; PL kept in [-Ps, Ps].
     Returns (t, y, v, PL, xv)."""
     p_max = c[PC_PS]
     umax = c[PC_UMAX]
@@ -114,19 +115,30 @@ def plant_step_k(
     h = dt / n
     h2 = 0.5 * h
     h6 = h / 6.0
-    # the spool's decay over a half and a whole substep: exact, so that a spool much
-    # faster than the step (tau_v << dt) is stable (explicit RK4 needs h < 2.8 tau_v)
-    q2 = math.exp(-h2 * inv_tau)
+    # a spool much faster than the substep (h > 2 tau_v; explicit RK4 is unstable beyond
+    # h = 2.8 tau_v) is solved exactly over the stages: its decay over h/2 and h
+    stiff = lag and h * inv_tau > 2.0
+    q2 = math.exp(-h2 * inv_tau) if stiff else 0.0
     q1 = q2 * q2
     F4 = load_force_k(c, ts, dF, t)
     for _ in range(n):
         F1 = F4
         F2 = load_force_k(c, ts, dF, t + h2)
         F4 = load_force_k(c, ts, dF, t + h)
-        if lag:  # spool: x' = (xc - x) / tau with xc held: exact at the stage times
+        if stiff:  # spool: x' = (xc - x) / tau with xc held, exact at the stage times
             x1 = xv
             x2 = x3 = xc + (xv - xc) * q2
             x4 = xv = xc + (xv - xc) * q1
+        elif lag:  # spool: x' = (xc - x) / tau, classic RK4 stage by stage
+            x1 = xv
+            d1 = (xc - x1) * inv_tau
+            x2 = xv + h2 * d1
+            d2 = (xc - x2) * inv_tau
+            x3 = xv + h2 * d2
+            d3 = (xc - x3) * inv_tau
+            x4 = xv + h * d3
+            d4 = (xc - x4) * inv_tau
+            xv += h6 * (d1 + 2.0 * (d2 + d3) + d4)
         else:
             x1 = x2 = x3 = x4 = xv = xc
         b1, c1 = force_k(c, y, v, PL, x1, F1)

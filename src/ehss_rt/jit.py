@@ -6,6 +6,10 @@ functions on flat float64 arrays. With numba they are compiled ahead of the firs
 (`cache=True`, so later processes and worker pools load them in ~0.1 s). Without numba,
 or with ``EHSS_RT_NO_JIT=1`` (parity tests, debugging), the very same functions run as
 Python: identical results to rounding, only slower. `COMPILED` says which one is live.
+Caveat (numba's cache): a cached kernel that calls another one (batch.trajectory_loop
+calls the law, estimator and plant kernels) is not recompiled when only the callee's
+source changes; after editing a kernel in a development tree, delete the *.nbi/*.nbc
+files under __pycache__ (an installed upgrade rewrites every file, so it recompiles).
 Every jitted function keeps its Python original as ``.py_func`` (numba's own attribute,
 set here too for the fallback), which is what the parity tests run against.
 """
