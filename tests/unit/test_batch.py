@@ -23,6 +23,14 @@ def test_compiled_batch_equals_run_case(controller: str, scenario: str, referenc
     assert b.indices["nonfinite"] == a.indices["nonfinite"] is False
 
 
+def test_compiled_batch_equals_run_case_on_the_lattice() -> None:
+    """The other network layout ([controller] network_layout) through the same loop."""
+    over = {"controller": {"network_layout": "lattice"}}
+    case = RunCase("uncertain", "sim-multisine", "proposed", 1.0, over)
+    a, b = run_case(case), run_case_compiled(case)
+    assert list(b.u) == pytest.approx(list(a.u), rel=1e-9, abs=1e-9)
+
+
 def test_compiled_batch_with_the_supervisor_limit_binding() -> None:
     """A slew limit that binds: the batch applies Supervisor.limit as run_case does."""
     over = {"supervisor": {"slew_v_per_s": 200.0}}  # 0.2 V per period

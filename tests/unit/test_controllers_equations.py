@@ -53,12 +53,16 @@ def test_lattice_separates_what_the_diagonal_cannot() -> None:
 class LiteralProposed:
     """eq. (12)-(40) as corrected, written the slow obvious way (lists, eq. (9) literal)."""
 
-    def __init__(self, g: ProposedGains, p: HydraulicParams, dt: float, nn_only: bool = False):
+    def __init__(
+        self, g: ProposedGains, p: HydraulicParams, dt: float, nn_only: bool = False,
+        layout: str = "diagonal",
+    ) -> None:  # fmt: skip
         self.g, self.p, self.dt, self.nn_only = g, p, dt, nn_only
+        self.layout = rbf.layout(layout)
         self.v_max, self.F_max = velocity_max(p), force_max(p)
         self.s = [self.v_max, self.F_max / p.m, g3_nominal(p, 0.0, 1.0) * 10.0]
         self.E = [g.x1_scale, self.v_max, self.F_max]
-        self.W = [[0.0] * n for n in rbf.N_NODES]
+        self.W = [[0.0] * n for n in self.layout.n_nodes]
         self.started = False
 
     def f2(self, x1: float, x2: float) -> float:
@@ -81,7 +85,7 @@ class LiteralProposed:
             self.xh = list(x)
             self.started = True
         xi = [x[0] / g.x1_scale, x[1] / self.v_max, x[2] / self.F_max]
-        Phi = [rbf.phi_reference(xi[: i + 1]) for i in range(3)]
+        Phi = [rbf.phi(self.layout.name, xi[: i + 1]) for i in range(3)]
         d = [
             self.s[i] * sum(w * f for w, f in zip(self.W[i], Phi[i], strict=True))
             for i in range(3)
@@ -105,8 +109,8 @@ class LiteralProposed:
             v = [e[i] - self.z[i] for i in range(3)]  # (17)(27)(37)
             gz = [g.gamma_z1, g.gamma_z2, g.gamma_z3]
             err = [v[i] + gz[i] * zb[i] for i in range(3)]
-        # gamma_i over the lattice's energy ratio (rbf.energy_ratio: 1, 1.77, 3.14)
-        rho = [rbf.energy_ratio(n) for n in (1, 2, 3)]
+        # gamma_i over the layout's rho_i (1; on the lattice rbf.energy_ratio)
+        rho = self.layout.rho
         gam = [g.gamma1 / rho[0], g.gamma2 / rho[1], g.gamma3 / rho[2]]
         dlt = [g.delta1, g.delta2, g.delta3]
         for i in range(3):  # (20)(30)(40)
@@ -145,10 +149,11 @@ def _trajectory(k: int) -> tuple[State, RefSample]:
     return s, r
 
 
+@pytest.mark.parametrize("layout", rbf.LAYOUTS)
 @pytest.mark.parametrize("sat_comp", [True, False])
-def test_proposed_matches_literal_equations(sat_comp: bool) -> None:
+def test_proposed_matches_literal_equations(sat_comp: bool, layout: str) -> None:
     g = ProposedGains(saturation_compensation=sat_comp)
-    fast, ref = Proposed(g, P, DT), LiteralProposed(g, P, DT)
+    fast, ref = Proposed(g, P, DT, network_layout=layout), LiteralProposed(g, P, DT, layout=layout)
     # 1 s: this open-loop drive (no plant) lets the adaptation amplify rounding (the
     # two differ by 1e-13 V at 0.3 s, 3e-10 V at 1 s, 1e-8 V at 1.25 s)
     for k in range(1000):
@@ -162,10 +167,12 @@ def test_proposed_matches_literal_equations(sat_comp: bool) -> None:
     assert list(fast.x_hat) == pytest.approx(ref.xh, rel=1e-9)
 
 
-def test_nn_matches_literal_equations() -> None:
+@pytest.mark.parametrize("layout", rbf.LAYOUTS)
+def test_nn_matches_literal_equations(layout: str) -> None:
     gp = ProposedGains()
     gn = NNGains(**{k: v for k, v in gp.model_dump().items() if k in NNGains.model_fields})
-    fast, ref = NNBackstepping(gn, P, DT), LiteralProposed(gp, P, DT, nn_only=True)
+    fast = NNBackstepping(gn, P, DT, network_layout=layout)
+    ref = LiteralProposed(gp, P, DT, nn_only=True, layout=layout)
     for k in range(1500):
         s, r = _trajectory(k)
         assert fast._step(s, r) == pytest.approx(ref.step(s, r), rel=1e-9, abs=1e-12), k
@@ -220,7 +227,7 @@ def test_first_step_by_hand() -> None:
     g3 = g3_nominal(P, 0.0, -1.0)
     assert u == pytest.approx(num / g3, rel=1e-12)
     # (20): W1 <- W1 + dt gamma1 ((v1 + gamma_z1 zb1)/E1) Phi1, v1 = e1, zb1 = 0
-    phi1 = rbf.phi_reference([0.001 / 0.01])
+    phi1 = rbf.phi_diagonal([0.001 / 0.01])  # the default layout
     expect = [DT * 20.0 * (0.001 / 0.01) * f for f in phi1]
     assert c.W1_hat == pytest.approx(expect, rel=1e-12)
     # (16): z1 <- dt (x2c - x2d) = 0 at the first step; (19): x1_hat <- x1 + dt (0 + x2 + 0)
@@ -412,3 +419,18 @@ def test_filter_constant_checked_against_a_slower_period() -> None:
     with pytest.raises(ValueError, match="Euler"):
         DSC(DSCGains(alpha2=0.0008), P, 0.002)
     Proposed(ProposedGains(alpha2=0.0008, alpha3=0.0008), P, DT)
+
+
+@pytest.mark.parametrize("layout", rbf.LAYOUTS)
+def test_both_nn_laws_get_the_configured_networks(layout: str) -> None:
+    """[controller] network_layout builds the same networks for every NN law; the
+    default is the diagonal layout; an unknown name is a config error."""
+    cfg = config_from_dict({"controller": {"network_layout": layout}})
+    n = rbf.layout(layout).n_weights
+    for name in ("nn", "nn-tuned", "proposed", "proposed-tuned"):
+        c = make_controller(name, cfg, DT)
+        assert c.layout.name == layout  # type: ignore[attr-defined]
+        assert len(c.W1_hat + c.W2_hat + c.W3_hat) == n  # type: ignore[attr-defined]
+    assert Config().controller.network_layout == "diagonal"
+    with pytest.raises(Exception, match="network_layout"):
+        config_from_dict({"controller": {"network_layout": "hexagonal"}})

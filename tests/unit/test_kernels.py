@@ -9,7 +9,7 @@ import pytest
 from ehss_sim.study import RunCase, run_case
 
 from ehss_rt import jit
-from ehss_rt.controllers import kernels, proposed
+from ehss_rt.controllers import kernels, proposed, rbf
 from ehss_rt.controllers.nn import NNBackstepping, NNGains
 from ehss_rt.controllers.proposed import Proposed, ProposedGains
 from ehss_rt.model import HydraulicParams
@@ -29,16 +29,22 @@ def _inputs(k: int) -> tuple[State, RefSample]:
 
 
 @compiled
+@pytest.mark.parametrize("layout", rbf.LAYOUTS)
 @pytest.mark.parametrize("cls", [Proposed, NNBackstepping])
-def test_compiled_equals_python_per_step(cls: type, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_compiled_equals_python_per_step(
+    cls: type, layout: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     gains = ProposedGains() if cls is Proposed else NNGains()
-    fast = cls(gains, P, 1e-3)
-    slow = cls(gains, P, 1e-3)
+    fast = cls(gains, P, 1e-3, network_layout=layout)
+    slow = cls(gains, P, 1e-3, network_layout=layout)
     py = kernels.rbf_backstepping_step.py_func
     for k in range(600):
         s, r = _inputs(k)
         uf = fast._step(s, r)
         monkeypatch.setattr(proposed, "_kernel", py)
+        # the Python kernel calls the layout's network kernel as Python too
+        monkeypatch.setattr(kernels, "diagonal_phi", kernels.diagonal_phi.py_func)
+        monkeypatch.setattr(kernels, "lattice_phi", kernels.lattice_phi.py_func)
         us = slow._step(s, r)
         monkeypatch.undo()
         assert uf == pytest.approx(us, rel=1e-12, abs=1e-12), k

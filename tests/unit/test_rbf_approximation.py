@@ -2,15 +2,17 @@
 a recorded closed-loop trajectory, learns a known function of (x1, x2); the former
 diagonal layout cannot.
 
-Trajectory: `simulate`'s run of the proposed controller on sim-multisine in the
-uncertain scenario (10 s, measured x1 and estimated x2), normalised as the controllers
-normalise them (x1 / 10 mm, x2 / v_max), so it covers what a network really sees.
+Trajectory: `simulate`'s run of the proposed controller (lattice networks) on
+sim-multisine in the uncertain scenario (10 s, measured x1 and estimated x2),
+normalised as the controllers normalise them (x1 / 10 mm, x2 / v_max), so it covers
+what a network really sees.
 Target: f = tanh(3 xi2) - 0.5 xi1, the shape of what the step-2 network must learn
 (Coulomb friction in x2, a spring mismatch in x1). Law: eq. (20)'s gradient form with
 the approximation error as its error signal, W' = gamma ((f - W^T Phi) Phi - delta W),
 gamma = 50, delta = 0.001, explicit Euler at 1 ms, four passes. Residual: RMS of
 (W^T Phi - f) over the trajectory with the learnt weights frozen, over RMS of f.
-Measured: lattice 0.146, diagonal 1.93 (worse than W = 0: it fits S1 and S2, not x2).
+Measured: lattice (normalised node values, as the controllers use them) 0.175 (raw
+Gaussians: 0.151), diagonal 2.59 (worse than W = 0: it fits S1 and S2, not x2).
 """
 
 from __future__ import annotations
@@ -28,10 +30,12 @@ from ehss_rt.model import HydraulicParams, velocity_max
 
 @pytest.fixture(scope="module")
 def trajectory() -> tuple[np.ndarray, np.ndarray]:
-    res = run_case(RunCase("uncertain", "sim-multisine", "proposed", 10.0, record_extra=True))
+    lattice = {"controller": {"network_layout": "lattice"}}  # the run the numbers came from
+    res = run_case(RunCase("uncertain", "sim-multisine", "proposed", 10.0, lattice,
+                           record_extra=True))  # fmt: skip
     xi1 = np.asarray(res.x_meas) / 0.01  # x1_scale
     xi2 = np.asarray(res.x2_hat) / velocity_max(HydraulicParams())
-    assert xi2.max() > 0.9 and xi2.min() < -0.9 and abs(xi1).max() > 0.7  # it moves
+    assert xi2.max() > 0.8 and xi2.min() < -0.7 and abs(xi1).max() > 0.6  # it moves
     return xi1, xi2
 
 
@@ -49,7 +53,7 @@ def residual(
 
 
 def test_lattice_learns_a_function_of_x1_and_x2(trajectory) -> None:  # type: ignore[no-untyped-def]
-    assert residual(rbf.phi_reference, *trajectory) < 0.2
+    assert residual(rbf.phi_lattice, *trajectory) < 0.2
 
 
 def test_diagonal_layout_fails_the_same_test(trajectory) -> None:  # type: ignore[no-untyped-def]

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 from importlib import resources
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
@@ -26,7 +26,7 @@ from ehss_rt.controllers.base import Controller
 from ehss_rt.controllers.dsc import DSC, DSCGains
 from ehss_rt.controllers.nn import NNBackstepping, NNGains
 from ehss_rt.controllers.pid import PID, PIDGains
-from ehss_rt.controllers.proposed import Proposed, ProposedGains
+from ehss_rt.controllers.proposed import Proposed, ProposedGains, RBFBackstepping
 from ehss_rt.controllers.sysid import Sysid, SysidGains
 
 if TYPE_CHECKING:
@@ -104,6 +104,11 @@ class ControllerConfig(BaseModel):
     observer_bandwidth: float = Field(
         200.0, gt=0.0, le=2000.0, description="velocity observer poles [rad/s]"
     )
+    network_layout: Literal["diagonal", "lattice"] = Field(
+        "diagonal",
+        description="RBF centres of both NN laws (controllers/rbf.py): diagonal (7 per "
+        "network, measured best in closed loop) or lattice (5/25/125, can approximate)",
+    )
     pid: PIDGains = Field(default_factory=PIDGains)
     dsc: DSCGains = Field(default_factory=DSCGains)
     nn: NNGains = Field(default_factory=NNGains)
@@ -167,7 +172,10 @@ def make_controller(name: str, config: Config, dt: float) -> Controller:
         gains = getattr(cfg, section)
         source = f"config [controller.{section}]"
     # the laws take (gains, nominal, dt, u_max); the registry is typed by their base
-    ctrl = cls(gains, config.nominal, dt, cfg.u_max)  # type: ignore[call-arg, arg-type]
+    if issubclass(cls, RBFBackstepping):  # both NN laws: the same networks
+        ctrl: Controller = cls(gains, config.nominal, dt, cfg.u_max, cfg.network_layout)
+    else:
+        ctrl = cls(gains, config.nominal, dt, cfg.u_max)  # type: ignore[call-arg, arg-type]
     ctrl.gains_source = source
     return ctrl
 

@@ -10,7 +10,8 @@ Arrays (owned by the controller object; the kernel writes `s` and `W` in place):
 - ``c``: constants, laid out by the C_* indices below (gains folded with dt, scales,
   nominal-model coefficients), rebuilt by `set_gains`;
 - ``s``: x2c, x3c, z1, z2, z3, x1_hat, x2_hat, x3_hat (S_* indices);
-- ``W``: W1_hat, W2_hat, W3_hat end to end (rbf.OFFSETS, 5 + 25 + 125 weights).
+- ``W``: W1_hat, W2_hat, W3_hat end to end (rbf.Layout.offsets: 7 + 7 + 7 weights on
+  the diagonal layout, 5 + 25 + 125 on the lattice; c[C_LAYOUT] says which).
 
 A non-finite command or adaptation signal commits nothing (returns NaN, `s` and `W`
 untouched), so one bad sample cannot poison the weights.
@@ -22,32 +23,39 @@ import math
 
 import numpy as np
 
-from ehss_rt.controllers.rbf import CENTRES, N_C, N_WEIGHTS, OFFSETS, SIGMA
+from ehss_rt.controllers.rbf import (
+    CENTRES,
+    DIAGONAL_CENTRES,
+    N_C,
+    N_DIAG,
+    N_WEIGHTS,
+    OFFSETS,
+    SIGMA,
+)  # fmt: skip
 from ehss_rt.jit import njit
 
 # constant-vector layout (see RBFBackstepping._apply for the values)
 (C_COMP, C_K1, C_K2, C_K3, C_IA2, C_IA3, C_IX1, C_IV, C_IF, C_S1, C_S2, C_S3,
  C_RT1, C_RT2, C_RT3, C_L1, C_L2, C_L3, C_A21, C_A22, C_C2, C_A32, C_A33, C_PS, C_IA,
  C_DPMIN, C_KG3, C_DT, C_B1, C_B2, C_B3, C_GZ1, C_GZ2, C_GZ3, C_SATC, C_UMAX,
- N_CONST) = range(37)  # fmt: skip
+ C_LAYOUT, N_CONST) = range(38)  # fmt: skip
 N_STATE = 8
 _CENTRES = np.array(CENTRES)
 _Q = 1.0 / (2.0 * SIGMA * SIGMA)
 _O2, _O3 = OFFSETS[1], OFFSETS[2]
+_DCENTRES = np.array(DIAGONAL_CENTRES)
+_D2, _D3, _DW = N_DIAG, 2 * N_DIAG, 3 * N_DIAG  # diagonal layout: offsets, weights
+# 1 / (2 sigma_n^2), sigma_n = 0.5 sqrt(n) (rbf.phi_diagonal)
+_QD1, _QD2, _QD3 = 1.0 / 0.5, 1.0 / 1.0, 1.0 / 1.5
 
 
-@njit("float64(float64[::1], float64[::1], float64[::1], float64, float64, float64, "
-      "float64, float64)")  # fmt: skip
-def rbf_backstepping_step(
-    c: np.ndarray, s: np.ndarray, W: np.ndarray,
-    x1: float, x2: float, x3: float, xd: float, xd1: float,
-) -> float:  # fmt: skip
-    """One period of eq. (12)-(40) (compensated, c[C_COMP] = 1) or (49) (c[C_COMP] = 0).
-    Returns the unsaturated command u [V] (NaN: nothing committed)."""
-    # RBF networks (8)-(9) on the lattice: 1-D Gaussians per normalised input, products
-    xi1 = x1 * c[C_IX1]
-    xi2 = x2 * c[C_IV]
-    xi3 = x3 * c[C_IF]
+@njit("UniTuple(float64, 3)(float64, float64, float64, float64[::1], float64[::1])")
+def lattice_phi(
+    xi1: float, xi2: float, xi3: float, W: np.ndarray, P: np.ndarray
+) -> tuple[float, float, float]:
+    """eq. (9) on the lattice, normalised (rbf.phi_lattice): P <- Phi1 | Phi2 | Phi3
+    (155 values), returns (W1^T Phi1, W2^T Phi2, W3^T Phi3). 1-D Gaussians per input,
+    node values products."""
     g1 = np.empty(N_C)
     g2 = np.empty(N_C)
     g3v = np.empty(N_C)
@@ -56,7 +64,15 @@ def rbf_backstepping_step(
         g1[j] = math.exp(-_Q * (xi1 - cj) * (xi1 - cj))
         g2[j] = math.exp(-_Q * (xi2 - cj) * (xi2 - cj))
         g3v[j] = math.exp(-_Q * (xi3 - cj) * (xi3 - cj))
-    P = np.empty(N_WEIGHTS)  # Phi1 | Phi2 | Phi3
+    # partition of unity (rbf.phi_lattice): the node sum factorises over the inputs, so
+    # normalising each input's Gaussians normalises every network's node values
+    n1 = 1.0 / (g1[0] + g1[1] + g1[2] + g1[3] + g1[4])
+    n2 = 1.0 / (g2[0] + g2[1] + g2[2] + g2[3] + g2[4])
+    n3 = 1.0 / (g3v[0] + g3v[1] + g3v[2] + g3v[3] + g3v[4])
+    for j in range(N_C):
+        g1[j] *= n1
+        g2[j] *= n2
+        g3v[j] *= n3
     acc1 = 0.0
     acc2 = 0.0
     acc3 = 0.0
@@ -74,6 +90,55 @@ def rbf_backstepping_step(
                 pijk = pij * g3v[k]
                 P[base + k] = pijk
                 acc3 += W[base + k] * pijk
+    return acc1, acc2, acc3
+
+
+@njit("UniTuple(float64, 3)(float64, float64, float64, float64[::1], float64[::1])")
+def diagonal_phi(
+    xi1: float, xi2: float, xi3: float, W: np.ndarray, P: np.ndarray
+) -> tuple[float, float, float]:
+    """eq. (9) on the diagonal layout (rbf.py): P <- Phi1 | Phi2 | Phi3 (7 values
+    each), returns (W1^T Phi1, W2^T Phi2, W3^T Phi3)."""
+    acc1 = 0.0
+    acc2 = 0.0
+    acc3 = 0.0
+    for j in range(N_DIAG):
+        cj = _DCENTRES[j]
+        d1 = (xi1 - cj) * (xi1 - cj)
+        d2 = d1 + (xi2 - cj) * (xi2 - cj)
+        d3 = d2 + (xi3 - cj) * (xi3 - cj)
+        p1 = math.exp(-_QD1 * d1)
+        p2 = math.exp(-_QD2 * d2)
+        p3 = math.exp(-_QD3 * d3)
+        P[j] = p1
+        P[_D2 + j] = p2
+        P[_D3 + j] = p3
+        acc1 += W[j] * p1
+        acc2 += W[_D2 + j] * p2
+        acc3 += W[_D3 + j] * p3
+    return acc1, acc2, acc3
+
+
+@njit("float64(float64[::1], float64[::1], float64[::1], float64, float64, float64, "
+      "float64, float64)")  # fmt: skip
+def rbf_backstepping_step(
+    c: np.ndarray, s: np.ndarray, W: np.ndarray,
+    x1: float, x2: float, x3: float, xd: float, xd1: float,
+) -> float:  # fmt: skip
+    """One period of eq. (12)-(40) (compensated, c[C_COMP] = 1) or (49) (c[C_COMP] = 0).
+    Returns the unsaturated command u [V] (NaN: nothing committed)."""
+    # RBF networks (8)-(9) on normalised inputs, on the configured layout
+    xi1 = x1 * c[C_IX1]
+    xi2 = x2 * c[C_IV]
+    xi3 = x3 * c[C_IF]
+    if c[C_LAYOUT] == 0.0:
+        o2, o3, nw = _D2, _D3, _DW
+        P = np.empty(_DW)  # Phi1 | Phi2 | Phi3
+        acc1, acc2, acc3 = diagonal_phi(xi1, xi2, xi3, W, P)
+    else:
+        o2, o3, nw = _O2, _O3, N_WEIGHTS
+        P = np.empty(N_WEIGHTS)
+        acc1, acc2, acc3 = lattice_phi(xi1, xi2, xi3, W, P)
     d1_hat = c[C_S1] * acc1
     d2_hat = c[C_S2] * acc2
     d3_hat = c[C_S3] * acc3
@@ -126,11 +191,11 @@ def rbf_backstepping_step(
     l1 = c[C_L1]
     l2 = c[C_L2]
     l3 = c[C_L3]
-    for m in range(_O2):
+    for m in range(o2):
         W[m] = W[m] * l1 + q1 * P[m]
-    for m in range(_O2, _O3):
+    for m in range(o2, o3):
         W[m] = W[m] * l2 + q2 * P[m]
-    for m in range(_O3, N_WEIGHTS):
+    for m in range(o3, nw):
         W[m] = W[m] * l3 + q3 * P[m]
 
     dt = c[C_DT]

@@ -49,7 +49,8 @@ compensation signals and prediction models as a construction-time switch
 the prediction models (19)(29)(39) are not stepped, which leaves the classic law
 W_i_hat' = gamma_i ((e_i / E_i) Phi_i - delta_i W_i_hat).
 
-RBF networks: the lattice layout of rbf.py (5, 25 and 125 nodes for X1, X2, X3); the
+RBF networks: the layout of rbf.py named by ``[controller] network_layout`` (diagonal:
+7 nodes per network, the default; lattice: 5, 25 and 125 nodes for X1, X2, X3); the
 per-period maths is kernels.rbf_backstepping_step (one source, numba-compiled where
 installed, see ehss_rt/jit.py). Explicit Euler at dt for filters, compensation signals,
 prediction models and weights.
@@ -123,8 +124,8 @@ class RBFBackstepping(Controller):
     `compensated` (class attribute, fixed per subclass): True runs z_i (16)(26)(36), the
     prediction models (19)(29)(39) and the adaptive laws on v_i + gamma_zi zb_i
     (20)(30)(40); False leaves z_i = x_i_hat = 0, unstepped, and adapts on e_i (49).
-    State: x2c, x3c, z1..z3, x1_hat..x3_hat (`_s`), W1_hat..W3_hat on the lattice of
-    rbf.py (5 + 25 + 125 weights, `_W`); constants in `_c`. The per-period maths is
+    State: x2c, x3c, z1..z3, x1_hat..x3_hat (`_s`), W1_hat..W3_hat on the layout of
+    rbf.py (7 + 7 + 7 or 5 + 25 + 125 weights, `_W`); constants in `_c`. The per-period maths is
     `kernels.rbf_backstepping_step` on these three float64 arrays (numba-compiled where
     installed), the one implementation the service and the offline runs share.
     """
@@ -134,9 +135,11 @@ class RBFBackstepping(Controller):
     compensated: ClassVar[bool] = True
 
     def __init__(
-        self, gains: NetworkGains, nominal: HydraulicParams, dt: float, u_max: float = 10.0
-    ) -> None:
+        self, gains: NetworkGains, nominal: HydraulicParams, dt: float, u_max: float = 10.0,
+        network_layout: str = "diagonal",
+    ) -> None:  # fmt: skip
         super().__init__(dt, u_max)
+        self.layout = rbf.layout(network_layout)  # fixed for the object's life
         self.nominal = nominal
         self.nom = NominalCoeffs(nominal)
         n = self.nom
@@ -147,7 +150,7 @@ class RBFBackstepping(Controller):
         self.s2 = self.F_max * n.c2  # d2 scale [m/s^2]
         self.s3 = n.kg3 * math.sqrt(n.Ps) * u_max  # d3 scale [N/s]
         self._s = np.zeros(K.N_STATE)
-        self._W = np.zeros(rbf.N_WEIGHTS)
+        self._W = np.zeros(self.layout.n_weights)
         g = self.Gains.model_validate(gains)
         assert isinstance(g, NetworkGains)  # every Gains of this family is one
         self._apply(g)
@@ -172,8 +175,8 @@ class RBFBackstepping(Controller):
         self.gains = g
         # Euler step of W' = (gamma/rho) ((q/E) Phi - delta W):  W <- W leak + (rate q) Phi,
         # leak = 1 - dt gamma delta / rho, rate = dt gamma / (E rho): E_i and the
-        # lattice's energy ratio rho_i (rbf.energy_ratio) folded in
-        rho = [rbf.energy_ratio(n) for n in rbf.N_INPUTS]
+        # layout's rho_i (1 on the diagonal, the lattice's energy ratio) folded in
+        rho = self.layout.rho
         c = (
             1.0 if self.compensated else 0.0,
             *(g.k1, g.k2, g.k3, 1.0 / g.alpha2, 1.0 / g.alpha3),
@@ -187,6 +190,7 @@ class RBFBackstepping(Controller):
             *(n.a21, n.a22, n.c2, n.a32, n.a33, n.Ps, n.inv_A, n.dp_min, n.kg3, dt),
             *self._compensation_gains(g),
             self.u_max,
+            self.layout.code,
         )
         assert len(c) == K.N_CONST  # the layout of kernels.C_*
         self._c = np.array(c, dtype=np.float64)
@@ -207,15 +211,17 @@ class RBFBackstepping(Controller):
 
     @property
     def W1_hat(self) -> list[float]:
-        return self._W[rbf.OFFSETS[0] : rbf.OFFSETS[1]].tolist()
+        o = self.layout.offsets
+        return self._W[o[0] : o[1]].tolist()
 
     @property
     def W2_hat(self) -> list[float]:
-        return self._W[rbf.OFFSETS[1] : rbf.OFFSETS[2]].tolist()
+        o = self.layout.offsets
+        return self._W[o[1] : o[2]].tolist()
 
     @property
     def W3_hat(self) -> list[float]:
-        return self._W[rbf.OFFSETS[2] :].tolist()
+        return self._W[self.layout.offsets[2] :].tolist()
 
     def _clear(self) -> None:
         self._s[:] = 0.0  # x2c, x3c, z1, z2, z3, x1_hat, x2_hat, x3_hat
