@@ -26,7 +26,12 @@ from ehss_rt.controllers.base import Controller
 from ehss_rt.controllers.dsc import DSC, DSCGains
 from ehss_rt.controllers.nn import NNBackstepping, NNGains
 from ehss_rt.controllers.pid import PID, PIDGains
-from ehss_rt.controllers.proposed import Proposed, ProposedGains, RBFBackstepping
+from ehss_rt.controllers.proposed import (
+    NetworkGains,
+    Proposed,
+    ProposedGains,
+    RBFBackstepping,
+)  # fmt: skip
 from ehss_rt.controllers.sysid import Sysid, SysidGains
 
 if TYPE_CHECKING:
@@ -173,6 +178,7 @@ def make_controller(name: str, config: Config, dt: float) -> Controller:
         source = f"config [controller.{section}]"
     # the laws take (gains, nominal, dt, u_max); the registry is typed by their base
     if issubclass(cls, RBFBackstepping):  # both NN laws: the same networks
+        assert isinstance(gains, NetworkGains)  # NNGains / ProposedGains
         ctrl: Controller = cls(gains, config.nominal, dt, cfg.u_max, cfg.network_layout)
     else:
         ctrl = cls(gains, config.nominal, dt, cfg.u_max)  # type: ignore[call-arg, arg-type]
