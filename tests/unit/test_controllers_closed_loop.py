@@ -168,18 +168,22 @@ def test_proposed_with_observer_and_quantised_position() -> None:
     assert peak(e, 4.0, 6.0) < 0.08e-3
 
 
-def test_nn_parts_learn_the_uncertainty() -> None:
+@pytest.mark.parametrize("layout", ["diagonal", "lattice"])
+def test_nn_parts_learn_the_uncertainty(layout: str) -> None:
     """Model mismatch (beta_e -30 %, B x2, Ctl x3, K x1.5, Cd -10 %), Coulomb-like friction
     and a varying load, with the observer in the loop. The networks must learn what the
-    nominal model misses: measured late peaks (6-10 s) dsc 1.76, nn 1.04, proposed
-    0.60 mm on the lattice networks (the former diagonal "bias estimators": nn 0.35,
-    proposed 0.29 mm; this load varies in time, which a bias follows faster than a
-    network of local nodes: docs/paper-notes.md)."""
+    nominal model misses: measured late peaks (6-10 s) dsc 1.76, nn 0.35, proposed
+    0.29 mm on the diagonal networks, nn 0.24, proposed 0.19 mm on the lattice."""
+    makers = {
+        "dsc": BACKSTEPPING["dsc"],
+        "nn": lambda: NNBackstepping(NNGains(), NOMINAL, DT, network_layout=layout),
+        "proposed": lambda: Proposed(ProposedGains(), NOMINAL, DT, network_layout=layout),
+    }
     peaks = {}
-    for name, make in BACKSTEPPING.items():
+    for name, make in makers.items():
         e = run(make(), 10.0, plant=UNCERTAIN, load=load_uncertain, observer=True)
         peaks[name] = peak(e, 6.0, 10.0)
     assert peaks["dsc"] < 2.5e-3
-    assert peaks["nn"] < 0.75 * peaks["dsc"]
+    assert peaks["nn"] < 0.5 * peaks["dsc"]
     assert peaks["proposed"] < 0.5 * peaks["dsc"]
-    assert peaks["proposed"] < 0.8e-3
+    assert peaks["proposed"] < 0.5e-3
