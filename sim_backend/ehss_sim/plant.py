@@ -27,7 +27,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ehss_rt.jit import njit
+from ehss_rt.jit import COMPILED, njit
 from ehss_rt.rig import Measurement
 from ehss_rt.scenario import DisturbanceConfig, PlantConfig, SensorConfig
 
@@ -255,7 +255,11 @@ class Plant:
         self.disturbance = disturbance or DisturbanceConfig()
         self.sensor = sensor or SensorConfig()
         self.seed = seed
-        self._c, self._ts, self._dF = plant_constants(params, self.disturbance, self.sensor)
+        c, ts, dF = plant_constants(params, self.disturbance, self.sensor)
+        # the compiled kernels take the arrays; their Python source (no numba, or
+        # EHSS_RT_NO_JIT, e.g. in the vcan VM) runs ~5x faster on lists (no numpy scalars)
+        self._c, self._ts, self._dF = (c, ts, dF) if COMPILED else (c.tolist(), ts.tolist(),
+                                                                    dF.tolist())  # fmt: skip
         self.load_force = make_load_force(self.disturbance)
         self._Ps = params.Ps
         s = self.sensor

@@ -449,6 +449,11 @@ def guest_script(
         "EHSS_VCAN_REQUIRED": "1",
         "EHSS_VCAN_VM": "1",
         "CI": "true" if ci else "",
+        # The laws as plain Python (ehss_rt/jit.py): numba would compile every kernel
+        # again under TCG (the host's cache is for another CPU), and that took the
+        # rig-emulator past its 120 s start-up (measured); the same source, checked
+        # against the compiled one on the host (tests/unit/test_kernels.py)
+        "EHSS_RT_NO_JIT": "1",
     }
     exports = "\n".join(f"export {k}={shlex.quote(v)}" for k, v in env.items())
     r = RESULTS_MOUNT
