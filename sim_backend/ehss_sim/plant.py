@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -258,8 +259,8 @@ class Plant:
         c, ts, dF = plant_constants(params, self.disturbance, self.sensor)
         # the compiled kernels take the arrays; their Python source (no numba, or
         # EHSS_RT_NO_JIT, e.g. in the vcan VM) runs ~5x faster on lists (no numpy scalars)
-        self._c, self._ts, self._dF = (c, ts, dF) if COMPILED else (c.tolist(), ts.tolist(),
-                                                                    dF.tolist())  # fmt: skip
+        arrays: tuple[Any, Any, Any] = (c, ts, dF)
+        self._c, self._ts, self._dF = arrays if COMPILED else tuple(a.tolist() for a in arrays)
         self.load_force = make_load_force(self.disturbance)
         self._Ps = params.Ps
         s = self.sensor
