@@ -125,7 +125,10 @@ def test_bumpless_controller_switch_while_active(svc: Service) -> None:
     for name in ("dsc", "proposed", "pid", "nn", "pid"):
         k0 = svc.telemetry.head
         assert svc.call("select_controller", {"name": name}) == {"controller": name}
-        cols = samples(svc, k0, k0 + 40)
+        # the switch lands in the loop's next period after the command is taken; in
+        # lock-step the loop is unpaced and runs on while this thread holds no GIL, so
+        # allow up to 300 periods for it (measured: up to 40+ with the compiled laws)
+        cols = samples(svc, k0, k0 + 300)
         idx = CONTROLLER_INDEX[name]
         ks = cols["controller"].index(idx)  # first period of the new controller
         assert ks > 0
