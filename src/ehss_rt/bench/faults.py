@@ -81,15 +81,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sched-fifo", type=int, default=50,
                    help="SCHED_FIFO priority of the service's loop (0 = off)")
     p.add_argument("--kinds", default="all",
-                   help="comma list of kinds, 'quick' or 'all' (see the module doc)")
+                   help="comma list of kinds, 'quick', 'can', 'can-quick' or 'all' "
+                   "(see the module doc and bench/faults_can.py)")
 
 
 def _kinds(arg: str) -> list[str]:
-    every = [*SIL, *PROCESS, "config_invalid"]
+    from ehss_rt.bench.faults_can import CAN, CAN_QUICK  # issue 9b: the CAN kinds
+
+    every = [*SIL, *PROCESS, "config_invalid", *CAN]
     if arg == "all":
         return every
     if arg == "quick":
         return list(QUICK)
+    if arg in ("can", "can-quick"):
+        return list(CAN) if arg == "can" else list(CAN_QUICK)
     ks = [k for k in arg.split(",") if k]
     bad = sorted(set(ks) - set(every))
     if bad or not ks:
@@ -346,6 +351,8 @@ def summarise(kind: str, tries: list[dict[str, Any]], window: str | None) -> dic
 def run(args: argparse.Namespace) -> int:
     if args.repeat < 1:
         raise SystemExit("ehss-rt bench faults: --repeat must be >= 1")
+    from ehss_rt.bench.faults_can import CAN, run_can
+
     kinds = _kinds(args.kinds)
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
@@ -359,6 +366,8 @@ def run(args: argparse.Namespace) -> int:
                 if kind == "config_invalid":
                     config_rows = config_trials(work)
                     continue
+                if kind in CAN:  # in their own private namespace, after the SIL kinds
+                    continue
                 assert r is not None
                 trial = sil_trial if kind in SIL else host_trial
                 tries = [trial(r, kind) for _ in range(args.repeat)]
@@ -367,6 +376,9 @@ def run(args: argparse.Namespace) -> int:
         finally:
             if r is not None:
                 r.close()
+        can_kinds = [k for k in kinds if k in CAN]
+        if can_kinds:
+            rows += run_can(can_kinds, args.repeat, args.sched_fifo, work)
     out = {
         "repeat": args.repeat, "rows": rows, "config_invalid": config_rows,
         "targets": {

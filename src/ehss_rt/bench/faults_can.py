@@ -1,0 +1,430 @@
+"""The CAN kinds of `ehss-rt bench faults`: the service on the CAN rig, the rig emulator in
+its own process, python-can udp_multicast between them, all inside a private network
+namespace the benchmark creates (only `lo`; deleted at the end, also on Ctrl-C).
+
+The parent (`run_can`) makes the namespace and starts one child process in it
+(`python -m ehss_rt.bench.faults_can SPEC`); the child runs every trial: a fresh
+`ehss-rt rig-emulator` and `ehss-rt serve` process per try, a commanding client and a
+telemetry subscriber on the service's host link (namespace loopback), and a bus observer:
+a third python-can node on the same bus that logs every frame with its arrival time and
+sends the frames a bad device would (valve EMCY, error frames).
+
+Everything is counted on the bus, in periods = SYNC frames the service sent:
+observable = the first SYNC the emulator did not answer before the next SYNC (frames
+missing, late, emulator killed or frozen), or the first SYNC after an injected frame
+(EMCY, bus-off); safe = the first setpoint frame with Enable = 0 (null, the valve's
+defined state). `service_killed`: SIGKILL of the service while active; from the valve's
+side, the time from the last setpoint the valve received to its EMCY 0x8250 (fail-safe
+after its setpoint timeout), then a restarted service must come up inactive sending null
+setpoints.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+PORTS = (7420, 7421)  # host link inside the private namespace
+BUS_PORT = 45127  # udp_multicast port inside the private namespace
+EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+EMCY_DEVICE_FAULT = 0xFF00  # manufacturer-specific device fault (as the canopen valve's)
+CAN_ERR_BUSOFF, CAN_ERR_RESTARTED = 0x040, 0x100  # linux/can/error.h (as can_rig.py)
+
+# kind -> (how it is injected, expected code, detection window name)
+CAN: dict[str, tuple[str, str, str | None]] = {
+    "can_position_missing": ("drop", "stale", "max_stale_periods"),
+    "can_late_frames": ("delay", "stale", "max_stale_periods"),
+    "can_valve_emcy": ("emcy", "rig_read", None),
+    "can_bus_off": ("bus_off", "rig_read", None),
+    "emulator_killed": ("sigkill", "stale", "max_stale_periods"),
+    "emulator_frozen": ("sigstop", "stale", "max_stale_periods"),
+    "service_killed": ("service", "valve fail-safe (EMCY 0x8250)", "rx_timeout_s"),
+}
+CAN_QUICK = ("emulator_killed",)
+FAULT_AT_S = 7.0  # emulator-side drop/delay start [s after its start]: after arming + tracking
+LATE_S = 0.005  # can_late_frames: every sensor frame 5 periods late from FAULT_AT_S
+
+
+def config(sched_fifo: int) -> dict[str, Any]:
+    from ehss_drivers.options import UDP_MULTICAST_GROUP
+
+    from ehss_rt.bench.can import _bench_config
+
+    data = _bench_config(None, UDP_MULTICAST_GROUP, BUS_PORT, sched_fifo)
+    data["channel"] = {"enabled": True, "command_port": PORTS[0], "telemetry_port": PORTS[1]}
+    data["controller"] = {"name": "proposed"}
+    data["supervisor"] = {"velocity_max": 0.04}  # as the SIL kinds (faults.py)
+    return data
+
+
+# ---------------------------------------------------------------------- parent
+def run_can(kinds: list[str], repeat: int, sched_fifo: int, work: Path) -> list[dict[str, Any]]:
+    """All CAN kinds in one child inside a fresh private namespace; its summary rows."""
+    from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
+
+    why = netns_unavailable_reason()
+    if why is not None:
+        raise SystemExit(f"ehss-rt bench faults: CAN kinds need a private network "
+                         f"namespace: {why}")
+    spec = {"kinds": kinds, "repeat": repeat, "sched_fifo": sched_fifo, "work": str(work)}
+    with PrivateNetns("ehss-faults") as ns:
+        p = subprocess.run(ns.cmd([sys.executable, "-m", "ehss_rt.bench.faults_can",
+                                   json.dumps(spec)]),
+                           capture_output=True, text=True, timeout=120 + 60 * repeat * len(kinds))
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("[")]
+    if p.returncode != 0 or not lines:
+        raise RuntimeError(f"CAN fault trials failed (exit {p.returncode}): {p.stderr[-2000:]}")
+    rows: list[dict[str, Any]] = json.loads(lines[-1])
+    return rows
+
+
+# ---------------------------------------------------------------------- child
+class Observer(threading.Thread):
+    """A third node on the bus: logs (arrival time, kind, values) of every frame."""
+
+    def __init__(self, cfg: Any) -> None:
+        super().__init__(daemon=True, name="faults-can-observer")
+        import can
+        from ehss_drivers.frames import FrameCodec
+        from ehss_drivers.options import parse_options
+
+        opts = parse_options(cfg.rig.options)
+        self.codec = FrameCodec(opts.nodes.controller, opts.nodes.valve, opts.nodes.sensor)
+        self.bus = can.Bus(interface="udp_multicast", channel=opts.channel, port=BUS_PORT,
+                           receive_own_messages=False)
+        self.log: list[tuple[float, str, str, dict[str, float]]] = []
+        self.stop_ev = threading.Event()
+
+    def run(self) -> None:
+        while not self.stop_ev.is_set():
+            msg = self.bus.recv(0.05)
+            if msg is None:
+                continue
+            t = time.monotonic()
+            try:
+                d = self.codec.decode(msg)
+            except Exception:  # a frame we cannot decode is not ours to judge
+                continue
+            if d is not None:
+                self.log.append((t, d.kind, d.role, dict(d.values)))
+
+    def send(self, msg: Any) -> float:
+        t = time.monotonic()
+        self.bus.send(msg)
+        return t
+
+    def close(self) -> None:
+        self.stop_ev.set()
+        self.join(2.0)
+        self.bus.shutdown()
+
+
+def _periods(log: list, t0: float, t_inj: float | None) -> tuple[int | None, int | None]:
+    """(observable period, safe period) as indices into the SYNCs sent after t0."""
+    from ehss_drivers import frames as F
+
+    syncs: list[tuple[float, int]] = []
+    answered: set[int] = set()
+    i_safe_t: float | None = None
+    for t, kind, _role, v in log:
+        if t < t0:
+            continue
+        if kind == F.SYNC:
+            syncs.append((t, int(v["SyncCounter"])))
+        elif kind == F.POSITION and syncs and int(v["PositionCounter"]) == syncs[-1][1]:
+            answered.add(len(syncs) - 1)  # answered before the next SYNC
+    if t_inj is not None:  # an injected frame: the first period that can see it
+        obs = next((i for i, (t, _) in enumerate(syncs) if t > t_inj), None)
+    else:
+        tracked = next((i for i in range(len(syncs)) if i in answered), 0)
+        obs = next((i for i in range(tracked, len(syncs) - 1) if i not in answered), None)
+    if obs is None:
+        return None, None
+    t_obs = syncs[obs][0]
+    for t, kind, _role, v in log:
+        if t >= t_obs and kind == F.SETPOINT and not int(v["Enable"]):
+            i_safe_t = t
+            break
+    if i_safe_t is None:
+        return obs, None
+    safe = max(i for i, (t, _) in enumerate(syncs) if t < i_safe_t)
+    return obs, safe
+
+
+class Trial:
+    """One try: a fresh emulator + service pair, a client, a subscriber, the observer."""
+
+    def __init__(self, cfg_path: Path, cfg: Any, emu_flags: list[str], work: Path) -> None:
+        self.cfg_path, self.cfg, self.work = cfg_path, cfg, work
+        self.obs = Observer(cfg)
+        self.obs.start()
+        self.emu = self._emulator(emu_flags)
+        time.sleep(0.5)
+        self.svc = self._service()
+        self.client: Any = None
+        self.tlm: Any = None
+
+    def _emulator(self, flags: list[str]) -> subprocess.Popen[str]:
+        return subprocess.Popen([*EHSS_RT, "rig-emulator", "--config", str(self.cfg_path),
+                                 "--stats", *flags],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def _service(self) -> subprocess.Popen[str]:
+        return subprocess.Popen([*EHSS_RT, "serve", "--config", str(self.cfg_path), "--json"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def connect(self) -> None:
+        from ehss_rt.channel.client import ChannelError, Client, Telemetry
+
+        deadline = time.monotonic() + 30.0
+        while True:
+            try:
+                self.client = Client(f"tcp://127.0.0.1:{PORTS[0]}", timeout=2.0,
+                                     name="bench-faults-can")
+                self.client.status()
+                break
+            except ChannelError:
+                self.client.close()
+                if time.monotonic() > deadline or self.svc.poll() is not None:
+                    raise RuntimeError("service did not answer: "
+                                       + (self.svc.stderr.read() if self.svc.stderr
+                                          and self.svc.poll() is not None else "")) from None
+                time.sleep(0.3)
+        self.client.claim()
+        self.tlm = Telemetry(f"tcp://127.0.0.1:{PORTS[1]}", health=False)
+        self.tlm.wait_connected(3.0)
+        self._sub_stop = threading.Event()
+        self._sub = threading.Thread(target=self._subscribe, daemon=True)
+        self._sub.start()
+
+    def _subscribe(self) -> None:
+        while not self._sub_stop.is_set():
+            self.tlm.recv(0.05)
+
+    def track(self) -> bool:
+        """reset (if faulted) -> activate -> exp-sine -> tracking 1 s, no fault."""
+        from ehss_rt.channel.client import ChannelError
+
+        c = self.client
+        try:
+            st = c.status()
+            if st["fault"] is not None:
+                c.request("reset")
+            if c.status()["state"] != "active":
+                c.request("activate")
+            c.request("load_trajectory", spec={"name": "exp-sine"}, duration=600.0,
+                      approach=True)
+            c.request("start", approach=True)
+        except ChannelError as exc:
+            self.error = str(exc)
+            return False
+        time.sleep(1.0)
+        st = c.status()
+        self.error = f"after 1 s: state {st['state']}, fault {st['fault']}"
+        return (st["state"] == "active" and st["fault"] is None
+                and st["reference"]["mode"] == "trajectory")
+
+    def wait_answering(self, t: float, timeout: float = 20.0) -> bool:
+        """Until the emulator answers SYNCs again (position frames after t)."""
+        from ehss_drivers import frames as F
+
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(e[0] > t and e[1] == F.POSITION for e in self.obs.log[-50:]):
+                time.sleep(0.1)
+                return True
+            time.sleep(0.05)
+        return False
+
+    def fault_code(self, timeout: float = 3.0) -> str | None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            f = self.client.status()["fault"]
+            if f is not None:
+                return str(f["code"])
+            time.sleep(0.02)
+        return None
+
+    def close(self) -> dict[str, Any]:
+        if self.tlm is not None:
+            self._sub_stop.set()
+            self._sub.join(2.0)
+            self.tlm.close()
+        if self.client is not None:
+            self.client.close()
+        for p in (self.svc, self.emu):
+            if p.poll() is None:
+                p.send_signal(signal.SIGCONT)
+                p.send_signal(signal.SIGTERM)
+            try:
+                p.communicate(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.communicate()
+        self.obs.close()
+        return {}
+
+
+def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]:
+    how, code, window = CAN[kind]
+    flags = {"drop": ["--drop", "1.0", "--faults-after-s", str(FAULT_AT_S)],
+             "delay": ["--delay-s", str(LATE_S), "--faults-after-s", str(FAULT_AT_S)]}
+    tr = Trial(cfg_path, cfg, flags.get(how, []), work)
+    t_start = time.monotonic()
+    try:
+        tr.connect()
+        ok = tr.track()
+        lost0 = tr.tlm.lost
+        t0 = time.monotonic() - 0.3  # the bus log from here: the axis tracking
+        t_inj: float | None = None
+        if how in ("drop", "delay"):  # the emulator starts the fault itself
+            time.sleep(max(0.0, t_start + FAULT_AT_S - time.monotonic()))
+        elif how == "sigkill":
+            tr.emu.send_signal(signal.SIGKILL)
+        elif how == "sigstop":
+            tr.emu.send_signal(signal.SIGSTOP)
+        elif how == "emcy":
+            t_inj = tr.obs.send(tr.obs.codec.emcy("valve", EMCY_DEVICE_FAULT, 0x81))
+        elif how == "bus_off":
+            import can
+
+            t_inj = tr.obs.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
+                                            is_extended_id=False, data=bytes(8)))
+        latched = tr.fault_code()
+        time.sleep(0.3)
+        obs, safe = _periods(list(tr.obs.log), t0, t_inj)
+        # the rig repaired, as an operator would, then reset -> activate -> tracking
+        if how == "sigstop":
+            t_cont = time.monotonic()
+            tr.emu.send_signal(signal.SIGCONT)
+            tr.wait_answering(t_cont)
+            time.sleep(0.3)  # its backlog read, its fail-safe re-armed by the null setpoints
+        elif how in ("sigkill", "drop", "delay"):
+            if tr.emu.poll() is None:
+                tr.emu.kill()
+            tr.emu.communicate(timeout=10)
+            t_new = time.monotonic()
+            tr.emu = tr._emulator([])
+            tr.wait_answering(t_new)
+        elif how == "emcy":
+            tr.obs.send(tr.obs.codec.emcy("valve", 0x0000))
+        elif how == "bus_off":
+            import can
+
+            tr.obs.send(can.Message(arbitration_id=CAN_ERR_RESTARTED, is_error_frame=True,
+                                    is_extended_id=False, data=bytes(8)))
+        time.sleep(0.2)
+        reset_ok = tr.track()
+        lost = tr.tlm.lost - lost0
+    finally:
+        tr.close()
+    w = 0
+    if window == "max_stale_periods":
+        w = cfg.supervisor.max_stale_periods
+    frm = None if obs is None or safe is None else safe - obs
+    return {"tracking_before": ok, "expected": code, "latched": latched, "window_periods": w,
+            "from_observable": frm, "after_window": None if frm is None else max(0, frm - w),
+            "reset_ok": reset_ok, "reset_error": None if reset_ok else getattr(tr, "error", ""),
+            "lost": lost, "blackbox_file": None}
+
+
+def service_killed_trial(cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]:
+    """SIGKILL of the service while active; the valve's fail-safe timed from the bus."""
+    from ehss_drivers import frames as F
+    from ehss_drivers.options import parse_options
+
+    eopts = parse_options(cfg.rig.options).emulator
+    rx = eopts.get("rx_timeout_s") or max(0.05, 10 * cfg.loop.period)
+    tr = Trial(cfg_path, cfg, [], work)
+    try:
+        tr.connect()
+        ok = tr.track()
+        t_kill = time.monotonic()
+        tr.svc.send_signal(signal.SIGKILL)
+        tr.svc.communicate(timeout=10)
+        tr.client.close()
+        tr.client = None
+        tr._sub_stop.set()
+        tr._sub.join(2.0)
+        tr.tlm.close()
+        tr.tlm = None
+        time.sleep(0.5)
+        log = list(tr.obs.log)
+        last_sp = max((t for t, k, _r, _v in log if k == F.SETPOINT and t <= t_kill + 0.05),
+                      default=None)
+        emcy = next((t for t, k, r, v in log if k == F.EMCY and r == "valve" and t > t_kill
+                     and int(v["ErrorCode"]) == 0x8250), None)
+        failsafe_ms = None if last_sp is None or emcy is None else (emcy - last_sp) * 1e3
+        # a restarted service: inactive, null setpoints only, the valve re-armed by them
+        t_restart = time.monotonic()
+        tr.svc = tr._service()
+        tr.connect()
+        st = tr.client.status()
+        time.sleep(0.5)
+        log = [e for e in tr.obs.log if e[0] > t_restart]
+        sps = [v for _t, k, _r, v in log if k == F.SETPOINT]
+        null_only = bool(sps) and all(not int(v["Enable"]) for v in sps)
+        rearmed = any(k == F.EMCY and r == "valve" and int(v["ErrorCode"]) == 0
+                      for _t, k, r, v in log)
+        inactive = st["state"] == "inactive"
+        reset_ok = tr.track()
+    finally:
+        tr.close()
+    return {"tracking_before": ok, "expected": CAN["service_killed"][1],
+            "latched": "valve fail-safe (EMCY 0x8250)" if emcy is not None else None,
+            "window_periods": round(rx / cfg.loop.period),
+            "failsafe_ms": None if failsafe_ms is None else round(failsafe_ms, 1),
+            "rx_timeout_ms": rx * 1e3,
+            "from_observable": None if failsafe_ms is None
+            else round(failsafe_ms * 1e-3 / cfg.loop.period),
+            "after_window": None if failsafe_ms is None
+            else max(0, round((failsafe_ms * 1e-3 - rx) / cfg.loop.period)),
+            "restart_inactive": inactive, "restart_null_setpoints": null_only,
+            "valve_rearmed_by_null": rearmed,
+            "reset_ok": reset_ok and inactive and null_only, "lost": 0, "blackbox_file": None}
+
+
+def child(spec: dict[str, Any]) -> int:
+    import tomli_w
+
+    from ehss_rt.bench.faults import summarise
+    from ehss_rt.config import config_from_dict
+
+    work = Path(spec["work"])
+    data = config(spec["sched_fifo"])
+    cfg = config_from_dict(data, "bench faults CAN config")
+    cfg_path = work / "faults-can.toml"
+    cfg_path.write_text(tomli_w.dumps(data))
+    rows = []
+    for kind in spec["kinds"]:
+        tries = []
+        for _ in range(spec["repeat"]):
+            if kind == "service_killed":
+                tries.append(service_killed_trial(cfg_path, cfg, work))
+            else:
+                tries.append(can_trial(kind, cfg_path, cfg, work))
+        row = summarise(kind, tries, CAN[kind][2])
+        row["path"] = "can (netns udp_multicast)"
+        row["tracking_before"] = sum(bool(t["tracking_before"]) for t in tries)
+        row["reset_errors"] = sorted({str(t["reset_error"]) for t in tries
+                                      if not t["reset_ok"]})
+        if kind == "service_killed":
+            fs = [t["failsafe_ms"] for t in tries if t["failsafe_ms"] is not None]
+            row["failsafe_ms_p50"] = sorted(fs)[len(fs) // 2] if fs else None
+            row["failsafe_ms_max"] = max(fs) if fs else None
+            row["rx_timeout_ms"] = tries[0]["rx_timeout_ms"]
+            row["restart_inactive_null"] = sum(
+                bool(t["restart_inactive"] and t["restart_null_setpoints"]) for t in tries)
+        rows.append(row)
+    print(json.dumps(rows), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(child(json.loads(sys.argv[1])))
