@@ -139,21 +139,20 @@ def _periods(log: list, t0: float, t_inj: float | None) -> tuple[int | None, int
             syncs.append((t, int(v["SyncCounter"])))
         elif kind == F.POSITION and syncs and int(v["PositionCounter"]) == syncs[-1][1]:
             answered.add(len(syncs) - 1)  # answered before the next SYNC
-    if t_inj is not None:  # an injected frame: the first period that can see it
-        obs = next((i for i, (t, _) in enumerate(syncs) if t > t_inj), None)
-    else:
-        tracked = next((i for i in range(len(syncs)) if i in answered), 0)
-        obs = next((i for i in range(tracked, len(syncs) - 1) if i not in answered), None)
-    if obs is None:
-        return None, None
-    t_obs = syncs[obs][0]
     for t, kind, _role, v in log:
-        if t >= t_obs and kind == F.SETPOINT and not int(v["Enable"]):
+        if t >= t0 and kind == F.SETPOINT and not int(v["Enable"]):
             i_safe_t = t
             break
-    if i_safe_t is None:
-        return obs, None
+    if i_safe_t is None or not syncs or syncs[0][0] >= i_safe_t:
+        return None, None
     safe = max(i for i, (t, _) in enumerate(syncs) if t < i_safe_t)
+    if t_inj is not None:  # an injected frame: the first period that can see it
+        obs = next((i for i, (t, _) in enumerate(syncs) if t > t_inj), safe)
+    else:  # the first of the unanswered SYNCs in a row that end at the safe period (a
+        # late answer under load, within the driver's late_window, earlier is no fault)
+        obs = safe
+        while obs > 0 and (obs - 1) not in answered:
+            obs -= 1
     return obs, safe
 
 
@@ -242,11 +241,25 @@ class Trial:
             time.sleep(0.05)
         return False
 
+    def wait_clear(self, timeout: float = 5.0) -> list[str]:
+        """Until the driver reports no condition (e.g. the rejects of a restarted node's
+        first frames age out of reject_window), as an operator reading health would."""
+        deadline = time.monotonic() + timeout
+        cond: list[str] = []
+        while time.monotonic() < deadline:
+            cond = list(self.client.health().get("rig", {}).get("conditions", []))
+            if not cond:
+                break
+            time.sleep(0.1)
+        time.sleep(0.3)  # the velocity estimate past the step of a restarted plant
+        return cond
+
     def fault_code(self, timeout: float = 3.0) -> str | None:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             f = self.client.status()["fault"]
             if f is not None:
+                self.message = str(f["message"])
                 return str(f["code"])
             time.sleep(0.02)
         return None
@@ -319,7 +332,7 @@ def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
 
             tr.obs.send(can.Message(arbitration_id=CAN_ERR_RESTARTED, is_error_frame=True,
                                     is_extended_id=False, data=bytes(8)))
-        time.sleep(0.2)
+        cond = tr.wait_clear()
         reset_ok = tr.track()
         lost = tr.tlm.lost - lost0
     finally:
@@ -329,8 +342,10 @@ def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
         w = cfg.supervisor.max_stale_periods
     frm = None if obs is None or safe is None else safe - obs
     return {"tracking_before": ok, "expected": code, "latched": latched, "window_periods": w,
+            "message": getattr(tr, "message", None),
             "from_observable": frm, "after_window": None if frm is None else max(0, frm - w),
-            "reset_ok": reset_ok, "reset_error": None if reset_ok else getattr(tr, "error", ""),
+            "reset_ok": reset_ok, "reset_error": None if reset_ok
+            else f"{getattr(tr, 'error', '')}; rig conditions before reset: {cond}",
             "lost": lost, "blackbox_file": None}
 
 
@@ -387,7 +402,9 @@ def service_killed_trial(cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
             else max(0, round((failsafe_ms * 1e-3 - rx) / cfg.loop.period)),
             "restart_inactive": inactive, "restart_null_setpoints": null_only,
             "valve_rearmed_by_null": rearmed,
-            "reset_ok": reset_ok and inactive and null_only, "lost": 0, "blackbox_file": None}
+            "reset_ok": reset_ok and inactive and null_only,
+            "reset_error": None if reset_ok else getattr(tr, "error", ""),
+            "lost": 0, "blackbox_file": None}
 
 
 def child(spec: dict[str, Any]) -> int:
@@ -405,13 +422,23 @@ def child(spec: dict[str, Any]) -> int:
     for kind in spec["kinds"]:
         tries = []
         for _ in range(spec["repeat"]):
-            if kind == "service_killed":
-                tries.append(service_killed_trial(cfg_path, cfg, work))
-            else:
-                tries.append(can_trial(kind, cfg_path, cfg, work))
+            try:
+                if kind == "service_killed":
+                    tries.append(service_killed_trial(cfg_path, cfg, work))
+                else:
+                    tries.append(can_trial(kind, cfg_path, cfg, work))
+            except Exception as exc:  # a try that broke is a finding: reported, not hidden
+                tries.append({"tracking_before": False, "expected": CAN[kind][1],
+                              "latched": None, "window_periods": 0, "from_observable": None,
+                              "after_window": None, "failsafe_ms": None, "rx_timeout_ms": None,
+                              "restart_inactive": False, "restart_null_setpoints": False,
+                              "reset_ok": False, "reset_error": f"trial failed: {exc!r}",
+                              "lost": 0, "blackbox_file": None})
         row = summarise(kind, tries, CAN[kind][2])
         row["path"] = "can (netns udp_multicast)"
         row["tracking_before"] = sum(bool(t["tracking_before"]) for t in tries)
+        row["messages"] = sorted({str(t.get("message")) for t in tries
+                                  if t.get("latched") != t["expected"]})
         row["reset_errors"] = sorted({str(t["reset_error"]) for t in tries
                                       if not t["reset_ok"]})
         if kind == "service_killed":
