@@ -207,6 +207,7 @@ class CanEmulator:
             self.u_applied = self.opts.failsafe_u
         else:
             self.u_applied = self.u_pending if self.enable_pending else 0.0
+        self.u_applied = inj.stuck(self.u_applied, elapsed)  # a stuck spool ignores both
 
     def _on_setpoint(self, msg: can.Message, now: float) -> None:
         try:

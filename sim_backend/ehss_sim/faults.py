@@ -32,6 +32,10 @@ class EmulatorFaults(BaseModel):
         None, ge=0.0, description="exit at once (no goodbye frames) after this long [s]"
     )
     seed: int = Field(0, ge=0, description="seed of the drop decisions")
+    stuck_u: float | None = Field(
+        None, ge=-10.0, le=10.0,
+        description="valve spool stuck at this input [V] from faults_after_s (runaway)",
+    )
 
     @property
     def any(self) -> bool:
@@ -41,6 +45,7 @@ class EmulatorFaults(BaseModel):
             or self.freeze
             or self.stop_heartbeat_after_s is not None
             or self.die_after_s is not None
+            or self.stuck_u is not None
         )
 
 
@@ -72,6 +77,11 @@ class FaultInjector:
         if name not in self.f.freeze or not self.active(elapsed):
             return value
         return self.frozen.setdefault(name, value)
+
+    def stuck(self, u: float, elapsed: float) -> float:
+        """The input the spool really applies: stuck at stuck_u once the fault starts."""
+        s = self.f.stuck_u
+        return u if s is None or not self.active(elapsed) else s
 
     def heartbeat_stopped(self, elapsed: float) -> bool:
         t = self.f.stop_heartbeat_after_s

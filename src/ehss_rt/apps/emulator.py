@@ -36,6 +36,7 @@ _FAULT_FLAGS = {
     "faults_after_s": "faults_after_s",
     "stop_heartbeat_after_s": "stop_heartbeat_after_s",
     "die_after_s": "die_after_s",
+    "stuck_u": "stuck_u",
 }
 
 

@@ -21,6 +21,7 @@ setpoints.
 
 from __future__ import annotations
 
+import itertools
 import json
 import signal
 import subprocess
@@ -44,10 +45,12 @@ CAN: dict[str, tuple[str, str, str | None]] = {
     "can_bus_off": ("bus_off", "rig_read", None),
     "emulator_killed": ("sigkill", "stale", "max_stale_periods"),
     "emulator_frozen": ("sigstop", "stale", "max_stale_periods"),
+    "emulator_valve_stuck_open": ("stuck", "velocity", "velocity_trip"),
     "service_killed": ("service", "valve fail-safe (EMCY 0x8250)", "rx_timeout_s"),
 }
 CAN_QUICK = ("emulator_killed",)
 FAULT_AT_S = 7.0  # emulator-side drop/delay start [s after its start]: after arming + tracking
+RUNAWAY_TRIP = 0.07  # [m/s] as faults.RUNAWAY_TRIP: above the trajectory, below the valve
 LATE_S = 0.005  # can_late_frames: every sensor frame 5 periods late from FAULT_AT_S
 
 
@@ -125,12 +128,16 @@ class Observer(threading.Thread):
         self.bus.shutdown()
 
 
-def _periods(log: list, t0: float, t_inj: float | None) -> tuple[int | None, int | None]:
-    """(observable period, safe period) as indices into the SYNCs sent after t0."""
+def _periods(log: list, t0: float, t_inj: float | None, v_trip: float | None = None,
+             dt: float = 0.0) -> tuple[int | None, int | None]:
+    """(observable period, safe period) as indices into the SYNCs sent after t0.
+    With v_trip: observable = the first period whose position frame shows the piston
+    faster than v_trip (the physics' own window; counted from its end)."""
     from ehss_drivers import frames as F
 
     syncs: list[tuple[float, int]] = []
     answered: set[int] = set()
+    xs: list[tuple[int, float]] = []  # (SYNC index, position [mm]) of answered SYNCs
     i_safe_t: float | None = None
     for t, kind, _role, v in log:
         if t < t0:
@@ -139,6 +146,7 @@ def _periods(log: list, t0: float, t_inj: float | None) -> tuple[int | None, int
             syncs.append((t, int(v["SyncCounter"])))
         elif kind == F.POSITION and syncs and int(v["PositionCounter"]) == syncs[-1][1]:
             answered.add(len(syncs) - 1)  # answered before the next SYNC
+            xs.append((len(syncs) - 1, float(v["Position"])))
     for t, kind, _role, v in log:
         if t >= t0 and kind == F.SETPOINT and not int(v["Enable"]):
             i_safe_t = t
@@ -146,7 +154,18 @@ def _periods(log: list, t0: float, t_inj: float | None) -> tuple[int | None, int
     if i_safe_t is None or not syncs or syncs[0][0] >= i_safe_t:
         return None, None
     safe = max(i for i, (t, _) in enumerate(syncs) if t < i_safe_t)
-    if t_inj is not None:  # an injected frame: the first period that can see it
+    if v_trip is not None:
+        # the run of periods faster than v_trip that ends at the safe period (a single
+        # fast pair earlier is a re-phased period of the real-time plant, not the runaway)
+        t_of = dict(enumerate(t for t, _ in syncs))
+        fast = [j for (i, a), (j, b) in itertools.pairwise(xs) if j <= safe
+                and abs(b - a) * 1e-3 > v_trip * max(dt * (j - i), t_of[j] - t_of[i])]
+        obs = safe
+        for j in reversed(fast):
+            if j < obs - 3:  # a gap: the run ended
+                break
+            obs = j
+    elif t_inj is not None:  # an injected frame: the first period that can see it
         obs = next((i for i, (t, _) in enumerate(syncs) if t > t_inj), safe)
     else:  # the first of the unanswered SYNCs in a row that end at the safe period (a
         # late answer under load, within the driver's late_window, earlier is no fault)
@@ -167,6 +186,7 @@ class Trial:
         time.sleep(0.5)
         self.svc = self._service()
         self.client: Any = None
+        self.after: str | None = None
         self.tlm: Any = None
 
     def _emulator(self, flags: list[str]) -> subprocess.Popen[str]:
@@ -223,11 +243,26 @@ class Trial:
         except ChannelError as exc:
             self.error = str(exc)
             return False
-        time.sleep(1.0)
         st = c.status()
-        self.error = f"after 1 s: state {st['state']}, fault {st['fault']}"
-        return (st["state"] == "active" and st["fault"] is None
-                and st["reference"]["mode"] == "trajectory")
+        if not (st["state"] == "active" and st["reference"]["mode"] == "trajectory"):
+            self.error = f"after start: state {st['state']}, fault {st['fault']}"
+            return False
+        # then 1 s of tracking: a fault latched in it is counted apart (on this loaded
+        # machine the 1 kHz CAN loop sees load-made stale periods: bench soak)
+        time.sleep(1.0)
+        f = c.status()["fault"]
+        self.after = None if f is None else f"{f['code']}: {f['message']}"
+        return True
+
+    def arm(self) -> bool:
+        """Tracking, fault-free for 1 s, before the injection (up to 3 tries: a load-made
+        fault before it is not the trial's; counted in self.pre_faults)."""
+        self.pre_faults: list[str] = []
+        for _ in range(3):
+            if self.track() and self.after is None:
+                return True
+            self.pre_faults.append(str(self.after or getattr(self, "error", "")))
+        return False
 
     def wait_answering(self, t: float, timeout: float = 20.0) -> bool:
         """Until the emulator answers SYNCs again (position frames after t)."""
@@ -288,15 +323,18 @@ def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
     how, code, window = CAN[kind]
     flags = {"drop": ["--drop", "1.0", "--faults-after-s", str(FAULT_AT_S)],
              "delay": ["--delay-s", str(LATE_S), "--faults-after-s", str(FAULT_AT_S)]}
+    flags["stuck"] = ["--stuck-u", "10", "--faults-after-s", str(FAULT_AT_S)]
+    if how == "stuck":  # the tight trip as the SIL kind's (faults.RUNAWAY_TRIP), this kind only
+        cfg_path = cfg_path.with_name("faults-can-runaway.toml")
     tr = Trial(cfg_path, cfg, flags.get(how, []), work)
     t_start = time.monotonic()
     try:
         tr.connect()
-        ok = tr.track()
+        ok = tr.arm()
         lost0 = tr.tlm.lost
         t0 = time.monotonic() - 0.3  # the bus log from here: the axis tracking
         t_inj: float | None = None
-        if how in ("drop", "delay"):  # the emulator starts the fault itself
+        if how in ("drop", "delay", "stuck"):  # the emulator starts the fault itself
             time.sleep(max(0.0, t_start + FAULT_AT_S - time.monotonic()))
         elif how == "sigkill":
             tr.emu.send_signal(signal.SIGKILL)
@@ -311,14 +349,15 @@ def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
                                             is_extended_id=False, data=bytes(8)))
         latched = tr.fault_code()
         time.sleep(0.3)
-        obs, safe = _periods(list(tr.obs.log), t0, t_inj)
+        v_trip = RUNAWAY_TRIP if how == "stuck" else None
+        obs, safe = _periods(list(tr.obs.log), t0, t_inj, v_trip, cfg.loop.period)
         # the rig repaired, as an operator would, then reset -> activate -> tracking
         if how == "sigstop":
             t_cont = time.monotonic()
             tr.emu.send_signal(signal.SIGCONT)
             tr.wait_answering(t_cont)
             time.sleep(0.3)  # its backlog read, its fail-safe re-armed by the null setpoints
-        elif how in ("sigkill", "drop", "delay"):
+        elif how in ("sigkill", "drop", "delay", "stuck"):  # a new emulator: piston at y0
             if tr.emu.poll() is None:
                 tr.emu.kill()
             tr.emu.communicate(timeout=10)
@@ -334,6 +373,7 @@ def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
                                     is_extended_id=False, data=bytes(8)))
         cond = tr.wait_clear()
         reset_ok = tr.track()
+        after = tr.after if reset_ok else None
         lost = tr.tlm.lost - lost0
     finally:
         tr.close()
@@ -341,12 +381,13 @@ def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
     if window == "max_stale_periods":
         w = cfg.supervisor.max_stale_periods
     frm = None if obs is None or safe is None else safe - obs
-    return {"tracking_before": ok, "expected": code, "latched": latched, "window_periods": w,
+    return {"tracking_before": ok, "pre_faults": tr.pre_faults, "expected": code,
+            "latched": latched, "window_periods": w,
             "message": getattr(tr, "message", None),
             "from_observable": frm, "after_window": None if frm is None else max(0, frm - w),
             "reset_ok": reset_ok, "reset_error": None if reset_ok
             else f"{getattr(tr, 'error', '')}; rig conditions before reset: {cond}",
-            "lost": lost, "blackbox_file": None}
+            "fault_in_1s_after_reset": after, "lost": lost, "blackbox_file": None}
 
 
 def service_killed_trial(cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]:
@@ -359,7 +400,7 @@ def service_killed_trial(cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
     tr = Trial(cfg_path, cfg, [], work)
     try:
         tr.connect()
-        ok = tr.track()
+        ok = tr.arm()
         t_kill = time.monotonic()
         tr.svc.send_signal(signal.SIGKILL)
         tr.svc.communicate(timeout=10)
@@ -389,9 +430,12 @@ def service_killed_trial(cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
                       for _t, k, r, v in log)
         inactive = st["state"] == "inactive"
         reset_ok = tr.track()
+        after = tr.after if reset_ok else None
     finally:
         tr.close()
-    return {"tracking_before": ok, "expected": CAN["service_killed"][1],
+    return {"tracking_before": ok, "pre_faults": tr.pre_faults,
+            "expected": CAN["service_killed"][1],
+            "fault_in_1s_after_reset": after,
             "latched": "valve fail-safe (EMCY 0x8250)" if emcy is not None else None,
             "window_periods": round(rx / cfg.loop.period),
             "failsafe_ms": None if failsafe_ms is None else round(failsafe_ms, 1),
@@ -418,6 +462,8 @@ def child(spec: dict[str, Any]) -> int:
     cfg = config_from_dict(data, "bench faults CAN config")
     cfg_path = work / "faults-can.toml"
     cfg_path.write_text(tomli_w.dumps(data))
+    data["supervisor"]["velocity_trip"] = RUNAWAY_TRIP
+    cfg_path.with_name("faults-can-runaway.toml").write_text(tomli_w.dumps(data))
     rows = []
     for kind in spec["kinds"]:
         tries = []
@@ -439,6 +485,9 @@ def child(spec: dict[str, Any]) -> int:
         row["tracking_before"] = sum(bool(t["tracking_before"]) for t in tries)
         row["messages"] = sorted({str(t.get("message")) for t in tries
                                   if t.get("latched") != t["expected"]})
+        row["load_faults_before_injection"] = [f for t in tries for f in t.get("pre_faults", [])]
+        row["faults_in_1s_after_reset"] = [t["fault_in_1s_after_reset"] for t in tries
+                                           if t.get("fault_in_1s_after_reset")]
         row["reset_errors"] = sorted({str(t["reset_error"]) for t in tries
                                       if not t["reset_ok"]})
         if kind == "service_killed":

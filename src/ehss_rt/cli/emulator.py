@@ -30,6 +30,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--faults-after-s", type=float, help="drop/delay/freeze start after [s]")
     g.add_argument("--stop-heartbeat-after-s", type=float, help="stop heartbeats after [s]")
     g.add_argument("--die-after-s", type=float, help="exit abruptly after [s]")
+    g.add_argument("--stuck-u", type=float,
+                   help="valve spool stuck at this input [V] from --faults-after-s on")
     g.add_argument("--wrong-identity", action="append", choices=["valve", "position", "pressure"],
                    help="canopen: this node answers 0x1018 with a wrong product code")
     g.add_argument("--refuse-mapping", action="append",
