@@ -166,8 +166,8 @@ class CanEmulator:
     # ------------------------------------------------------------------ frames
     def _handle(self, msg: can.Message, now: float) -> None:
         aid = msg.arbitration_id
-        if msg.is_error_frame or msg.is_extended_id:
-            return
+        if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
+            return  # a remote frame on the SYNC ID has no counter (bench fuzz found it)
         if aid == self.codec.sync_id:
             # frames arrive in order: the setpoints sent before this SYNC are already read
             self._check_rx_timeout(now)

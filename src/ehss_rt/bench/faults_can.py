@@ -255,13 +255,14 @@ class Trial:
         return True
 
     def arm(self) -> bool:
-        """Tracking, fault-free for 1 s, before the injection (up to 3 tries: a load-made
+        """Tracking, fault-free for 1 s, before the injection (up to 5 tries: a load-made
         fault before it is not the trial's; counted in self.pre_faults)."""
         self.pre_faults: list[str] = []
-        for _ in range(3):
+        for _ in range(5):
             if self.track() and self.after is None:
                 return True
             self.pre_faults.append(str(self.after or getattr(self, "error", "")))
+            self.wait_clear(2.0)
         return False
 
     def wait_answering(self, t: float, timeout: float = 20.0) -> bool:
@@ -306,17 +307,20 @@ class Trial:
             self.tlm.close()
         if self.client is not None:
             self.client.close()
-        for p in (self.svc, self.emu):
+        tails = {}
+        for name, p in (("service", self.svc), ("emulator", self.emu)):
             if p.poll() is None:
                 p.send_signal(signal.SIGCONT)
                 p.send_signal(signal.SIGTERM)
             try:
-                p.communicate(timeout=15)
+                _, err = p.communicate(timeout=15)
             except subprocess.TimeoutExpired:
                 p.kill()
-                p.communicate()
+                _, err = p.communicate()
+            if p.returncode not in (0, -15):
+                tails[name] = f"exit {p.returncode}: {(err or '')[-300:]}"
         self.obs.close()
-        return {}
+        return tails
 
 
 def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]:

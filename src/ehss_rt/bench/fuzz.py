@@ -159,6 +159,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="fuzzed messages before the RSS baseline (first-use allocations)")
     p.add_argument("--sched-fifo", type=int, default=50,
                    help="SCHED_FIFO priority of the service's loop (0 = off)")
+    p.add_argument("--can-frames", type=int, default=0,
+                   help="also N frames onto the CAN bus into the driver (bench/fuzz_can.py)")
 
 
 def _lateness(svc: Any, lo: int, hi: int) -> np.ndarray:
@@ -167,6 +169,19 @@ def _lateness(svc: Any, lo: int, hi: int) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.can_frames < 0:
+        raise SystemExit("ehss-rt bench fuzz: --can-frames must be >= 0")
+    if args.messages == 0 and args.can_frames > 0:  # the CAN side alone (issue 9b)
+        import tempfile
+        from pathlib import Path
+
+        from ehss_rt.bench.fuzz_can import run_can_fuzz
+
+        with tempfile.TemporaryDirectory(prefix="ehss-fuzz-can-") as tmp:
+            can_out = run_can_fuzz(args.can_frames, args.seed, args.sched_fifo, Path(tmp))
+        print(json.dumps({"can": can_out}) if args.json else json.dumps({"can": can_out},
+                                                                        indent=1))
+        return 0
     if args.messages < 1:
         raise SystemExit("ehss-rt bench fuzz: --messages must be >= 1")
     import tempfile
@@ -227,6 +242,11 @@ def run(args: argparse.Namespace) -> int:
             "rss_growth_lt_5mb": rss1 - rss0 < 5.0, "rig_unchanged": not changed},
         "wall_s": round(time.perf_counter() - t_wall, 1),
     }
+    if args.can_frames > 0:  # the CAN side, after the host link's (issue 9b)
+        from ehss_rt.bench.fuzz_can import run_can_fuzz
+
+        with tempfile.TemporaryDirectory(prefix="ehss-fuzz-can-") as tmp:
+            out["can"] = run_can_fuzz(args.can_frames, args.seed, args.sched_fifo, Path(tmp))
     print(json.dumps(out) if args.json else json.dumps(out, indent=1))
     return 0
 
