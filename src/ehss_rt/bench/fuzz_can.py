@@ -189,16 +189,19 @@ def child(spec: dict[str, Any]) -> int:
             f"0 faults ({limit} rejects within reject_window fault)",
             None if f is None else f"{f['code']}: {f['message']}")
         # 3. the same, 2 x reject_limit in a burst: the limit must fault
-        if f is None:
-            r0 = rig()
-            sent = {}
-            for _ in range(2 * limit):
-                kind, msg = _rejected(rng, codec, last_sync())
-                sent[kind] = sent.get(kind, 0) + 1
-                tr.obs.bus.send(msg)
-            code = tr.fault_code(2.0)
-            cls("reject_burst", sent, r0, rig(), "a fault (reject_limit reached)",
-                None if code is None else f"{code}: {tr.message}")
+        if f is not None:  # a timing fault of the loaded machine meanwhile: re-arm first
+            tr.wait_clear(3.0)
+            tr.arm()
+        tr.wait_clear(3.0)  # the slow class' rejects out of reject_window
+        r0 = rig()
+        sent = {}
+        for _ in range(2 * limit):
+            kind, msg = _rejected(rng, codec, last_sync())
+            sent[kind] = sent.get(kind, 0) + 1
+            tr.obs.bus.send(msg)
+        code = tr.fault_code(2.0)
+        cls("reject_burst", sent, r0, rig(), "a fault (reject_limit reached)",
+            None if code is None else f"{code}: {tr.message}")
         tr.wait_clear(3.0)
         out["reset_after_burst"] = tr.arm()
 

@@ -1,0 +1,40 @@
+"""`ehss-rt bench fuzz --messages 0 --can-frames 400 --json` as a real process: frames
+onto the private-netns udp_multicast bus into the CanRig driver of a serving `ehss-rt
+serve` with the rig emulator in its own process. Frames the protocol says are ignored
+or only counted fault nothing (timing faults of the loaded machine are reported apart),
+each rejected frame is counted by its reason, every frame that must fault does, and
+reset works after each."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from ehss_drivers.netns import netns_unavailable_reason
+
+EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+
+pytestmark = [pytest.mark.netns, pytest.mark.slow]
+
+
+def test_can_fuzz_faults_only_where_the_protocol_says() -> None:
+    reason = netns_unavailable_reason()
+    if reason is not None:
+        pytest.skip(f"no private network namespace for udp_multicast: {reason}")
+    r = subprocess.run([*EHSS_RT, "bench", "fuzz", "--messages", "0", "--can-frames", "400",
+                        "--json"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)["can"]
+    c = out["classes"]
+    assert sum(c["ignore"]["sent"].values()) == 400
+    assert out["targets"]["faults_from_frames_that_must_not_fault"] == 0, out["targets"]
+    assert out["targets"]["frames_that_must_fault_did"] == "5/5", c
+    sent = c["reject_below_limit"]["sent"]
+    got = c["reject_below_limit"]["driver_counts"]
+    assert got.get("rejected_length", 0) == sent.get("wrong_length", 0)
+    assert got.get("rejected_range", 0) == sent.get("out_of_range", 0)
+    assert got.get("rejected_counter", 0) >= sent.get("stale_counter", 0)
+    assert out["resets_after_fatal"] == "4/4" and out["reset_after_burst"]
+    assert out["process_exits"] == {}
