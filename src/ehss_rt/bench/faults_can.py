@@ -434,6 +434,9 @@ def service_killed_trial(cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
                       for _t, k, r, v in log)
         inactive = st["state"] == "inactive"
         reset_ok = tr.track()
+        if not (inactive and null_only):
+            tr.error = (f"restarted service: state {st['state']}, fault {st['fault']}, "
+                        f"{len(sps)} setpoints, null only: {null_only}")
         after = tr.after if reset_ok else None
     finally:
         tr.close()
@@ -484,12 +487,17 @@ def child(spec: dict[str, Any]) -> int:
                               "restart_inactive": False, "restart_null_setpoints": False,
                               "reset_ok": False, "reset_error": f"trial failed: {exc!r}",
                               "lost": 0, "blackbox_file": None})
-        row = summarise(kind, tries, CAN[kind][2])
+        # only tries whose axis was armed (tracking, fault-free for 1 s) before the
+        # injection are fault trials; the others are counted (load-made faults) apart
+        armed = [t for t in tries if t["tracking_before"]] or tries
+        row = summarise(kind, armed, CAN[kind][2])
+        row["tries_run"] = len(tries)
         row["path"] = "can (netns udp_multicast)"
         row["tracking_before"] = sum(bool(t["tracking_before"]) for t in tries)
+        row["load_faults_before_injection"] = [f for t in tries for f in t.get("pre_faults", [])]
+        tries = armed
         row["messages"] = sorted({str(t.get("message")) for t in tries
                                   if t.get("latched") != t["expected"]})
-        row["load_faults_before_injection"] = [f for t in tries for f in t.get("pre_faults", [])]
         row["faults_in_1s_after_reset"] = [t["fault_in_1s_after_reset"] for t in tries
                                            if t.get("fault_in_1s_after_reset")]
         row["reset_errors"] = sorted({str(t["reset_error"]) for t in tries
