@@ -458,17 +458,26 @@ def service_killed_trial(cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
             "lost": 0, "blackbox_file": None}
 
 
+def write_config(spec: dict[str, Any], name: str) -> tuple[Path, Any, dict[str, Any]]:
+    """The trials' config, validated once and written to the work directory."""
+    import tomli_w
+
+    from ehss_rt.config import config_from_dict
+
+    data = config(spec["sched_fifo"])
+    cfg = config_from_dict(data, f"bench {name} config")
+    cfg_path = Path(spec["work"]) / f"{name}.toml"
+    cfg_path.write_text(tomli_w.dumps(data))
+    return cfg_path, cfg, data
+
+
 def child(spec: dict[str, Any]) -> int:
     import tomli_w
 
     from ehss_rt.bench.faults import summarise
-    from ehss_rt.config import config_from_dict
 
     work = Path(spec["work"])
-    data = config(spec["sched_fifo"])
-    cfg = config_from_dict(data, "bench faults CAN config")
-    cfg_path = work / "faults-can.toml"
-    cfg_path.write_text(tomli_w.dumps(data))
+    cfg_path, cfg, data = write_config(spec, "faults-can")
     data["supervisor"]["velocity_trip"] = RUNAWAY_TRIP
     cfg_path.with_name("faults-can-runaway.toml").write_text(tomli_w.dumps(data))
     rows = []

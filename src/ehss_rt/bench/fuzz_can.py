@@ -106,17 +106,12 @@ def _rejected(rng: random.Random, codec: Any, last_sync: int) -> tuple[str, Any]
 
 def child(spec: dict[str, Any]) -> int:
     import can
-    import tomli_w
     from ehss_drivers import frames as F
 
-    from ehss_rt.bench.faults_can import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, Trial, config
-    from ehss_rt.config import config_from_dict
+    from ehss_rt.bench.faults_can import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, Trial, write_config
 
     work = Path(spec["work"])
-    data = config(spec["sched_fifo"])
-    cfg = config_from_dict(data, "bench fuzz CAN config")
-    cfg_path = work / "fuzz-can.toml"
-    cfg_path.write_text(tomli_w.dumps(data))
+    cfg_path, cfg, _ = write_config(spec, "fuzz-can")
     rng = random.Random(spec["seed"])
     from ehss_drivers.options import parse_options
 
