@@ -377,7 +377,12 @@ def run(args: argparse.Namespace) -> int:
             if r is not None:
                 r.close()
         can_kinds = [k for k in kinds if k in CAN]
-        if can_kinds:
+        can_skipped = None
+        if can_kinds and args.kinds == "all":  # all: the CAN rows where they can run
+            from ehss_drivers.netns import netns_unavailable_reason
+
+            can_skipped = netns_unavailable_reason()
+        if can_kinds and can_skipped is None:
             rows += run_can(can_kinds, args.repeat, args.sched_fifo, work)
     out = {
         "repeat": args.repeat, "rows": rows, "config_invalid": config_rows,
@@ -391,5 +396,7 @@ def run(args: argparse.Namespace) -> int:
         },
         "cpu_count": os.cpu_count(), "wall_s": round(time.perf_counter() - t0, 1),
     }
+    if can_skipped is not None:
+        out["can_skipped"] = f"no private network namespace: {can_skipped}"
     print(json.dumps(out) if args.json else json.dumps(out, indent=1))
     return 0
