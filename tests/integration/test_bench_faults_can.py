@@ -2,7 +2,12 @@
 real process: the service and the rig emulator in their own processes over python-can
 udp_multicast inside a private network namespace the benchmark makes. A valve EMCY sent
 onto the bus latches rig_read, SIGKILL of the emulator latches stale, each reaches the
-null setpoint on the bus, and reset -> activate -> tracking works after the repair."""
+null setpoint on the bus, and reset -> activate -> tracking works after the repair.
+
+A killed emulator is a correct detection when any of its independent detections
+latches: the supervisor's `stale` (after max_stale_periods = 3 tolerated), the driver's
+own freshness check `rig_read (stale)` (after stale_limit - 1 = 4) or a lost node
+heartbeat; which is first is a race of the 1 kHz loop under load. Nothing else is."""
 
 from __future__ import annotations
 
@@ -27,9 +32,15 @@ def test_can_fault_kinds_latch_reach_null_and_reset() -> None:
     assert r.returncode == 0, r.stderr[-2000:]
     rows = {row["kind"]: row for row in json.loads(r.stdout)["rows"]}
     assert set(rows) == {"can_valve_emcy", "emulator_killed"}
-    assert rows["can_valve_emcy"]["detected_by"] == ["rig_read"]
-    assert rows["emulator_killed"]["detected_by"] == ["stale"]
-    assert rows["emulator_killed"]["window_periods"] == 3  # max_stale_periods
+    assert rows["can_valve_emcy"]["detected_by"] == ["rig_read (emcy_valve)"]
+    killed = rows["emulator_killed"]
+    assert set(killed["accepted"]) == {"stale", "rig_read (stale)",
+                                       "rig_read (heartbeat_lost_valve)",
+                                       "rig_read (heartbeat_lost_sensor)"}
+    assert set(killed["detected_by"]) <= set(killed["accepted"]), killed
+    # counted from the end of the window of the detection that fired
+    windows = {"stale": 3, "rig_read (stale)": 4}  # max_stale_periods, stale_limit - 1
+    assert killed["window_periods"] == windows.get(killed["detected_by"][0], 500), killed
     for row in rows.values():
         assert row["path"] == "can (netns udp_multicast)"
         assert row["tries"] == 1 and row["latched_every_time"], row

@@ -1,9 +1,13 @@
 """`ehss-rt bench fuzz --messages 0 --can-frames 400 --json` as a real process: frames
 onto the private-netns udp_multicast bus into the CanRig driver of a serving `ehss-rt
 serve` with the rig emulator in its own process. Frames the protocol says are ignored
-or only counted fault nothing (timing faults of the loaded machine are reported apart),
-each rejected frame is counted by its reason, every frame that must fault does, and
-reset works after each."""
+or only counted fault nothing, each rejected frame is counted by its reason, every frame
+that must fault latches its own detection, and reset works after each.
+
+Faults the loaded machine makes (sensor frames missing or late at 1 kHz) are counted
+apart by the rule of bench/fuzz_can.py: only a timing detection (stale, rig_read
+(stale), velocity, overruns, the valve's setpoint timeout) in a chunk whose frames the
+driver took for no sensor frame beyond what is documented; 0 other faults is asserted."""
 
 from __future__ import annotations
 
@@ -29,7 +33,12 @@ def test_can_fuzz_faults_only_where_the_protocol_says() -> None:
     out = json.loads(r.stdout)["can"]
     c = out["classes"]
     assert sum(c["ignore"]["sent"].values()) == 400
-    assert out["targets"]["faults_from_frames_that_must_not_fault"] == 0, out["targets"]
+    t = out["targets"]
+    assert t["faults_from_frames_that_must_not_fault"] == 0, t["frame_caused"]
+    assert t["faults_in_must_not_classes"] == len(t["timing_made"])
+    for e in t["timing_made"]:  # each by the rule: a timing detection, no frame taken
+        assert e["fault"].split(":")[0] in ("stale", "rig_read (stale)", "velocity",
+                                            "overruns", "rig_read (emcy_valve)"), e
     assert out["targets"]["frames_that_must_fault_did"] == "5/5", c
     sent = c["reject_below_limit"]["sent"]
     got = c["reject_below_limit"]["driver_counts"]

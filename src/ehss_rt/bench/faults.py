@@ -340,7 +340,9 @@ def summarise(kind: str, tries: list[dict[str, Any]], window: str | None) -> dic
         "periods_to_safe_p50": _p50(safe), "periods_to_safe_max": max(safe) if safe else None,
         "from_observable_p50": _p50(obs), "from_observable_max": max(obs) if obs else None,
         "safe_every_time": len(safe) == len(tries),
-        "latched_every_time": all(t["latched"] == t["expected"] for t in tries),
+        "accepted": tries[0].get("accepted", [tries[0]["expected"]]),
+        "latched_every_time": all(
+            t["latched"] in t.get("accepted", [t["expected"]]) for t in tries),
         "reset_ok": sum(bool(t["reset_ok"]) for t in tries), "tries": len(tries),
         "samples_lost": sum(t["lost"] for t in tries),
         "blackbox_files": None if tries[0]["blackbox_file"] is None

@@ -37,22 +37,56 @@ EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.
 EMCY_DEVICE_FAULT = 0xFF00  # manufacturer-specific device fault (as the canopen valve's)
 CAN_ERR_BUSOFF, CAN_ERR_RESTARTED = 0x040, 0x100  # linux/can/error.h (as can_rig.py)
 
-# kind -> (how it is injected, expected code, detection window name)
-CAN: dict[str, tuple[str, str, str | None]] = {
-    "can_position_missing": ("drop", "stale", "max_stale_periods"),
-    "can_late_frames": ("delay", "stale", "max_stale_periods"),
-    "can_valve_emcy": ("emcy", "rig_read", None),
-    "can_bus_off": ("bus_off", "rig_read", None),
-    "emulator_killed": ("sigkill", "stale", "max_stale_periods"),
-    "emulator_frozen": ("sigstop", "stale", "max_stale_periods"),
-    "emulator_valve_stuck_open": ("stuck", "velocity", "velocity_trip"),
-    "service_killed": ("service", "valve fail-safe (EMCY 0x8250)", "rx_timeout_s"),
+# What is a correct detection of a fault: the fault latched, named as the table names it
+# (`detection`): the code, and for rig_read the driver condition that raised it. Frames
+# that stop coming are seen twice, independently: by the supervisor (`stale`, after
+# max_stale_periods tolerated) and by the driver's own freshness check (`rig_read
+# (stale)`, after stale_limit - 1 tolerated); a dead node also by its lost heartbeat.
+# Which one latches first is a race of the 1 kHz loop on a loaded machine (a late period
+# sees the next SYNC's answers missing too), and each is the right reaction to that
+# fault: either is accepted, each counted from the end of its own window. Any other code
+# is a wrong detection.
+MISSING = ("stale", "rig_read (stale)")
+DEAD = (*MISSING, "rig_read (heartbeat_lost_valve)", "rig_read (heartbeat_lost_sensor)")
+# kind -> (how it is injected, accepted detections (the first is the usual one), window)
+CAN: dict[str, tuple[str, tuple[str, ...], str | None]] = {
+    "can_position_missing": ("drop", MISSING, "max_stale_periods"),
+    "can_late_frames": ("delay", MISSING, "max_stale_periods"),
+    "can_valve_emcy": ("emcy", ("rig_read (emcy_valve)",), None),
+    "can_bus_off": ("bus_off", ("rig_read (bus_off)",), None),
+    "emulator_killed": ("sigkill", DEAD, "max_stale_periods"),
+    "emulator_frozen": ("sigstop", DEAD, "max_stale_periods"),
+    "emulator_valve_stuck_open": ("stuck", ("velocity",), "velocity_trip"),
+    "service_killed": ("service", ("valve fail-safe (EMCY 0x8250)",), "rx_timeout_s"),
 }
 CAN_QUICK = ("emulator_killed",)
 FAULT_AT_S = 7.0  # emulator-side drop/delay start [s after its start]: after arming + tracking
 RUNAWAY_TRIP = 0.07  # [m/s] as faults.RUNAWAY_TRIP: above the trajectory, below the valve
 LATE_S = 0.005  # can_late_frames: every sensor frame 5 periods late from FAULT_AT_S
 
+
+
+def detection(code: str, message: str) -> str:
+    """A latched fault as the table names it: its code, and for rig_read the driver's
+    condition (the RigError's code, the first word of the message)."""
+    if code != "rig_read":
+        return code
+    head = message.removeprefix("rig.read raised RigError: ")
+    return f"rig_read ({head.split(':', 1)[0]})"
+
+
+def window_periods(label: str | None, cfg: Any) -> int:
+    """The periods a detection tolerates before it fires (its window; 0 = at once)."""
+    from ehss_drivers.options import parse_options
+
+    opts = parse_options(cfg.rig.options)
+    if label == "stale":
+        return int(cfg.supervisor.max_stale_periods)
+    if label == "rig_read (stale)":
+        return opts.stale_limit - 1
+    if label is not None and label.startswith("rig_read (heartbeat_lost"):
+        return round(opts.heartbeat_timeout_s / cfg.loop.period)
+    return 0
 
 def config(sched_fifo: int) -> dict[str, Any]:
     from ehss_drivers.options import UDP_MULTICAST_GROUP
@@ -324,7 +358,7 @@ class Trial:
 
 
 def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]:
-    how, code, window = CAN[kind]
+    how, accepted, window = CAN[kind]
     flags = {"drop": ["--drop", "1.0", "--faults-after-s", str(FAULT_AT_S)],
              "delay": ["--delay-s", str(LATE_S), "--faults-after-s", str(FAULT_AT_S)]}
     flags["stuck"] = ["--stuck-u", "10", "--faults-after-s", str(FAULT_AT_S)]
@@ -351,7 +385,8 @@ def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
 
             t_inj = tr.obs.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
                                             is_extended_id=False, data=bytes(8)))
-        latched = tr.fault_code()
+        code = tr.fault_code()
+        latched = None if code is None else detection(code, tr.message)
         time.sleep(0.3)
         v_trip = RUNAWAY_TRIP if how == "stuck" else None
         obs, safe = _periods(list(tr.obs.log), t0, t_inj, v_trip, cfg.loop.period)
@@ -381,12 +416,10 @@ def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
         lost = tr.tlm.lost - lost0
     finally:
         tr.close()
-    w = 0
-    if window == "max_stale_periods":
-        w = cfg.supervisor.max_stale_periods
+    w = window_periods(latched, cfg) if window == "max_stale_periods" else 0
     frm = None if obs is None or safe is None else safe - obs
-    return {"tracking_before": ok, "pre_faults": tr.pre_faults, "expected": code,
-            "latched": latched, "window_periods": w,
+    return {"tracking_before": ok, "pre_faults": tr.pre_faults, "expected": accepted[0],
+            "accepted": list(accepted), "latched": latched, "window_periods": w,
             "message": getattr(tr, "message", None),
             "from_observable": frm, "after_window": None if frm is None else max(0, frm - w),
             "reset_ok": reset_ok, "reset_error": None if reset_ok
@@ -441,7 +474,8 @@ def service_killed_trial(cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
     finally:
         tr.close()
     return {"tracking_before": ok, "pre_faults": tr.pre_faults,
-            "expected": CAN["service_killed"][1],
+            "expected": CAN["service_killed"][1][0],
+            "accepted": list(CAN["service_killed"][1]),
             "fault_in_1s_after_reset": after,
             "latched": "valve fail-safe (EMCY 0x8250)" if emcy is not None else None,
             "window_periods": round(rx / cfg.loop.period),
@@ -490,7 +524,8 @@ def child(spec: dict[str, Any]) -> int:
                 else:
                     tries.append(can_trial(kind, cfg_path, cfg, work))
             except Exception as exc:  # a try that broke is a finding: reported, not hidden
-                tries.append({"tracking_before": False, "expected": CAN[kind][1],
+                tries.append({"tracking_before": False, "expected": CAN[kind][1][0],
+                              "accepted": list(CAN[kind][1]),
                               "latched": None, "window_periods": 0, "from_observable": None,
                               "after_window": None, "failsafe_ms": None, "rx_timeout_ms": None,
                               "restart_inactive": False, "restart_null_setpoints": False,
@@ -499,14 +534,17 @@ def child(spec: dict[str, Any]) -> int:
         # only tries whose axis was armed (tracking, fault-free for 1 s) before the
         # injection are fault trials; the others are counted (load-made faults) apart
         armed = [t for t in tries if t["tracking_before"]] or tries
-        row = summarise(kind, armed, CAN[kind][2])
+        window = CAN[kind][2]
+        if window == "max_stale_periods":  # the window of the detection that fired
+            window = "max_stale_periods (stale) / stale_limit - 1 (rig_read (stale))"
+        row = summarise(kind, armed, window)
         row["tries_run"] = len(tries)
         row["path"] = "can (netns udp_multicast)"
         row["tracking_before"] = sum(bool(t["tracking_before"]) for t in tries)
         row["load_faults_before_injection"] = [f for t in tries for f in t.get("pre_faults", [])]
         tries = armed
         row["messages"] = sorted({str(t.get("message")) for t in tries
-                                  if t.get("latched") != t["expected"]})
+                                  if t.get("latched") not in t["accepted"]})
         row["faults_in_1s_after_reset"] = [t["fault_in_1s_after_reset"] for t in tries
                                            if t.get("fault_in_1s_after_reset")]
         row["reset_errors"] = sorted({str(t["reset_error"]) for t in tries

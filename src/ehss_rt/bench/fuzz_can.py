@@ -19,6 +19,23 @@ protocol (deploy/README.md, "The cycle") fixes, and the run checks it:
   a burst -> the loop faults (the limit);
 - fault at once: EMCY from the valve and from the sensor, heartbeat NMT stopped, a
   bus-off error frame -> a fault each, and reset works after the node's "fixed" frame.
+
+Attribution (the 1 kHz loop on a loaded machine makes faults of its own, frames that
+came late). The fuzz frames are sent in chunks (500 frames, or one slow reject); the
+fault state and the driver's counters are read after each. A fault latched in a chunk
+of a must-not class counts as TIMING-MADE, apart from the target, only when both hold:
+(a) its detection is one of TIMING (`stale` / `rig_read (stale)`: sensor frames missing
+or late; `velocity` / `overruns`: a late period; the valve's own setpoint timeout EMCY
+0x8250: setpoints late), and (b) the driver took none of that chunk's frames for a
+sensor frame: no reject or repeated-frame count beyond what the chunk's frames are
+documented to make (0 in the ignore class; one by its reason per slow reject) and what
+the emulator's own frames explain (its answers more than late_window SYNCs late, seen
+by the observer node on the bus: rejected by counter), so no fuzz frame can have made
+a period stale. Every other fault is FRAME-CAUSED (the target
+is 0). A fault already latched before a class's first frame is not the class's: the
+axis is re-armed first (Trial.arm, counted in load_faults_before). A must-fault frame
+counts as detected only by its own detection (e.g. `rig_read (emcy_valve)`); a timing
+fault that latched first is listed, the axis re-armed and the frame sent again (3 tries).
 """
 
 from __future__ import annotations
@@ -31,8 +48,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-TIMING = ("stale:", "velocity:", "overruns:",
-          "rig_read: rig.read raised RigError: emcy_valve: valve node emergency 0x8250")
+# detections that timing makes (the attribution rule above), the message prefix for EMCY
+TIMING = ("stale", "rig_read (stale)", "velocity", "overruns")
+SETPOINT_TIMEOUT = "rig.read raised RigError: emcy_valve: valve node emergency 0x8250"
+# driver counters of frames it took for a sensor frame and refused
+TAKEN = ("rejected_length", "rejected_range", "rejected_counter", "rejected_repeated")
 # COB-ID function ranges of the axis (CiA 301 layout, deploy/README.md)
 RANGES = (0x080, 0x180, 0x200, 0x280, 0x380, 0x700)
 
@@ -104,18 +124,41 @@ def _rejected(rng: random.Random, codec: Any, last_sync: int) -> tuple[str, Any]
     return "stale_counter", codec.position(rng.uniform(-0.05, 0.05), stale)
 
 
+def late_beyond(log: list, t0: float, t1: float, late_window: int) -> int:
+    """Sensor frames the emulator sent in [t0, t1) more than late_window SYNCs after the
+    SYNC they answer (the driver rejects them by counter: timing, not the fuzz)."""
+    from ehss_drivers import frames as F
+
+    n, sync = 0, None
+    for t, kind, _role, v in log:
+        if kind == F.SYNC:
+            sync = int(v["SyncCounter"])
+        elif t0 <= t < t1 and sync is not None and kind in (F.POSITION, F.PRESSURE):
+            c = F.counter_of(F.Decoded(kind, _role, v))
+            if c is not None and (sync - c) % F.COUNTER_MODULO > late_window:
+                n += 1
+    return n
+
+
 def child(spec: dict[str, Any]) -> int:
     import can
     from ehss_drivers import frames as F
 
-    from ehss_rt.bench.faults_can import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, Trial, write_config
+    from ehss_rt.bench.faults_can import (
+        CAN_ERR_BUSOFF,
+        CAN_ERR_RESTARTED,
+        Trial,
+        detection,
+        write_config,
+    )
 
     work = Path(spec["work"])
     cfg_path, cfg, _ = write_config(spec, "fuzz-can")
     rng = random.Random(spec["seed"])
     from ehss_drivers.options import parse_options
 
-    limit = parse_options(cfg.rig.options).reject_limit
+    opts = parse_options(cfg.rig.options)
+    limit = opts.reject_limit
     tr = Trial(cfg_path, cfg, [], work)
     out: dict[str, Any] = {"frames": spec["frames"], "classes": {}}
     try:
@@ -135,23 +178,52 @@ def child(spec: dict[str, Any]) -> int:
                     return int(v["SyncCounter"])
             return 0
 
+        keys = ("unknown_ids", "own_echo", *TAKEN, "error_frames", "bus_off",
+                "heartbeats_rx", "emcy_rx", "late", "stale_periods", "frames_missing")
+
+        def diff(r0: dict, r1: dict) -> dict[str, int]:
+            return {k: r1.get(k, 0) - r0.get(k, 0) for k in keys
+                    if r1.get(k, 0) != r0.get(k, 0)}
+
+        def fault_now() -> tuple[str, str] | None:
+            f = tr.client.status()["fault"]
+            if f is None:
+                return None
+            return detection(str(f["code"]), str(f["message"])), str(f["message"])
+
+        def attribute(name: str, fault: tuple[str, str], counts: dict[str, int],
+                      allowed: dict[str, int], t0: float) -> None:
+            """The attribution rule (module doc): timing-made or frame-caused."""
+            label, message = fault
+            allowed = dict(allowed)
+            allowed["rejected_counter"] = allowed.get("rejected_counter", 0) + late_beyond(
+                list(tr.obs.log), t0, time.monotonic(), opts.late_window)
+            timing = label in TIMING or message.startswith(SETPOINT_TIMEOUT)
+            taken = {k: counts.get(k, 0) for k in TAKEN if counts.get(k, 0) > allowed.get(k, 0)}
+            entry = {"class": name, "fault": f"{label}: {message}", "driver_counts": counts}
+            if timing and not taken:
+                timing_made.append(entry)
+            else:
+                frame_caused.append({**entry, "taken_beyond_documented": taken})
+            tr.wait_clear(2.0)
+            tr.arm()
+
         def cls(name: str, sent: dict[str, int], r0: dict, r1: dict, expect: str,
                 faulted: str | None) -> None:
-            keys = ("unknown_ids", "own_echo", "rejected_length", "rejected_range",
-                    "rejected_counter", "error_frames", "bus_off", "heartbeats_rx",
-                    "emcy_rx", "late")
-            out["classes"][name] = {
-                "sent": sent, "expected": expect, "faults": r1["faults"] - r0["faults"],
-                "fault": faulted,
-                "driver_counts": {k: r1.get(k, 0) - r0.get(k, 0) for k in keys
-                                  if r1.get(k, 0) != r0.get(k, 0)}}
+            out["classes"][name] = {"sent": sent, "expected": expect,
+                                    "faults": r1["faults"] - r0["faults"], "fault": faulted,
+                                    "driver_counts": diff(r0, r1)}
 
-        # 1. ignore: N frames while tracking, ~2 per period; every 500 frames the fault
-        # state is read, a latched fault recorded and the axis re-armed (then go on)
+        timing_made: list[dict[str, Any]] = []
+        frame_caused: list[dict[str, Any]] = []
+
+        # 1. ignore: N frames while tracking, ~2 per period, in chunks of 500 (then the
+        # fault state and the counters are read, a fault attributed and the axis re-armed)
         r0 = rig()
         sent: dict[str, int] = {}
-        seen: list[str] = []
-        t_next = time.monotonic()
+        faults_ignore = 0
+        rc, tc = r0, time.monotonic()
+        t_next = tc
         for i in range(spec["frames"]):
             kind, msg = _ignored(rng, codec, ours)
             sent[kind] = sent.get(kind, 0) + 1
@@ -159,84 +231,107 @@ def child(spec: dict[str, Any]) -> int:
             t_next += 0.0005
             time.sleep(max(0.0, t_next - time.monotonic()))
             if i % 500 == 499 or i == spec["frames"] - 1:
-                f = tr.client.status()["fault"]
+                r1c = rig()
+                f = fault_now()
                 if f is not None:
-                    seen.append(f"{f['code']}: {f['message']}")
-                    tr.wait_clear(2.0)
-                    tr.arm()
+                    faults_ignore += 1
+                    attribute("ignore", f, diff(rc, r1c), {}, tc)
                     t_next = time.monotonic()
+                rc, tc = rig(), time.monotonic()
         time.sleep(0.2)
-        cls("ignore", sent, r0, rig(), "0 faults (ignored and counted)",
-            "; ".join(seen) or None)
+        r1 = rig()
+        cls("ignore", sent, r0, r1, "0 faults (ignored and counted)", None)
+        out["classes"]["ignore"]["faults"] = faults_ignore
         out["tracking_after_ignore"] = tr.client.status()["state"] == "active"
 
-        # 2. reject, below the limit: one every 0.4 s
+        # 2. reject, below the limit: one every 0.4 s, each its own chunk
         r0 = rig()
         sent = {}
-        n_slow = 4 * limit
-        for _ in range(n_slow):
+        faults_slow = 0
+        reason = {"wrong_length": "rejected_length", "out_of_range": "rejected_range",
+                  "stale_counter": "rejected_counter"}
+        for _ in range(4 * limit):
+            rc, tc = rig(), time.monotonic()
             kind, msg = _rejected(rng, codec, last_sync())
             sent[kind] = sent.get(kind, 0) + 1
             tr.obs.bus.send(msg)
             time.sleep(0.4)
-        f = tr.client.status()["fault"]
+            f = fault_now()
+            if f is not None:
+                faults_slow += 1
+                attribute("reject_below_limit", f, diff(rc, rig()), {reason[kind]: 1}, tc)
         cls("reject_below_limit", sent, r0, rig(),
-            f"0 faults ({limit} rejects within reject_window fault)",
-            None if f is None else f"{f['code']}: {f['message']}")
-        # 3. the same, 2 x reject_limit in a burst: the limit must fault
-        if f is not None:  # a timing fault of the loaded machine meanwhile: re-arm first
-            tr.wait_clear(3.0)
-            tr.arm()
-        tr.wait_clear(3.0)  # the slow class' rejects out of reject_window
-        r0 = rig()
-        sent = {}
-        for _ in range(2 * limit):
-            kind, msg = _rejected(rng, codec, last_sync())
-            sent[kind] = sent.get(kind, 0) + 1
-            tr.obs.bus.send(msg)
-        code = tr.fault_code(2.0)
-        cls("reject_burst", sent, r0, rig(), "a fault (reject_limit reached)",
-            None if code is None else f"{code}: {tr.message}")
-        tr.wait_clear(3.0)
-        out["reset_after_burst"] = tr.arm()
+            f"0 faults ({limit} rejects within reject_window fault)", None)
+        out["classes"]["reject_below_limit"]["faults"] = faults_slow
 
-        # 4. fault at once, each then "fixed" by its node and reset
-        fatal = {
-            "emcy_valve": (codec.emcy("valve", 0xFF00, 0x81), codec.emcy("valve", 0)),
-            "emcy_sensor": (codec.emcy("sensor", 0x5000, 0x81), codec.emcy("sensor", 0)),
+        # 3. the same, 2 x reject_limit in a burst: the limit must fault; 4. fault at
+        # once, each then "fixed" by its node and reset. Each must latch ITS detection.
+        tr.wait_clear(3.0)  # the slow class' rejects out of reject_window
+
+        def burst() -> None:
+            for _ in range(2 * limit):
+                tr.obs.bus.send(_rejected(rng, codec, last_sync())[1])
+
+        fatal: dict[str, tuple[Any, Any, str]] = {
+            "reject_burst": (burst, None, "rig_read (rejects)"),
+            "emcy_valve": (codec.emcy("valve", 0xFF00, 0x81), codec.emcy("valve", 0),
+                           "rig_read (emcy_valve)"),
+            "emcy_sensor": (codec.emcy("sensor", 0x5000, 0x81), codec.emcy("sensor", 0),
+                            "rig_read (emcy_sensor)"),
             "nmt_stopped_valve": (codec.heartbeat("valve", F.NMT_STOPPED),
-                                  codec.heartbeat("valve", F.NMT_OPERATIONAL)),
+                                  codec.heartbeat("valve", F.NMT_OPERATIONAL),
+                                  "rig_read (nmt_valve)"),
             "bus_off": (can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
                                     data=bytes(8), is_extended_id=False),
                         can.Message(arbitration_id=CAN_ERR_RESTARTED, is_error_frame=True,
-                                    data=bytes(8), is_extended_id=False)),
+                                    data=bytes(8), is_extended_id=False),
+                        "rig_read (bus_off)"),
         }
         resets = 0
-        for name, (bad, fix) in fatal.items():
+        for name, (bad, fix, want) in fatal.items():
+            got: str | None = None
+            timing_first: list[str] = []
             r0 = rig()
-            tr.obs.bus.send(bad)
-            code = tr.fault_code(2.0)
-            cls(name, {name: 1}, r0, rig(), "a fault at once",
-                None if code is None else f"{code}: {tr.message}")
-            tr.obs.bus.send(fix)
+            for _ in range(3):
+                if fault_now() is not None:  # a timing fault meanwhile: not this frame's
+                    tr.wait_clear(2.0)
+                    tr.arm()
+                if callable(bad):
+                    bad()
+                else:
+                    tr.obs.bus.send(bad)
+                code = tr.fault_code(2.0)
+                got = None if code is None else detection(code, tr.message)
+                if got == want or got not in TIMING:
+                    break
+                timing_first.append(f"{got}: {tr.message}")  # latched before it: again
+                if fix is not None:
+                    tr.obs.bus.send(fix)
+                tr.wait_clear(3.0)
+            cls(name, {name: 1}, r0, rig(), f"a fault at once: {want}",
+                None if got is None else f"{got}: {tr.message}")
+            out["classes"][name]["detected_as_expected"] = got == want
+            if timing_first:
+                out["classes"][name]["timing_faults_first"] = timing_first
+            if fix is not None:
+                tr.obs.bus.send(fix)
             tr.wait_clear(3.0)
-            resets += tr.arm()
-        out["resets_after_fatal"] = f"{resets}/{len(fatal)}"
+            ok = tr.arm()
+            if name == "reject_burst":
+                out["reset_after_burst"] = ok
+            else:
+                resets += ok
+        out["resets_after_fatal"] = f"{resets}/{len(fatal) - 1}"
     finally:
         out["process_exits"] = tr.close()  # a crash of either process, named
     c = out["classes"]
-    must_not = ("ignore", "reject_below_limit")
-    must = [k for k in c if k not in must_not]
-    # a fault of a must-not class by its cause: timing (the loaded machine: stale
-    # sensor frames, a velocity spike of the real-time plant, the valve's setpoint
-    # timeout) or a frame the driver should have ignored/only counted (the target)
-    frame_caused = [m for k in must_not if k in c and c[k]["fault"]
-                    for m in c[k]["fault"].split("; ") if not m.startswith(TIMING)]
+    must = [k for k in c if k not in ("ignore", "reject_below_limit")]
     out["targets"] = {
-        "faults_in_must_not_classes": sum(c[k]["faults"] for k in must_not if k in c),
+        "faults_in_must_not_classes": len(timing_made) + len(frame_caused),
         "faults_from_frames_that_must_not_fault": len(frame_caused),
-        "frame_caused": frame_caused,
-        "frames_that_must_fault_did": f"{sum(bool(c[k]['fault']) for k in must)}/{len(must)}",
+        "frame_caused": frame_caused, "timing_made": timing_made,
+        "frames_that_must_fault_did": (
+            f"{sum(bool(c[k].get('detected_as_expected')) for k in must)}/{len(must)}"),
     }
     print(json.dumps(out), flush=True)
     return 0
