@@ -37,6 +37,7 @@ from ehss_rt.rig import Command, Measurement, Rig, load_backend
 from ehss_rt.supervisor import (
     ACTIVE,
     F_CONTROLLER,
+    F_DIVERGED,
     F_INTERNAL,
     F_OVERRUNS,
     F_RIG_READ,
@@ -279,6 +280,9 @@ class Service:
                     f"(x1={s.x1:.6g}, x2={s.x2:.6g}, x3={s.x3:.6g}, xd={r.xd:.6g})",
                     k,
                 )
+                state = sup.state
+            elif why := sup.diverged(p.slot.ctrl):  # weights blown up (issue 9)
+                self._trip(F_DIVERGED, why, k)
                 state = sup.state
             else:
                 enable = True

@@ -20,8 +20,8 @@ happened in.
 Trips are two tables, each entry (fault code, test, message): MEASUREMENT trips run on
 every sample (non-finite, rig status bits, stale/missing, out of range), ACTIVE trips
 only while active (host heartbeat, measured velocity). The service adds the trips it
-sees itself (rig.read/rig.write raised, controller non-finite, overruns, internal) through
-`trip`. A new check is one method and one entry in its table.
+sees itself (rig.read/rig.write raised, controller non-finite or diverged (`diverged`),
+overruns, internal) through `trip`. A new check is one method and one entry in its table.
 
 Fault reactions (CiA 408 FAULT_DISABLED / FAULT_HOLD):
 - ``null``: `rig.safe_output()` at once, then the valve command 0 with enable off;
@@ -49,6 +49,7 @@ from ehss_rt.errors import CodedError
 from ehss_rt.plausibility import MotionPlausibility
 
 if TYPE_CHECKING:
+    from ehss_rt.controllers.base import Controller
     from ehss_rt.model import HydraulicParams
     from ehss_rt.rig import Measurement, Rig
 
@@ -71,6 +72,7 @@ FAULT_CODES: tuple[str, ...] = (
     "velocity",  # measured |dx/dt| beyond velocity_trip
     "internal",  # an exception in the service's own per-period code
     "frozen_sensor",  # measured motion disagrees with valve flow and pressures (issue 9)
+    "controller_diverged",  # the law's adaptive weights non-finite or beyond weight_max
 )
 FAULT_INDEX: dict[str, int] = {c: i for i, c in enumerate(FAULT_CODES)}
 
@@ -86,6 +88,7 @@ F_STATUS = FAULT_INDEX["rig_status"]
 F_VELOCITY = FAULT_INDEX["velocity"]
 F_INTERNAL = FAULT_INDEX["internal"]
 F_FROZEN = FAULT_INDEX["frozen_sensor"]
+F_DIVERGED = FAULT_INDEX["controller_diverged"]
 FROZEN_MIN_PERIODS = 5  # the shortest frozen-sensor window that is checked
 
 # faults after which the measurement or the rig cannot be trusted to close a hold loop
@@ -192,6 +195,15 @@ class SupervisorConfig(BaseModel):
     frozen_ratio: float = Field(
         0.2, gt=0.0, lt=1.0,
         description="frozen_sensor when the measured motion is below this share of the implied",
+    )
+
+    # controller divergence: the RBF laws' weights are normalised (proposed.py: W_i scales
+    # the largest x_i' the nominal model can produce), so |W| >> 1 is no estimate at all;
+    # on the paper's references in both scenarios the peak is 0.95 (README "Reliability")
+    weight_max: float = Field(
+        10.0, ge=0.0, le=1e9,
+        description="controller_diverged when an adaptive weight |W_hat| exceeds this or is "
+        "non-finite, while active; 0 = off",
     )
 
     @model_validator(mode="after")
@@ -396,6 +408,18 @@ class Supervisor:
                 mp.reset()
             return 0
         return F_FROZEN if mp.update(m.x, m.p1, m.p2, self.u_last) else 0
+
+    def diverged(self, ctrl: Controller) -> str:
+        """While active, after the law's step: '' or why it diverged (its adaptive
+        weights non-finite or beyond weight_max; the command may still look sane)."""
+        wmax = self.cfg.weight_max
+        if wmax <= 0.0:
+            return ""
+        peak = ctrl.adaptive_peak()
+        if peak <= wmax:
+            return ""
+        return (f"controller {ctrl.name!r} diverged: adaptive weight |W_hat| = {peak:.3g} "
+                f"beyond weight_max {wmax:g}")
 
     def _nonfinite(self, m: Measurement) -> bool:
         x, p1, p2 = m.x, m.p1, m.p2

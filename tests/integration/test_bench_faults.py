@@ -15,7 +15,7 @@ EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.
 KEYS = {"kind", "path", "detected_by", "expected", "window", "window_periods",
         "periods_to_safe_p50", "periods_to_safe_max", "from_observable_p50",
         "from_observable_max", "safe_every_time", "latched_every_time", "reset_ok", "tries",
-        "samples_lost", "blackbox_files"}
+        "samples_lost", "blackbox_files", "accepted"}
 
 pytestmark = pytest.mark.slow
 
@@ -26,14 +26,19 @@ def test_quick_fault_matrix_structure_and_reset() -> None:
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout)
     rows = {row["kind"]: row for row in out["rows"]}
-    assert set(rows) == {"position_frozen", "position_nan", "host_app_killed"}
+    assert set(rows) == {"position_frozen", "position_nan", "controller_diverged",
+                         "host_app_killed"}
     for row in rows.values():
         assert set(row) == KEYS
         assert row["tries"] == 1 and row["reset_ok"] == 1, row
         assert row["safe_every_time"], row
     assert rows["position_frozen"]["detected_by"] == ["frozen_sensor"]
     assert rows["position_nan"]["detected_by"] == ["nonfinite_measurement"]
-    for k in ("position_frozen", "position_nan"):
+    # set_gains with gamma_i = 1e4: the weights pass weight_max, the valve is null at once
+    div = rows["controller_diverged"]
+    assert div["detected_by"] == ["controller_diverged"] and div["periods_to_safe_max"] == 0
+    assert div["window"] == "weights_growth" and div["window_periods"] > 0
+    for k in ("position_frozen", "position_nan", "controller_diverged"):
         assert rows[k]["latched_every_time"] and rows[k]["blackbox_files"] == 1
     assert rows["host_app_killed"]["window"] == "heartbeat_timeout_s"
     assert set(out["targets"]) == {"safe_within_3_after_window", "reset_every_time",

@@ -7,7 +7,11 @@ while the axis tracks:
 
 - the simulated rig's fault injection (ehss_sim.sim_faults): a frozen position with
   its counter advancing, missing samples, NaN, position and pressure out of range, a
-  read that raises, rig status bits, a stuck-open spool, a stalled read (overruns);
+  read that raises, rig status bits, a stuck-open spool, a stalled read (overruns), a
+  spool stuck part-open that drives the piston to the stroke limit (the stroke guard);
+- the host link's `set_gains` (through Service.call, as a client's): an absurd
+  adaptation rate gamma_i = 1e4 that makes the proposed law's weights blow up
+  (controller_diverged: the supervisor's weight_max check);
 - real processes: the commanding host app (`ehss-host run`, its own process) killed
   with SIGKILL and frozen with SIGSTOP mid-run;
 - each config section invalid at start (`ehss-rt serve` as a process).
@@ -16,11 +20,12 @@ Measured per kind from the telemetry ring and the rig: the period the fault beca
 observable (the rig's first faulty sample; for the host app, its last message), the
 detection window where detection needs one (`max_stale_periods`, the frozen-sensor
 window, `max_consecutive_overruns`, the heartbeat timeout, the velocity reaching
-`velocity_trip`), the period the valve output is safe (null: u = 0 with enable off; or
-the closed-loop hold), periods to safe counted from the end of that window, the fault
-code latched, telemetry samples lost on the link, the black-box file, and that
-reset -> activate -> tracking works again. Targets: safe within 3 periods after the
-window; reset works every time; 0 samples lost.
+`velocity_trip`, the weights' growth from the set_gains to the fault (the check runs on
+every period's own weights), the piston's travel to the stroke limit), the period the
+valve output is safe (null: u = 0 with enable off; or the closed-loop hold), periods to
+safe counted from the end of that window, the fault code latched, telemetry samples lost
+on the link, the black-box file, and that reset -> activate -> tracking works again.
+Targets: safe within 3 periods after the window; reset works every time; 0 samples lost.
 """
 
 from __future__ import annotations
@@ -53,6 +58,10 @@ SIL = {
     "rig_status_bits": ("status", 4.0, "rig_status", None),
     "valve_stuck_open": ("stuck_valve", 10.0, "velocity", "velocity_trip"),
     "overrun_burst": ("slow", 0.0025, "overruns", "max_consecutive_overruns"),
+    # the host link's set_gains with an absurd adaptation rate gamma_i (in bounds: <= 1e4)
+    "controller_diverged": ("set_gains", 1e4, "controller_diverged", "weights_growth"),
+    # a spool stuck at 6 V (57 mm/s: below velocity_trip) drives the piston to the stroke
+    "stroke_limit_approached": ("stuck_valve", 6.0, "out_of_range", "stroke_travel"),
 }
 PROCESS = ("host_app_killed", "host_app_frozen")
 CONFIG_SECTIONS = {  # one invalid key per section, and the key the message must name
@@ -73,7 +82,7 @@ CONFIG_SECTIONS = {  # one invalid key per section, and the key the message must
 # late period on a loaded machine makes real velocity spikes of the simulated plant)
 FAULTS_SUPERVISOR = {"velocity_max": 0.04}
 RUNAWAY_TRIP = 0.07  # [m/s] velocity_trip during the valve_stuck_open trials
-QUICK = ("position_frozen", "position_nan", "host_app_killed")
+QUICK = ("position_frozen", "position_nan", "controller_diverged", "host_app_killed")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -216,15 +225,24 @@ def sil_trial(r: Rig, kind: str) -> dict[str, Any]:
     trip0 = sup.cfg.velocity_trip
     if kind == "valve_stuck_open":  # a plain float the loop reads each period
         sup.cfg.velocity_trip = RUNAWAY_TRIP
-    f = r.rig.inject(fk, value)
+    f = None
+    if fk == "set_gains":  # the real seam of a client's set_gains
+        gains0 = {k: float(v) for k, v in r.svc.core.slot.ctrl.gains.model_dump().items()}
+        k_inj = r.svc.k
+        r.svc.call("set_gains", {"controller": "proposed",
+                                 "gains": {f"gamma{i}": value for i in (1, 2, 3)}})
+    else:
+        f = r.rig.inject(fk, value)
     deadline = time.monotonic() + 5.0
     while sup.faults == faults0 and time.monotonic() < deadline:
         time.sleep(0.001)
     time.sleep(0.1)
     r.rig.clear_faults()
     sup.cfg.velocity_trip = trip0
-    k_obs = f.first_read
-    cols = r.ring(k_obs - 1, k_obs + 3000)
+    if f is None:  # the operator puts the gains back before the reset
+        r.svc.call("set_gains", {"controller": "proposed", "gains": gains0})
+    k_obs = f.first_read if f is not None else k_inj
+    cols = r.ring(k_obs - 1, k_obs + 5000)
     seq = cols["seq"]
     base = seq[0] if seq else k_obs
     i_obs = k_obs - base
@@ -242,7 +260,12 @@ def sil_trial(r: Rig, kind: str) -> dict[str, Any]:
         ts, xs = cols["t"], cols["x"]
         w = next((j - i_obs for j in range(i_obs + 1, n)
                   if abs(xs[j] - xs[j - 1]) > vt * (ts[j] - ts[j - 1])), 0)
+    elif window == "stroke_travel":  # until the measured x is beyond the stroke guard
+        lo, hi = sup.x_lo, sup.x_hi
+        w = next((j - i_obs for j in range(i_obs, n) if not lo <= cols["x"][j] <= hi), 0)
     i_latch = next((j for j in range(i_obs, n) if cols["fault"][j]), None)
+    if window == "weights_growth" and i_latch is not None:
+        w = i_latch - i_obs
     i_safe = next((j for j in range(i_obs, n) if _safe(cols, j)), None)
     latched = FAULT_CODES[cols["fault"][i_latch]] if i_latch is not None else None
     # the black box writes its file after the post-fault second

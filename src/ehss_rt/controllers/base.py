@@ -46,6 +46,12 @@ class Controller(ABC):
         """New gains (a full `Gains` model or a partial dict), bounded by `Gains` (a
         pydantic ValidationError names the key), applied without a bump in u."""
 
+    def adaptive_peak(self) -> float:
+        """The largest |adaptive state| (an RBF law's weights W_hat), inf when one is
+        non-finite; 0.0 for a law without any. The supervisor's divergence check
+        (`weight_max`) reads it every period while active."""
+        return 0.0
+
     def reset(self, s: State, r: RefSample, u0: float = 0.0) -> None:
         self.nonfinite = False
         self._reset(s, r, u0)

@@ -223,6 +223,14 @@ class RBFBackstepping(Controller):
     def W3_hat(self) -> list[float]:
         return self._W[self.layout.offsets[2] :].tolist()
 
+    def adaptive_peak(self) -> float:
+        """max |W_i_hat| over the three networks (20)(30)(40); inf if one is non-finite."""
+        W = self._W
+        t = sum(W)
+        if t - t != 0.0:  # NaN or inf among them
+            return math.inf
+        return max(max(W), -min(W))
+
     def _clear(self) -> None:
         self._s[:] = 0.0  # x2c, x3c, z1, z2, z3, x1_hat, x2_hat, x3_hat
         self._W[:] = 0.0
