@@ -208,17 +208,19 @@ def run(args: argparse.Namespace) -> int:
             snap0 = _snapshot(svc)
             faults0 = svc.sup.faults
             rss0 = rss_mb()
-            # idle window, the fuzz, an idle window again: lateness from the ring, chunked
-            lat_idle = _collect(svc, 4.0, None)
+            # idle window, the fuzz, an idle window again: lateness from the ring, chunked;
+            # the same probe (the rig's snapshot every millisecond, in this process) in
+            # all three, so the idle baseline carries the probe's own GIL share too
+            changed: list[dict[str, Any]] = []
+            lat_idle = _collect(svc, 4.0, None, snap0, changed)
             child = ctx.Process(target=_fuzzer, args=(
                 r.srv.command_endpoint, args.messages, args.seed, _gains(svc),
                 r.cfg.channel.max_message_bytes, q))
             child.start()
-            changed: list[dict[str, Any]] = []
             lat_fuzz = _collect(svc, None, child, snap0, changed)
             child.join(30)
             res = q.get(timeout=30) if not q.empty() else {"error": "fuzzer gave no result"}
-            lat_idle = np.concatenate([lat_idle, _collect(svc, 4.0, None)])
+            lat_idle = np.concatenate([lat_idle, _collect(svc, 4.0, None, snap0, changed)])
             rss1 = rss_mb()
             faults = svc.sup.faults - faults0
         finally:
