@@ -75,6 +75,17 @@ def detection(code: str, message: str) -> str:
     return f"rig_read ({head.split(':', 1)[0]})"
 
 
+# detections the loaded machine's timing makes at 1 kHz: sensor frames missing or late
+# (stale, the driver's stale), a late period (velocity spike of the real-time plant,
+# overruns), setpoints late at the valve (its own setpoint timeout, EMCY 0x8250)
+TIMING = ("stale", "rig_read (stale)", "velocity", "overruns")
+SETPOINT_TIMEOUT = "rig.read raised RigError: emcy_valve: valve node emergency 0x8250"
+
+
+def is_timing(code: str, message: str) -> bool:
+    return detection(code, message) in TIMING or message.startswith(SETPOINT_TIMEOUT)
+
+
 def window_periods(label: str | None, cfg: Any) -> int:
     """The periods a detection tolerates before it fires (its window; 0 = at once)."""
     from ehss_drivers.options import parse_options
@@ -221,6 +232,7 @@ class Trial:
         self.svc = self._service()
         self.client: Any = None
         self.after: str | None = None
+        self.reset_load_faults: list[str] = []
         self.tlm: Any = None
 
     def _emulator(self, flags: list[str]) -> subprocess.Popen[str]:
@@ -261,21 +273,32 @@ class Trial:
             self.tlm.recv(0.05)
 
     def track(self) -> bool:
-        """reset (if faulted) -> activate -> exp-sine -> tracking 1 s, no fault."""
+        """reset (if faulted) -> activate -> exp-sine -> tracking 1 s, no fault. A
+        timing fault (TIMING) latched in the middle of that sequence is not the reset
+        failing: it is listed in self.reset_load_faults and the sequence starts again
+        (up to 5 times); any other refusal is the reset failing."""
         from ehss_rt.channel.client import ChannelError
 
         c = self.client
-        try:
-            st = c.status()
-            if st["fault"] is not None:
-                c.request("reset")
-            if c.status()["state"] != "active":
-                c.request("activate")
-            c.request("load_trajectory", spec={"name": "exp-sine"}, duration=600.0,
-                      approach=True)
-            c.request("start", approach=True)
-        except ChannelError as exc:
-            self.error = str(exc)
+        for _ in range(5):
+            try:
+                st = c.status()
+                if st["fault"] is not None:
+                    c.request("reset")
+                if c.status()["state"] != "active":
+                    c.request("activate")
+                c.request("load_trajectory", spec={"name": "exp-sine"}, duration=600.0,
+                          approach=True)
+                c.request("start", approach=True)
+                break
+            except ChannelError as exc:
+                self.error = str(exc)
+                f = c.status()["fault"]
+                if f is None or not is_timing(str(f["code"]), str(f["message"])):
+                    return False
+                self.reset_load_faults.append(f"{f['code']}: {f['message']}")
+                self.wait_clear(2.0)
+        else:
             return False
         st = c.status()
         if not (st["state"] == "active" and st["reference"]["mode"] == "trajectory"):
@@ -288,11 +311,11 @@ class Trial:
         self.after = None if f is None else f"{f['code']}: {f['message']}"
         return True
 
-    def arm(self) -> bool:
-        """Tracking, fault-free for 1 s, before the injection (up to 5 tries: a load-made
-        fault before it is not the trial's; counted in self.pre_faults)."""
+    def arm(self, tries: int = 20) -> bool:
+        """Tracking, fault-free for 1 s, before the injection (up to `tries` tries: a
+        load-made fault before it is not the trial's; counted in self.pre_faults)."""
         self.pre_faults: list[str] = []
-        for _ in range(5):
+        for _ in range(tries):
             if self.track() and self.after is None:
                 return True
             self.pre_faults.append(str(self.after or getattr(self, "error", "")))
@@ -424,7 +447,8 @@ def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
             "from_observable": frm, "after_window": None if frm is None else max(0, frm - w),
             "reset_ok": reset_ok, "reset_error": None if reset_ok
             else f"{getattr(tr, 'error', '')}; rig conditions before reset: {cond}",
-            "fault_in_1s_after_reset": after, "lost": lost, "blackbox_file": None}
+            "fault_in_1s_after_reset": after, "load_faults_at_reset": tr.reset_load_faults,
+            "lost": lost, "blackbox_file": None}
 
 
 def service_killed_trial(cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]:
@@ -547,6 +571,8 @@ def child(spec: dict[str, Any]) -> int:
                                   if t.get("latched") not in t["accepted"]})
         row["faults_in_1s_after_reset"] = [t["fault_in_1s_after_reset"] for t in tries
                                            if t.get("fault_in_1s_after_reset")]
+        row["load_faults_at_reset"] = [f for t in tries
+                                       for f in t.get("load_faults_at_reset", [])]
         row["reset_errors"] = sorted({str(t["reset_error"]) for t in tries
                                       if not t["reset_ok"]})
         if kind == "service_killed":

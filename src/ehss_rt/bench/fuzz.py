@@ -248,7 +248,11 @@ def run(args: argparse.Namespace) -> int:
         from ehss_rt.bench.fuzz_can import run_can_fuzz
 
         with tempfile.TemporaryDirectory(prefix="ehss-fuzz-can-") as tmp:
-            out["can"] = run_can_fuzz(args.can_frames, args.seed, args.sched_fifo, Path(tmp))
+            try:  # a CAN side that cannot run keeps the host link's figures
+                out["can"] = run_can_fuzz(args.can_frames, args.seed, args.sched_fifo,
+                                          Path(tmp))
+            except RuntimeError as exc:
+                out["can"] = {"error": str(exc)[-2000:]}
     print(json.dumps(out) if args.json else json.dumps(out, indent=1))
     return 0
 

@@ -48,9 +48,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-# detections that timing makes (the attribution rule above), the message prefix for EMCY
-TIMING = ("stale", "rig_read (stale)", "velocity", "overruns")
-SETPOINT_TIMEOUT = "rig.read raised RigError: emcy_valve: valve node emergency 0x8250"
 # driver counters of frames it took for a sensor frame and refused
 TAKEN = ("rejected_length", "rejected_range", "rejected_counter", "rejected_repeated")
 # COB-ID function ranges of the axis (CiA 301 layout, deploy/README.md)
@@ -147,6 +144,8 @@ def child(spec: dict[str, Any]) -> int:
     from ehss_rt.bench.faults_can import (
         CAN_ERR_BUSOFF,
         CAN_ERR_RESTARTED,
+        SETPOINT_TIMEOUT,
+        TIMING,
         Trial,
         detection,
         write_config,
@@ -195,10 +194,10 @@ def child(spec: dict[str, Any]) -> int:
                       allowed: dict[str, int], t0: float) -> None:
             """The attribution rule (module doc): timing-made or frame-caused."""
             label, message = fault
+            timing = label in TIMING or message.startswith(SETPOINT_TIMEOUT)
             allowed = dict(allowed)
             allowed["rejected_counter"] = allowed.get("rejected_counter", 0) + late_beyond(
                 list(tr.obs.log), t0, time.monotonic(), opts.late_window)
-            timing = label in TIMING or message.startswith(SETPOINT_TIMEOUT)
             taken = {k: counts.get(k, 0) for k in TAKEN if counts.get(k, 0) > allowed.get(k, 0)}
             entry = {"class": name, "fault": f"{label}: {message}", "driver_counts": counts}
             if timing and not taken:
