@@ -39,7 +39,8 @@ def test_can_fuzz_faults_only_where_the_protocol_says() -> None:
     for e in t["timing_made"]:  # each by the rule: a timing detection, no frame taken
         assert e["fault"].split(":")[0] in ("stale", "rig_read (stale)", "velocity",
                                             "overruns", "rig_read (emcy_valve)"), e
-    assert out["targets"]["frames_that_must_fault_did"] == "5/5", c
+    assert t["frames_that_must_fault_did"] == "5/5", {
+        k: (v["fault"], v.get("timing_faults_first")) for k, v in c.items()}
     sent = c["reject_below_limit"]["sent"]
     got = c["reject_below_limit"]["driver_counts"]
     assert got.get("rejected_length", 0) == sent.get("wrong_length", 0)

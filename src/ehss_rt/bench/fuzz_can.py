@@ -301,7 +301,9 @@ def child(spec: dict[str, Any]) -> int:
                     tr.obs.bus.send(bad)
                 code = tr.fault_code(2.0)
                 got = None if code is None else detection(code, tr.message)
-                if got == want or got not in TIMING:
+                # the valve's own setpoint timeout is an emcy_valve too: timing, not it
+                late = code is not None and tr.message.startswith(SETPOINT_TIMEOUT)
+                if not late and (got == want or got not in TIMING):
                     break
                 timing_first.append(f"{got}: {tr.message}")  # latched before it: again
                 if fix is not None:
@@ -309,7 +311,7 @@ def child(spec: dict[str, Any]) -> int:
                 tr.wait_clear(3.0)
             cls(name, {name: 1}, r0, rig(), f"a fault at once: {want}",
                 None if got is None else f"{got}: {tr.message}")
-            out["classes"][name]["detected_as_expected"] = got == want
+            out["classes"][name]["detected_as_expected"] = got == want and not late
             if timing_first:
                 out["classes"][name]["timing_faults_first"] = timing_first
             if fix is not None:
