@@ -11,26 +11,16 @@ heartbeat; which is first is a race of the 1 kHz loop under load. Nothing else i
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-
 import pytest
-from ehss_drivers.netns import netns_unavailable_reason
-
-EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+from netns_bench import run_bench
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
 
 
 def test_can_fault_kinds_latch_reach_null_and_reset() -> None:
-    reason = netns_unavailable_reason()
-    if reason is not None:
-        pytest.skip(f"no private network namespace for udp_multicast: {reason}")
-    r = subprocess.run([*EHSS_RT, "bench", "faults", "--kinds", "can_valve_emcy,emulator_killed",
-                        "--repeat", "1", "--json"], capture_output=True, text=True, timeout=240)
-    assert r.returncode == 0, r.stderr[-2000:]
-    rows = {row["kind"]: row for row in json.loads(r.stdout)["rows"]}
+    out = run_bench(["faults", "--kinds", "can_valve_emcy,emulator_killed", "--repeat", "1"],
+                    240)
+    rows = {row["kind"]: row for row in out["rows"]}
     assert set(rows) == {"can_valve_emcy", "emulator_killed"}
     assert rows["can_valve_emcy"]["detected_by"] == ["rig_read (emcy_valve)"]
     killed = rows["emulator_killed"]

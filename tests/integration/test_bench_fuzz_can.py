@@ -11,26 +11,14 @@ driver took for no sensor frame beyond what is documented; 0 other faults is ass
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-
 import pytest
-from ehss_drivers.netns import netns_unavailable_reason
-
-EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+from netns_bench import run_bench
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
 
 
 def test_can_fuzz_faults_only_where_the_protocol_says() -> None:
-    reason = netns_unavailable_reason()
-    if reason is not None:
-        pytest.skip(f"no private network namespace for udp_multicast: {reason}")
-    r = subprocess.run([*EHSS_RT, "bench", "fuzz", "--messages", "0", "--can-frames", "400",
-                        "--json"], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-2000:]
-    out = json.loads(r.stdout)["can"]
+    out = run_bench(["fuzz", "--messages", "0", "--can-frames", "400"], 300)["can"]
     c = out["classes"]
     assert sum(c["ignore"]["sent"].values()) == 400
     t = out["targets"]

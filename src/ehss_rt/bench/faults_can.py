@@ -112,23 +112,28 @@ def config(sched_fifo: int) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------- parent
-def run_can(kinds: list[str], repeat: int, sched_fifo: int, work: Path) -> list[dict[str, Any]]:
-    """All CAN kinds in one child inside a fresh private namespace; its summary rows."""
+def run_child(module: str, spec: dict[str, Any], what: str, timeout: float) -> Any:
+    """`python -m module SPEC` inside a fresh private namespace; its last JSON line."""
     from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
 
     why = netns_unavailable_reason()
     if why is not None:
-        raise SystemExit(f"ehss-rt bench faults: CAN kinds need a private network "
-                         f"namespace: {why}")
-    spec = {"kinds": kinds, "repeat": repeat, "sched_fifo": sched_fifo, "work": str(work)}
-    with PrivateNetns("ehss-faults") as ns:
-        p = subprocess.run(ns.cmd([sys.executable, "-m", "ehss_rt.bench.faults_can",
-                                   json.dumps(spec)]),
-                           capture_output=True, text=True, timeout=120 + 60 * repeat * len(kinds))
-    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("[")]
+        raise SystemExit(f"ehss-rt bench {what}: needs a private network namespace: {why}")
+    with PrivateNetns(f"ehss-{module.rsplit('.', 1)[-1].replace('_', '-')}") as ns:
+        p = subprocess.run(ns.cmd([sys.executable, "-m", module, json.dumps(spec)]),
+                           capture_output=True, text=True, timeout=timeout)
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith(("[", "{"))]
     if p.returncode != 0 or not lines:
-        raise RuntimeError(f"CAN fault trials failed (exit {p.returncode}): {p.stderr[-2000:]}")
-    rows: list[dict[str, Any]] = json.loads(lines[-1])
+        raise RuntimeError(f"{what} failed (exit {p.returncode}): {p.stderr[-2000:]}")
+    return json.loads(lines[-1])
+
+
+def run_can(kinds: list[str], repeat: int, sched_fifo: int, work: Path) -> list[dict[str, Any]]:
+    """All CAN kinds in one child inside a fresh private namespace; its summary rows."""
+    spec = {"kinds": kinds, "repeat": repeat, "sched_fifo": sched_fifo, "work": str(work)}
+    rows: list[dict[str, Any]] = run_child("ehss_rt.bench.faults_can", spec,
+                                           "faults (CAN kinds)",
+                                           120 + 60 * repeat * len(kinds))
     return rows
 
 

@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import json
 import random
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -55,21 +54,11 @@ RANGES = (0x080, 0x180, 0x200, 0x280, 0x380, 0x700)
 
 
 def run_can_fuzz(frames: int, seed: int, sched_fifo: int, work: Path) -> dict[str, Any]:
-    from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
+    from ehss_rt.bench.faults_can import run_child
 
-    why = netns_unavailable_reason()
-    if why is not None:
-        raise SystemExit(f"ehss-rt bench fuzz: --can-frames needs a private network "
-                         f"namespace: {why}")
     spec = {"frames": frames, "seed": seed, "sched_fifo": sched_fifo, "work": str(work)}
-    with PrivateNetns("ehss-fuzz") as ns:
-        p = subprocess.run(ns.cmd([sys.executable, "-m", "ehss_rt.bench.fuzz_can",
-                                   json.dumps(spec)]),
-                           capture_output=True, text=True, timeout=300 + frames / 200)
-    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
-    if p.returncode != 0 or not lines:
-        raise RuntimeError(f"CAN fuzz failed (exit {p.returncode}): {p.stderr[-2000:]}")
-    out: dict[str, Any] = json.loads(lines[-1])
+    out: dict[str, Any] = run_child("ehss_rt.bench.fuzz_can", spec, "fuzz (CAN frames)",
+                                    300 + frames / 200)
     return out
 
 

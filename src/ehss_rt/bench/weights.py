@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import Any
 
 from ehss_sim.plant import Plant
 from ehss_sim.study import SUITES, build_config
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     wmax = build_config("nominal").supervisor.weight_max
-    rows = []
+    rows: list[dict[str, Any]] = []
     for scenario in ("nominal", "uncertain"):
         for ref, (seconds, _) in SUITES["all"].items():
             for law in ("proposed", "nn"):

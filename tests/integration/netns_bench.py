@@ -1,0 +1,24 @@
+"""Running an `ehss-rt bench ...` whose CAN side needs a private network namespace, as a
+real process: skipped (with the reason) where none can be made, its JSON otherwise."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from typing import Any
+
+import pytest
+from ehss_drivers.netns import netns_unavailable_reason
+
+EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+
+
+def run_bench(args: list[str], timeout: float) -> Any:
+    reason = netns_unavailable_reason()
+    if reason is not None:
+        pytest.skip(f"no private network namespace for udp_multicast: {reason}")
+    r = subprocess.run([*EHSS_RT, "bench", *args, "--json"], capture_output=True, text=True,
+                       timeout=timeout)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout)
