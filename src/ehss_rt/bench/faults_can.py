@@ -60,7 +60,7 @@ CAN: dict[str, tuple[str, tuple[str, ...], str | None]] = {
     "service_killed": ("service", ("valve fail-safe (EMCY 0x8250)",), "rx_timeout_s"),
 }
 CAN_QUICK = ("emulator_killed",)
-FAULT_AT_S = 7.0  # emulator-side drop/delay start [s after its start]: after arming + tracking
+FAULT_AT_S = 12.0  # emulator-side drop/delay/stuck start [s after its start]: room to arm
 RUNAWAY_TRIP = 0.07  # [m/s] as faults.RUNAWAY_TRIP: above the trajectory, below the valve
 LATE_S = 0.005  # can_late_frames: every sensor frame 5 periods late from FAULT_AT_S
 
@@ -316,11 +316,16 @@ class Trial:
         self.after = None if f is None else f"{f['code']}: {f['message']}"
         return True
 
-    def arm(self, tries: int = 20) -> bool:
-        """Tracking, fault-free for 1 s, before the injection (up to `tries` tries: a
-        load-made fault before it is not the trial's; counted in self.pre_faults)."""
+    def arm(self, tries: int = 20, until: float | None = None) -> bool:
+        """Tracking, fault-free for 1 s, before the injection (up to `tries` tries, each
+        done before the monotonic time `until`: a fault the emulator starts itself must
+        find the axis armed; a load-made fault before it is not the trial's; counted in
+        self.pre_faults)."""
         self.pre_faults: list[str] = []
         for _ in range(tries):
+            if until is not None and time.monotonic() + 1.5 > until:
+                self.pre_faults.append("not armed before the emulator's fault started")
+                break
             if self.track() and self.after is None:
                 return True
             self.pre_faults.append(str(self.after or getattr(self, "error", "")))
@@ -396,7 +401,8 @@ def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
     t_start = time.monotonic()
     try:
         tr.connect()
-        ok = tr.arm()
+        timed = how in ("drop", "delay", "stuck")  # the emulator starts these itself
+        ok = tr.arm(until=t_start + FAULT_AT_S - 0.5 if timed else None)
         lost0 = tr.tlm.lost
         t0 = time.monotonic() - 0.3  # the bus log from here: the axis tracking
         t_inj: float | None = None
