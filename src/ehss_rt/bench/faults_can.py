@@ -50,7 +50,7 @@ MISSING = ("stale", "rig_read (stale)")
 DEAD = (*MISSING, "rig_read (heartbeat_lost_valve)", "rig_read (heartbeat_lost_sensor)")
 # kind -> (how it is injected, accepted detections (the first is the usual one), window)
 CAN: dict[str, tuple[str, tuple[str, ...], str | None]] = {
-    "can_position_missing": ("drop", MISSING, "max_stale_periods"),
+    "can_position_missing": ("drop", DEAD, "max_stale_periods"),  # heartbeats dropped too
     "can_late_frames": ("delay", MISSING, "max_stale_periods"),
     "can_valve_emcy": ("emcy", ("rig_read (emcy_valve)",), None),
     "can_bus_off": ("bus_off", ("rig_read (bus_off)",), None),
