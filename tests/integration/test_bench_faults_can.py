@@ -15,11 +15,17 @@ import pytest
 from netns_bench import run_bench
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
+# --arm-s 0.3: on this shared VM a lone SCHED_FIFO thread sleeping 1 ms sees a stall of
+# more than 5 ms about once per 1.3 s (measured: README "The CAN path"), each a load-made
+# `stale` at 1 kHz, so 1 s of fault-free tracking before each injection can take dozens
+# of attempts. A shorter arming window changes nothing these tests assert (the fault
+# injected into a tracking axis, its detection, the null, the reset); the README figures
+# use the default 1 s.
 
 
 def test_can_fault_kinds_latch_reach_null_and_reset() -> None:
-    out = run_bench(["faults", "--kinds", "can_valve_emcy,emulator_killed", "--repeat", "1"],
-                    240)
+    out = run_bench(["faults", "--kinds", "can_valve_emcy,emulator_killed", "--repeat", "1",
+                     "--arm-s", "0.3"], 240)
     rows = {row["kind"]: row for row in out["rows"]}
     assert set(rows) == {"can_valve_emcy", "emulator_killed"}
     assert rows["can_valve_emcy"]["detected_by"] == ["rig_read (emcy_valve)"]

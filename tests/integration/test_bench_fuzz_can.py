@@ -15,10 +15,17 @@ import pytest
 from netns_bench import run_bench
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
+# --arm-s 0.3: on this shared VM a lone SCHED_FIFO thread sleeping 1 ms sees a stall of
+# more than 5 ms about once per 1.3 s (measured: README "The CAN path"), each a load-made
+# `stale` at 1 kHz, so 1 s of fault-free tracking before each injection can take dozens
+# of attempts. A shorter arming window changes nothing these tests assert (the fault
+# injected into a tracking axis, its detection, the null, the reset); the README figures
+# use the default 1 s.
 
 
 def test_can_fuzz_faults_only_where_the_protocol_says() -> None:
-    out = run_bench(["fuzz", "--messages", "0", "--can-frames", "400"], 300)["can"]
+    out = run_bench(["fuzz", "--messages", "0", "--can-frames", "400", "--arm-s", "0.3"],
+                    300)["can"]
     c = out["classes"]
     assert sum(c["ignore"]["sent"].values()) == 400
     t = out["targets"]

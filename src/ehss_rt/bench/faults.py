@@ -89,6 +89,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeat", type=int, default=3, help="tries per kind (>= 1)")
     p.add_argument("--sched-fifo", type=int, default=50,
                    help="SCHED_FIFO priority of the service's loop (0 = off)")
+    p.add_argument("--arm-s", type=float, default=1.0,
+                   help="CAN kinds: fault-free tracking that arms a try [s] (> 0)")
     p.add_argument("--kinds", default="all",
                    help="comma list of kinds, 'quick', 'can', 'can-quick' or 'all' "
                    "(see the module doc and bench/faults_can.py)")
@@ -376,6 +378,8 @@ def summarise(kind: str, tries: list[dict[str, Any]], window: str | None) -> dic
 def run(args: argparse.Namespace) -> int:
     if args.repeat < 1:
         raise SystemExit("ehss-rt bench faults: --repeat must be >= 1")
+    if not 0.0 < args.arm_s <= 60.0:
+        raise SystemExit("ehss-rt bench faults: --arm-s must be in (0, 60]")
     from ehss_rt.bench.faults_can import CAN, run_can
 
     kinds = _kinds(args.kinds)
@@ -408,7 +412,7 @@ def run(args: argparse.Namespace) -> int:
 
             can_skipped = netns_unavailable_reason()
         if can_kinds and can_skipped is None:
-            rows += run_can(can_kinds, args.repeat, args.sched_fifo, work)
+            rows += run_can(can_kinds, args.repeat, args.sched_fifo, work, args.arm_s)
     out = {
         "repeat": args.repeat, "rows": rows, "config_invalid": config_rows,
         "targets": {

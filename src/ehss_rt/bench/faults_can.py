@@ -128,9 +128,11 @@ def run_child(module: str, spec: dict[str, Any], what: str, timeout: float) -> A
     return json.loads(lines[-1])
 
 
-def run_can(kinds: list[str], repeat: int, sched_fifo: int, work: Path) -> list[dict[str, Any]]:
+def run_can(kinds: list[str], repeat: int, sched_fifo: int, work: Path,
+            arm_s: float = 1.0) -> list[dict[str, Any]]:
     """All CAN kinds in one child inside a fresh private namespace; its summary rows."""
-    spec = {"kinds": kinds, "repeat": repeat, "sched_fifo": sched_fifo, "work": str(work)}
+    spec = {"kinds": kinds, "repeat": repeat, "sched_fifo": sched_fifo, "work": str(work),
+            "arm_s": arm_s}
     rows: list[dict[str, Any]] = run_child("ehss_rt.bench.faults_can", spec,
                                            "faults (CAN kinds)",
                                            120 + 60 * repeat * len(kinds))
@@ -226,7 +228,10 @@ def _periods(log: list, t0: float, t_inj: float | None, v_trip: float | None = N
 
 
 class Trial:
-    """One try: a fresh emulator + service pair, a client, a subscriber, the observer."""
+    """One try: a fresh emulator + service pair, a client, a subscriber, the observer.
+    `arm_s`: the fault-free tracking that arms a try (and is watched after a reset)."""
+
+    arm_s = 1.0
 
     def __init__(self, cfg_path: Path, cfg: Any, emu_flags: list[str], work: Path) -> None:
         self.cfg_path, self.cfg, self.work = cfg_path, cfg, work
@@ -311,7 +316,7 @@ class Trial:
             return False
         # then 1 s of tracking: a fault latched in it is counted apart (on this loaded
         # machine the 1 kHz CAN loop sees load-made stale periods: bench soak)
-        time.sleep(1.0)
+        time.sleep(self.arm_s)
         f = c.status()["fault"]
         self.after = None if f is None else f"{f['code']}: {f['message']}"
         return True
@@ -323,7 +328,7 @@ class Trial:
         self.pre_faults)."""
         self.pre_faults: list[str] = []
         for _ in range(tries):
-            if until is not None and time.monotonic() + 1.5 > until:
+            if until is not None and time.monotonic() + self.arm_s + 0.5 > until:
                 self.pre_faults.append("not armed before the emulator's fault started")
                 break
             if self.track() and self.after is None:
@@ -543,6 +548,7 @@ def write_config(spec: dict[str, Any], name: str) -> tuple[Path, Any, dict[str, 
 def child(spec: dict[str, Any]) -> int:
     import tomli_w
 
+    Trial.arm_s = float(spec.get("arm_s", 1.0))
     from ehss_rt.bench.faults import summarise
 
     work = Path(spec["work"])

@@ -159,6 +159,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="fuzzed messages before the RSS baseline (first-use allocations)")
     p.add_argument("--sched-fifo", type=int, default=50,
                    help="SCHED_FIFO priority of the service's loop (0 = off)")
+    p.add_argument("--arm-s", type=float, default=1.0,
+                   help="CAN side: fault-free tracking before the frames [s] (> 0)")
     p.add_argument("--can-frames", type=int, default=0,
                    help="also N frames onto the CAN bus into the driver (bench/fuzz_can.py)")
 
@@ -171,6 +173,8 @@ def _lateness(svc: Any, lo: int, hi: int) -> np.ndarray:
 def run(args: argparse.Namespace) -> int:
     if args.can_frames < 0:
         raise SystemExit("ehss-rt bench fuzz: --can-frames must be >= 0")
+    if not 0.0 < args.arm_s <= 60.0:
+        raise SystemExit("ehss-rt bench fuzz: --arm-s must be in (0, 60]")
     if args.messages == 0 and args.can_frames > 0:  # the CAN side alone (issue 9b)
         import tempfile
         from pathlib import Path
@@ -178,7 +182,8 @@ def run(args: argparse.Namespace) -> int:
         from ehss_rt.bench.fuzz_can import run_can_fuzz
 
         with tempfile.TemporaryDirectory(prefix="ehss-fuzz-can-") as tmp:
-            can_out = run_can_fuzz(args.can_frames, args.seed, args.sched_fifo, Path(tmp))
+            can_out = run_can_fuzz(args.can_frames, args.seed, args.sched_fifo, Path(tmp),
+                                   args.arm_s)
         print(json.dumps({"can": can_out}) if args.json else json.dumps({"can": can_out},
                                                                         indent=1))
         return 0
@@ -250,7 +255,7 @@ def run(args: argparse.Namespace) -> int:
         with tempfile.TemporaryDirectory(prefix="ehss-fuzz-can-") as tmp:
             try:  # a CAN side that cannot run keeps the host link's figures
                 out["can"] = run_can_fuzz(args.can_frames, args.seed, args.sched_fifo,
-                                          Path(tmp))
+                                          Path(tmp), args.arm_s)
             except RuntimeError as exc:
                 out["can"] = {"error": str(exc)[-2000:]}
     print(json.dumps(out) if args.json else json.dumps(out, indent=1))

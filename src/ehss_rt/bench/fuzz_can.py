@@ -53,10 +53,12 @@ TAKEN = ("rejected_length", "rejected_range", "rejected_counter", "rejected_repe
 RANGES = (0x080, 0x180, 0x200, 0x280, 0x380, 0x700)
 
 
-def run_can_fuzz(frames: int, seed: int, sched_fifo: int, work: Path) -> dict[str, Any]:
+def run_can_fuzz(frames: int, seed: int, sched_fifo: int, work: Path,
+                 arm_s: float = 1.0) -> dict[str, Any]:
     from ehss_rt.bench.faults_can import run_child
 
-    spec = {"frames": frames, "seed": seed, "sched_fifo": sched_fifo, "work": str(work)}
+    spec = {"frames": frames, "seed": seed, "sched_fifo": sched_fifo, "work": str(work),
+            "arm_s": arm_s}
     out: dict[str, Any] = run_child("ehss_rt.bench.fuzz_can", spec, "fuzz (CAN frames)",
                                     300 + frames / 200)
     return out
@@ -147,6 +149,7 @@ def child(spec: dict[str, Any]) -> int:
 
     opts = parse_options(cfg.rig.options)
     limit = opts.reject_limit
+    Trial.arm_s = float(spec.get("arm_s", 1.0))
     tr = Trial(cfg_path, cfg, [], work)
     out: dict[str, Any] = {"frames": spec["frames"], "classes": {}}
     try:
