@@ -15,17 +15,20 @@ import pytest
 from netns_bench import run_bench
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
-# --arm-s 0.3: on this shared VM a lone SCHED_FIFO thread sleeping 1 ms sees a stall of
-# more than 5 ms about once per 1.3 s (measured: README "The CAN path"), each a load-made
-# `stale` at 1 kHz, so 1 s of fault-free tracking before each injection can take dozens
-# of attempts. A shorter arming window changes nothing these tests assert (the fault
-# injected into a tracking axis, its detection, the null, the reset); the README figures
-# use the default 1 s.
+# --rate-hz 100: on this shared VM a lone SCHED_FIFO thread sleeping 1 ms stalls more
+# than 5 ms about once per 1.3 s, and the hypervisor steals up to half the CPU at times
+# (measured: README "The CAN path"); at 1 kHz each such stall is a load-made `stale`,
+# and in the full host suite the axis could not be armed at all. As the vcan suite does
+# where the machine cannot keep 1 kHz (shared/notes), the CAN loop runs at a rate the
+# platform keeps; what these tests assert (the detection of each fault, the null on the
+# bus, the reset, the attribution of fuzz faults) does not depend on the rate. The
+# README's figures are the benchmark's at 1 kHz.
+RATE = ["--rate-hz", "100"]
 
 
 def test_can_fault_kinds_latch_reach_null_and_reset() -> None:
     out = run_bench(["faults", "--kinds", "can_valve_emcy,emulator_killed", "--repeat", "1",
-                     "--arm-s", "0.3"], 240)
+                     *RATE], 240)
     rows = {row["kind"]: row for row in out["rows"]}
     assert set(rows) == {"can_valve_emcy", "emulator_killed"}
     assert rows["can_valve_emcy"]["detected_by"] == ["rig_read (emcy_valve)"]
@@ -36,7 +39,8 @@ def test_can_fault_kinds_latch_reach_null_and_reset() -> None:
     assert set(killed["detected_by"]) <= set(killed["accepted"]), killed
     # counted from the end of the window of the detection that fired
     windows = {"stale": 3, "rig_read (stale)": 4}  # max_stale_periods, stale_limit - 1
-    assert killed["window_periods"] == windows.get(killed["detected_by"][0], 500), killed
+    # else a lost heartbeat: heartbeat_timeout_s 0.5 s at 100 Hz
+    assert killed["window_periods"] == windows.get(killed["detected_by"][0], 50), killed
     for row in rows.values():
         assert row["path"] == "can (netns udp_multicast)"
         assert row["tries"] == 1 and row["latched_every_time"], row

@@ -15,17 +15,19 @@ import pytest
 from netns_bench import run_bench
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
-# --arm-s 0.3: on this shared VM a lone SCHED_FIFO thread sleeping 1 ms sees a stall of
-# more than 5 ms about once per 1.3 s (measured: README "The CAN path"), each a load-made
-# `stale` at 1 kHz, so 1 s of fault-free tracking before each injection can take dozens
-# of attempts. A shorter arming window changes nothing these tests assert (the fault
-# injected into a tracking axis, its detection, the null, the reset); the README figures
-# use the default 1 s.
+# --rate-hz 100: on this shared VM a lone SCHED_FIFO thread sleeping 1 ms stalls more
+# than 5 ms about once per 1.3 s, and the hypervisor steals up to half the CPU at times
+# (measured: README "The CAN path"); at 1 kHz each such stall is a load-made `stale`,
+# and in the full host suite the axis could not be armed at all. As the vcan suite does
+# where the machine cannot keep 1 kHz (shared/notes), the CAN loop runs at a rate the
+# platform keeps; what these tests assert (the detection of each fault, the null on the
+# bus, the reset, the attribution of fuzz faults) does not depend on the rate. The
+# README's figures are the benchmark's at 1 kHz.
+RATE = ["--rate-hz", "100"]
 
 
 def test_can_fuzz_faults_only_where_the_protocol_says() -> None:
-    out = run_bench(["fuzz", "--messages", "0", "--can-frames", "400", "--arm-s", "0.3"],
-                    300)["can"]
+    out = run_bench(["fuzz", "--messages", "0", "--can-frames", "400", *RATE], 300)["can"]
     c = out["classes"]
     assert sum(c["ignore"]["sent"].values()) == 400
     t = out["targets"]

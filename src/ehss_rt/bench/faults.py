@@ -91,6 +91,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="SCHED_FIFO priority of the service's loop (0 = off)")
     p.add_argument("--arm-s", type=float, default=1.0,
                    help="CAN kinds: fault-free tracking that arms a try [s] (> 0)")
+    p.add_argument("--rate-hz", type=float, default=1000.0,
+                   help="CAN kinds: the loop rate of the service on the CAN rig [Hz]")
     p.add_argument("--kinds", default="all",
                    help="comma list of kinds, 'quick', 'can', 'can-quick' or 'all' "
                    "(see the module doc and bench/faults_can.py)")
@@ -380,6 +382,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("ehss-rt bench faults: --repeat must be >= 1")
     if not 0.0 < args.arm_s <= 60.0:
         raise SystemExit("ehss-rt bench faults: --arm-s must be in (0, 60]")
+    if not 10.0 <= args.rate_hz <= 10000.0:
+        raise SystemExit("ehss-rt bench faults: --rate-hz must be in [10, 10000]")
     from ehss_rt.bench.faults_can import CAN, run_can
 
     kinds = _kinds(args.kinds)
@@ -412,7 +416,8 @@ def run(args: argparse.Namespace) -> int:
 
             can_skipped = netns_unavailable_reason()
         if can_kinds and can_skipped is None:
-            rows += run_can(can_kinds, args.repeat, args.sched_fifo, work, args.arm_s)
+            rows += run_can(can_kinds, args.repeat, args.sched_fifo, work, args.arm_s,
+                            args.rate_hz)
     out = {
         "repeat": args.repeat, "rows": rows, "config_invalid": config_rows,
         "targets": {

@@ -99,7 +99,7 @@ def window_periods(label: str | None, cfg: Any) -> int:
         return round(opts.heartbeat_timeout_s / cfg.loop.period)
     return 0
 
-def config(sched_fifo: int) -> dict[str, Any]:
+def config(sched_fifo: int, rate_hz: float = 1000.0) -> dict[str, Any]:
     from ehss_drivers.options import UDP_MULTICAST_GROUP
 
     from ehss_rt.bench.can import _bench_config
@@ -108,6 +108,7 @@ def config(sched_fifo: int) -> dict[str, Any]:
     data["channel"] = {"enabled": True, "command_port": PORTS[0], "telemetry_port": PORTS[1]}
     data["controller"] = {"name": "proposed"}
     data["supervisor"] = {"velocity_max": 0.04}  # as the SIL kinds (faults.py)
+    data.setdefault("loop", {})["rate_hz"] = rate_hz
     return data
 
 
@@ -129,10 +130,10 @@ def run_child(module: str, spec: dict[str, Any], what: str, timeout: float) -> A
 
 
 def run_can(kinds: list[str], repeat: int, sched_fifo: int, work: Path,
-            arm_s: float = 1.0) -> list[dict[str, Any]]:
+            arm_s: float = 1.0, rate_hz: float = 1000.0) -> list[dict[str, Any]]:
     """All CAN kinds in one child inside a fresh private namespace; its summary rows."""
     spec = {"kinds": kinds, "repeat": repeat, "sched_fifo": sched_fifo, "work": str(work),
-            "arm_s": arm_s}
+            "arm_s": arm_s, "rate_hz": rate_hz}
     rows: list[dict[str, Any]] = run_child("ehss_rt.bench.faults_can", spec,
                                            "faults (CAN kinds)",
                                            120 + 60 * repeat * len(kinds))
@@ -538,7 +539,7 @@ def write_config(spec: dict[str, Any], name: str) -> tuple[Path, Any, dict[str, 
 
     from ehss_rt.config import config_from_dict
 
-    data = config(spec["sched_fifo"])
+    data = config(spec["sched_fifo"], float(spec.get("rate_hz", 1000.0)))
     cfg = config_from_dict(data, f"bench {name} config")
     cfg_path = Path(spec["work"]) / f"{name}.toml"
     cfg_path.write_text(tomli_w.dumps(data))

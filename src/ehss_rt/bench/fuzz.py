@@ -161,6 +161,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="SCHED_FIFO priority of the service's loop (0 = off)")
     p.add_argument("--arm-s", type=float, default=1.0,
                    help="CAN side: fault-free tracking before the frames [s] (> 0)")
+    p.add_argument("--rate-hz", type=float, default=1000.0,
+                   help="CAN side: the loop rate of the service on the CAN rig [Hz]")
     p.add_argument("--can-frames", type=int, default=0,
                    help="also N frames onto the CAN bus into the driver (bench/fuzz_can.py)")
 
@@ -175,6 +177,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("ehss-rt bench fuzz: --can-frames must be >= 0")
     if not 0.0 < args.arm_s <= 60.0:
         raise SystemExit("ehss-rt bench fuzz: --arm-s must be in (0, 60]")
+    if not 10.0 <= args.rate_hz <= 10000.0:
+        raise SystemExit("ehss-rt bench fuzz: --rate-hz must be in [10, 10000]")
     if args.messages == 0 and args.can_frames > 0:  # the CAN side alone (issue 9b)
         import tempfile
         from pathlib import Path
@@ -183,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
 
         with tempfile.TemporaryDirectory(prefix="ehss-fuzz-can-") as tmp:
             can_out = run_can_fuzz(args.can_frames, args.seed, args.sched_fifo, Path(tmp),
-                                   args.arm_s)
+                                   args.arm_s, args.rate_hz)
         print(json.dumps({"can": can_out}) if args.json else json.dumps({"can": can_out},
                                                                         indent=1))
         return 0
@@ -255,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
         with tempfile.TemporaryDirectory(prefix="ehss-fuzz-can-") as tmp:
             try:  # a CAN side that cannot run keeps the host link's figures
                 out["can"] = run_can_fuzz(args.can_frames, args.seed, args.sched_fifo,
-                                          Path(tmp), args.arm_s)
+                                          Path(tmp), args.arm_s, args.rate_hz)
             except RuntimeError as exc:
                 out["can"] = {"error": str(exc)[-2000:]}
     print(json.dumps(out) if args.json else json.dumps(out, indent=1))

@@ -54,11 +54,11 @@ RANGES = (0x080, 0x180, 0x200, 0x280, 0x380, 0x700)
 
 
 def run_can_fuzz(frames: int, seed: int, sched_fifo: int, work: Path,
-                 arm_s: float = 1.0) -> dict[str, Any]:
+                 arm_s: float = 1.0, rate_hz: float = 1000.0) -> dict[str, Any]:
     from ehss_rt.bench.faults_can import run_child
 
     spec = {"frames": frames, "seed": seed, "sched_fifo": sched_fifo, "work": str(work),
-            "arm_s": arm_s}
+            "arm_s": arm_s, "rate_hz": rate_hz}
     out: dict[str, Any] = run_child("ehss_rt.bench.fuzz_can", spec, "fuzz (CAN frames)",
                                     300 + frames / 200)
     return out
