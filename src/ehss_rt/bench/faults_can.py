@@ -107,6 +107,12 @@ def config(sched_fifo: int, rate_hz: float = 1000.0) -> dict[str, Any]:
     data = _bench_config(None, UDP_MULTICAST_GROUP, BUS_PORT, sched_fifo)
     data["channel"] = {"enabled": True, "command_port": PORTS[0], "telemetry_port": PORTS[1]}
     data["controller"] = {"name": "proposed"}
+    if rate_hz < 500.0:  # the paper's DSC filters (alpha 2 ms) need dt <= alpha: at a
+        # reduced rate the law of the vcan suite's reduced-rate runs (tests/vcan)
+        data["controller"] = {"name": "pid", "observer_bandwidth": 40.0}
+    # reject_window is in periods: keep it 1 s, as at 1 kHz (the CAN fuzz spaces its
+    # below-the-limit rejects by that second)
+    data["rig"]["options"]["reject_window"] = max(1, round(rate_hz))
     data["supervisor"] = {"velocity_max": 0.04}  # as the SIL kinds (faults.py)
     data.setdefault("loop", {})["rate_hz"] = rate_hz
     return data
