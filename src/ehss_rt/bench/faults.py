@@ -86,13 +86,10 @@ QUICK = ("position_frozen", "position_nan", "controller_diverged", "host_app_kil
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ehss_rt.bench.faults_can import add_can_arguments
+
     p.add_argument("--repeat", type=int, default=3, help="tries per kind (>= 1)")
-    p.add_argument("--sched-fifo", type=int, default=50,
-                   help="SCHED_FIFO priority of the service's loop (0 = off)")
-    p.add_argument("--arm-s", type=float, default=1.0,
-                   help="CAN kinds: fault-free tracking that arms a try [s] (> 0)")
-    p.add_argument("--rate-hz", type=float, default=1000.0,
-                   help="CAN kinds: the loop rate of the service on the CAN rig [Hz]")
+    add_can_arguments(p)
     p.add_argument("--kinds", default="all",
                    help="comma list of kinds, 'quick', 'can', 'can-quick' or 'all' "
                    "(see the module doc and bench/faults_can.py)")
@@ -380,10 +377,9 @@ def summarise(kind: str, tries: list[dict[str, Any]], window: str | None) -> dic
 def run(args: argparse.Namespace) -> int:
     if args.repeat < 1:
         raise SystemExit("ehss-rt bench faults: --repeat must be >= 1")
-    if not 0.0 < args.arm_s <= 60.0:
-        raise SystemExit("ehss-rt bench faults: --arm-s must be in (0, 60]")
-    if not 10.0 <= args.rate_hz <= 10000.0:
-        raise SystemExit("ehss-rt bench faults: --rate-hz must be in [10, 10000]")
+    from ehss_rt.bench.faults_can import check_can_arguments
+
+    check_can_arguments(args, "faults")
     from ehss_rt.bench.faults_can import CAN, run_can
 
     kinds = _kinds(args.kinds)

@@ -119,6 +119,23 @@ def config(sched_fifo: int, rate_hz: float = 1000.0) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------- parent
+def add_can_arguments(p: Any) -> None:
+    """--sched-fifo, --arm-s and --rate-hz of the benches with a CAN side."""
+    p.add_argument("--sched-fifo", type=int, default=50,
+                   help="SCHED_FIFO priority of the service's loop (0 = off)")
+    p.add_argument("--arm-s", type=float, default=1.0,
+                   help="CAN side: fault-free tracking that arms a try [s] (> 0)")
+    p.add_argument("--rate-hz", type=float, default=1000.0,
+                   help="CAN side: the loop rate of the service on the CAN rig [Hz]")
+
+
+def check_can_arguments(args: Any, what: str) -> None:
+    if not 0.0 < args.arm_s <= 60.0:
+        raise SystemExit(f"ehss-rt bench {what}: --arm-s must be in (0, 60]")
+    if not 10.0 <= args.rate_hz <= 10000.0:
+        raise SystemExit(f"ehss-rt bench {what}: --rate-hz must be in [10, 10000]")
+
+
 def run_child(module: str, spec: dict[str, Any], what: str, timeout: float) -> Any:
     """`python -m module SPEC` inside a fresh private namespace; its last JSON line."""
     from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason

@@ -157,12 +157,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=1, help="fuzz seed")
     p.add_argument("--warmup", type=int, default=1000,
                    help="fuzzed messages before the RSS baseline (first-use allocations)")
-    p.add_argument("--sched-fifo", type=int, default=50,
-                   help="SCHED_FIFO priority of the service's loop (0 = off)")
-    p.add_argument("--arm-s", type=float, default=1.0,
-                   help="CAN side: fault-free tracking before the frames [s] (> 0)")
-    p.add_argument("--rate-hz", type=float, default=1000.0,
-                   help="CAN side: the loop rate of the service on the CAN rig [Hz]")
+    from ehss_rt.bench.faults_can import add_can_arguments
+
+    add_can_arguments(p)
     p.add_argument("--can-frames", type=int, default=0,
                    help="also N frames onto the CAN bus into the driver (bench/fuzz_can.py)")
 
@@ -175,10 +172,9 @@ def _lateness(svc: Any, lo: int, hi: int) -> np.ndarray:
 def run(args: argparse.Namespace) -> int:
     if args.can_frames < 0:
         raise SystemExit("ehss-rt bench fuzz: --can-frames must be >= 0")
-    if not 0.0 < args.arm_s <= 60.0:
-        raise SystemExit("ehss-rt bench fuzz: --arm-s must be in (0, 60]")
-    if not 10.0 <= args.rate_hz <= 10000.0:
-        raise SystemExit("ehss-rt bench fuzz: --rate-hz must be in [10, 10000]")
+    from ehss_rt.bench.faults_can import check_can_arguments
+
+    check_can_arguments(args, "fuzz")
     if args.messages == 0 and args.can_frames > 0:  # the CAN side alone (issue 9b)
         import tempfile
         from pathlib import Path
