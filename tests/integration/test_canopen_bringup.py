@@ -64,6 +64,15 @@ class Pair:
             time.sleep(0.002)
         return errors
 
+    def until_clear(self, seconds: float = 3.0) -> list[str]:
+        """Periods until the driver's conditions clear (the emulator's thread answers a
+        reset when it gets the CPU: timing is not under test), at most `seconds`."""
+        deadline = time.monotonic() + seconds
+        self.periods(10)
+        while (cond := self.rig.stats()["conditions"]) and time.monotonic() < deadline:
+            self.periods(5)
+        return cond
+
     def close(self) -> None:
         self.rig.close()
         self.emu.stop()
@@ -195,8 +204,7 @@ def test_rpdo_deadline_and_nmt_stop_fault_the_axis(pair_factory):
     errors = p.periods(10)
     assert any("0x8250" in e.message for e in errors), errors
     p.rig.on_reset()
-    p.periods(10)
-    assert p.rig.stats()["conditions"] == []
+    assert p.until_clear() == []
     # NMT stop of the valve from another master: its heartbeat says stopped
     stopper = can.Bus(interface="virtual", channel=p.channel)
     stopper.send(can.Message(arbitration_id=0, data=[cia.NMT_STOP, 2], is_extended_id=False))
@@ -205,5 +213,4 @@ def test_rpdo_deadline_and_nmt_stop_fault_the_axis(pair_factory):
     assert any(e.code in ("nmt_valve", "stale") for e in errors), errors
     assert "nmt_valve" in p.rig.stats()["conditions"]
     p.rig.on_reset()  # restarts the node (NMT start)
-    p.periods(30)
-    assert p.rig.stats()["conditions"] == []
+    assert p.until_clear() == []
