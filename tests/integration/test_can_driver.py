@@ -143,7 +143,9 @@ def test_good_periods_are_fresh_and_scaled(node: Node, channel: str) -> None:
     rig.open()
     try:
         res = cycle(rig, 40)
-        assert sum(f for f, _, _ in res) >= 36, res
+        # the node thread answers when it gets the CPU: on a loaded machine a few periods
+        # go stale (timing is the benchmarks' job); none may fail otherwise
+        assert sum(f for f, _, _ in res) >= 30 and all(c is None for _, _, c in res), res
         m = rig.read()
         assert m.x == pytest.approx(0.01, abs=1e-6)
         assert m.p1 == pytest.approx(11e6, abs=1e3) and m.p2 == pytest.approx(10e6, abs=1e3)

@@ -31,6 +31,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ehss_rt.procs import stop_process
+
 PORTS = (7420, 7421)  # host link inside the private namespace
 BUS_PORT = 45127  # udp_multicast port inside the private namespace
 EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
@@ -405,16 +407,9 @@ class Trial:
             self.client.close()
         tails = {}
         for name, p in (("service", self.svc), ("emulator", self.emu)):
-            if p.poll() is None:
-                p.send_signal(signal.SIGCONT)
-                p.send_signal(signal.SIGTERM)
-            try:
-                _, err = p.communicate(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                _, err = p.communicate()
+            _, err = stop_process(p)
             if p.returncode not in (0, -15):
-                tails[name] = f"exit {p.returncode}: {(err or '')[-300:]}"
+                tails[name] = f"exit {p.returncode}: {err[-300:]}"
         self.obs.close()
         return tails
 

@@ -84,14 +84,13 @@ def lockstep_run(scenario: str, controller: str, reference: str, duration: float
         st = _start(svc)
         k0 = round((st["t0"] + float(st.get("approach_s") or 0.0)) / svc.period)
         k_end = k0 + round(duration / svc.period)
-        k_freeze = None
+        freeze = None
         if freeze_at is not None:
             out_t = _moving_after(reference, freeze_at)
             k_target = k0 + round(out_t / svc.period)
             while svc.k < k_target and svc.running:
                 time.sleep(0.0002)
-            k_freeze = svc.k
-            rig.inject("freeze")
+            freeze = rig.inject("freeze")  # counted from the period that first reads it
         while svc.k < k_end and svc.sup.fault_code == 0 and svc.running:
             time.sleep(0.002)
         sup = svc.sup
@@ -100,9 +99,10 @@ def lockstep_run(scenario: str, controller: str, reference: str, duration: float
             "fault": FAULT_CODES[sup.fault_code] if sup.fault_code else None,
             "closest_mm": round(sup.motion.closest * 1e3, 4) if sup.motion else None,
         }
-        if k_freeze is not None:
+        if freeze is not None:
             out["freeze_t_s"] = round(out_t, 3)
-            out["periods_to_trip"] = sup.fault_period - k_freeze if sup.fault_code else None
+            seen = sup.fault_code and freeze.first_read >= 0
+            out["periods_to_trip"] = sup.fault_period - freeze.first_read if seen else None
         return out
     finally:
         svc.stop()

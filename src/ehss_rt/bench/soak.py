@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import subprocess
 import sys
 import tempfile
@@ -28,6 +27,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from ehss_rt.procs import stop_process
 
 PORTS = (7410, 7411)  # inside the private namespace: nothing else there uses them
 
@@ -182,13 +183,7 @@ def run(args: argparse.Namespace) -> int:
                     p = procs.get(name)
                     if p is None:
                         continue
-                    if p.poll() is None:
-                        p.send_signal(signal.SIGTERM)
-                    try:
-                        o, e = p.communicate(timeout=30)
-                    except subprocess.TimeoutExpired:
-                        p.kill()
-                        o, e = p.communicate()
+                    o, e = stop_process(p, timeout=30)
                     outs[name] = (p.returncode, o, e)
         result = _summarise(work, outs, rss, read_mcap)
     result["minutes"] = args.minutes
