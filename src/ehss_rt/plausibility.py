@@ -15,9 +15,12 @@ so over one period the piston moves, by the model,
 
 with Ksv u seen through the spool's first-order lag `spool_tau_s` (a valve's datasheet
 bandwidth; a chattering command makes no net flow through a lagging spool, though the
-sign-dependent root of eq. (2) would say so). The compressibility term makes a piston
-against a stop, where the flow only raises
-the pressure, predict no motion.
+sign-dependent root of eq. (2) would say so). The lag is itself uncertain, and under a
+chattering command the net flow depends on it (a 3 ms model of an ideal spool implied
+0.16 mm where the piston moved 0.02 mm: a false trip at a trajectory's end), so the
+flow is summed twice, through the lag and with none, and the smaller implication wins.
+The compressibility term makes a piston against a stop, where the flow only raises the
+pressure, predict no motion.
 
 Robust to the model: beta_e and Ctl are seldom known better than a factor (the
 uncertain scenario has beta_e -40 %, Ctl +100 %), and with the valve wide open against
@@ -26,7 +29,8 @@ window of N periods the prediction is therefore the SMALLEST motion any beta_e i
 [beta_e / f, beta_e f] and Ctl in [Ctl / f, Ctl f] allows (f = `model_factor`): with
 F = sum of the valve-flow term, L = sum of the leakage term, D = P_L,k - P_L,k-N,
 
-    S_pred = min |F - l L - c D| over l in [1/f, f] x leakage, c in [1/f, f] x compress.
+    S_pred = min |F - l L - c D| over l in [1/f, f] x leakage, c in [1/f, f] x compress.,
+             and over F of the lagged and of the ideal spool
 
 (linear in l and c: the minimum sits on a corner of the box, or is 0 when the corners
 differ in sign). The measured path length sum|dx_meas| (not the net displacement: a
@@ -70,7 +74,8 @@ class MotionPlausibility:
         self._Ps = p.Ps
         # the spool follows the command with a lag: x_v' = (Ksv u - x_v) / tau (Euler)
         self._a = dt / (spool_tau_s + dt)
-        self._flow = [0.0] * n  # per-period valve-flow displacement [m]
+        self._flow = [0.0] * n  # per-period valve-flow displacement, lagged spool [m]
+        self._flow0 = [0.0] * n  # the same through an ideal spool (no lag) [m]
         self._leak = [0.0] * n  # per-period P_L (times kl gives the leakage) [Pa]
         self._pl_hist = [0.0] * n  # P_L of the samples in the window [Pa]
         self._path = [0.0] * n  # per-period |dx_meas| [m]
@@ -83,11 +88,12 @@ class MotionPlausibility:
         """Forget the window (after a bad sample, a state change, a reset)."""
         self._filled = 0
         self._i = 0
-        self._F = self._L = self._P = 0.0
+        self._F = self._F0 = self._L = self._P = 0.0
         self._x = self._pl = math.nan
         self._uf = 0.0
         for j in range(self.n):
-            self._flow[j] = self._leak[j] = self._pl_hist[j] = self._path[j] = 0.0
+            self._flow[j] = self._flow0[j] = self._leak[j] = self._pl_hist[j] = 0.0
+            self._path[j] = 0.0
         self.last_pred = self.last_meas = 0.0
 
     def implied(self, F: float, L: float, D: float) -> float:
@@ -116,8 +122,8 @@ class MotionPlausibility:
             self._x, self._pl = x, pl
             return False
         uf = self._uf = self._uf + self._a * (u_prev - self._uf)  # spool, in volts
-        dp = self._Ps - pl if uf > 0.0 else self._Ps + pl
-        q = self._kq * uf * math.sqrt(dp) if dp > 0.0 else 0.0
+        q = self._q(uf, pl)
+        q0 = self._q(u_prev, pl)
         dpath = abs(x - self._x)
         self._x = x
         i = self._i
@@ -125,6 +131,8 @@ class MotionPlausibility:
         if self._filled < self.n and self._filled == 0:
             self._pl0 = self._pl  # P_L at the start of the first window
         self._F += q - self._flow[i]
+        self._F0 += q0 - self._flow0[i]
+        self._flow0[i] = q0
         self._L += pl - self._leak[i]
         self._P += dpath - self._path[i]
         self._flow[i], self._leak[i], self._path[i] = q, pl, dpath
@@ -137,7 +145,8 @@ class MotionPlausibility:
                 return False
             pl_old = self._pl0
         # D = P_L now minus P_L one window ago (the sample before the window's first)
-        sp = self.implied(self._F, self._L, pl - pl_old)
+        D = pl - pl_old
+        sp = min(self.implied(self._F, self._L, D), self.implied(self._F0, self._L, D))
         sm = self._P
         self.last_pred, self.last_meas = sp, sm
         if sm < self.ratio * sp:  # disagreement; a trip if the implied motion is large
@@ -145,6 +154,11 @@ class MotionPlausibility:
                 self.closest = sp
             return sp > self.min_motion
         return False
+
+    def _q(self, u: float, pl: float) -> float:
+        """Valve-flow displacement of one period, eq. (2), spool at `u` volts."""
+        dp = self._Ps - pl if u > 0.0 else self._Ps + pl
+        return self._kq * u * math.sqrt(dp) if dp > 0.0 else 0.0
 
     def describe(self) -> str:
         return (
