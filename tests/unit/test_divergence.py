@@ -37,7 +37,7 @@ def test_nonfinite_weights_trip_and_laws_without_weights_never() -> None:
     sup = Supervisor(cfg.supervisor, DT)
     law = Period(cfg, DT, sup, "proposed").slot.ctrl
     assert law.adaptive_peak() == 0.0 and sup.diverged(law) == ""
-    law._W = (*law._W[:-1], math.nan)  # type: ignore[attr-defined]
+    law._W[-1] = math.nan  # type: ignore[attr-defined]
     assert law.adaptive_peak() == math.inf and "inf" in sup.diverged(law)
     pid = Period(cfg, DT, sup, "pid").slot.ctrl
     assert pid.adaptive_peak() == 0.0 and sup.diverged(pid) == ""

@@ -225,11 +225,10 @@ class RBFBackstepping(Controller):
 
     def adaptive_peak(self) -> float:
         """max |W_i_hat| over the three networks (20)(30)(40); inf if one is non-finite."""
-        W = self._W
-        t = sum(W)
-        if t - t != 0.0:  # NaN or inf among them
-            return math.inf
-        return max(max(W), -min(W))
+        W = self._W  # ndarray: its own max/min, no temporaries (a Python loop was 7 us)
+        hi, lo = float(W.max()), float(W.min())
+        peak = hi if hi > -lo else -lo
+        return peak if peak == peak else math.inf  # a NaN among them: NaN
 
     def _clear(self) -> None:
         self._s[:] = 0.0  # x2c, x3c, z1, z2, z3, x1_hat, x2_hat, x3_hat
