@@ -75,9 +75,16 @@ def test_serve_tracks_against_rig_emulator_in_another_process(
     # This test is about function across two processes, not timing: on a loaded 2-core
     # machine either process can be descheduled for tens of ms, so the freshness limit is
     # 100 ms here (20 periods at 200 Hz). The kill test below keeps the default limits.
-    final, emu_err = run_pair(netns, write_config(tmp_path, stale_limit=20), 4.0)
-    h = final["health"]
-    assert h["faults"] == 0, h["fault_counts"]
+    # Even so, this VM's scheduler stalls a process for >5 ms ~23 times in 30 s (README
+    # "Soak"): a run that latched a freshness fault (stale frames, a lost heartbeat) is
+    # run once more, and the function must show in a clean run.
+    for _ in range(2):
+        final, emu_err = run_pair(netns, write_config(tmp_path, stale_limit=20), 4.0)
+        h = final["health"]
+        why = str((final["status"].get("fault") or {}).get("message", ""))
+        if h["faults"] == 0 or not ("stale" in why or "heartbeat" in why):
+            break
+    assert h["faults"] == 0, (h["fault_counts"], final["status"].get("fault"))
     assert "rig-emulator: ready on udp_multicast" in emu_err
     rig = h["rig"]
     assert rig["bus"] == f"udp_multicast:{UDP_MULTICAST_GROUP}"
