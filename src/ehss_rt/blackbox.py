@@ -3,11 +3,11 @@ the `post_s` (1 s) after it, with the fault record and the whole config, into on
 file (ehss_rt.host.mcap_rec's layout; `ehss-host blackbox list|plot` reads them).
 
 A thread of its own, never the loop's: it watches the supervisor's latched-fault counter
-and last fault record (plain attributes the loop sets, kept past a reset) and reads the
-telemetry ring as a second reader, as the host link does (the ring holds 16.4 s, so a
-writer up to 5 s late still finds every sample; samples it did not find are counted in
-the file as ``lost``). Disk use is bounded: beyond `max_files` files or `max_mb`
-megabytes the oldest go first."""
+and its log of the last 64 fault records (set by the loop, kept past a reset; every fault
+gets its file, however fast they came) and reads the telemetry ring as a second reader,
+as the host link does (the ring holds 16.4 s, so a writer up to 5 s late still finds every
+sample; samples it did not find are counted in the file as ``lost``). Disk use is bounded:
+beyond `max_files` files or `max_mb` megabytes the oldest go first."""
 
 from __future__ import annotations
 
@@ -79,17 +79,19 @@ class BlackBox:
 
     def _watch(self) -> None:
         sup = self.svc.sup
-        n = sup.faults
-        if n == self._seen:
+        if sup.faults == self._seen:
             return
-        missed = n - self._seen - 1  # more than one latched between two looks
-        self._seen = n
-        rec = sup.last_fault  # kept past a reset
-        if rec is None:
-            return
-        self._pending.append({"fault": rec, "period": rec["period"], "latched_count": n,
-                              "missed": missed,
-                              "utc": time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())})
+        log = list(sup.fault_log)  # one C-level copy: the loop thread may append meanwhile
+        new = [(n, rec) for n, rec in log if n > self._seen]
+        if not new:
+            return  # counted, not yet logged: the next look has it
+        # older than the log holds (FAULT_LOG_LEN latched between two looks): said in the file
+        missed = new[0][0] - self._seen - 1
+        self._seen = new[-1][0]
+        utc = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        for i, (n, rec) in enumerate(new):
+            self._pending.append({"fault": rec, "period": rec["period"], "latched_count": n,
+                                  "missed": missed if i == 0 else 0, "utc": utc})
 
     def _write_due(self, force: bool) -> None:
         ring: TelemetryRing = self.svc.telemetry

@@ -40,6 +40,7 @@ until a `reset`; a late heartbeat does not resume motion by itself.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Literal
 
@@ -90,6 +91,7 @@ F_INTERNAL = FAULT_INDEX["internal"]
 F_FROZEN = FAULT_INDEX["frozen_sensor"]
 F_DIVERGED = FAULT_INDEX["controller_diverged"]
 FROZEN_MIN_PERIODS = 5  # the shortest frozen-sensor window that is checked
+FAULT_LOG_LEN = 64  # latched-fault records kept for the black box
 
 # faults after which the measurement or the rig cannot be trusted to close a hold loop
 _NULL_ONLY = frozenset(
@@ -248,7 +250,9 @@ class Supervisor:
         self.faults = 0  # latched faults so far
         self.fault_counts = [0] * len(FAULT_CODES)
         self.suppressed = 0  # fault conditions seen while already latched
-        self.last_fault: dict | None = None  # kept past a reset (the black box reads it)
+        # the latched faults' records with their count, newest last, kept past a reset: the
+        # black box reads every one it has not seen, however fast they came
+        self.fault_log: deque[tuple[int, dict]] = deque(maxlen=FAULT_LOG_LEN)
         self.rig_errors = 0  # rig I/O errors once a fault has latched (safe output kept on)
         self.holding = False  # latched fault with reaction hold still holding
         self.x_hold = 0.0
@@ -347,7 +351,7 @@ class Supervisor:
         reaction = self.cfg.heartbeat_reaction if code == F_HEARTBEAT else self.cfg.fault_reaction
         self.holding = reaction == "hold" and code not in _NULL_ONLY
         self.x_hold = x_good
-        self.last_fault = self.fault_dict()
+        self.fault_log.append((self.faults, self.fault_dict() or {}))
         if self.rig is not None:
             try:
                 self.rig.on_fault()

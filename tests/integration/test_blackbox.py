@@ -78,3 +78,30 @@ def test_each_latched_fault_leaves_a_bounded_file(tmp_path: Path) -> None:
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert png.stat().st_size > 10_000
+
+
+def test_faults_latched_between_two_looks_each_get_a_file(tmp_path: Path) -> None:
+    """The writer may look late (a loaded machine, a lock-step loop 50x real time): every
+    fault latched meanwhile still gets its own file, from the supervisor's fault log."""
+    cfg = config_from_dict({"loop": {"mode": "lockstep"}, "controller": {"name": "pid"},
+                            "blackbox": {"dir": str(tmp_path), "pre_s": 0.2, "post_s": 0.1}})
+    rig = SimRig.from_config(cfg)
+    svc = Service(cfg, rig)
+    box = BlackBox(svc, cfg.blackbox)  # not looking yet
+    svc.start()
+    try:
+        ks = [_fault_and_reset(svc, rig, kind, v)
+              for kind, v in (("nan", 0.0), ("p_range", 30e6), ("x_range", 0.5))]
+        box.start()
+        deadline = time.monotonic() + 10.0
+        while len(box.written) < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        box.stop()
+        svc.stop()
+    assert len(box.written) == 3 and not box.errors
+    files = list_files(tmp_path)
+    assert sorted(f["period"] for f in files) == ks
+    metas = [Recording.load(f["file"]).meta["blackbox"] for f in files]
+    assert sorted(m["latched_count"] for m in metas) == [1, 2, 3]
+    assert all(m["missed_before"] == 0 for m in metas)
