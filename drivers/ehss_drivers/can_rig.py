@@ -221,7 +221,9 @@ class CanRig(Rig):
             self.count["stale_periods"] += 1
             missing = self._need & ~self._got
             self.count["frames_missing"] += bin(missing).count("1")
-            self._consecutive_stale += 1
+            # before the first fresh period the supervisor's startup_grace_s owns the wait
+            if self.count["fresh_periods"]:
+                self._consecutive_stale += 1
             if self._consecutive_stale >= self.opts.stale_limit:
                 self._raise_once(
                     "stale",

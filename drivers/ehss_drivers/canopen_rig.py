@@ -416,7 +416,9 @@ class CanopenRig(Rig):
             self.count["stale_periods"] += 1
             missing = _NEED & ~self._got
             self.count["frames_missing"] += bin(missing).count("1")
-            self._consecutive_stale += 1
+            # before the first fresh period the supervisor's startup_grace_s owns the wait
+            if self.count["fresh_periods"]:
+                self._consecutive_stale += 1
             if self._consecutive_stale == self.opts.stale_limit:
                 names = [r for r, b in _BIT.items() if missing & b] or ["none (repeated)"]
                 self._queue("stale", f"{self._consecutive_stale} stale periods in a row "

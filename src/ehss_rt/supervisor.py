@@ -153,6 +153,12 @@ class SupervisorConfig(BaseModel):
     max_stale_periods: int = Field(
         3, ge=0, le=10000, description="stale/missing samples in a row tolerated"
     )
+    startup_grace_s: float = Field(
+        2.0, ge=0.0, le=60.0,
+        description="after start the first fresh measurement may take this long (a bus, "
+        "a device or an emulator still coming up; the axis cannot be activated meanwhile "
+        "and the valve is null); from the first fresh one on, max_stale_periods applies",
+    )
     host_heartbeat_timeout_s: float = Field(
         0.0, ge=0.0, le=3600.0, description="host watchdog armed at start; 0 = off"
     )
@@ -261,6 +267,8 @@ class Supervisor:
         self.u_max = cfg.u_max
         self.stale = 0
         self.last_seq = -1
+        self.seen_fresh = False  # no fresh measurement yet since start: the grace applies
+        self.grace_periods = max(cfg.max_stale_periods, round(cfg.startup_grace_s / period))
         self.x_lo = cfg.stroke_min - cfg.stroke_margin
         self.x_hi = cfg.stroke_max + cfg.stroke_margin
         self.p_lo, self.p_hi = cfg.pressure_min, cfg.pressure_max
@@ -440,17 +448,23 @@ class Supervisor:
 
     def _stale(self, m: Measurement) -> bool:
         """A sample flagged stale or with the previous seq is tolerated
-        `max_stale_periods` times in a row."""
+        `max_stale_periods` times in a row; before the first fresh one since start,
+        `startup_grace_s` long."""
         if not m.fresh or m.seq == self.last_seq:
             self.stale += 1
-            if self.stale > self.cfg.max_stale_periods:
+            limit = self.cfg.max_stale_periods if self.seen_fresh else self.grace_periods
+            if self.stale > limit:
                 return True
         else:
             self.stale = 0
+            self.seen_fresh = True
         self.last_seq = m.seq
         return False
 
     def _stale_msg(self, m: Measurement) -> str:
+        if not self.seen_fresh:
+            return (f"no fresh measurement in the {self.stale} periods since start "
+                    f"(startup_grace_s={self.cfg.startup_grace_s:g}, seq={m.seq})")
         return (
             f"no fresh measurement for {self.stale} periods "
             f"(max_stale_periods={self.cfg.max_stale_periods}, seq={m.seq})"

@@ -68,6 +68,22 @@ def test_stale_tolerated_up_to_max_then_fault() -> None:
     assert sup2.check(_m(2)) == 0
 
 
+def test_startup_grace_before_the_first_fresh_measurement() -> None:
+    """A bus still coming up: no fresh sample for up to startup_grace_s after start is no
+    fault; beyond it, a stale fault that says so; after the first fresh one, the usual
+    max_stale_periods."""
+    cfg = SupervisorConfig(max_stale_periods=3, startup_grace_s=0.05)
+    sup = Supervisor(cfg, 1e-3)
+    assert [sup.check(_m(0, fresh=False)) for _ in range(50)] == [0] * 50
+    assert sup.check(_m(0, fresh=False)) == F_STALE  # the 51st
+    assert "since start" in sup.describe(F_STALE, _m(0, fresh=False))
+    sup = Supervisor(cfg, 1e-3)
+    assert [sup.check(_m(0, fresh=False)) for _ in range(40)] == [0] * 40
+    assert sup.check(_m(1)) == 0  # the first fresh one ends the grace
+    assert [sup.check(_m(1)) for _ in range(4)] == [0, 0, 0, F_STALE]
+    assert "max_stale_periods=3" in sup.describe(F_STALE, _m(1))
+
+
 def test_limit_clamps_and_slews() -> None:
     sup = Supervisor(SupervisorConfig(u_max=5.0, slew_v_per_s=1000.0), 1e-3)  # 1 V/period
     assert sup.limit(3.0) == 1.0
