@@ -170,7 +170,8 @@ def run_case_compiled(case: RunCase, config: Config | None = None) -> RunResult:
 
     ind = case_indices(case, T, Y, XD, U)
     ind["nonfinite"] = bool(ctrl.nonfinite)
-    res = RunResult(case, ind, str(getattr(ctrl, "gains_source", "")), wall, n)
+    res = RunResult(case, ind, str(getattr(ctrl, "gains_source", "")), wall, n,
+                    ctrl.adaptive_peak())
     if case.record:
         res.t, res.xd, res.y, res.u = (array("d", a.tobytes()) for a in (T, XD, Y, U))
     if case.record and case.record_extra:

@@ -238,6 +238,7 @@ def run_task(task: Task) -> dict[str, Any]:
         "end_stop": end_stop,
         "rings": rings,
         "ring_rms_mm": ring_level,
+        "W_end": res.W_end,
         "simulated_s": case.duration,
         "cpu_s": time.process_time() - c0,  # the whole task, on the worker's core
     }

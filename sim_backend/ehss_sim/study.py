@@ -114,6 +114,7 @@ class RunResult:
     gains_source: str
     wall_s: float
     steps: int
+    W_end: float = 0.0  # max |W_hat| at the run's end (Controller.adaptive_peak; 0: none)
     t: array = field(default_factory=lambda: array("d"))
     xd: array = field(default_factory=lambda: array("d"))
     y: array = field(default_factory=lambda: array("d"))
@@ -220,7 +221,8 @@ def run_case(case: RunCase, config: Config | None = None) -> RunResult:
 
     ind = case_indices(case, T, Y, XD, U)
     ind["nonfinite"] = bool(ctrl.nonfinite)
-    res = RunResult(case, ind, str(getattr(ctrl, "gains_source", "")), wall, n)
+    res = RunResult(case, ind, str(getattr(ctrl, "gains_source", "")), wall, n,
+                    ctrl.adaptive_peak())
     if case.record:
         res.t, res.xd, res.y, res.u = T, XD, Y, U
     if rec:

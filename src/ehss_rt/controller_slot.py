@@ -26,6 +26,7 @@ from pydantic import BaseModel, ValidationError
 from ehss_rt.config import Config, ConfigError
 from ehss_rt.controllers import gains_model, make_controller
 from ehss_rt.controllers.base import Controller
+from ehss_rt.controllers.bounds import out_of_bounds
 from ehss_rt.errors import ServiceError, first_error
 from ehss_rt.signals import RefSample, State
 from ehss_rt.telemetry import CONTROLLER_INDEX
@@ -88,6 +89,9 @@ class ControllerSlot:
         except ValidationError as exc:
             key, msg = first_error(exc)
             raise ServiceError("bad_gains", f"{name}.{key}: {msg}") from None
+        why = out_of_bounds(name, gains) if self.config.controller.measured_gain_bounds else ""
+        if why:
+            raise ServiceError("bad_gains", f"{name}.{why}")
         return name, merged
 
     # --- loop thread -------------------------------------------------------------------

@@ -30,6 +30,7 @@ import time
 
 from ehss_rt.commands import COMMANDS_PER_PERIOD, OPS, Request
 from ehss_rt.config import Config, ConfigError
+from ehss_rt.controllers.bounds import out_of_bounds
 from ehss_rt.errors import ServiceError
 from ehss_rt.loop import FixedRateLoop, Histogram
 from ehss_rt.period import Period
@@ -56,6 +57,7 @@ class Service:
 
     def __init__(self, config: Config, rig: Rig | None = None) -> None:
         self.config = config
+        check_gain_bounds(config)
         dt = config.loop.period
         if rig is None:
             try:
@@ -391,3 +393,14 @@ class Service:
 
 
 __all__ = ["OPS", "Service", "ServiceError"]
+
+
+def check_gain_bounds(config: Config) -> None:
+    """ConfigError if a [controller.<law>] gain is outside its measured stability bound
+    (controllers/bounds.py) and [controller] measured_gain_bounds is on."""
+    if not config.controller.measured_gain_bounds:
+        return
+    for section in ("pid", "dsc", "nn", "proposed"):
+        why = out_of_bounds(section, getattr(config.controller, section).model_dump())
+        if why:
+            raise ConfigError(f"controller.{section}.{why}")

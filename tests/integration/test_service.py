@@ -127,8 +127,9 @@ def test_bumpless_controller_switch_while_active(svc: Service) -> None:
         assert svc.call("select_controller", {"name": name}) == {"controller": name}
         # the switch lands in the loop's next period after the command is taken; in
         # lock-step the loop is unpaced and runs on while this thread holds no GIL, so
-        # allow up to 300 periods for it (measured: up to 40+ with the compiled laws)
-        cols = samples(svc, k0, k0 + 300)
+        # allow up to 3000 periods for it (measured: up to 40+ with the compiled laws on
+        # a quiet machine, beyond 300 once under load)
+        cols = samples(svc, k0, k0 + 3000)
         idx = CONTROLLER_INDEX[name]
         ks = cols["controller"].index(idx)  # first period of the new controller
         assert ks > 0
@@ -196,6 +197,10 @@ def test_bad_trajectory_and_gains_refused(svc: Service) -> None:
     with pytest.raises(ServiceError) as ei:
         svc.call("set_gains", {"controller": "pid", "gains": {"kp": -1.0}})
     assert ei.value.code == "bad_gains" and "kp" in ei.value.message
+    with pytest.raises(ServiceError) as ei:  # inside the schema, above the measured maximum
+        svc.call("set_gains", {"controller": "pid", "gains": {"kp": 50_000.0}})
+    assert ei.value.code == "bad_gains" and "pid.kp = 50000 is above its measured" in (
+        ei.value.message)
     out = svc.call("set_gains", {"controller": "pid", "gains": {"kp": 1500.0}})
     assert out["applied"] and out["gains"]["kp"] == 1500.0
     assert svc.core.slot.ctrl.kp == 1500.0

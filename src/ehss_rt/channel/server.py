@@ -31,6 +31,7 @@ from ehss_rt.channel.config import ChannelConfig
 from ehss_rt.channel.guard import check_exposure
 from ehss_rt.commands import OPS
 from ehss_rt.controllers import gains_model
+from ehss_rt.controllers.bounds import out_of_bounds
 from ehss_rt.errors import ServiceError, first_error
 from ehss_rt.telemetry import CONTROLLER_NAMES, FAULT_CODES, STATE_NAMES, TelemetryRing
 
@@ -395,6 +396,11 @@ class ChannelServer:
             key, msg = first_error(exc)
             raise m.MessageError("gains_out_of_bounds",
                                  f"{controller} gain {key!r}: {msg}") from None
+        cfg = getattr(self.service, "config", None)
+        why = out_of_bounds(controller, gains) if (
+            cfg is None or cfg.controller.measured_gain_bounds) else ""  # fmt: skip
+        if why:
+            raise m.MessageError("gains_out_of_bounds", f"{controller} gain {why}")
         return {k: checked[k] for k in gains}  # only what the host sent: no silent resets
 
     def _service(self, op: str, args: dict[str, Any] | None) -> dict[str, Any]:

@@ -20,7 +20,8 @@ DESCRIPTION = (
 )
 
 # Each module defines add_parser(subparsers) -> None.
-COMMAND_MODULES = ("study", "robustness", "serve", "identify", "bench", "emulator", "demo")
+COMMAND_MODULES = ("study", "robustness", "gain_bounds", "serve", "identify", "bench", "emulator",
+                   "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -114,6 +114,11 @@ class ControllerConfig(BaseModel):
         description="RBF centres of both NN laws (controllers/rbf.py): diagonal (7 per "
         "network, measured best in closed loop) or lattice (5/25/125, can approximate)",
     )
+    measured_gain_bounds: bool = Field(
+        True,
+        description="the service refuses gains outside their measured stability bounds "
+        "(controllers/bounds.py, data/gain_bounds.json), at start and in set_gains",
+    )
     pid: PIDGains = Field(default_factory=PIDGains)
     dsc: DSCGains = Field(default_factory=DSCGains)
     nn: NNGains = Field(default_factory=NNGains)
