@@ -11,7 +11,8 @@ while the axis tracks:
   spool stuck part-open that drives the piston to the stroke limit (the stroke guard);
 - the host link's `set_gains` (through Service.call, as a client's): an absurd
   adaptation rate gamma_i = 1e4 that makes the proposed law's weights blow up
-  (controller_diverged: the supervisor's weight_max check);
+  (controller_diverged: the supervisor's weight_max check; the service's measured gain
+  maxima, which would refuse it, are switched off for this bench);
 - real processes: the commanding host app (`ehss-host run`, its own process) killed
   with SIGKILL and frozen with SIGSTOP mid-run;
 - each config section invalid at start (`ehss-rt serve` as a process).
@@ -58,7 +59,8 @@ SIL = {
     "rig_status_bits": ("status", 4.0, "rig_status", None),
     "valve_stuck_open": ("stuck_valve", 10.0, "velocity", "velocity_trip"),
     "overrun_burst": ("slow", 0.0025, "overruns", "max_consecutive_overruns"),
-    # the host link's set_gains with an absurd adaptation rate gamma_i (in bounds: <= 1e4)
+    # the host link's set_gains with an absurd adaptation rate gamma_i (inside the schema,
+    # <= 1e4; above the measured maximum 160, which this bench's service has switched off)
     "controller_diverged": ("set_gains", 1e4, "controller_diverged", "weights_growth"),
     # a spool stuck at 6 V (57 mm/s: below velocity_trip) drives the piston to the stroke
     "stroke_limit_approached": ("stuck_valve", 6.0, "out_of_range", "stroke_travel"),
@@ -141,7 +143,9 @@ class Rig:
         from ehss_rt.service import Service
 
         self.cfg = config_from_dict({
-            "controller": {"name": "proposed"},
+            # the measured gain maxima off: they would refuse controller_diverged's
+            # set_gains (gamma_i = 1e4 > 160); this bench measures the check behind them
+            "controller": {"name": "proposed", "measured_gain_bounds": False},
             "channel": {"command_port": 0, "telemetry_port": 0},
             # as on a rig (deploy/README.md): the loop under SCHED_FIFO, so that on this
             # shared, loaded machine only the injected stall latches `overruns`
