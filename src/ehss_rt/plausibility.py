@@ -37,8 +37,15 @@ differ in sign). The measured path length sum|dx_meas| (not the net displacement
 sensor that reports motion of any kind is not frozen, and noise only adds to it) must
 be at least `ratio` of S_pred whenever S_pred > `min_motion_m`. A frozen sensor gives
 sum|dx_meas| -> 0 while the valve keeps moving the piston: it trips after about
-(1 - ratio) N periods of motion. README "Frozen position sensor" has the measured
-margin over the compare suite.
+(1 - ratio) N periods of motion.
+
+A frozen value is also seen sooner, without waiting for a window: while the measured x
+repeats exactly (dx_meas = 0, at least MIN_RUN periods in a row), the same smallest
+implied motion is summed over the run since the last change, and the check trips once it
+exceeds `min_motion_m` (measured 0 against an implied 0.15 mm: at 40 mm/s that is 4
+periods). A healthy sensor repeats its value only while the piston moves less than one
+quantum, and its noise changes it every period. README "Frozen position sensor" has the
+measured margin over the compare suite.
 """
 
 from __future__ import annotations
@@ -46,6 +53,8 @@ from __future__ import annotations
 import math
 
 from ehss_rt.model import HydraulicParams
+
+MIN_RUN = 3  # exact repeats of x in a row before the run check may trip (a repeated frame)
 
 
 class MotionPlausibility:
@@ -95,6 +104,10 @@ class MotionPlausibility:
             self._flow[j] = self._flow0[j] = self._leak[j] = self._pl_hist[j] = 0.0
             self._path[j] = 0.0
         self.last_pred = self.last_meas = 0.0
+        self.last_n = self.n  # periods the last verdict was taken over
+        self._run = 0  # periods in a row with x exactly repeated
+        self._rF = self._rF0 = self._rL = 0.0  # the run's sums (flows, leakage)
+        self._rpl0 = math.nan  # P_L of the last sample that moved
 
     def implied(self, F: float, L: float, D: float) -> float:
         """min |F - l L - c D| over the parameter box (module doc)."""
@@ -126,6 +139,8 @@ class MotionPlausibility:
         q0 = self._q(u_prev, pl)
         dpath = abs(x - self._x)
         self._x = x
+        if self._repeated(dpath, q, q0, pl):
+            return True
         i = self._i
         pl_old = self._pl_hist[i] if self._filled >= self.n else self._pl
         if self._filled < self.n and self._filled == 0:
@@ -148,12 +163,37 @@ class MotionPlausibility:
         D = pl - pl_old
         sp = min(self.implied(self._F, self._L, D), self.implied(self._F0, self._L, D))
         sm = self._P
-        self.last_pred, self.last_meas = sp, sm
+        self.last_pred, self.last_meas, self.last_n = sp, sm, self.n
         if sm < self.ratio * sp:  # disagreement; a trip if the implied motion is large
             if sp > self.closest:
                 self.closest = sp
             return sp > self.min_motion
         return False
+
+    def _repeated(self, dpath: float, q: float, q0: float, pl: float) -> bool:
+        """The run check (module doc): True when x has repeated exactly for MIN_RUN or
+        more periods while the valve implies more than min_motion_m since it last moved."""
+        if dpath != 0.0:
+            self._run = 0
+            self._rF = self._rF0 = self._rL = 0.0
+            self._rpl0 = pl
+            return False
+        if self._rpl0 != self._rpl0:  # no sample has moved since the reset
+            self._rpl0 = self._pl
+        self._run += 1
+        self._rF += q
+        self._rF0 += q0
+        self._rL += pl
+        if self._run < MIN_RUN:
+            return False
+        D = pl - self._rpl0
+        sp = min(self.implied(self._rF, self._rL, D), self.implied(self._rF0, self._rL, D))
+        if sp > self.closest:
+            self.closest = sp  # measured 0 against sp: how close a healthy run came
+        if sp <= self.min_motion:
+            return False
+        self.last_pred, self.last_meas, self.last_n = sp, 0.0, self._run
+        return True
 
     def _q(self, u: float, pl: float) -> float:
         """Valve-flow displacement of one period, eq. (2), spool at `u` volts."""
@@ -163,7 +203,7 @@ class MotionPlausibility:
     def describe(self) -> str:
         return (
             f"position sensor frozen: measured path {self.last_meas * 1e3:.4g} mm in the last "
-            f"{self.n} periods, valve flow and pressures imply at least "
+            f"{self.last_n} periods, valve flow and pressures imply at least "
             f"{self.last_pred * 1e3:.4g} mm (trip below {self.ratio:g} of it when > "
             f"{self.min_motion * 1e3:g} mm)"
         )

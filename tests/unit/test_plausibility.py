@@ -81,3 +81,32 @@ def test_the_check_is_off_where_its_window_is_too_few_periods_and_health_says_wh
     assert slow.sup.motion is None
     why = slow.health()["frozen_sensor_check"]
     assert why.startswith("off") and f">= {FROZEN_MIN_PERIODS}" in why
+
+
+def test_an_exactly_repeated_value_trips_once_the_valve_implies_min_motion() -> None:
+    """The run check: a frozen value at 3 V (~60 mm/s here) trips after 0.15 mm of implied
+    motion, a few periods, long before the 30-period window could."""
+    chk = _check()
+    u, pl = 3.0, 2e6
+    v = _flow_velocity(u, pl) - P.Ctl * pl / P.A
+    x = 0.0
+    for _ in range(100):
+        x += v * DT
+        assert not chk.update(x, (P.Ps + pl) / 2, (P.Ps - pl) / 2, u)
+    k = next(k for k in range(1, 100) if chk.update(x, (P.Ps + pl) / 2, (P.Ps - pl) / 2, u))
+    assert k == max(3, math.ceil(0.15e-3 / (v * DT) + 1e-9)), (k, v)
+    assert f"in the last {k} periods" in chk.describe()
+
+
+def test_a_quantised_slow_piston_repeats_its_value_without_tripping() -> None:
+    """0.2 mm/s with a 1 um quantum: x repeats for 4-5 periods at a time while the flow
+    implies exactly that motion; the run check sees < 1 quantum implied per run."""
+    chk = _check()
+    pl = 0.0  # no load: no leakage, whose factor-3 uncertainty would imply 0 motion
+    u = 3.0 * 0.2e-3 / (_flow_velocity(3.0, pl) - P.Ctl * pl / P.A)  # about 0.2 mm/s
+    v = _flow_velocity(u, pl) - P.Ctl * pl / P.A
+    y = 0.0
+    for _ in range(3000):
+        y += v * DT
+        assert not chk.update(round(y / 1e-6) * 1e-6, (P.Ps + pl) / 2, (P.Ps - pl) / 2, u)
+    assert 0.0 < chk.closest < 0.01e-3

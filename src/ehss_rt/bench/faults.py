@@ -262,7 +262,11 @@ def sil_trial(r: Rig, kind: str) -> dict[str, Any]:
         w = r.cfg.loop.max_consecutive_overruns
     elif window == "velocity_trip":  # the physics: until the piston is that fast
         vt = RUNAWAY_TRIP
-        ts, xs = cols["t"], cols["x"]
+        # dx/dt over the samples' read times, as the supervisor's (rig timestamps): the
+        # loop time plus the wake-up lateness (over loop times alone a late period reads
+        # fast, and the window ended up to 6 periods before the supervisor could see it)
+        ts = [t + lt * 1e-6 for t, lt in zip(cols["t"], cols["lateness_us"], strict=True)]
+        xs = cols["x"]
         w = next((j - i_obs for j in range(i_obs + 1, n)
                   if abs(xs[j] - xs[j - 1]) > vt * (ts[j] - ts[j - 1])), 0)
     elif window == "stroke_travel":  # until the measured x is beyond the stroke guard
