@@ -276,12 +276,18 @@ class FixedRateLoop:
     def running(self) -> bool:
         return self._running
 
-    def run(self, max_periods: int | None = None, apply_settings: bool = True) -> None:
-        """Run on the calling thread. Real-time settings are applied here (per thread)."""
+    def run(self, max_periods: int | None = None, apply_settings: bool = True,
+            before_first: Callable[[], None] | None = None) -> None:
+        """Run on the calling thread. Real-time settings are applied here (per thread),
+        then `before_first` (the service opens its rig there: the first period follows at
+        once, not after the settings' 30-60 ms of gc.collect, which outlasted a valve's
+        setpoint timeout); an exception from it ends the run before any period."""
         if apply_settings:
             self.rt = apply_rt(self.cfg)
         self._running = True
         try:
+            if before_first is not None:
+                before_first()
             if self.cfg.mode == "lockstep":
                 self._run_lockstep(max_periods)
             else:

@@ -95,28 +95,48 @@ class Service:
         """rig.open(), loop thread started; returns once the loop runs (state inactive)."""
         if self._started:
             raise ServiceError("already_started", "the service is already running")
-        try:
-            self.rig.open()
-        except Exception as exc:
-            raise ServiceError("rig_open", f"{type(exc).__name__}: {exc}") from None
-        self._started = True
-        self.sup.transition("start")
+        # the loop thread opens the rig after its real-time set-up, right before its first
+        # period (FixedRateLoop.run): the driver's null setpoint at open is then followed
+        # by the cyclic ones within a period, not after tens of ms of gc.collect
+        self._opened = threading.Event()
+        self._open_error: str | None = None
         self._thread = threading.Thread(target=self._thread_main, name="ehss-rt-loop", daemon=True)
         self._thread.start()
+        while not self._opened.wait(0.1):  # as long as rig.open takes (CANopen: seconds)
+            if not self._thread.is_alive():
+                raise ServiceError("rig_open", self.loop_error or "the loop thread ended")
+        if self._open_error is not None:
+            self._thread.join(timeout=5.0)
+            raise ServiceError("rig_open", self._open_error)
+        self._started = True
         deadline = time.monotonic() + 5.0
         while self.k == 0 and self._thread.is_alive() and time.monotonic() < deadline:
             time.sleep(0.001)
 
+    def _open_rig(self) -> None:
+        try:
+            self.rig.open()
+        except BaseException as exc:
+            self._open_error = f"{type(exc).__name__}: {exc}"
+            raise
+        finally:
+            if self._open_error is None:
+                self.sup.transition("start")
+            self._opened.set()
+
     def _thread_main(self) -> None:
         try:
-            self.loop.run()
+            self.loop.run(before_first=self._open_rig)
         except BaseException as exc:  # the loop itself failed: leave the valve safe
+            if self._open_error is not None:
+                return  # nothing opened: start() raises it
             self.loop_error = f"{type(exc).__name__}: {exc}"
         finally:
-            try:
-                self.rig.safe_output()
-            except Exception as exc:
-                self.loop_error = self.loop_error or f"safe_output: {exc}"
+            if self._open_error is None:
+                try:
+                    self.rig.safe_output()
+                except Exception as exc:
+                    self.loop_error = self.loop_error or f"safe_output: {exc}"
 
     def stop(self) -> dict:
         """Valve null, loop joined, rig closed; returns the final statistics."""

@@ -92,6 +92,7 @@ F_FROZEN = FAULT_INDEX["frozen_sensor"]
 F_DIVERGED = FAULT_INDEX["controller_diverged"]
 FROZEN_MIN_PERIODS = 5  # the shortest frozen-sensor window that is checked
 FAULT_LOG_LEN = 64  # latched-fault records kept for the black box
+SETTLED_PERIODS = 10  # fresh samples in a row that end the start-up grace
 
 # faults after which the measurement or the rig cannot be trusted to close a hold loop
 _NULL_ONLY = frozenset(
@@ -155,9 +156,10 @@ class SupervisorConfig(BaseModel):
     )
     startup_grace_s: float = Field(
         2.0, ge=0.0, le=60.0,
-        description="after start the first fresh measurement may take this long (a bus, "
-        "a device or an emulator still coming up; the axis cannot be activated meanwhile "
-        "and the valve is null); from the first fresh one on, max_stale_periods applies",
+        description="after start, stale runs up to this long are tolerated until the "
+        "sensors have been fresh for 10 periods in a row or the axis is activated (a bus, a "
+        "device or an emulator still coming up, a cold process's first periods; the valve "
+        "is null meanwhile); then max_stale_periods applies",
     )
     host_heartbeat_timeout_s: float = Field(
         0.0, ge=0.0, le=3600.0, description="host watchdog armed at start; 0 = off"
@@ -267,7 +269,11 @@ class Supervisor:
         self.u_max = cfg.u_max
         self.stale = 0
         self.last_seq = -1
-        self.seen_fresh = False  # no fresh measurement yet since start: the grace applies
+        # start-up grace (startup_grace_s): until the sensors have been fresh for
+        # SETTLED_PERIODS in a row (a cold process's first periods are late and miss
+        # frames) or the axis is activated, stale runs up to grace_periods are tolerated
+        self.settled = False
+        self._fresh_run = 0
         self.grace_periods = max(cfg.max_stale_periods, round(cfg.startup_grace_s / period))
         self.x_lo = cfg.stroke_min - cfg.stroke_margin
         self.x_hi = cfg.stroke_max + cfg.stroke_margin
@@ -320,6 +326,8 @@ class Supervisor:
                 rig.on_deactivate()
             elif event == "reset":
                 rig.on_reset()
+        if event == "activate":
+            self.settled = True  # an active axis gets max_stale_periods, never the grace
         if event == "reset":
             self.fault_code = 0
             self.fault_message = ""
@@ -448,23 +456,26 @@ class Supervisor:
 
     def _stale(self, m: Measurement) -> bool:
         """A sample flagged stale or with the previous seq is tolerated
-        `max_stale_periods` times in a row; before the first fresh one since start,
+        `max_stale_periods` times in a row; after start, until the sensors have settled,
         `startup_grace_s` long."""
         if not m.fresh or m.seq == self.last_seq:
             self.stale += 1
-            limit = self.cfg.max_stale_periods if self.seen_fresh else self.grace_periods
+            self._fresh_run = 0
+            limit = self.cfg.max_stale_periods if self.settled else self.grace_periods
             if self.stale > limit:
                 return True
         else:
             self.stale = 0
-            self.seen_fresh = True
+            if not self.settled:
+                self._fresh_run += 1
+                self.settled = self._fresh_run >= SETTLED_PERIODS
         self.last_seq = m.seq
         return False
 
     def _stale_msg(self, m: Measurement) -> str:
-        if not self.seen_fresh:
-            return (f"no fresh measurement in the {self.stale} periods since start "
-                    f"(startup_grace_s={self.cfg.startup_grace_s:g}, seq={m.seq})")
+        if not self.settled:
+            return (f"sensors not settled after start: no fresh measurement for {self.stale} "
+                    f"periods (startup_grace_s={self.cfg.startup_grace_s:g}, seq={m.seq})")
         return (
             f"no fresh measurement for {self.stale} periods "
             f"(max_stale_periods={self.cfg.max_stale_periods}, seq={m.seq})"

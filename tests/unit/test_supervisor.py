@@ -55,33 +55,40 @@ def test_bad_measurement_codes(kw: dict, code: int) -> None:
 
 
 def test_stale_tolerated_up_to_max_then_fault() -> None:
-    sup = Supervisor(SupervisorConfig(max_stale_periods=2), 1e-3)
+    sup = Supervisor(SupervisorConfig(max_stale_periods=2, startup_grace_s=0.0), 1e-3)
     assert sup.check(_m(1)) == 0
     assert sup.check(_m(1)) == 0  # same seq: stale 1
     assert sup.check(_m(2, fresh=False)) == 0  # flagged stale: 2
     assert sup.check(_m(2)) == F_STALE  # 3rd in a row
     assert "3 periods" in sup.describe(F_STALE, _m(2))
-    sup2 = Supervisor(SupervisorConfig(max_stale_periods=1), 1e-3)
+    sup2 = Supervisor(SupervisorConfig(max_stale_periods=1, startup_grace_s=0.0), 1e-3)
     assert sup2.check(_m(1)) == 0
     assert sup2.check(_m(1)) == 0
     assert sup2.check(_m(2)) == 0  # fresh again resets the count
     assert sup2.check(_m(2)) == 0
 
 
-def test_startup_grace_before_the_first_fresh_measurement() -> None:
-    """A bus still coming up: no fresh sample for up to startup_grace_s after start is no
-    fault; beyond it, a stale fault that says so; after the first fresh one, the usual
-    max_stale_periods."""
+def test_startup_grace_until_the_sensors_settle() -> None:
+    """A bus still coming up, a cold process's first late periods: stale runs up to
+    startup_grace_s after start are no fault until the sensors have been fresh for 10
+    periods in a row (or the axis is activated); beyond the grace a stale fault that
+    says so; once settled, the usual max_stale_periods."""
     cfg = SupervisorConfig(max_stale_periods=3, startup_grace_s=0.05)
     sup = Supervisor(cfg, 1e-3)
     assert [sup.check(_m(0, fresh=False)) for _ in range(50)] == [0] * 50
     assert sup.check(_m(0, fresh=False)) == F_STALE  # the 51st
-    assert "since start" in sup.describe(F_STALE, _m(0, fresh=False))
+    assert "not settled after start" in sup.describe(F_STALE, _m(0, fresh=False))
     sup = Supervisor(cfg, 1e-3)
-    assert [sup.check(_m(0, fresh=False)) for _ in range(40)] == [0] * 40
-    assert sup.check(_m(1)) == 0  # the first fresh one ends the grace
+    assert [sup.check(_m(k)) for k in range(1, 6)] == [0] * 5  # fresh, not yet settled
+    assert [sup.check(_m(5)) for _ in range(20)] == [0] * 20  # still the grace
+    assert [sup.check(_m(k)) for k in range(6, 16)] == [0] * 10  # 10 in a row: settled
+    assert [sup.check(_m(15)) for _ in range(4)] == [0, 0, 0, F_STALE]
+    assert "max_stale_periods=3" in sup.describe(F_STALE, _m(15))
+    sup = Supervisor(cfg, 1e-3)
+    sup.transition("start")
+    assert sup.check(_m(1)) == 0
+    sup.transition("activate")  # an active axis never has the grace
     assert [sup.check(_m(1)) for _ in range(4)] == [0, 0, 0, F_STALE]
-    assert "max_stale_periods=3" in sup.describe(F_STALE, _m(1))
 
 
 def test_limit_clamps_and_slews() -> None:

@@ -547,7 +547,8 @@ def service_killed_trial(cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
             "restart_inactive": inactive, "restart_null_setpoints": null_only,
             "valve_rearmed_by_null": rearmed,
             "reset_ok": reset_ok and inactive and null_only,
-            "reset_error": None if reset_ok else getattr(tr, "error", ""),
+            "reset_error": None if reset_ok and inactive and null_only
+            else getattr(tr, "error", ""),
             "lost": 0, "blackbox_file": None}
 
 
