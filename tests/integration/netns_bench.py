@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from typing import Any
 
 import pytest
 from ehss_drivers.netns import netns_unavailable_reason
 
-EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+from ehss_rt.procs import EHSS_RT
 
 
 def run_bench(args: list[str], timeout: float) -> Any:

@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import pytest
 
-EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+from ehss_rt.procs import EHSS_RT
+
 KEYS = {"kind", "path", "detected_by", "expected", "window", "window_periods",
         "periods_to_safe_p50", "periods_to_safe_max", "from_observable_p50",
         "from_observable_max", "safe_every_time", "latched_every_time", "reset_ok", "tries",

@@ -7,12 +7,11 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import pytest
 from ehss_drivers.netns import netns_unavailable_reason
 
-EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+from ehss_rt.procs import EHSS_RT
 
 pytestmark = pytest.mark.slow
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -17,10 +16,9 @@ from ehss_sim.sim_rig import SimRig
 from ehss_rt.blackbox import BlackBox, list_files
 from ehss_rt.config import config_from_dict
 from ehss_rt.host.recording import Recording
+from ehss_rt.procs import EHSS_HOST as HOST
 from ehss_rt.service import Service
 from ehss_rt.telemetry import FAULT_INDEX
-
-HOST = [sys.executable, "-c", "import sys; from ehss_rt.host.cli import main; sys.exit(main())"]
 
 
 def _fault_and_reset(svc: Service, rig: SimRig, kind: str, value: float = 0.0) -> int:

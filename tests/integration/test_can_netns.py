@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -17,9 +16,10 @@ import tomli_w
 from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
 from ehss_drivers.options import UDP_MULTICAST_GROUP
 
+from ehss_rt.procs import EHSS_RT
+
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
 
-EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
 RATE = 200.0
 
 

@@ -4,9 +4,8 @@ runs are seeded, so the committed data/gain_bounds.json is what the study measur
 from __future__ import annotations
 
 import subprocess
-import sys
 
-EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+from ehss_rt.procs import EHSS_RT
 
 
 def test_the_package_holds_what_the_study_measures_for_pid() -> None:

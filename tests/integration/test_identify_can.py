@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -22,11 +21,12 @@ import pytest
 from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
 from ehss_drivers.options import UDP_MULTICAST_GROUP
 
+from ehss_rt.procs import EHSS_RT
+
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
 pytest.importorskip("scipy")
 tomli_w = pytest.importorskip("tomli_w")
 
-EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
 TRUTH = {"beta_e": 5.0e8, "B": 2000.0, "Ctl": 1.2e-12, "m": 650.0, "Fc": 200.0, "tau_v": 0.002}
 
 

@@ -20,8 +20,7 @@ from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
 from ehss_rt.channel.client import Client
 from ehss_rt.channel.guard import ExposureError, check_secret_key, is_loopback
 from ehss_rt.host.keys import keygen
-
-EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+from ehss_rt.procs import EHSS_RT
 
 
 def _serve(cfg: Path, *argv: str, timeout: float = 30.0) -> subprocess.CompletedProcess:

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -18,8 +17,7 @@ from channel_harness import running_service
 
 from ehss_rt.host.mcap_rec import read_mcap
 from ehss_rt.host.recording import Recording
-
-HOST = [sys.executable, "-c", "import sys; from ehss_rt.host.cli import main; sys.exit(main())"]
+from ehss_rt.procs import EHSS_HOST as HOST
 
 pytestmark = pytest.mark.slow
 

@@ -11,7 +11,6 @@ import contextlib
 import re
 import signal
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -24,11 +23,11 @@ import pytest
 from ehss_drivers import frames as F
 
 from ehss_rt.config import Config, load_config
+from ehss_rt.procs import EHSS_RT
 from ehss_rt.service import Service
 
 ROOT = Path(__file__).resolve().parents[2]
 VCAN_TOML = ROOT / "deploy" / "vcan.toml"
-EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
 START_TIMEOUT_S = 120.0
 
 # candump -L line: "(1702500000.123456) vcan0 183#393000000700"

@@ -33,6 +33,8 @@ import tomli_w
 from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
 from ehss_drivers.options import UDP_MULTICAST_GROUP
 
+from ehss_rt.procs import EHSS_RT
+
 ECHO_TX_ID = 0x7E0
 ECHO_RX_ID = 0x7E8
 
@@ -162,7 +164,7 @@ def _py() -> list[str]:
 
 def _ehss_rt() -> list[str]:
     """The `ehss-rt` command with this interpreter (works without the console script)."""
-    return [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+    return list(EHSS_RT)
 
 
 def _wait_json(proc: subprocess.Popen[str], timeout: float, what: str) -> dict[str, Any]:

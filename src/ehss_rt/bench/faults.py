@@ -36,17 +36,15 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
+from ehss_rt.procs import EHSS_HOST as HOST
+from ehss_rt.procs import EHSS_RT
 from ehss_rt.telemetry import CONTROLLER_INDEX, FAULT, FAULT_CODES, STATE_NAMES
-
-EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
-HOST = [sys.executable, "-c", "import sys; from ehss_rt.host.cli import main; sys.exit(main())"]
 
 # kind -> (SimFault kind, value, expected code, detection window name)
 SIL = {

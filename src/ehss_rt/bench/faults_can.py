@@ -31,11 +31,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ehss_rt.procs import stop_process
+from ehss_rt.procs import EHSS_RT, stop_process
 
 PORTS = (7420, 7421)  # host link inside the private namespace
 BUS_PORT = 45127  # udp_multicast port inside the private namespace
-EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
 EMCY_DEVICE_FAULT = 0xFF00  # manufacturer-specific device fault (as the canopen valve's)
 CAN_ERR_BUSOFF, CAN_ERR_RESTARTED = 0x040, 0x100  # linux/can/error.h (as can_rig.py)
 

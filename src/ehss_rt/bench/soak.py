@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ehss_rt.procs import stop_process
+from ehss_rt.procs import EHSS_HOST, EHSS_RT, stop_process
 
 PORTS = (7410, 7411)  # inside the private namespace: nothing else there uses them
 
@@ -131,8 +131,7 @@ def run(args: argparse.Namespace) -> int:
     if why is not None:
         raise SystemExit(f"ehss-rt bench soak: no private network namespace: {why}")
     seconds = args.minutes * 60.0
-    rt = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
-    host = [sys.executable, "-c", "import sys; from ehss_rt.host.cli import main; sys.exit(main())"]
+    rt, host = EHSS_RT, EHSS_HOST
     t_wall = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="ehss-soak-") as tmp:
         work = Path(args.out) if args.out else Path(tmp)
