@@ -36,25 +36,35 @@ def _fault_and_reset(svc: Service, rig: SimRig, kind: str, value: float = 0.0) -
     return k
 
 
-def test_each_latched_fault_leaves_a_bounded_file(tmp_path: Path) -> None:
-    bb_dir = tmp_path / "bb"
+def _three_faults(blackbox: dict, look_late: bool = False) -> tuple[list[int], BlackBox]:
+    """A lock-step PID service with the black box: nan, p_range, x_range latched and reset
+    in turn (the box starts looking only after all three if `look_late`); their periods
+    and the box, once it has written three files (or 10 s)."""
     cfg = config_from_dict({"loop": {"mode": "lockstep"}, "controller": {"name": "pid"},
-                            "blackbox": {"dir": str(bb_dir), "max_files": 2,
-                                         "pre_s": 1.0, "post_s": 0.5}})
+                            "blackbox": blackbox})
     rig = SimRig.from_config(cfg)
     svc = Service(cfg, rig)
-    svc.start()
     box = BlackBox(svc, cfg.blackbox)
-    box.start()
+    svc.start()
+    if not look_late:
+        box.start()
     try:
         ks = [_fault_and_reset(svc, rig, kind, v)
               for kind, v in (("nan", 0.0), ("p_range", 30e6), ("x_range", 0.5))]
+        if look_late:
+            box.start()
         deadline = time.monotonic() + 10.0
         while len(box.written) < 3 and time.monotonic() < deadline:
             time.sleep(0.01)
     finally:
         box.stop()
         svc.stop()
+    return ks, box
+
+
+def test_each_latched_fault_leaves_a_bounded_file(tmp_path: Path) -> None:
+    bb_dir = tmp_path / "bb"
+    ks, box = _three_faults({"dir": str(bb_dir), "max_files": 2, "pre_s": 1.0, "post_s": 0.5})
     assert len(box.written) == 3 and box.removed == 1 and not box.errors
     files = list_files(bb_dir)
     assert [f["code"] for f in files] == ["out_of_range", "out_of_range"]  # oldest went
@@ -81,22 +91,7 @@ def test_each_latched_fault_leaves_a_bounded_file(tmp_path: Path) -> None:
 def test_faults_latched_between_two_looks_each_get_a_file(tmp_path: Path) -> None:
     """The writer may look late (a loaded machine, a lock-step loop 50x real time): every
     fault latched meanwhile still gets its own file, from the supervisor's fault log."""
-    cfg = config_from_dict({"loop": {"mode": "lockstep"}, "controller": {"name": "pid"},
-                            "blackbox": {"dir": str(tmp_path), "pre_s": 0.2, "post_s": 0.1}})
-    rig = SimRig.from_config(cfg)
-    svc = Service(cfg, rig)
-    box = BlackBox(svc, cfg.blackbox)  # not looking yet
-    svc.start()
-    try:
-        ks = [_fault_and_reset(svc, rig, kind, v)
-              for kind, v in (("nan", 0.0), ("p_range", 30e6), ("x_range", 0.5))]
-        box.start()
-        deadline = time.monotonic() + 10.0
-        while len(box.written) < 3 and time.monotonic() < deadline:
-            time.sleep(0.01)
-    finally:
-        box.stop()
-        svc.stop()
+    ks, box = _three_faults({"dir": str(tmp_path), "pre_s": 0.2, "post_s": 0.1}, look_late=True)
     assert len(box.written) == 3 and not box.errors
     files = list_files(tmp_path)
     assert sorted(f["period"] for f in files) == ks
