@@ -116,14 +116,16 @@ def wait_fresh(svc: Service, n: int = 5, timeout: float = 60.0) -> None:
     wait_for(lambda: rig.count["fresh_periods"] >= n, timeout, f"{n} fresh CAN periods")
 
 
-def settle(svc: Service, timeout: float = 60.0, tries: int = 3) -> None:
+def settle(svc: Service, timeout: float = 60.0, tries: int = 3, clean: int = 20) -> None:
     """Until the loop runs clean: the emulator answers, no fault latched.
 
     Under TCG the first periods after start (and a caller thread importing modules over
     9p, holding the GIL) can go stale or let the valve's setpoint timeout expire: those
     are real, latched faults of a slow start, so the test resets them once the rig
-    answers again and then requires a clean loop: 5 fresh periods with no fault, at
-    most `tries` times (a slow start on a loaded host can stall more than once)."""
+    answers again and then requires a clean loop: `clean` fresh periods with no fault
+    (1 s at 20 Hz: with the supervisor's start-up grace no fault latches in the first
+    periods, and 5 had let a test start inside the start's stalls), at most `tries`
+    times (a slow start on a loaded host can stall more than once)."""
     wait_fresh(svc, 5, timeout)
     rig = svc.rig
     for _ in range(tries):
@@ -132,7 +134,7 @@ def settle(svc: Service, timeout: float = 60.0, tries: int = 3) -> None:
         if fault_code(svc) is not None:
             svc.call("reset", timeout=30)
         n = rig.count["fresh_periods"]
-        wait_fresh(svc, n + 5, timeout)
+        wait_fresh(svc, n + clean, timeout)
         if fault_code(svc) is None:
             return
     assert fault_code(svc) is None, svc.status()["fault"]
