@@ -97,7 +97,8 @@ def test_silent_commander_loses_claim_and_axis_holds(link: Any) -> None:
         assert wait_for(lambda: svc.status()["reference"]["mode"] == "hold", 2.0)
         st = svc.status()
         assert st["state"] == "active" and st["fault"] is None  # holding, not faulted
-        assert srv.counters.claims_lost == lost_before + 1
+        # counted by the request front, seen here with its next ping
+        assert wait_for(lambda: srv.counters.claims_lost == lost_before + 1, 1.0)
         with pytest.raises(ChannelError) as info:
             a.request("start")
         assert info.value.code == "not_claimed"
@@ -167,7 +168,8 @@ def test_malformed_input_is_answered_counted_and_changes_nothing(
             c.claim()
         try:
             before = snapshot(svc)
-            n_before = srv.counters.rejected[code]
+            # the request side's own count (the service process sees it at the next ping)
+            n_before = c.health()["channel"]["rejected_by_code"].get(code, 0)
             reply = raw_request(c, build())
             assert reply is not None, "no reply"
             assert reply["type"] == "error", reply

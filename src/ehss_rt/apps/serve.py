@@ -55,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     channel = None
+    link_s: dict[str, float] = {}  # host link start/stop: the loop runs meanwhile
     blackbox = None
     crashed = False
     try:
@@ -80,8 +81,9 @@ def run(args: argparse.Namespace) -> int:
             from ehss_rt.channel.server import ChannelServer
 
             channel = ChannelServer(svc, cfg.channel)
+            t_link = time.monotonic()
             try:
-                channel.start()
+                channel.start()  # the request front, a process of its own, takes ~1 s
             except (OSError, ValueError) as exc:
                 _log(f"host link: {exc}")
                 svc.stop()
@@ -92,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
             )
             if channel.insecure:
                 _log(channel.insecure)
+            link_s["start"] = round(time.monotonic() - t_link, 3)
         if args.activate:
             try:
                 svc.call("activate")
@@ -123,7 +126,9 @@ def run(args: argparse.Namespace) -> int:
                 )
     finally:
         if channel is not None:
+            t_link = time.monotonic()
             channel.stop()
+            link_s["stop"] = round(time.monotonic() - t_link, 3)
         final = svc.stop()
         if blackbox is not None:
             blackbox.stop()
@@ -131,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     final["tracking"] = _tracking(svc)
+    final["host_link_s"] = link_s
     final["signal"] = got[0] if got else None
     h = final["health"]
     lp = h["loop"]

@@ -56,6 +56,12 @@ class ChannelConfig(BaseModel):
     request_timeout_s: float = Field(
         1.0, gt=0.0, le=30.0, description="how long a request may wait for the loop"
     )
+    # issue 9: decode and validation of requests hold the GIL for up to hundreds of us;
+    # in a process of their own (channel/front.py) they cannot delay the loop
+    request_process: bool = Field(
+        True, description="receive and validate requests in a process of their own "
+        "(the request front); false: a thread in the service process"
+    )
 
     @model_validator(mode="after")
     def _distinct_ports(self) -> ChannelConfig:
