@@ -16,7 +16,9 @@ it, as docs/protocol.md says); the axis state, controller, reference and fault, 
 every millisecond by the service process, never change; the loop's lateness p99 under
 the fuzz vs an idle window of the same length in the same run; faults latched; the
 service process's RSS before and after. Targets: 100 % answered as specified;
-lateness ratio <= 1.2; 0 faults; RSS growth < 5 MB.
+lateness ratio <= 1.2; 0 faults; RSS growth < 5 MB. The request front's process
+(channel/front.py, where the requests are decoded and validated) has its RSS reported
+on its own, `front_rss_mb`.
 """
 
 from __future__ import annotations
@@ -43,11 +45,14 @@ WEIGHTS = (10, 10, 10, 3, 5, 10, 10, 10, 1, 10, 10)  # oversize: each waits for 
 ODD = ["\u0000", "\ud7ff", "\U0001f4a5", "e\u0301", "\u202e", "𝔁", "\ufeff", "ß" * 50]
 
 
-def rss_mb() -> float:
-    with open("/proc/self/status") as fh:
-        for line in fh:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
+def rss_mb(pid: int | str = "self") -> float:
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except FileNotFoundError:  # that process is gone
+        pass
     return math.nan
 
 
@@ -213,6 +218,8 @@ def run(args: argparse.Namespace) -> int:
             snap0 = _snapshot(svc)
             faults0 = svc.sup.faults
             rss0 = rss_mb()
+            front0 = r.srv.front_pid  # the request front (None: requests in this process)
+            front_rss0 = rss_mb(front0) if front0 is not None else math.nan
             # idle window, the fuzz, an idle window again: lateness from the ring, chunked;
             # the same probe (the rig's snapshot every millisecond, in this process) in
             # all three, so the idle baseline carries the probe's own GIL share too
@@ -227,6 +234,9 @@ def run(args: argparse.Namespace) -> int:
             res = q.get(timeout=30) if not q.empty() else {"error": "fuzzer gave no result"}
             lat_idle = np.concatenate([lat_idle, _collect(svc, 4.0, None, snap0, changed)])
             rss1 = rss_mb()
+            front1 = r.srv.front_pid
+            front_rss1 = rss_mb(front1) if front1 is not None else math.nan
+            front_info = r.srv.channel_health().get("request_front")
             faults = svc.sup.faults - faults0
         finally:
             r.close()
@@ -243,6 +253,11 @@ def run(args: argparse.Namespace) -> int:
                             "fuzz": round(float(np.median(lat_fuzz)), 1)},
         "faults": faults, "rss_mb": {"before": round(rss0, 1), "after": round(rss1, 1),
                                      "growth": round(rss1 - rss0, 2)},
+        # the request front's own process ([channel] request_process): reported, no target
+        "front_rss_mb": None if front0 is None else {
+            "before": round(front_rss0, 1), "after": round(front_rss1, 1),
+            "growth": round(front_rss1 - front_rss0, 2), "same_process": front0 == front1,
+            "front": front_info},
         "targets": {"answered_100pct": answered == args.messages and not res.get(
             "bad_replies") and res.get("unanswered", 1) == 0,
             "lateness_ratio_le_1_2": p99f <= 1.2 * p99i, "faults_0": faults == 0,

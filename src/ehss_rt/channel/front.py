@@ -149,8 +149,12 @@ def _pinned(cfg: ChannelConfig, endpoint: str | None) -> ChannelConfig:
     return cfg.model_copy(update={"command_port": int(port)})
 
 
+NICE = 5  # the loop's process wins a contended core (a rig's loop has SCHED_FIFO anyway)
+
+
 def main() -> int:
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+    os.nice(NICE)
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="ehss-rt front: %(levelname)s %(message)s")
     init = json.loads(sys.stdin.readline())
     cfg = _pinned(ChannelConfig.model_validate(init["channel"]), init.get("endpoint"))

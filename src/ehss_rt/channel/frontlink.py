@@ -41,6 +41,11 @@ log = logging.getLogger(__name__)
 
 START_S = 30.0  # a front that has not bound within this is given up (imports on a loaded box)
 RETRY_S = 1.0  # between attempts to restart a front that fails to start
+# GIL time of an answer, measured (service.health(): p95 290 us, its loop.stats()
+# percentiles; status/config/a call's hand-over: tens of us): an answer starts only
+# with that much of the loop's free time ahead
+HEALTH_S = 350e-6
+CALL_S = 60e-6
 # the front's start-up errors, raised here as the in-process server raises them
 _ERRORS: dict[str, type[Exception]] = {"OSError": OSError, "ExposureError": ExposureError,
                                        "ValueError": ValueError}
@@ -156,9 +161,9 @@ class FrontLink:
                 sock, proc = self._sock, self._proc
                 assert sock is not None and proc is not None
                 if sock.poll(50):  # GIL released while waiting
-                    if self.phase is not None:
-                        self.phase.wait_free()
-                    self._answer(sock, sock.recv())
+                    raw = sock.recv()
+                    self._wait_free(CALL_S)
+                    self._answer(sock, raw)
                     self._heard = time.monotonic()
                 elif self._stopping:
                     continue
@@ -168,6 +173,18 @@ class FrontLink:
                     self._lost(f"silent for {self.hang_s:g} s")
         except Exception:  # never silently: the loop's backup watchdog still holds
             log.exception("channel: back thread failed")
+
+    def _wait_free(self, need_s: float) -> None:
+        """Start only with `need_s` of the loop's free time ahead (channel/phase.py)."""
+        ph = self.phase
+        if ph is None:
+            return
+        for _ in range(3):  # a few periods at most: a stalled loop must not stall us
+            ph.wait_free()
+            free = ph.free_for()
+            if free >= need_s:
+                return
+            time.sleep(free)  # to the next quiet window; wait_free sleeps through it
 
     def _decode(self, raw: bytes) -> dict[str, Any]:
         if len(raw) > self.max_bytes:
@@ -190,6 +207,7 @@ class FrontLink:
             elif op == "status":
                 data = self.service.status()
             elif op == "health":
+                self._wait_free(HEALTH_S)
                 data = {**self.service.health(), "channel": self.channel_extra()}
             elif op == "config":
                 cfg = getattr(self.service, "config", None)
