@@ -44,9 +44,10 @@ def _front_lost_while_tracking(svc: Any, srv: Any, sig: int) -> None:
     with Client(endpoint, name="rig-pc") as a:
         a.claim(heartbeat=False)  # the loop's watchdog is fed by the front itself
         a.request("select_controller", name="pid")
-        a.request("load_trajectory", spec={"name": "exp-sine", "params": {}})
         a.request("activate")
-        a.request("start")
+        # the axis may rest where the previous test held it: a smooth move there first
+        a.request("load_trajectory", spec={"name": "exp-sine", "params": {}}, approach=True)
+        a.request("start", approach=True)
         assert svc.status()["reference"]["mode"] == "trajectory"
         os.kill(front["pid"], sig)
         counted = srv.counters.requests  # the front's last ping (the last 50 ms are lost)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import shutil
 import signal
 import subprocess
@@ -120,8 +121,11 @@ class FrontLink:
         sock = self.ctx.socket(zmq.PAIR)
         sock.linger = 0
         sock.bind(addr)
+        # The front runs no control law: without numba (its kernels come in with the
+        # controllers' gain models) it starts in 0.25 s with 55 MB, not 0.8 s with 200 MB
+        env = {**os.environ, "EHSS_RT_NO_JIT": "1"}
         proc = subprocess.Popen([sys.executable, "-m", "ehss_rt.channel.front"],
-                                stdin=subprocess.PIPE, text=True)
+                                stdin=subprocess.PIPE, text=True, env=env)
         assert proc.stdin is not None
         init = {"channel": self.cfg.model_dump(mode="json"), "back": addr,
                 "endpoint": endpoint, "counters": self.counters.snapshot()}
