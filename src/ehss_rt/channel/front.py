@@ -44,10 +44,27 @@ class ServiceGone(RuntimeError):
     """The service did not answer on the back link."""
 
 
-class _RemoteConfig:
-    """`service.config` as ChannelServer uses it: only model_dump, asked of the service."""
+class _Section:
+    """Attribute reads of one config section, from its JSON form (``cfg.controller.x``)."""
 
-    def __init__(self, proxy: ServiceProxy) -> None:
+    def __init__(self, data: dict[str, Any]) -> None:
+        self._data = data
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            v = self._data[name]
+        except KeyError:
+            raise AttributeError(name) from None
+        return _Section(v) if isinstance(v, dict) else v
+
+
+class _RemoteConfig(_Section):
+    """`service.config` as ChannelServer uses it: its settings as the service had them
+    when this front started (e.g. ``controller.measured_gain_bounds``), and `model_dump`
+    (the `config` request) asked of the service, as it is now."""
+
+    def __init__(self, proxy: ServiceProxy, data: dict[str, Any]) -> None:
+        super().__init__(data)
         self._proxy = proxy
 
     def model_dump(self, mode: str = "json") -> dict[str, Any]:
@@ -60,13 +77,10 @@ class ServiceProxy:
 
     telemetry = None  # no loop phase to keep out of here: the loop is in another process
 
-    def __init__(self, sock: zmq.Socket) -> None:
+    def __init__(self, sock: zmq.Socket, config: dict[str, Any]) -> None:
         self.sock = sock
         self._n = 0
-
-    @property
-    def config(self) -> _RemoteConfig:
-        return _RemoteConfig(self)
+        self.config = _RemoteConfig(self, config)
 
     def ask(self, op: str, wait_s: float = 2.0, **fields: Any) -> Any:
         """Send {n, op, ...}; the reply's data, or the error it carries raised."""
@@ -162,7 +176,7 @@ def main() -> int:
     back = ctx.socket(zmq.PAIR)
     back.linger = 1000
     back.connect(init["back"])
-    proxy = ServiceProxy(back)
+    proxy = ServiceProxy(back, init.get("config") or {})
     srv = FrontServer(proxy, cfg, ctx, init.get("counters") or {})
     stop = False
 

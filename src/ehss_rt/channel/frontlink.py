@@ -127,8 +127,10 @@ class FrontLink:
         proc = subprocess.Popen([sys.executable, "-m", "ehss_rt.channel.front"],
                                 stdin=subprocess.PIPE, text=True, env=env)
         assert proc.stdin is not None
+        cfg = getattr(self.service, "config", None)
         init = {"channel": self.cfg.model_dump(mode="json"), "back": addr,
-                "endpoint": endpoint, "counters": self.counters.snapshot()}
+                "endpoint": endpoint, "counters": self.counters.snapshot(),
+                "config": cfg.model_dump(mode="json") if cfg is not None else {}}
         proc.stdin.write(json.dumps(init) + "\n")
         proc.stdin.close()
         proc.stdin = None  # written and closed: communicate() must not flush it
