@@ -10,7 +10,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +18,7 @@ import zmq
 from channel_harness import raw_request, running_service, wait_for
 
 from ehss_rt.channel.client import ChannelError, Client
-
-EHSS_RT = [sys.executable, "-c", "import sys; from ehss_rt.cli import main; sys.exit(main())"]
+from ehss_rt.procs import EHSS_RT
 
 
 @pytest.fixture(scope="module")
