@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
             channel = ChannelServer(svc, cfg.channel)
             t_link = time.monotonic()
             try:
-                channel.start()  # the request front, a process of its own, takes ~1 s
+                channel.start()  # the request front, a process of its own, takes ~0.3-0.5 s
             except (OSError, ValueError) as exc:
                 _log(f"host link: {exc}")
                 svc.stop()
