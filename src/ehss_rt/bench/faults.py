@@ -132,7 +132,9 @@ class Rig:
     """One real-time Service + host link + black box + subscriber, reused across trials."""
 
     def __init__(self, workdir: Path, sched_fifo: int = 50,
-                 supervisor: dict[str, Any] | None = None) -> None:
+                 supervisor: dict[str, Any] | None = None,
+                 measured_gain_bounds: bool = True,
+                 loop_cpus: list[int] | None = None) -> None:
         from ehss_sim.sim_rig import SimRig
 
         from ehss_rt.blackbox import BlackBox
@@ -141,13 +143,11 @@ class Rig:
         from ehss_rt.service import Service
 
         self.cfg = config_from_dict({
-            # the measured gain maxima off: they would refuse controller_diverged's
-            # set_gains (gamma_i = 1e4 > 160); this bench measures the check behind them
-            "controller": {"name": "proposed", "measured_gain_bounds": False},
+            "controller": {"name": "proposed", "measured_gain_bounds": measured_gain_bounds},
             "channel": {"command_port": 0, "telemetry_port": 0},
             # as on a rig (deploy/README.md): the loop under SCHED_FIFO, so that on this
             # shared, loaded machine only the injected stall latches `overruns`
-            "loop": {"sched_fifo": sched_fifo, "gc": "freeze"},
+            "loop": {"sched_fifo": sched_fifo, "gc": "freeze", "cpu_affinity": loop_cpus or []},
             "supervisor": supervisor if supervisor is not None else FAULTS_SUPERVISOR,
             "blackbox": {"dir": str(workdir / "blackbox"), "max_files": 1000},
         })
@@ -395,7 +395,9 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="ehss-faults-") as tmp:
         work = Path(tmp)
         need = any(k in SIL or k in PROCESS for k in kinds)
-        r = Rig(work, args.sched_fifo) if need else None
+        # the measured gain maxima off: they would refuse controller_diverged's set_gains
+        # (gamma_i = 1e4 > 160); this bench measures the divergence check behind them
+        r = Rig(work, args.sched_fifo, measured_gain_bounds=False) if need else None
         try:
             for kind in kinds:
                 if kind == "config_invalid":

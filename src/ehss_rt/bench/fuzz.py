@@ -27,7 +27,9 @@ import argparse
 import json
 import math
 import multiprocessing as mp
+import os
 import random
+import signal
 import time
 from typing import Any
 
@@ -108,10 +110,13 @@ def mutate(rng: random.Random, gains: dict[str, float], max_bytes: int) -> tuple
 
 
 def _fuzzer(cmd: str, n: int, seed: int, gains: dict[str, float], max_bytes: int,
-            q: Any) -> None:
+            q: Any, cpus: list[int] | None = None) -> None:
     """Child process: claim, then N fuzzed messages; every reply checked."""
     from ehss_rt.channel.client import Client
     from ehss_rt.channel.messages import ERROR_CODES
+
+    if cpus:
+        os.sched_setaffinity(0, cpus)
 
     rng = random.Random(seed)
     out: dict[str, Any] = {"sent": 0, "ok": 0, "error": 0, "dropped_oversize": 0,
@@ -165,6 +170,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ehss_rt.bench.faults_can import add_can_arguments
 
     add_can_arguments(p)
+    p.add_argument("--isolate-loop", action="store_true",
+                   help="the loop on the last CPU, the request front and the fuzzer on the "
+                   "others (a rig's isolated core, deploy/README.md)")
     p.add_argument("--can-frames", type=int, default=0,
                    help="also N frames onto the CAN bus into the driver (bench/fuzz_can.py)")
 
@@ -201,8 +209,14 @@ def run(args: argparse.Namespace) -> int:
 
     t_wall = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="ehss-fuzz-") as tmp:
-        r = Rig(Path(tmp), args.sched_fifo, supervisor={})  # the default supervisor
+        cpus = sorted(os.sched_getaffinity(0))
+        loop_cpus, other = ([cpus[-1]], cpus[:-1]) if args.isolate_loop and len(cpus) > 1 \
+            else (None, None)
+        r = Rig(Path(tmp), args.sched_fifo, supervisor={},  # the default supervisor
+                loop_cpus=loop_cpus)
         svc = r.svc
+        if other and r.srv.front_pid is not None:
+            os.sched_setaffinity(r.srv.front_pid, other)
         try:
             if not r.track():
                 raise SystemExit(f"ehss-rt bench fuzz: the axis does not track: {r.last_error}")
@@ -215,6 +229,11 @@ def run(args: argparse.Namespace) -> int:
                 w.start()
                 w.join(600)
                 q.get(timeout=30)
+            # the telemetry ring holds one float object per field and sample once it has
+            # filled: 5.3 MB over its first 16.4 s, then flat (measured); the baseline is
+            # taken after it has wrapped, so the growth is the fuzz's, not the ring's
+            while svc.telemetry.head < svc.telemetry.capacity + 1000:
+                time.sleep(0.1)
             snap0 = _snapshot(svc)
             faults0 = svc.sup.faults
             rss0 = rss_mb()
@@ -227,9 +246,9 @@ def run(args: argparse.Namespace) -> int:
             lat_idle = _collect(svc, 4.0, None, snap0, changed)
             child = ctx.Process(target=_fuzzer, args=(
                 r.srv.command_endpoint, args.messages, args.seed, _gains(svc),
-                r.cfg.channel.max_message_bytes, q))
+                r.cfg.channel.max_message_bytes, q, other))
             child.start()
-            lat_fuzz = _collect(svc, None, child, snap0, changed)
+            lat_fuzz, pairs = _interleaved(svc, child, snap0, changed)
             child.join(30)
             res = q.get(timeout=30) if not q.empty() else {"error": "fuzzer gave no result"}
             lat_idle = np.concatenate([lat_idle, _collect(svc, 4.0, None, snap0, changed)])
@@ -247,8 +266,10 @@ def run(args: argparse.Namespace) -> int:
         "messages": args.messages, "fuzz": res,
         "answered_as_specified": answered, "answered_fraction": answered / args.messages,
         "rig_changed": changed[:5], "rig_changes": len(changed),
+        "isolate_loop": {"loop_cpus": loop_cpus, "front_and_fuzzer_cpus": other},
         "lateness_p99_us": {"idle": round(p99i, 1), "fuzz": round(p99f, 1),
                             "ratio": round(p99f / p99i, 3) if p99i > 0 else None},
+        "lateness_p99_paired": _paired(pairs),
         "lateness_p50_us": {"idle": round(float(np.median(lat_idle)), 1),
                             "fuzz": round(float(np.median(lat_fuzz)), 1)},
         "faults": faults, "rss_mb": {"before": round(rss0, 1), "after": round(rss1, 1),
@@ -260,7 +281,10 @@ def run(args: argparse.Namespace) -> int:
             "front": front_info},
         "targets": {"answered_100pct": answered == args.messages and not res.get(
             "bad_replies") and res.get("unanswered", 1) == 0,
-            "lateness_ratio_le_1_2": p99f <= 1.2 * p99i, "faults_0": faults == 0,
+            "lateness_ratio_le_1_2": p99f <= 1.2 * p99i,
+            "lateness_paired_ratio_le_1_2": (_paired(pairs).get("ratio_median") or math.inf)
+            <= 1.2,
+            "faults_0": faults == 0,
             "rss_growth_lt_5mb": rss1 - rss0 < 5.0, "rig_unchanged": not changed},
         "wall_s": round(time.perf_counter() - t_wall, 1),
     }
@@ -289,6 +313,31 @@ def _snapshot(svc: Any) -> dict[str, Any]:
             "mode": ref["mode"], "name": ref.get("name")}
 
 
+PAIR_S = 0.5  # fuzz / paused windows: a pause stays well inside heartbeat_timeout_s (1 s)
+
+
+def _interleaved(svc: Any, child: Any, snap0: dict, changed: list
+                 ) -> tuple[np.ndarray, list[tuple[float, float]]]:  # fmt: skip
+    """The fuzz's lateness, and (fuzz p99, paused p99) of adjacent PAIR_S windows: the
+    fuzzer is stopped (SIGSTOP) for every second window, so idle and fuzz alternate
+    every half second and the machine's drift (p99 idle moves 10x between minutes here)
+    falls out of each pair's ratio."""
+    fuzz, pairs = [], []
+    while child.is_alive():
+        f = _collect(svc, PAIR_S, child, snap0, changed)
+        fuzz.append(f)
+        if not child.is_alive():
+            break
+        os.kill(child.pid, signal.SIGSTOP)
+        try:
+            i = _collect(svc, PAIR_S, None, snap0, changed)
+        finally:
+            os.kill(child.pid, signal.SIGCONT)
+        if f.size >= 100 and i.size >= 100:
+            pairs.append((float(np.percentile(f, 99)), float(np.percentile(i, 99))))
+    return (np.concatenate(fuzz) if fuzz else np.zeros(0)), pairs
+
+
 def _collect(svc: Any, seconds: float | None, child: Any, snap0: dict | None = None,
              changed: list | None = None) -> np.ndarray:
     """Lateness of the periods in the window (from the ring, in chunks); the rig's
@@ -312,3 +361,16 @@ def _collect(svc: Any, seconds: float | None, child: Any, snap0: dict | None = N
             break
         time.sleep(0.001)
     return np.concatenate(out) if out else np.zeros(0)
+
+
+def _paired(pairs: list[tuple[float, float]]) -> dict[str, Any]:
+    """The interleaved windows' figures: the median over pairs of fuzz p99 / paused p99,
+    and the medians of each."""
+    if not pairs:
+        return {"pairs": 0}
+    r = [f / i for f, i in pairs if i > 0]
+    return {"pairs": len(pairs), "window_s": PAIR_S,
+            "ratio_median": round(float(np.median(r)), 3) if r else None,
+            "ratio_p75": round(float(np.percentile(r, 75)), 3) if r else None,
+            "fuzz_p99_median_us": round(float(np.median([f for f, _ in pairs])), 1),
+            "paused_p99_median_us": round(float(np.median([i for _, i in pairs])), 1)}
