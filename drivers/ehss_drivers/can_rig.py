@@ -36,6 +36,7 @@ from ehss_drivers.conditions import Conditions
 from ehss_drivers.options import CanRigOptions, parse_options
 from ehss_rt.loop import Histogram
 from ehss_rt.rig import Command, Measurement, Rig
+from ehss_rt.supervisor import SETTLED_PERIODS
 
 # Driver status bits in Measurement.status (the sensor's own 8 bits sit below).
 ST_STALE = 0x100
@@ -94,6 +95,8 @@ class CanRig(Rig):
         self._force = math.nan
         self._sensor_status = 0
         self._consecutive_stale = 0
+        self._fresh_run = 0  # fresh periods in a row
+        self._settled = False  # SETTLED_PERIODS fresh in a row seen (supervisor.py)
         self._rejects: deque[int] = deque(maxlen=self.opts.reject_limit)
         self._bus_errors: deque[int] = deque(maxlen=self.opts.bus_error_limit)
         self.cond = Conditions()
@@ -216,13 +219,16 @@ class CanRig(Rig):
             self.rtt_us.add((t_done - t_sync) * 1e6)
             self.count["fresh_periods"] += 1
             self._consecutive_stale = 0
+            self._fresh_run += 1
+            self._settled = self._settled or self._fresh_run >= SETTLED_PERIODS
             self._active.discard("stale")
         else:
             self.count["stale_periods"] += 1
             missing = self._need & ~self._got
             self.count["frames_missing"] += bin(missing).count("1")
-            # before the first fresh period the supervisor's startup_grace_s owns the wait
-            if self.count["fresh_periods"]:
+            # until the sensors have settled the supervisor's startup_grace_s owns the wait
+            self._fresh_run = 0
+            if self._settled:
                 self._consecutive_stale += 1
             if self._consecutive_stale >= self.opts.stale_limit:
                 self._raise_once(
@@ -409,6 +415,7 @@ class CanRig(Rig):
         d["periods"] = self.periods
         d["period_rtt_us"] = self.rtt_us.summary((50.0, 99.0))
         d["conditions"] = sorted(self._active | {f"emcy_{r}" for r in self._emcy})
+        d["settled"] = self._settled  # its stale_limit counts from here
         d["bus"] = f"{self.opts.interface}:{self.opts.channel}"
         d["last_bus_error"] = self.last_bus_error
         return d

@@ -44,6 +44,7 @@ from ehss_drivers.conditions import Conditions
 from ehss_rt.errors import ServiceError
 from ehss_rt.loop import Histogram
 from ehss_rt.rig import Command, Measurement, Rig, RigError
+from ehss_rt.supervisor import SETTLED_PERIODS
 
 # Driver status bits in Measurement.status (0 = all good; the valve's status word is in
 # stats()["status_word"])
@@ -101,6 +102,8 @@ class CanopenRig(Rig):
         self._reset_until = 0.0  # on_reset's grace ends (perf_counter), 0 = none
         self._have_sw = False  # a valve status word has arrived since open
         self._consecutive_stale = 0
+        self._fresh_run = 0  # fresh periods in a row
+        self._settled = False  # SETTLED_PERIODS fresh in a row seen (supervisor.py)
         self._rejects: deque[int] = deque(maxlen=self.opts.reject_limit)
         self.cond = Conditions()
         self._active = self.cond.active
@@ -412,12 +415,15 @@ class CanopenRig(Rig):
             self.rtt_us.add((t_done - t_sync) * 1e6)
             self.count["fresh_periods"] += 1
             self._consecutive_stale = 0
+            self._fresh_run += 1
+            self._settled = self._settled or self._fresh_run >= SETTLED_PERIODS
         else:
             self.count["stale_periods"] += 1
             missing = _NEED & ~self._got
             self.count["frames_missing"] += bin(missing).count("1")
-            # before the first fresh period the supervisor's startup_grace_s owns the wait
-            if self.count["fresh_periods"]:
+            # until the sensors have settled the supervisor's startup_grace_s owns the wait
+            self._fresh_run = 0
+            if self._settled:
                 self._consecutive_stale += 1
             if self._consecutive_stale == self.opts.stale_limit:
                 names = [r for r, b in _BIT.items() if missing & b] or ["none (repeated)"]
@@ -489,6 +495,7 @@ class CanopenRig(Rig):
         d["periods"] = self.periods
         d["period_rtt_us"] = self.rtt_us.summary((50.0, 99.0))
         d["conditions"] = self.conditions()
+        d["settled"] = self._settled  # its stale_limit counts from here
         d["valve_state"] = self.valve_state
         d["status_word"] = self.status_word
         d["control_word"] = _LADDER[self._level]

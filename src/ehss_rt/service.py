@@ -226,6 +226,8 @@ class Service:
 
     # ================================================================ the period ===
     def _on_overruns(self, k: int, n: int) -> None:
+        if not self.sup.settled:  # a cold process's first periods, valve null: counted only
+            return
         self._trip(
             F_OVERRUNS,
             f"{n} consecutive overruns (max_consecutive_overruns="

@@ -163,7 +163,11 @@ def test_missing_frames_are_stale_then_fault(node: Node, channel: str) -> None:
     rig = make_rig(channel, stale_limit=3)
     rig.open()
     try:
-        cycle(rig, 5)
+        for _ in range(20):  # the driver's stale_limit counts once the sensors settled
+            cycle(rig, 10)
+            if rig.stats()["settled"]:
+                break
+        assert rig.stats()["settled"]
         node.mode = "no_pressure"
         res = cycle(rig, 5)
         assert not any(f for f, _, _ in res)

@@ -81,8 +81,9 @@ def test_serve_tracks_against_rig_emulator_in_another_process(
     for _ in range(2):
         final, emu_err = run_pair(netns, write_config(tmp_path, stale_limit=20), 4.0)
         h = final["health"]
-        why = str((final["status"].get("fault") or {}).get("message", ""))
-        if h["faults"] == 0 or not ("stale" in why or "heartbeat" in why):
+        # a freshness fault may also have latched before `--activate` reset it (then the
+        # final status shows none): the fault counts say which kind it was
+        if h["faults"] == 0 or not set(h["fault_counts"]) <= {"stale", "rig_read"}:
             break
     assert h["faults"] == 0, (h["fault_counts"], final["status"].get("fault"))
     assert "rig-emulator: ready on udp_multicast" in emu_err
