@@ -270,7 +270,9 @@ class ChannelServer:
                         self._on_frames(router, frames)
                 else:
                     wait = 0.05 if phase is None else max(0.0, phase.free_for() - 50e-6)
-                    select.select([fd], [], [], min(0.05, wait))
+                    # wake for the commander's heartbeat deadline too: a lost claim holds
+                    # the axis on time, not up to 50 ms late (the front has no phase)
+                    select.select([fd], [], [], min(0.05, wait, self._claim_due_in()))
                 if monitor.poll(0):
                     self._on_monitor(monitor)
                 self._check_claim()
@@ -418,6 +420,13 @@ class ChannelServer:
             # Only an active axis can hold; any other state is already safe.
             with contextlib.suppress(Exception):
                 self.service.call("hold", None, timeout=self.cfg.request_timeout_s)
+
+    def _claim_due_in(self) -> float:
+        """Seconds until a silent commander loses the claim (0.05 when nobody holds it)."""
+        if self._commander is None:
+            return 0.05
+        due = self._commander_seen + self.cfg.heartbeat_timeout_s - time.monotonic()
+        return max(0.0, due) + 1e-4
 
     def _check_claim(self) -> None:
         if self._commander is None:
