@@ -27,7 +27,12 @@ def test_fuzz_small_n_answers_everything_and_changes_nothing() -> None:
     assert out["answered_fraction"] == 1.0 and out["rig_changes"] == 0
     assert out["faults"] == 0
     assert set(out["lateness_p99_us"]) == {"idle", "fuzz", "ratio"}
-    assert set(out["targets"]) == {"answered_100pct", "lateness_ratio_le_1_2", "faults_0",
+    # the paired windows (fuzzer paused every second 0.5 s): a run this short may end
+    # inside its first window; any pair it has carries its ratio (the value: measured)
+    paired = out["lateness_p99_paired"]
+    assert paired["pairs"] == 0 or paired["ratio_median"] > 0, paired
+    assert set(out["targets"]) == {"answered_100pct", "lateness_ratio_le_1_2",
+                                   "lateness_paired_ratio_le_1_2", "faults_0",
                                    "rss_growth_lt_5mb", "rig_unchanged"}
 
 
