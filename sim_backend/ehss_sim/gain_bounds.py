@@ -34,7 +34,7 @@ from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from typing import Any
 
-from ehss_rt.controllers import BACKBONE, gains_model, load_tuned_gains
+from ehss_rt.controllers import _TUNED, gains_model, load_tuned_gains
 from ehss_sim.robustness import DIVERGED_MM, Task, map_tasks, run_task
 from ehss_sim.study import SUITES
 
@@ -44,10 +44,6 @@ WEIGHT_MAX = 10.0  # the supervisor's default weight_max
 STEP = 2.0  # each step of the walk
 MAX_STEPS = 24  # 2^24 ~ 1.7e7: beyond any schema range here
 BOUNDS_FILE = "gain_bounds.json"
-# the tuned set each law's second base takes (controllers._TUNED: the NN laws take the
-# tuned DSC backbone and keep their own network gains)
-TUNED_KEY = {"pid": ("pid", None), "dsc": ("dsc", None), "nn": ("dsc", BACKBONE),
-             "proposed": ("dsc", BACKBONE)}  # fmt: skip
 
 
 def float_gains(law: str) -> dict[str, tuple[float, float, bool]]:
@@ -74,7 +70,7 @@ def bases(law: str) -> dict[str, dict[str, float]]:
     model = gains_model(law)
     paper = model().model_dump()
     out = {"paper": paper}
-    key, fields = TUNED_KEY[law]
+    key, fields = _TUNED[f"{law}-tuned"]  # the NN laws: the tuned DSC backbone only
     tuned, _ = load_tuned_gains(key)
     if tuned is not None:
         take = fields if fields is not None else tuple(tuned)

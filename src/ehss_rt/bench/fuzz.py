@@ -262,6 +262,7 @@ def run(args: argparse.Namespace) -> int:
     p99i = float(np.percentile(lat_idle, 99)) if lat_idle.size else math.nan
     p99f = float(np.percentile(lat_fuzz, 99)) if lat_fuzz.size else math.nan
     answered = res.get("ok", 0) + res.get("error", 0) + res.get("dropped_oversize", 0)
+    paired = _paired(pairs)
     out = {
         "messages": args.messages, "fuzz": res,
         "answered_as_specified": answered, "answered_fraction": answered / args.messages,
@@ -269,7 +270,7 @@ def run(args: argparse.Namespace) -> int:
         "isolate_loop": {"loop_cpus": loop_cpus, "front_and_fuzzer_cpus": other},
         "lateness_p99_us": {"idle": round(p99i, 1), "fuzz": round(p99f, 1),
                             "ratio": round(p99f / p99i, 3) if p99i > 0 else None},
-        "lateness_p99_paired": _paired(pairs),
+        "lateness_p99_paired": paired,
         "lateness_p50_us": {"idle": round(float(np.median(lat_idle)), 1),
                             "fuzz": round(float(np.median(lat_fuzz)), 1)},
         "faults": faults, "rss_mb": {"before": round(rss0, 1), "after": round(rss1, 1),
@@ -282,8 +283,7 @@ def run(args: argparse.Namespace) -> int:
         "targets": {"answered_100pct": answered == args.messages and not res.get(
             "bad_replies") and res.get("unanswered", 1) == 0,
             "lateness_ratio_le_1_2": p99f <= 1.2 * p99i,
-            "lateness_paired_ratio_le_1_2": (_paired(pairs).get("ratio_median") or math.inf)
-            <= 1.2,
+            "lateness_paired_ratio_le_1_2": (paired.get("ratio_median") or math.inf) <= 1.2,
             "faults_0": faults == 0,
             "rss_growth_lt_5mb": rss1 - rss0 < 5.0, "rig_unchanged": not changed},
         "wall_s": round(time.perf_counter() - t_wall, 1),

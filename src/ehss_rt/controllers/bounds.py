@@ -17,10 +17,10 @@ from functools import cache
 from importlib import resources
 from typing import Any
 
-BOUNDS_FILE = "gain_bounds.json"
 # the [controller.<section>] of each law name (tuned variants share their law's)
-SECTION = {"pid": "pid", "pid-tuned": "pid", "dsc": "dsc", "dsc-tuned": "dsc", "nn": "nn",
-           "nn-tuned": "nn", "proposed": "proposed", "proposed-tuned": "proposed"}  # fmt: skip
+from ehss_rt.controllers import _SECTION as SECTION
+
+BOUNDS_FILE = "gain_bounds.json"
 
 
 @cache
