@@ -74,8 +74,8 @@ def _activate(svc: Service, a: dict, prep: Any) -> dict:
     sup, p = svc.sup, svc.core
     if sup.state == FAULT:
         raise ServiceError("faulted", f"latched fault {sup.fault_text()}: reset first")
-    if sup.state == ACTIVE:
-        return {"state": "active"}
+    if sup.state == ACTIVE:  # already: the axis goes on as it is, holding or moving
+        return {"state": "active", "hold_x": p.selector.hold_x}
     if not p.ready:
         raise ServiceError("no_measurement", "no good measurement to start from")
     p.activate(svc.t)  # bumpless from the valve at null

@@ -46,6 +46,12 @@ def _no_ext(code: int, data: bytes) -> Any:
     raise CodecError(f"msgpack ext type {code} not allowed")
 
 
+def _why(exc: Exception, data: bytes) -> str:
+    """The unpacker's words, or ours when it has none (FormatError: a reserved byte)."""
+    return str(exc) or "a reserved byte (0xc1) or a type msgpack does not define, " \
+        f"in the {len(data)} bytes starting 0x{data[:8].hex()}"
+
+
 def decode(data: bytes, max_bytes: int | None = None) -> Any:
     """Unpack exactly one msgpack object or raise CodecError saying what is wrong."""
     if max_bytes is not None and len(data) > max_bytes:
@@ -67,9 +73,9 @@ def decode(data: bytes, max_bytes: int | None = None) -> Any:
     except ValueError as exc:
         if "map_len" in str(exc) or "exceeds max_map_len" in str(exc):
             raise CodecError(f"a map has more than {MAX_MAP_LEN} keys") from None
-        raise CodecError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+        raise CodecError(f"not msgpack: {type(exc).__name__}: {_why(exc, data)}") from None
     except Exception as exc:  # msgpack raises several kinds (ValueError, StackError, ...)
-        raise CodecError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+        raise CodecError(f"not msgpack: {type(exc).__name__}: {_why(exc, data)}") from None
     if _too_deep(obj, MAX_DEPTH):
         raise CodecError(f"containers nested deeper than {MAX_DEPTH} levels")
     return obj

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
@@ -41,6 +43,12 @@ class ChannelConfig(BaseModel):
     heartbeat_timeout_s: float = Field(
         1.0, gt=0.05, le=60.0,
         description="commander silent this long loses the claim and the axis holds",
+    )
+    # what the service does with an active axis whose commander left: released the claim
+    # while a trajectory or stream ran, closed its connection, or went silent
+    on_commander_lost: Literal["hold", "deactivate"] = Field(
+        "hold", description="a commander that leaves while the axis moves: hold the "
+        "measured position (closed loop) or deactivate (valve null)"
     )
     telemetry_period_s: float = Field(0.01, gt=0.0009, le=1.0, description="batch period")
     telemetry_batch_max: int = Field(

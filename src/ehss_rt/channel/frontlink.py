@@ -259,7 +259,8 @@ class FrontLink:
                 self.service.call("set_host_watchdog", {"timeout_s": None},
                                   timeout=self.cfg.request_timeout_s)
             with contextlib.suppress(Exception):
-                self.service.call("hold", None, timeout=self.cfg.request_timeout_s)
+                self.service.call(self.cfg.on_commander_lost, None,
+                                  timeout=self.cfg.request_timeout_s)
         self.snapshot = {**self.snapshot, "commander": None}
         self.restarts += 1
         while self._running.is_set() and not self._stopping:

@@ -3,9 +3,12 @@ telemetry, each on its own thread (never the loop thread).
 
 Every request gets exactly one reply: ``ok`` with data, or ``error`` with a code and a
 message. One client at a time holds the claim and may command; the others may only read.
-A commander that stays silent for ``heartbeat_timeout_s`` loses the claim and the axis is
-told to hold, as a real rig must when its host PC dies. Validation happens here, before a
-request reaches the service, so a bad request changes nothing on the rig.
+The axis never tracks on its own: a commander that stays silent for
+``heartbeat_timeout_s`` or closes its connection loses the claim, and one that releases
+it while a trajectory or stream runs ends that motion; the axis then holds the measured
+position, or is deactivated (``[channel] on_commander_lost``), as a real rig must when
+its host PC dies. Validation happens here, before a request reaches the service, so a
+bad request changes nothing on the rig.
 """
 
 from __future__ import annotations
@@ -42,6 +45,15 @@ log = logging.getLogger(__name__)
 SERVICE_OPS = frozenset(name for name, op in OPS.items() if op.claimed)
 CLIENT_TTL_S = 10.0  # a client not heard from for this long is no longer counted
 MAX_TRACKED_CLIENTS = 256
+# Laws the host link does not offer an operator: `sysid` is the identification
+# excitation (a wide-band valve signal, not a tracking law); `ehss-rt identify` runs it
+# on its own guarded path (ehss_rt.ident.experiment), never through this link.
+HOST_REFUSED_LAWS = frozenset({"sysid"})
+# After a connection closes, probe the commander this often for this long: the ROUTER
+# drops a closed peer's pipe a moment after the monitor reports the close.
+PROBE_EVERY_S = 0.02
+PROBE_FOR_S = 0.3
+PROBE = encode({"v": m.PROTOCOL_VERSION, "id": None, "type": "probe"})
 
 
 class _Counters:
@@ -105,6 +117,9 @@ class ChannelServer:
         self._auth: Any = None
         self._commander: bytes | None = None
         self._commander_seen = 0.0
+        self._probe_until = 0.0  # probing the commander after a connection closed
+        self._probe_next = 0.0
+        self.left: list[dict[str, Any]] = []  # the last leave reactions (why, did, t)
         self._watchdog_fed = 0.0
         self._clients: dict[bytes, tuple[float, str]] = {}
         self._t0 = time.monotonic()
@@ -149,6 +164,9 @@ class ChannelServer:
                 router.linger = 0
                 router.setsockopt(zmq.MAXMSGSIZE, self.cfg.max_message_bytes)
                 router.setsockopt(zmq.SNDHWM, 1000)
+                # a send to a peer that is gone raises EHOSTUNREACH: how a closed
+                # commander's connection is told apart from the others' (_probe)
+                router.setsockopt(zmq.ROUTER_MANDATORY, 1)
                 self._secure(router)
                 router.bind(self.cfg.command_endpoint)
             if self.role == "service":
@@ -275,6 +293,7 @@ class ChannelServer:
                     select.select([fd], [], [], min(0.05, wait, self._claim_due_in()))
                 if monitor.poll(0):
                     self._on_monitor(monitor)
+                self._probe(router)
                 self._check_claim()
         except Exception:  # never let the thread die silently; the loop keeps running
             log.exception("channel: command thread failed")
@@ -299,11 +318,31 @@ class ChannelServer:
                 return
             if ev["event"] == zmq.EVENT_DISCONNECTED:
                 self.counters.disconnects += 1
+                if self._commander is not None:  # whose? _probe finds out
+                    self._probe_until = time.monotonic() + PROBE_FOR_S
+                    self._probe_next = 0.0
             elif ev["event"] == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
                 self.counters.auth_failures += 1
                 self.counters.rejected["auth"] += 1
             elif ev["event"] == zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL:
                 self.counters.rejected["handshake"] += 1
+
+    def _probe(self, router: zmq.Socket) -> None:
+        """After a connection closed: is the commander's among them? A message to it
+        (`probe`, id nil: a client discards it as it does any reply it does not wait
+        for) raises EHOSTUNREACH once its pipe is gone."""
+        now = time.monotonic()
+        if self._commander is None or now > self._probe_until or now < self._probe_next:
+            return
+        self._probe_next = now + PROBE_EVERY_S
+        try:
+            router.send_multipart([self._commander, PROBE], zmq.NOBLOCK)
+        except zmq.ZMQError as exc:
+            if exc.errno == zmq.EHOSTUNREACH:
+                log.warning("channel: the commander's connection closed: claim lost")
+                self.counters.claims_lost += 1
+                self._probe_until = 0.0
+                self._lose_claim("disconnect")
 
     def _on_frames(self, router: zmq.Socket, frames: list[bytes]) -> None:
         ident = frames[0]
@@ -369,8 +408,7 @@ class ChannelServer:
             return self._claim(ident)
         if t == "release":
             self._require_claim(ident)
-            self._lose_claim(hold=False)
-            return {"released": True}
+            return {"released": True, "left": self._lose_claim("release")}
         if t == "heartbeat":
             self._require_claim(ident)
             self._service("heartbeat", None)
@@ -378,6 +416,7 @@ class ChannelServer:
         if t in SERVICE_OPS:
             self._require_claim(ident)
             args = m.request_args(req)
+            self._refuse_host_laws(t, args)
             if t == "set_gains":
                 args["gains"] = self._validated_gains(args["controller"], args["gains"])
             return self._service(t, args or None)
@@ -411,15 +450,37 @@ class ChannelServer:
             raise m.MessageError("not_claimed", f"this client does not hold the claim "
                                  f"({who} does); send 'claim' first")
 
-    def _lose_claim(self, hold: bool) -> None:
+    def _lose_claim(self, why: str) -> str | None:
         self._commander = None
         with contextlib.suppress(Exception):
             self.service.call("set_host_watchdog", {"timeout_s": None},
                               timeout=self.cfg.request_timeout_s)
-        if hold:
-            # Only an active axis can hold; any other state is already safe.
-            with contextlib.suppress(Exception):
-                self.service.call("hold", None, timeout=self.cfg.request_timeout_s)
+        return self._leave(why)
+
+    def _leave(self, why: str) -> str | None:
+        """The service's side of a commander leaving (`why`: release, silent,
+        disconnect): an active axis is made safe by `[channel] on_commander_lost`,
+        hold (closed loop at the measured position) or deactivate (valve null). A
+        release leaves a holding axis as it is and ends only a running motion. Returns
+        what was done (None: nothing needed)."""
+        try:
+            st = self.service.status()
+        except Exception:  # no answer: the loop's own host watchdog covers it
+            st = {"state": "active", "reference": {"mode": "?"}}
+        if str(st.get("state")) != "active":
+            return None  # any other state is already safe
+        moving = (st.get("reference") or {}).get("mode") != "hold"
+        if why == "release" and not moving:
+            return None
+        did = self.cfg.on_commander_lost
+        with contextlib.suppress(Exception):
+            self.service.call(did, None, timeout=self.cfg.request_timeout_s)
+        log.warning("channel: commander %s%s: axis %s", why,
+                    " during a motion" if moving else "",
+                    "holding" if did == "hold" else "deactivated")
+        self.left = [*self.left[-9:], {"why": why, "did": did, "moving": moving,
+                                       "uptime_s": round(time.monotonic() - self._t0, 3)}]
+        return did
 
     def _claim_due_in(self) -> float:
         """Seconds until a silent commander loses the claim (0.05 when nobody holds it)."""
@@ -436,7 +497,7 @@ class ChannelServer:
             log.warning("channel: commander silent for %.2f s: claim lost, holding",
                         self.cfg.heartbeat_timeout_s)
             self.counters.claims_lost += 1
-            self._lose_claim(hold=True)
+            self._lose_claim("silent")
         elif now - self._watchdog_fed > self.cfg.heartbeat_timeout_s / 4.0:
             # Feed the loop's backup watchdog while the claim is valid: it then trips only
             # if this thread stops (the claim itself is kept by any commander message).
@@ -445,6 +506,22 @@ class ChannelServer:
                 self.service.call("heartbeat", None, timeout=self.cfg.request_timeout_s)
 
     # ----------------------------------------------------------------- helpers
+
+    def _refuse_host_laws(self, op: str, args: dict[str, Any]) -> None:
+        """`sysid` is no operator's controller (HOST_REFUSED_LAWS): not selectable, no
+        gains, and an axis configured with it is not activated from here."""
+        name = args.get("name") if op == "select_controller" else (
+            args.get("controller") if op == "set_gains" else None)  # fmt: skip
+        if op == "activate":
+            with contextlib.suppress(Exception):
+                name = self.service.status().get("controller")
+        if name in HOST_REFUSED_LAWS:
+            offered = [c for c in CONTROLLER_NAMES if c not in HOST_REFUSED_LAWS | {"hold"}]
+            raise m.MessageError(
+                "unknown_controller",
+                f"{op}: {name!r} is the identification excitation, not an operator's "
+                f"controller; it runs only through `ehss-rt identify`. Controllers: "
+                f"{', '.join(offered)}")
 
     def _validated_gains(self, controller: str, gains: dict[str, float]) -> dict[str, float]:
         try:
@@ -484,6 +561,8 @@ class ChannelServer:
             "telemetry_fields": list(TelemetryRing.FIELDS),
             "telemetry_period_s": self.cfg.telemetry_period_s,
             "heartbeat_timeout_s": self.cfg.heartbeat_timeout_s,
+            "on_commander_lost": self.cfg.on_commander_lost,
+            **_loop_limits(getattr(self.service, "config", None)),
             "max_message_bytes": self.cfg.max_message_bytes,
             "curve": self.cfg.curve,
             "insecure_network": self.insecure,
@@ -513,7 +592,8 @@ class ChannelServer:
         clients = [v for v in self._clients.values() if now - v[0] < CLIENT_TTL_S]
         commander = self._clients.get(self._commander, (0.0, "?"))[1] if self._commander else None
         return {**self.counters.snapshot(), "clients": len(clients),
-                "commander": commander, "uptime_s": round(now - self._t0, 3),
+                "commander": commander, "last_leave": self.left[-1] if self.left else None,
+                "uptime_s": round(now - self._t0, 3),
                 "insecure_network": self.insecure, "request_front": None}
 
     def _service_channel(self) -> dict[str, Any]:
@@ -581,6 +661,20 @@ def _loop_phase(service: Any) -> Any:
     if loop is None or getattr(loop, "mode", "realtime") != "realtime":
         return None
     return LoopPhase(service.telemetry, float(loop.period), float(loop.spin_us) * 1e-6)
+
+
+def _loop_limits(cfg: Any) -> dict[str, Any]:
+    """hello's loop rate and axis limits, from the service's config (a real Config, or
+    the request front's attribute view of it); empty when the service has none."""
+    if cfg is None:
+        return {}
+    lp, sc = cfg.loop, cfg.supervisor
+    return {"rate_hz": float(lp.rate_hz), "period_s": 1.0 / float(lp.rate_hz),
+            "limits": {k: float(getattr(sc, k)) for k in LIMIT_KEYS}}
+
+
+LIMIT_KEYS = ("stroke_min", "stroke_max", "velocity_max", "accel_max", "start_tolerance_m",
+              "u_max")
 
 
 def _telemetry_tables() -> dict[str, Any]:

@@ -85,23 +85,25 @@ def waypoints_spec(path: str, rate_hz: float | None) -> dict[str, Any]:
             "t0": max(0.0, t[0])}
 
 
-def _params(items: list[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for it in items:
-        k, sep, v = it.partition("=")
-        if not sep:
-            raise SystemExit(f"--param {it!r}: use NAME=VALUE (VALUE a number or JSON list)")
-        out[k] = json.loads(v)
-    return out
+def _err(text: str) -> None:
+    print(f"ehss-host: {text}", file=sys.stderr, flush=True)
+
+
+def _fault_line(f: dict[str, Any]) -> str:
+    at = f" at t = {f['t_run']:.3f} s into the run" if f.get("t_run") is not None else ""
+    return (f"AXIS FAULTED{at}: {f.get('code')} at period {f.get('period')}: "
+            f"{f.get('message')} (reaction {f.get('reaction')}; clear it with "
+            "`ehss-host send reset`)")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from ehss_rt.host.params import parse_params
     from ehss_rt.host.run import progress_bar, run_trajectory
 
     if args.waypoints:
         spec = waypoints_spec(args.waypoints, args.rate)
     else:
-        spec = {"name": args.reference, "params": _params(args.param)}
+        spec = {"name": args.reference, "params": parse_params(args.reference, args.param)}
     ep = endpoints_from_args(args)
     show = None if (args.quiet or args.json) else progress_bar()
     streaming = bool(args.record) and args.record.endswith(".mcap")  # issue 9
@@ -117,7 +119,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     with ep.client() as c, ep.telemetry_sub() as tlm:
         res = run_trajectory(c, tlm, spec, args.controller, args.duration,
                              t_start=args.t_start, progress=show, approach=args.approach,
-                             meta={"host_command": " ".join(sys.argv)}, writer=writer)
+                             meta={"host_command": " ".join(sys.argv)}, writer=writer,
+                             on_exit=args.on_exit, say=_err)
     rec = res.recording
     out: dict[str, Any] = {"controller": args.controller, "reference": spec["name"],
                            "duration_s": args.duration, **res.summary()}
@@ -134,18 +137,27 @@ def cmd_run(args: argparse.Namespace) -> int:
         _print_json(out)
     else:
         idx = res.indices or {}
-        print(f"{args.controller} on {spec['name']}: {len(rec)} of {res.expected} samples, "
-              f"{res.lost} lost")
+        states = ", ".join(f"{k} {v}" for k, v in res.states.items()) or "none"
+        verdict = "FAULTED" if res.fault else ("INCOMPLETE" if res.status else "ok")
+        print(f"{args.controller} on {spec['name']}: {verdict}: {len(rec)} of {res.expected} "
+              f"samples at {res.rate_hz:g} Hz, {res.lost} lost; per state: {states}")
+        if res.fault:
+            print(f"  {_fault_line(res.fault)}")
         if idx:
-            print(f"  M_e = {idx['Me_mm']:.4f} mm   mu = {idx['mu_mm']:.4f} mm   "
-                  f"sigma = {idx['sigma_mm']:.4f} mm   max|u| = {idx['u_max_V']:.3f} V"
-                  f"   (t >= {idx['t_start_s']:g} s)")
+            w = idx.get("window") or {}
+            span = (f"t {idx['t_start_s']:g} .. {w['to_s']:.3f} s" if w.get("to_s") is not None
+                    else f"t >= {idx['t_start_s']:g} s")
+            print(f"  {w.get('label', 'window')} ({span}, {idx['n']} samples): "
+                  f"M_e = {idx['Me_mm']:.4f} mm   mu = {idx['mu_mm']:.4f} mm   "
+                  f"sigma = {idx['sigma_mm']:.4f} mm   max|u| = {idx['u_max_V']:.3f} V")
         for k in ("record", "plot"):
             if k in out:
                 print(f"  {k}: {out[k]}")
         for n in res.notes:
             print(f"  note: {n}")
-    return 0 if (res.lost == 0 and len(rec) == res.expected) else 1
+    if res.fault and args.json:
+        _err(_fault_line(res.fault))
+    return res.status
 
 
 # ---------------------------------------------------------------------------- record
@@ -246,47 +258,27 @@ def cmd_watch(args: argparse.Namespace) -> int:
 def cmd_stream(args: argparse.Namespace) -> int:
     """Stream a file of `t_s x_m` setpoints, keeping the service's buffer `--lead` ahead."""
     from ehss_rt.channel.messages import MAX_STREAM_POINTS
+    from ehss_rt.host.stream import stream_points
 
     rows = _read_columns(args.file)
     if any(len(r) < 2 for r in rows):
         raise SystemExit(f"{args.file}: every row needs t [s] and x [m]")
     pts = [[r[0], r[1]] for r in rows]
     ep = endpoints_from_args(args)
-    sent = 0
-    with ep.client() as c:
-        c.hello()
-        c.claim()
-        try:
-            if args.controller:
-                c.request("select_controller", name=args.controller)
-            st = c.status()
-            if str(st.get("state")) != "active":
-                c.request("activate")
-            t0 = time.monotonic()
-            while sent < len(pts):
-                horizon = time.monotonic() - t0 + args.lead
-                chunk: list[list[float]] = []
-                while sent < len(pts) and pts[sent][0] <= horizon and len(chunk) < \
-                        MAX_STREAM_POINTS:
-                    chunk.append(pts[sent])
-                    sent += 1
-                if chunk:
-                    c.request("stream_setpoints", points=chunk)
-                else:
-                    time.sleep(0.01)
-            # Let the stream play out on the service's clock, then `stop`: the axis holds
-            # the last setpoint (not wherever a lagging axis happens to be).
-            end = time.monotonic() + pts[-1][0] + 5.0
-            while time.monotonic() < end:
-                ref = c.status().get("reference", {})
-                if ref.get("mode") != "stream" or ref.get("t", 0.0) >= pts[-1][0]:
-                    break
-                time.sleep(0.02)
-            c.request("stop")
-        finally:
-            c.release()
-    print(f"streamed {sent} setpoints over {pts[-1][0]:.3f} s")
-    return 0
+    with ep.client() as c, ep.telemetry_sub() as tlm:
+        res = stream_points(c, tlm, pts, controller=args.controller, lead=args.lead,
+                            approach=args.approach, on_exit=args.on_exit,
+                            max_chunk=MAX_STREAM_POINTS, say=_err)
+    states = ", ".join(f"{k} {v}" for k, v in res.states.items()) or "none"
+    extra = f" (after a {res.approach_s:.3f} s approach)" if res.approach_s else ""
+    print(f"streamed {res.sent} setpoints over {res.duration_s:.3f} s{extra}; "
+          f"{'FAULTED' if res.fault else 'ok'}; samples per state: {states}")
+    if res.fault:
+        print(f"  {_fault_line(res.fault)}")
+        _err(_fault_line(res.fault))
+    for n in res.notes:
+        print(f"  note: {n}")
+    return res.status
 
 
 # ---------------------------------------------------------------------------- others
@@ -331,8 +323,21 @@ def cmd_console(args: argparse.Namespace) -> int:
                          args.open, args.record_dir, args.window, service_config=args.config)
 
 
+def _add_on_exit(p: argparse.ArgumentParser) -> None:
+    from ehss_rt.host.exits import ON_EXIT
+
+    p.add_argument("--on-exit", choices=ON_EXIT, default="deactivate",
+                   help="how the axis is left on every way out (the end, Ctrl-C, SIGTERM, "
+                   "an error, a refused command): stop the motion, then hold the position "
+                   "or deactivate (valve null); then release the claim (default deactivate)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="ehss-host", description=__doc__.splitlines()[0])
+    from ehss_rt.host.exits import exit_epilog
+
+    fmt = argparse.RawDescriptionHelpFormatter
+    p = argparse.ArgumentParser(prog="ehss-host", description=__doc__.splitlines()[0],
+                                epilog=exit_epilog(), formatter_class=fmt)
     p.add_argument("--version", action="version", version=__version__)
     sub = p.add_subparsers(dest="command_name", required=True)
 
@@ -341,12 +346,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_status)
 
-    r = sub.add_parser("run", help="run a trajectory, record every sample, print M_e/mu/sigma")
+    r = sub.add_parser("run", help="run a trajectory, record every sample, print M_e/mu/sigma",
+                       epilog=exit_epilog(), formatter_class=fmt)
     add_connection_args(r)
     src = r.add_mutually_exclusive_group(required=True)
     src.add_argument("--reference", help="registry name (sim-multisine, exp-sine, ...)")
     src.add_argument("--waypoints", help="file: one column x [m] (with --rate) or t [s], x [m]")
-    r.add_argument("--param", action="append", default=[], help="reference NAME=VALUE")
+    r.add_argument("--param", action="append", default=[],
+                   help="reference NAME=VALUE (a number in the parameter's unit, or a JSON "
+                   "list); a wrong name is answered with the accepted ones")
     r.add_argument("--rate", type=float, default=None, help="waypoint rate [Hz]")
     r.add_argument("--controller", default="proposed")
     r.add_argument("--duration", type=float, required=True, help="recorded time [s]")
@@ -360,6 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--plot", default=None, help="figure file (PNG/PDF/SVG)")
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_on_exit(r)
     r.set_defaults(func=cmd_run)
 
     rc = sub.add_parser("record", help="record the telemetry stream to MCAP until stopped")
@@ -384,9 +393,15 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--every", type=float, default=0.1, help="refresh period [s]")
     w.set_defaults(func=cmd_watch)
 
-    st = sub.add_parser("stream", help="stream time-stamped setpoints from a file (t_s x_m)")
+    st = sub.add_parser("stream", help="stream time-stamped setpoints from a file (t_s x_m)",
+                        epilog=exit_epilog(), formatter_class=fmt)
     add_connection_args(st)
     st.add_argument("file")
+    st.add_argument("--approach", action="store_true",
+                    help="a first point out of reach of where the axis holds (within "
+                    "velocity_max) is preceded by a smooth move there, the file's times "
+                    "shifted after it (else refused, saying the fix)")
+    _add_on_exit(st)
     st.add_argument("--lead", type=float, default=0.2, help="send this far ahead [s]")
     st.add_argument("--controller", default=None)
     st.set_defaults(func=cmd_stream)
@@ -421,21 +436,34 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+MOVES = frozenset({"run", "stream", "send"})  # commands that may move the axis
+
+
 def main(argv: list[str] | None = None) -> int:
+    import contextlib
+
+    from ehss_rt.host import exits
+
     args = build_parser().parse_args(argv)
+    guard = exits.signals_raise() if args.command_name in MOVES else contextlib.nullcontext()
     try:
-        return int(args.func(args) or 0)
+        with guard:
+            return int(args.func(args) or 0)
     except ChannelError as exc:
-        print(f"ehss-host: {exc.code}: {exc.message}", file=sys.stderr)
-        return 3
+        _err(f"{exc.code}: {exc.message}")
+        return exits.status_of(exc)
+    except exits.Interrupted as exc:
+        _err(f"interrupted by {exc}")
+        return exc.status
     except KeyboardInterrupt:
-        return 130
+        _err("interrupted by SIGINT")
+        return exits.INTERRUPTED
     except Exception as exc:
         from ehss_rt.config import ConfigError
 
         if isinstance(exc, ConfigError | OSError | ValueError):
-            print(f"ehss-host: {exc}", file=sys.stderr)
-            return 2
+            _err(str(exc))
+            return exits.REFUSED
         raise
 
 

@@ -42,7 +42,7 @@ class RunningIndices:
     def as_dict(self) -> dict[str, Any]:
         """Like Indices.as_dict(); raises ValueError as tracking_indices does."""
         if not self.finite:
-            raise ValueError("tracking error is not finite (the run diverged)")
+            raise ValueError("tracking error is not finite (x or ref NaN or infinite)")
         if self.n == 0:
             raise ValueError(f"no samples in the window [{self.t_start}, inf] s")
         return {"Me_mm": self.me, "mu_mm": self.mean,

@@ -129,8 +129,12 @@ def build_reference(spec: Mapping[str, Any] | BaseModel) -> Reference:
     params = {**preset, **user}
     try:
         ref = ctor(**params)
-    except TypeError as exc:
-        raise ValueError(f"reference.params: {name!r}: {exc}") from None
+    except TypeError:  # an unknown or missing parameter: say which ones it takes
+        import inspect
+
+        takes = [p for p in inspect.signature(ctor).parameters if p != "self"]
+        raise ValueError(f"reference.params: {name!r} takes {takes}; got "
+                         f"{sorted(user)}") from None
     except ValueError as exc:
         raise ValueError(f"reference.params: {name!r}: {exc}") from None
     ref.name = name
