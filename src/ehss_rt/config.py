@@ -68,10 +68,29 @@ def load_config(path: str | Path | None) -> Config:
 
 
 def read_toml(p: Path) -> dict[str, Any]:
-    """A TOML file's data, or one ConfigError saying what is wrong with the file."""
+    """A TOML file's data, or one ConfigError saying what is wrong with the file (never
+    a traceback: missing, a directory, unreadable, not UTF-8, empty, not TOML)."""
     try:
-        return tomllib.loads(p.read_text())
+        raw = p.read_bytes()
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a directory, not a TOML file") from None
+    except PermissionError:
+        raise ConfigError(f"{p}: not readable (permission denied)") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot be read: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise ConfigError(f"{p}: not UTF-8 text (byte 0x{raw[exc.start]:02x} on line "
+                          f"{line}); TOML files are UTF-8") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    if not data:
+        raise ConfigError(f"{p}: empty (no keys, no sections); leave out --config for the "
+                          "built-in defaults (the simulated rig)")
+    return data

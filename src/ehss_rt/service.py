@@ -66,6 +66,7 @@ class Service:
                 raise ConfigError(str(exc)) from None
             rig = cls.from_config(config)
         self.rig = rig
+        self.rig_source = rig_source(config, rig)
         self.sup = Supervisor(config.supervisor, dt, rig, config.nominal)
         self.period = dt  # [s]
         self.core = Period(config, dt, self.sup)
@@ -381,6 +382,7 @@ class Service:
             "seq": self.telemetry.head,
             "x": self._m.x,
             "u": self._cmd.u,
+            "rig": self.rig_source,
             "host_watchdog": {
                 "timeout_s": sup.hb_timeout or None,
                 "last_heartbeat_age_s": (self.t - sup.hb_last) if sup.hb_timeout else None,
@@ -408,6 +410,7 @@ class Service:
             "loop_error": self.loop_error,
             "stream": {"underruns": stream.underruns, "played": stream.played},
             "rig": rig_stats,
+            "rig_source": self.rig_source,
             "state": STATE_NAMES[sup.state]
             if self._started or sup.state != UNCONFIGURED
             else "unconfigured",
@@ -415,6 +418,17 @@ class Service:
 
 
 __all__ = ["OPS", "Service", "ServiceError"]
+
+
+def rig_source(config: Config, rig: Rig) -> dict:
+    """Which rig runs and why: a config without a ``[rig]`` section runs the simulator,
+    and says so (start-up line, status, health) rather than silently."""
+    given = "rig" in config.model_fields_set
+    out: dict = {"backend": config.rig.backend if given else rig.name,
+                 "simulated": bool(rig.simulates_physics), "rig_section": given}
+    if not given and rig.simulates_physics:
+        out["note"] = "no [rig] section in the config: running the simulated rig"
+    return out
 
 
 def check_gain_bounds(config: Config) -> None:

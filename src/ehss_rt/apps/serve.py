@@ -65,6 +65,8 @@ def run(args: argparse.Namespace) -> int:
             _log(f"cannot start: {exc}")
             return 3
         rt = svc.health()["loop"]["rt"]
+        if svc.rig_source.get("note"):
+            _log(f"SIMULATOR: {svc.rig_source['note']} (a real rig needs [rig] backend = ...)")
         _log(
             f"rig {cfg.rig.backend} ({svc.rig.stats().get('mode', '')}), loop "
             f"{cfg.loop.rate_hz:g} Hz {cfg.loop.mode}, controller {cfg.controller.name}; "

@@ -144,7 +144,11 @@ def stream_points(client: Client, tlm: Telemetry, points: list[list[float]], *,
             if ref.get("mode") != "stream" or ref.get("t", 0.0) >= pts[-1][0]:
                 break
             drain(0.02)
-        drain(0.05)
+        # every sample up to now, so that the counts (and a fault) are complete
+        upto = int(client.status().get("seq") or 0)
+        end = time.monotonic() + 3.0
+        while (tlm.next_seq or 0) < upto and time.monotonic() < end:
+            drain(0.05)
     except BaseException as exc:
         left = exits.leave(client, on_exit, _why(exc))
         if say is not None:
