@@ -156,7 +156,9 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
         client.request("select_controller", name=controller)
         # The trajectory runs a little longer than the recording, so that its end (where
         # the axis switches to holding the end point) never falls inside the record.
-        loaded = client.request("load_trajectory", spec=spec, duration=duration + 0.5)
+        # (with approach on the load too: an active axis away from the start is not refused)
+        loaded = client.request("load_trajectory", spec=spec, duration=duration + 0.5,
+                                approach=approach)
         if not _state_is(st, "active"):
             client.request("activate")
         # approach: a smooth move from where the axis is to the trajectory's start (else
