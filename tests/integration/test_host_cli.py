@@ -90,7 +90,7 @@ def test_stream_setpoints_from_a_file(serve: Any, tmp_path: Path) -> None:
     # to get there within the velocity limit.
     f.write_text("# t_s x_m\n" + "".join(f"{0.5 + i * 0.01:.2f} {i * 1e-5:.6f}\n"
                                          for i in range(60)))
-    r = host("stream", *conn(serve), str(f), "--controller", "pid")
+    r = host("stream", *conn(serve), str(f), "--controller", "pid", "--on-exit", "hold")
     assert r.returncode == 0, r.stderr + r.stdout
     assert "streamed 60 setpoints" in r.stdout
     st = json.loads(host("status", *conn(serve), "--json").stdout)["status"]
@@ -107,7 +107,7 @@ def test_stream_setpoints_from_a_file(serve: Any, tmp_path: Path) -> None:
 def test_bad_reference_is_a_clear_error(serve: Any, tmp_path: Path) -> None:
     r = host("run", *conn(serve), "--reference", "sine", "--param", "amplitude=0.5",
              "--duration", "1", "--quiet")
-    assert r.returncode == 3
+    assert r.returncode == 2  # refused by the service: nothing moved
     assert "trajectory_limits" in r.stderr and "stroke" in r.stderr
 
 
@@ -124,7 +124,7 @@ def test_keygen(tmp_path: Path) -> None:
 
 def test_no_service_is_a_timeout_not_a_hang() -> None:
     r = host("status", "--command", "tcp://127.0.0.1:9", "--timeout", "0.5", timeout=20)
-    assert r.returncode == 3 and "timeout" in r.stderr
+    assert r.returncode == 4 and "timeout" in r.stderr  # the service was not there
     assert sys.executable  # the same interpreter ran the host app
 
 
