@@ -237,7 +237,7 @@ def error_reply(req_id: Any, re: str | None, code: str, message: str) -> dict[st
 
 
 def telemetry_batch(cols: dict[str, list[Any]]) -> dict[str, Any]:
-    """Consecutive samples (one per loop period) as columns; seq0 is the first sample's sequence number."""
+    """Consecutive samples (one per loop period) as columns; seq0: the first one's seq."""
     seqs = cols["seq"]
     return {"v": PROTOCOL_VERSION, "type": "telemetry", "seq0": seqs[0], "n": len(seqs),
             "cols": cols}
