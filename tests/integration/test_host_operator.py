@@ -448,3 +448,43 @@ def test_the_probe_after_a_closed_connection_is_discarded_by_the_client(
         c.release()
     assert c.stale_replies > 0
     assert st["channel"]["you_hold_claim"]
+
+
+# ------------------------------------------------------------------ the console's start
+
+
+def test_the_consoles_start_reports_states_and_the_fault(serve: ServeProcess,
+                                                         tmp_path: Path) -> None:
+    """The console's service link (the page's side, without a browser): a trajectory
+    started from it is reported when it ends, with samples per state and the fault."""
+    from ehss_rt.host.connect import Endpoints
+    from ehss_rt.host.console.link import ServiceLink
+
+    make_ready(serve)
+    link = ServiceLink(Endpoints(serve.command, serve.telemetry, timeout=5.0),
+                       record_dir=tmp_path)
+    link.start()
+    try:
+        with watcher(serve) as c:
+            wait_for(c, lambda st: link.snapshot()["connected"], "console connected")
+            link.command("claim")
+            link.command("load_trajectory", spec={"name": "exp-sine", "params": {}},
+                         duration=30.0, approach=True)
+            link.command("activate")
+            link.command("start", approach=True)
+
+            def beating(pred: Any) -> Any:  # the page's heartbeats keep the claim
+                return lambda st: link.command("heartbeat") is not None and pred(st)
+
+            wait_for(c, beating(tracking), "tracking")
+            serve.drill.write_text("out_of_range")  # type: ignore[attr-defined]
+            wait_for(c, lambda st: link.snapshot()["last_run"] is not None, "reported")
+        snap = link.snapshot()
+    finally:
+        link.close()
+    run = snap["last_run"]
+    assert run["name"] == "exp-sine" and run["states"]["active"] > 0
+    assert run["fault"]["code"] == "out_of_range" and isinstance(run["fault"]["period"], int)
+    line = snap["events"][-1][1]
+    assert "samples per state: active" in line and "AXIS FAULTED: out_of_range" in line
+    assert link.record_max_samples == int(600 * 1000)  # the service's rate (hello)

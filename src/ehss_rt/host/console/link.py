@@ -24,6 +24,7 @@ import numpy as np
 from ehss_rt.channel.client import ChannelError, Client
 from ehss_rt.host.connect import Endpoints
 from ehss_rt.host.console.decimate import SERIES, minmax_bins
+from ehss_rt.host.console.run_report import RunReport
 from ehss_rt.host.recording import Recording
 
 # display units on the wire: mm, V, MPa
@@ -57,7 +58,9 @@ class ServiceLink:
         self.ep = ep
         self.window_s = window_s
         self.record_dir = Path(record_dir)
-        self.record_max_samples = int(record_max_s * 1000)
+        self.record_max_s = record_max_s  # in samples at the service's rate (hello)
+        self.run: RunReport | None = None  # the trajectory started from this page
+        self.last_run: dict[str, Any] | None = None
         self.cmd: Client = ep.client(name="ehss-host console")
         self.ro: Client = Client(ep.command, timeout=0.5, name="ehss-host console (read)",
                                  server_key=ep.server_key, client_secret=ep.client_secret)
@@ -137,6 +140,8 @@ class ServiceLink:
             while self._batches and self._batches[0].t[-1] < horizon:
                 self._batches.popleft()
             rec = self.recording
+            if self.run is not None:
+                self.run.add(raw["t"], raw["state"])
             if rec is not None:
                 rec.add_batch(raw)
                 if len(rec) >= self.record_max_samples:
@@ -199,6 +204,7 @@ class ServiceLink:
                 last_t = float(st.get("t", 0.0))
                 if not self.state.connected or restarted or not self.state.hello:
                     self._reconnected(restarted)
+                self._run_check(st)
                 with self._lock:
                     self.state.status = st
                     if restarted:
@@ -237,6 +243,21 @@ class ServiceLink:
             self.event(f"connected to {hello.get('server')} {hello.get('version')} at "
                        f"{self.ep.command}")
 
+    @property
+    def record_max_samples(self) -> int:
+        rate = float(self.state.hello.get("rate_hz") or 1000.0)
+        return int(self.record_max_s * rate)
+
+    def _run_check(self, st: dict[str, Any]) -> None:
+        """Close the page's run report once the motion is over, and say how it went."""
+        run = self.run
+        if run is None or not run.over(st):
+            return
+        with self._lock:
+            self.run = None
+            self.last_run = run.summary(st)
+            self.events.append((time.time(), run.line(st)))
+
     def wall_of(self, t_loop: float) -> float | None:
         """Wall-clock time of loop time t_loop (same machine's clock), or None."""
         with self._lock:
@@ -254,7 +275,7 @@ class ServiceLink:
                 "server": {k: s.hello.get(k) for k in ("server", "version", "curve")},
                 "recording": None if rec is None else {
                     "samples": len(rec), "started": self.recording_started},
-                "events": list(self.events),
+                "events": list(self.events), "last_run": self.last_run,
             }
 
     # ------------------------------------------------------------------ commands
@@ -275,6 +296,11 @@ class ServiceLink:
             raise
         if type == "release":
             self.claimed = False
+        if type == "start":  # report it when it is over (samples per state, fault)
+            names = list(self.state.hello.get("state_names") or ())
+            with self._lock:
+                self.run = RunReport(str(data.get("name")), float(data.get("t0", 0.0)),
+                                     names)
         return data
 
     # ------------------------------------------------------------------ recording
