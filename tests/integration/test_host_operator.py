@@ -487,4 +487,4 @@ def test_the_consoles_start_reports_states_and_the_fault(serve: ServeProcess,
     assert run["fault"]["code"] == "out_of_range" and isinstance(run["fault"]["period"], int)
     line = snap["events"][-1][1]
     assert "samples per state: active" in line and "AXIS FAULTED: out_of_range" in line
-    assert link.record_max_samples == int(600 * 1000)  # the service's rate (hello)
+    assert link.record_max_samples == 600 * 1000  # 600 s at the service's 1 kHz (hello)
