@@ -23,7 +23,7 @@ from typing import Any
 import pytest
 
 from ehss_rt.apps.demo import ServeProcess, _python_cmd
-from ehss_rt.channel.client import Client
+from ehss_rt.channel.client import Client, Telemetry
 from ehss_rt.host.recording import Recording
 
 pytestmark = pytest.mark.slow
@@ -270,6 +270,41 @@ def test_a_refused_start_leaves_the_axis_inactive(serve: ServeProcess) -> None:
     with watcher(serve) as c:
         st = c.status()
     assert st["state"] == "inactive" and not st["channel"]["claimed"]
+
+
+def test_an_exception_in_the_host_app_leaves_the_axis_inactive(serve: ServeProcess) -> None:
+    from ehss_rt.host.run import run_trajectory
+
+    make_ready(serve)
+    said: list[str] = []
+
+    def progress(frac: float, rec: Recording) -> None:
+        if len(rec) > 200:
+            raise RuntimeError("a bug in the host app's own code")
+
+    with Client(serve.command, timeout=5.0) as c, Telemetry(serve.telemetry) as tlm, \
+            pytest.raises(RuntimeError, match="a bug"):
+        run_trajectory(c, tlm, {"name": "exp-sine", "params": {}}, "proposed", 30.0,
+                       approach=True, progress=progress, say=said.append)
+    with watcher(serve) as w:
+        st = w.status()
+    assert said == ["on exit (RuntimeError, --on-exit deactivate): stopped the motion, "
+                    "deactivated the axis (valve null), released the claim"]
+    assert st["state"] == "inactive" and not st["channel"]["claimed"]
+
+
+def test_a_lost_service_exits_4_and_says_what_the_service_does(tmp_path: Path) -> None:
+    with _start(tmp_path) as proc:
+        p = host_popen("run", *conn(proc), "--reference", "exp-sine", "--duration", "30",
+                       "--approach", "--quiet", "--timeout", "1")
+        with watcher(proc) as c:
+            wait_for(c, tracking, "tracking")
+        proc.proc.kill()  # the service's process dies (its request front follows it)
+        out, err = p.communicate(timeout=60)
+        proc.stop()
+    assert p.returncode == 4, err + out
+    assert "telemetry stopped before the run ended" in out
+    assert "could not reach the service" in err and "on_commander_lost" in err
 
 
 def _commander_moving(serve: ServeProcess, c: Client) -> None:

@@ -27,6 +27,7 @@ from ehss_rt.host.recording import Recording
 
 Progress = Callable[[float, Recording], None]
 FAULT_TAIL_S = 0.1  # recorded after a fault: the safe reaction, then the run ends
+SILENT_S = 3.0  # no telemetry this long: the service is lost (it publishes every 10 ms)
 
 
 @dataclass
@@ -193,9 +194,12 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
         deadline = time.monotonic() + float(started.get("approach_s") or 0.0) + duration + 5.0
         next_progress = 0.0
         tail = max(1, round(FAULT_TAIL_S * rate))
+        last_rx = time.monotonic()
         while (tlm.next_seq or 0) < end_seq:
-            if time.monotonic() > deadline:
-                notes.append("telemetry stopped before the run ended")
+            now = time.monotonic()
+            if now > deadline or now - last_rx > SILENT_S:
+                notes.append(f"telemetry stopped before the run ended (none for "
+                             f"{now - last_rx:.1f} s): the service is lost")
                 link_lost = True
                 break
             if client.claim_lost:
@@ -205,6 +209,7 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
             got = tlm.recv(0.1)
             if got is None or got[0] != "telemetry":
                 continue
+            last_rx = time.monotonic()
             cols = got[1]["cols"]
             if seq0 is None:
                 after = [q for q, t in zip(cols["seq"], cols["t"], strict=True) if t > t0]
