@@ -93,7 +93,7 @@ class ServiceLink:
         for th in self._threads:
             th.join(timeout=2.0)
         if self.claimed:
-            with contextlib.suppress(ChannelError):  # the axis stays as it is
+            with contextlib.suppress(ChannelError):  # a motion in progress ends: it holds
                 self.cmd.request("release", timeout=0.5)
         self.cmd.close()
         self.ro.close()
