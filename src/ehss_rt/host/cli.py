@@ -38,7 +38,11 @@ def cmd_status(args: argparse.Namespace) -> int:
         _print_json({"hello": hello, "status": st, "health": health})
         return 0
     print(f"{hello.get('server')} {hello.get('version')} (protocol {hello.get('protocol')}) "
-          f"at {ep.command}{'  CURVE' if hello.get('curve') else ''}")
+          f"at {ep.command}{'  CURVE' if hello.get('curve') else ''}, loop "
+          f"{float(hello.get('rate_hz') or 0.0):g} Hz")
+    note = (st.get("rig") or {}).get("note")
+    if note:
+        print(f"  SIMULATOR: {note}")
     for k in sorted(st):
         if k != "config":
             print(f"  {k:<18} {st[k]}")
