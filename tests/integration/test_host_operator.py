@@ -523,3 +523,14 @@ def test_the_consoles_start_reports_states_and_the_fault(serve: ServeProcess,
     line = snap["events"][-1][1]
     assert "samples per state: active" in line and "AXIS FAULTED: out_of_range" in line
     assert link.record_max_samples == 600 * 1000  # 600 s at the service's 1 kHz (hello)
+
+
+def test_an_axis_configured_with_sysid_is_not_activated_over_the_link(tmp_path: Path) -> None:
+    with _start(tmp_path, extra='[controller]\nname = "sysid"') as proc:
+        r = host("send", *conn(proc), "activate")
+        with Client(proc.command, timeout=5.0) as c:
+            st = c.status()
+        proc.stop()
+    assert r.returncode == 2, r.stderr + r.stdout
+    assert "activate: 'sysid' is the identification excitation" in r.stderr
+    assert st["state"] == "inactive"
