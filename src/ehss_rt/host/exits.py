@@ -111,6 +111,7 @@ def leave(client: Client, on_exit: str, why: str) -> dict[str, Any]:
     leave that cannot reach it says so and what the service does instead."""
     did: list[str] = []
     problems: list[str] = []
+    codes: list[str] = []  # of the steps that failed
     with signals_deferred():
         try:
             st = client.status()
@@ -130,13 +131,18 @@ def leave(client: Client, on_exit: str, why: str) -> dict[str, Any]:
                     f" ({(st.get('fault') or {}).get('code')})" if state == "fault" else ""))
         except ChannelError as exc:
             problems.append(f"{exc.code}: {exc.message}")
+            codes.append(exc.code)
         try:
             client.release()
             did.append("released the claim")
         except ChannelError as exc:
             problems.append(f"release: {exc.code}: {exc.message}")
+            codes.append(exc.code)
     said = f"on exit ({why}, --on-exit {on_exit}): " + ", ".join(did or ["nothing done"])
-    if problems:
+    if codes and all(c == "not_claimed" for c in codes):
+        said += ("; the claim was already lost: the service made the axis safe by itself "
+                 "([channel] on_commander_lost)")
+    elif problems:
         said += ("; could not reach the service (" + "; ".join(problems) + "): it holds "
                  "or deactivates the axis by itself once the claim is lost "
                  "([channel] on_commander_lost)")
