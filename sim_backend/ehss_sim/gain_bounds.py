@@ -34,7 +34,7 @@ from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from typing import Any
 
-from ehss_rt.controllers import _TUNED, gains_model, load_tuned_gains
+from ehss_rt.controllers.gains import TUNED, gains_model, load_tuned_gains
 from ehss_sim.robustness import DIVERGED_MM, Task, map_tasks, run_task
 from ehss_sim.study import SUITES
 
@@ -70,7 +70,7 @@ def bases(law: str) -> dict[str, dict[str, float]]:
     model = gains_model(law)
     paper = model().model_dump()
     out = {"paper": paper}
-    key, fields = _TUNED[f"{law}-tuned"]  # the NN laws: the tuned DSC backbone only
+    key, fields = TUNED[f"{law}-tuned"]  # the NN laws: the tuned DSC backbone only
     tuned, _ = load_tuned_gains(key)
     if tuned is not None:
         take = fields if fields is not None else tuple(tuned)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ehss_rt.controllers import REGISTRY
+from ehss_rt.controllers.gains import NAMES
 
 # The state and fault tables are the supervisor's; imported here for readers that decode
 # telemetry (and for code that imported them from here).
@@ -37,7 +37,7 @@ _BASE_CONTROLLERS = ("pid", "pid-tuned", "dsc", "dsc-tuned", "nn", "proposed", "
 
 
 def _controller_names() -> tuple[str, ...]:
-    return (*_BASE_CONTROLLERS, *sorted(n for n in REGISTRY if n not in _BASE_CONTROLLERS))
+    return (*_BASE_CONTROLLERS, *sorted(n for n in NAMES if n not in _BASE_CONTROLLERS))
 
 
 CONTROLLER_NAMES: tuple[str, ...] = _controller_names()

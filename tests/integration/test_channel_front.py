@@ -134,3 +134,18 @@ def test_a_killed_service_takes_its_front_along(tmp_path: Path) -> None:
             p.kill()
         p.communicate(timeout=10)
 
+
+
+def test_front_runs_without_the_jit(link: Any) -> None:
+    """The front validates requests and runs no law: it imports the gains schemas, not the
+    registry, so numba is not in its sys.modules (it says so in its ready message), its
+    memory maps hold none of numba's libraries, and no switch in its environment turned
+    the JIT off."""
+    _svc, srv = link
+    front = srv.channel_health()["request_front"]
+    pid = front["pid"]
+    assert front["jit_loaded"] is False, front
+    env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    assert not any(e.startswith(b"EHSS_RT_NO_JIT=") for e in env)
+    maps = Path(f"/proc/{pid}/maps").read_text()
+    assert "/numba/" not in maps

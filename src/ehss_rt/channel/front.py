@@ -137,6 +137,7 @@ class FrontServer(ChannelServer):
             self._ready = True
             self.proxy.sock.send(encode({"n": 0, "op": "ready", "pid": os.getpid(),
                                          "endpoint": self.command_endpoint,
+                                         "jit_loaded": "numba" in sys.modules,
                                          "snapshot": self.channel_health()}))
         now = time.monotonic()
         if now - self._pinged < PING_S:

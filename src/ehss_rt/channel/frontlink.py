@@ -18,7 +18,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
 import shutil
 import signal
 import subprocess
@@ -67,6 +66,7 @@ class FrontLink:
         self.restarts = 0
         self.endpoint = ""
         self.pid: int | None = None
+        self.jit_loaded = False  # the front process had numba in sys.modules when ready
         # a frame is one validated request's args, re-encoded: at most its own size, twice
         # over for floats that arrived as float32; anything larger is not from our front
         self.max_bytes = 2 * cfg.max_message_bytes + 65536
@@ -113,7 +113,8 @@ class FrontLink:
 
     def info(self) -> dict[str, Any]:
         alive = self._proc is not None and self._proc.poll() is None
-        return {"pid": self.pid, "alive": alive, "restarts": self.restarts}
+        return {"pid": self.pid, "alive": alive, "restarts": self.restarts,
+                "jit_loaded": self.jit_loaded}
 
     def _spawn(self, endpoint: str | None) -> None:
         self._spawned += 1
@@ -121,11 +122,10 @@ class FrontLink:
         sock = self.ctx.socket(zmq.PAIR)
         sock.linger = 0
         sock.bind(addr)
-        # The front runs no control law: without numba (its kernels come in with the
-        # controllers' gain models) it starts in 0.25 s with 55 MB, not 0.8 s with 200 MB
-        env = {**os.environ, "EHSS_RT_NO_JIT": "1"}
+        # the front imports no control law (controllers.gains, not the registry), so no
+        # numba: it starts in a fraction of a second; `info()["jit_loaded"]` says so
         proc = subprocess.Popen([sys.executable, "-m", "ehss_rt.channel.front"],
-                                stdin=subprocess.PIPE, text=True, env=env)
+                                stdin=subprocess.PIPE, text=True)
         assert proc.stdin is not None
         cfg = getattr(self.service, "config", None)
         init = {"channel": self.cfg.model_dump(mode="json"), "back": addr,
@@ -142,6 +142,7 @@ class FrontLink:
             raise
         self._proc, self._sock = proc, sock
         self.pid, self.endpoint = int(msg["pid"]), str(msg["endpoint"])
+        self.jit_loaded = bool(msg.get("jit_loaded"))
         self._load(msg["snapshot"])
         self._heard = time.monotonic()
 

@@ -12,6 +12,7 @@ import importlib
 import sys
 
 from ehss_rt import __version__
+from ehss_rt.cli.lazy import LazyParser
 
 DESCRIPTION = (
     "A real-time position controller for electro-hydraulic servo axes (RBF-NN adaptive "
@@ -27,7 +28,7 @@ COMMAND_MODULES = ("study", "robustness", "gain_bounds", "serve", "identify", "b
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ehss-rt", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=__version__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=LazyParser)
     for name in COMMAND_MODULES:
         try:
             mod = importlib.import_module(f"ehss_rt.cli.{name}")
@@ -40,9 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)  # --help and bad arguments exit here
     from ehss_rt.config import ConfigError
 
-    args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+from collections.abc import Callable
 
 KINDS = {
     "loop": "1 kHz loop with the proposed controller on the real-time simulated rig",
@@ -33,15 +34,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     kinds = p.add_subparsers(dest="kind", required=True)
     for kind, help_text in KINDS.items():
-        try:
-            mod = importlib.import_module(f"ehss_rt.bench.{kind}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"ehss_rt.bench.{kind}":
-                continue  # not written yet
-            raise
-        kp = kinds.add_parser(kind, help=help_text, description=help_text)
+        kinds.add_parser(kind, help=help_text, description=help_text, fill=_filler(kind))
+
+
+def _filler(kind: str) -> Callable[[argparse.ArgumentParser], None]:
+    """The arguments of `bench kind`: its module is imported when that kind is parsed."""
+
+    def fill(kp: argparse.ArgumentParser) -> None:
+        mod = importlib.import_module(f"ehss_rt.bench.{kind}")
         kp.add_argument("--seconds", type=float, default=10.0, help="measured duration")
         kp.add_argument("--config", default=None, help="TOML config (default: built-in)")
         kp.add_argument("--json", action="store_true", help="print only the JSON object")
         mod.add_arguments(kp)
         kp.set_defaults(func=mod.run)
+
+    return fill

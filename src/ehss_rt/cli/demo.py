@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ehss_rt.apps.demo import run
+from ehss_rt.cli.lazy import runner
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -20,4 +20,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", default=None,
                    help="service TOML (default: deploy/sim.toml if present, else built-in)")
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
-    p.set_defaults(func=run)
+    p.set_defaults(func=runner("ehss_rt.apps.demo", "run"))

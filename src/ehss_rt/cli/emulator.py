@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ehss_rt.apps.emulator import run
+from ehss_rt.cli.lazy import runner
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -39,4 +39,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="canopen: this node aborts PDO mapping writes (0x06040041)")
     g.add_argument("--valve-fault-after-s", type=float,
                    help="canopen: the valve detects a device fault (EMCY 0xFF00) after [s]")
-    p.set_defaults(func=run)
+    p.set_defaults(func=runner("ehss_rt.apps.emulator", "run"))

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from ehss_rt.apps.gain_bounds import run_gain_bounds
+from ehss_rt.cli.lazy import runner
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -23,4 +23,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--check", action="store_true",
                    help="exit 1 unless the package's data/gain_bounds.json holds these bounds")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    p.set_defaults(func=run_gain_bounds)
+    p.set_defaults(func=runner("ehss_rt.apps.gain_bounds", "run_gain_bounds"))

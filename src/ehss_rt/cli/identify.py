@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ehss_rt.apps.identify import run
+from ehss_rt.cli.lazy import runner
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -30,4 +30,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="fit a recording made before instead of running the experiment")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", default=None, help="PNG: measured vs identified model, held out")
-    p.set_defaults(func=run)
+    p.set_defaults(func=runner("ehss_rt.apps.identify", "run"))

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from ehss_rt.apps.robustness import run_robustness
+from ehss_rt.cli.lazy import runner
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -31,4 +31,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None,
                    help="directory: robustness.json, runs.json, figures, worst samples' TOML")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    p.set_defaults(func=run_robustness)
+    p.set_defaults(func=runner("ehss_rt.apps.robustness", "run_robustness"))

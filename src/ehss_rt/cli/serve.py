@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ehss_rt.apps.serve import run
+from ehss_rt.cli.lazy import runner
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -20,4 +20,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--activate", action="store_true", help="activate and track [reference]")
     p.add_argument("--json", action="store_true", help="print the final statistics as JSON")
     p.add_argument("--no-channel", action="store_true", help="do not start the host link")
-    p.set_defaults(func=run)
+    p.set_defaults(func=runner("ehss_rt.apps.serve", "run"))

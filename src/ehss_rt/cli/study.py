@@ -10,11 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from ehss_sim.study import CONTROLLERS, SUITES
-
-from ehss_rt.apps.study import run_compare, run_simulate, run_tune
-from ehss_rt.reference import REFERENCE_NAMES
-from ehss_rt.scenario import SCENARIO_NAMES
+from ehss_rt.cli.lazy import runner
 
 
 def _positive(text: str) -> float:
@@ -26,13 +22,38 @@ def _positive(text: str) -> float:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    sub.add_parser(
         "simulate",
         help="one closed-loop run on the simulated plant",
         description="One closed-loop run of a controller on the simulated plant, with the "
         "service's own period and start-up; prints the tracking indices (M_e, mu, sigma), "
         "optionally a CSV trace and a figure.",
+        fill=_simulate_args,
     )
+    sub.add_parser(
+        "compare",
+        help="the paper's Table 1/2 comparison (both scenarios)",
+        description="Every controller on every reference of a suite in the nominal and the "
+        "uncertain scenario (the paper's Tables 1-2); prints the indices as a table or "
+        "JSON and writes the figures.",
+        fill=_compare_args,
+    )
+    p = sub.add_parser(
+        "tune",
+        help="search PID and DSC gains on the SIL model",
+        description="Search the baselines' gains (PID, DSC) on the simulated plant with the "
+        "same effort budget, and store them for the -tuned controllers.",
+    )
+    _tune_args(p)
+
+
+def _simulate_args(p: argparse.ArgumentParser) -> None:
+    # the choices come from the study and the core (imported when `simulate` is parsed)
+    from ehss_sim.study import CONTROLLERS
+
+    from ehss_rt.reference import REFERENCE_NAMES
+    from ehss_rt.scenario import SCENARIO_NAMES
+
     p.add_argument("--controller", choices=CONTROLLERS, default="proposed")
     p.add_argument(
         "--reference",
@@ -49,15 +70,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--csv", default=None, help="write the time series here")
     p.add_argument("--plot", default=None, help="write a PNG (tracking, error, u) here")
-    p.set_defaults(func=run_simulate)
+    p.set_defaults(func=runner("ehss_rt.apps.study", "run_simulate"))
 
-    p = sub.add_parser(
-        "compare",
-        help="the paper's Table 1/2 comparison (both scenarios)",
-        description="Every controller on every reference of a suite in the nominal and the "
-        "uncertain scenario (the paper's Tables 1-2); prints the indices as a table or "
-        "JSON and writes the figures.",
-    )
+
+def _compare_args(p: argparse.ArgumentParser) -> None:
+    from ehss_sim.study import SUITES
+
     p.add_argument("--suite", choices=tuple(SUITES), default="sim")
     p.add_argument("--config", default=None, help="TOML laid over both scenario presets")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -70,14 +88,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--controllers", default=None, help="comma list (default: all six)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
-    p.set_defaults(func=run_compare)
+    p.set_defaults(func=runner("ehss_rt.apps.study", "run_compare"))
 
-    p = sub.add_parser(
-        "tune",
-        help="search PID and DSC gains on the SIL model",
-        description="Search the baselines' gains (PID, DSC) on the simulated plant with the "
-        "same effort budget, and store them for the -tuned controllers.",
-    )
+
+def _tune_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controllers", default="pid,dsc", help="comma list of pid, dsc")
     p.add_argument("--config", default=None, help="TOML laid over both scenario presets")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPUs)")
@@ -108,4 +122,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")
-    p.set_defaults(func=run_tune)
+    p.set_defaults(func=runner("ehss_rt.apps.study", "run_tune"))

@@ -18,7 +18,7 @@ from importlib import resources
 from typing import Any
 
 # the [controller.<section>] of each law name (tuned variants share their law's)
-from ehss_rt.controllers import _SECTION as SECTION
+from ehss_rt.controllers.gains import SECTION
 
 BOUNDS_FILE = "gain_bounds.json"
 

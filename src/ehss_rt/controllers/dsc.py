@@ -26,28 +26,16 @@ import math
 from typing import ClassVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel
 
 from ehss_rt.controllers import kernels as K
 from ehss_rt.controllers.base import Controller
 from ehss_rt.controllers.common import check_filter_constant, merge_gains
+from ehss_rt.controllers.gains import DSCGains
 from ehss_rt.model import HydraulicParams, NominalCoeffs
 from ehss_rt.signals import RefSample, State
 
 _kernel = K.dsc_step  # the per-period maths (48), shared with the compiled batch
-
-
-class DSCGains(BaseModel):
-    """Defaults: the proposed controller's k_i and alpha_i (the paper gives none for its
-    backstepping baseline), so the comparison isolates what the NN parts add."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    k1: float = Field(40.0, gt=0.0, le=1e4, description="step-1 gain [1/s]")
-    k2: float = Field(40.0, gt=0.0, le=1e4, description="step-2 gain [1/s]")
-    k3: float = Field(40.0, gt=0.0, le=1e4, description="step-3 gain [1/s]")
-    alpha2: float = Field(0.002, gt=5e-4, le=1.0, description="filter (14) time constant [s]")
-    alpha3: float = Field(0.002, gt=5e-4, le=1.0, description="filter (24) time constant [s]")
 
 
 class DSC(Controller):

@@ -25,12 +25,8 @@ from typing import ClassVar
 
 from pydantic import BaseModel
 
-from ehss_rt.controllers.proposed import NetworkGains, RBFBackstepping
-
-
-class NNGains(NetworkGains):
-    """The backbone and network gains of proposed.NetworkGains, nothing else (no z_i,
-    no prediction models, so no beta_i, gamma_zi)."""
+from ehss_rt.controllers.gains import NNGains
+from ehss_rt.controllers.proposed import RBFBackstepping
 
 
 class NNBackstepping(RBFBackstepping):

@@ -26,11 +26,12 @@ import math
 from typing import ClassVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel
 
 from ehss_rt.controllers import kernels as K
 from ehss_rt.controllers.base import Controller
 from ehss_rt.controllers.common import merge_gains
+from ehss_rt.controllers.gains import PIDGains
 from ehss_rt.model import HydraulicParams
 from ehss_rt.signals import RefSample, State
 
@@ -38,19 +39,6 @@ from ehss_rt.signals import RefSample, State
 # the same source runs as Python on a tuple: for these few lines the call into compiled
 # code (~0.85 us) costs more than the arithmetic (0.60 us, `bench controllers`).
 _kernel = K.pid_step.py_func
-
-
-class PIDGains(BaseModel):
-    """Gains of eq. (47); defaults are the paper's (Section 4). Units: V/m, V/(m s), V s/m."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    kp: float = Field(2000.0, ge=0.0, le=1e5, description="proportional gain [V/m]")
-    ki: float = Field(500.0, ge=0.0, le=1e6, description="integral gain [V/(m s)]")
-    kd: float = Field(0.5, ge=0.0, le=1e3, description="derivative gain [V s/m]")
-    d_cutoff_hz: float = Field(
-        50.0, gt=0.0, le=1e4, description="first-order derivative filter cutoff [Hz]"
-    )
 
 
 class PID(Controller):

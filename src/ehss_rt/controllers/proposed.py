@@ -66,55 +66,17 @@ import math
 from typing import Any, ClassVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel
 
 from ehss_rt.controllers import kernels as K
 from ehss_rt.controllers import rbf
 from ehss_rt.controllers.base import Controller
 from ehss_rt.controllers.common import check_filter_constant, merge_gains
+from ehss_rt.controllers.gains import NetworkGains, ProposedGains
 from ehss_rt.model import HydraulicParams, NominalCoeffs, force_max, velocity_max
 from ehss_rt.signals import RefSample, State
 
 _kernel = K.rbf_backstepping_step
-
-
-class NetworkGains(BaseModel):
-    """The gains both RBF backstepping laws have: backbone k_i, alpha_i (13)(14)(23)(24),
-    networks gamma_i, delta_i, x1_scale (20)(30)(40), or (49) for the NN baseline.
-    Defaults: the paper's Section 4 values (k_i 40, alpha_i 0.002, gamma_i 20,
-    delta_i 0.001)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    k1: float = Field(40.0, gt=0.0, le=1e4, description="step-1 gain [1/s]")
-    k2: float = Field(40.0, gt=0.0, le=1e4, description="step-2 gain [1/s]")
-    k3: float = Field(40.0, gt=0.0, le=1e4, description="step-3 gain [1/s]")
-    alpha2: float = Field(0.002, gt=5e-4, le=1.0, description="filter (14) time constant [s]")
-    alpha3: float = Field(0.002, gt=5e-4, le=1.0, description="filter (24) time constant [s]")
-    gamma1: float = Field(20.0, ge=0.0, le=1e4, description="adaptation rate, step 1 (20)")
-    gamma2: float = Field(20.0, ge=0.0, le=1e4, description="adaptation rate, step 2 (30)")
-    gamma3: float = Field(20.0, ge=0.0, le=1e4, description="adaptation rate, step 3 (40)")
-    delta1: float = Field(0.001, ge=0.0, le=10.0, description="sigma-modification, step 1 (20)")
-    delta2: float = Field(0.001, ge=0.0, le=10.0, description="sigma-modification, step 2 (30)")
-    delta3: float = Field(0.001, ge=0.0, le=10.0, description="sigma-modification, step 3 (40)")
-    x1_scale: float = Field(
-        0.01, gt=0.0, le=10.0, description="position normalisation of RBF input / e1 [m]"
-    )
-
-
-class ProposedGains(NetworkGains):
-    """NetworkGains plus the compensation's: beta_i 2, gamma_zi 0.5 (the paper's
-    Section 4 values) and the saturation term of (36)."""
-
-    beta1: float = Field(2.0, ge=0.0, le=1e4, description="prediction model gain (19) [1/s]")
-    beta2: float = Field(2.0, ge=0.0, le=1e4, description="prediction model gain (29) [1/s]")
-    beta3: float = Field(2.0, ge=0.0, le=1e4, description="prediction model gain (39) [1/s]")
-    gamma_z1: float = Field(0.5, ge=0.0, le=1e3, description="prediction error weight (20)")
-    gamma_z2: float = Field(0.5, ge=0.0, le=1e3, description="prediction error weight (30)")
-    gamma_z3: float = Field(0.5, ge=0.0, le=1e3, description="prediction error weight (40)")
-    saturation_compensation: bool = Field(
-        True, description="add g3 (u_sat - u) to (36) so saturation does not wind up W"
-    )
 
 
 class RBFBackstepping(Controller):
