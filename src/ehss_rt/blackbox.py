@@ -1,6 +1,6 @@
 """The fault black box: on every latched fault, the last `pre_s` (10 s) of telemetry and
 the `post_s` (1 s) after it, with the fault record and the whole config, into one MCAP
-file (ehss_rt.host.mcap_rec's layout; `ehss-host blackbox list|plot` reads them).
+file (ehss_rt.telemetry_mcap's layout; `ehss-host blackbox list|plot` reads them).
 
 A thread of its own, never the loop's: it watches the supervisor's latched-fault counter
 and its log of the last 64 fault records (set by the loop, kept past a reset; every fault
@@ -104,7 +104,7 @@ class BlackBox:
             self._write(ev, ring)
 
     def _write(self, ev: dict[str, Any], ring: TelemetryRing) -> None:
-        from ehss_rt.host.mcap_rec import McapWriter
+        from ehss_rt.telemetry_mcap import McapWriter
 
         k = ev["period"]
         lo = max(0, k - round(self.cfg.pre_s / self.period))
@@ -149,7 +149,7 @@ def list_files(directory: str | Path) -> list[dict[str, Any]]:
 
 def list_file(p: Path) -> dict[str, Any]:
     """One black-box file's row of `list_files` (also the console's list)."""
-    from ehss_rt.host.mcap_rec import read_mcap
+    from ehss_rt.telemetry_mcap import read_mcap
 
     rec = read_mcap(p)
     bb = rec.meta.get("blackbox", {})

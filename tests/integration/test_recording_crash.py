@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 from channel_harness import running_service
 
-from ehss_rt.host.mcap_rec import read_mcap
 from ehss_rt.host.recording import Recording
 from ehss_rt.procs import EHSS_HOST as HOST
+from ehss_rt.telemetry_mcap import read_mcap
 
 pytestmark = pytest.mark.slow
 

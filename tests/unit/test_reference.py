@@ -169,3 +169,26 @@ def test_reference_config_validates_and_builds() -> None:
 
     with pytest.raises(ConfigError, match=r"reference"):
         config_from_dict({"reference": {"name": "nope"}})
+
+
+def test_waypoint_files_parse_without_the_cli() -> None:
+    """reference.waypoints reads a waypoint file's text (CLI and console alike): one column
+    at a given rate, two evenly spaced columns, a header row, and clear errors."""
+    from ehss_rt.reference.waypoints import WaypointError, parse_waypoints
+
+    assert parse_waypoints("x\n0.0\n0.001 # up\n\n0.002\n", 50.0) == {
+        "name": "waypoints", "rate_hz": 50.0, "points": [0.0, 0.001, 0.002]}
+    spec = parse_waypoints("t,x\n0.5,0.0\n0.6,0.001\n0.7,0.0\n", None)
+    assert spec["rate_hz"] == pytest.approx(10.0) and spec["t0"] == 0.5
+    assert spec["points"] == [0.0, 0.001, 0.0]
+    with pytest.raises(WaypointError) as info:
+        parse_waypoints("0.0\n0.001\n", None)
+    assert info.value.needs_rate and "needs the rate" in str(info.value)
+    with pytest.raises(WaypointError, match=r"up\.txt:3: not numbers"):
+        parse_waypoints("0 0\n0.1 0.001\nabc\n", None, source="up.txt")
+    with pytest.raises(WaypointError, match="evenly spaced"):
+        parse_waypoints("0 0\n0.1 0.001\n0.3 0.0\n", None)
+    with pytest.raises(WaypointError, match="no data rows"):
+        parse_waypoints("# nothing\n", 10.0)
+    with pytest.raises(WaypointError, match="at least two"):
+        parse_waypoints("0 0\n", None)

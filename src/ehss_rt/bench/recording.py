@@ -2,7 +2,7 @@
 
 S seconds of 1 kHz telemetry (the ring's 13 fields, batches of 10 samples as the host
 link sends them, values from a real lock-step run of the proposed controller) written
-through the crash-safe MCAP writer (ehss_rt.host.mcap_rec) with a chunk flushed every
+through the crash-safe MCAP writer (ehss_rt.telemetry_mcap) with a chunk flushed every
 1000 samples (the recorder's once per second). Measured: CPU seconds per recorded
 second (the write cost), bytes per sample, and the process's RSS before, during (every
 simulated minute) and after: flat memory means the growth stays near zero however long
@@ -40,9 +40,9 @@ def _batches(cols: dict[str, list], n_samples: int):
 
 def run(args: argparse.Namespace) -> int:
     from ehss_rt.bench.plausibility import lockstep_run  # noqa: F401  (import cost first)
-    from ehss_rt.host.mcap_rec import McapWriter, read_mcap
     from ehss_rt.host.recording import Recording
     from ehss_rt.telemetry import TelemetryRing
+    from ehss_rt.telemetry_mcap import McapWriter, read_mcap
 
     if not args.seconds > 0:
         raise SystemExit("ehss-rt bench recording: --seconds must be > 0")

@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     from ehss_drivers.options import UDP_MULTICAST_GROUP
 
     from ehss_rt.bench.can import _bench_config  # the CAN benchmark's bus config
-    from ehss_rt.host.mcap_rec import read_mcap
+    from ehss_rt.telemetry_mcap import read_mcap
 
     why = netns_unavailable_reason()
     if why is not None:

@@ -52,37 +52,23 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 
 def _read_columns(path: str) -> list[list[float]]:
-    rows: list[list[float]] = []
-    for i, line in enumerate(Path(path).read_text().splitlines(), 1):
-        s = line.split("#", 1)[0].strip()
-        if not s:
-            continue
-        try:
-            rows.append([float(v) for v in s.replace(",", " ").split()])
-        except ValueError:
-            if not rows:  # a header row
-                continue
-            raise SystemExit(f"{path}:{i}: not numbers: {line!r}") from None
-    if not rows:
-        raise SystemExit(f"{path}: no data rows")
-    return rows
+    from ehss_rt.reference.waypoints import WaypointError, read_columns
+
+    try:
+        return read_columns(Path(path).read_text(), path)
+    except WaypointError as exc:
+        raise SystemExit(str(exc)) from None
 
 
 def waypoints_spec(path: str, rate_hz: float | None) -> dict[str, Any]:
-    """One column of positions [m] at --rate, or two columns t [s], x [m] at even spacing."""
-    rows = _read_columns(path)
-    if len(rows[0]) == 1:
-        if rate_hz is None:
-            raise SystemExit("--waypoints with one column needs --rate HZ")
-        return {"name": "waypoints", "rate_hz": rate_hz, "points": [r[0] for r in rows]}
-    t = [r[0] for r in rows]
-    if len(t) < 2:
-        raise SystemExit(f"{path}: need at least two waypoints")
-    dt = (t[-1] - t[0]) / (len(t) - 1)
-    if dt <= 0 or any(abs((t[i + 1] - t[i]) - dt) > 1e-6 + 1e-3 * dt for i in range(len(t) - 1)):
-        raise SystemExit(f"{path}: waypoint times must be evenly spaced (or give one column)")
-    return {"name": "waypoints", "rate_hz": 1.0 / dt, "points": [r[1] for r in rows],
-            "t0": max(0.0, t[0])}
+    """--waypoints FILE [--rate HZ] as a trajectory spec (reference.waypoints)."""
+    from ehss_rt.reference.waypoints import WaypointError, parse_waypoints
+
+    try:
+        return parse_waypoints(Path(path).read_text(), rate_hz, source=path)
+    except WaypointError as exc:
+        raise SystemExit("--waypoints with one column needs --rate HZ" if exc.needs_rate
+                         else str(exc)) from None
 
 
 def _params(items: list[str]) -> dict[str, Any]:
@@ -107,7 +93,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     streaming = bool(args.record) and args.record.endswith(".mcap")  # issue 9
     writer = None
     if streaming:  # written as it records
-        from ehss_rt.host.mcap_rec import McapWriter
+        from ehss_rt.telemetry_mcap import McapWriter
 
         def mcap_writer(fields: tuple[str, ...], meta: dict[str, Any]) -> McapWriter:
             return McapWriter(args.record, fields, meta)

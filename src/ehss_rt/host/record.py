@@ -1,6 +1,6 @@
 """`ehss-host record OUT.mcap [--rotate-mb M] [--rotate-s S] [--seconds S]`: record the
 telemetry stream continuously until stopped (SIGINT/SIGTERM, or after S seconds), as
-`candump -l` or `rosbag record` do, written as it arrives (ehss_rt.host.mcap_rec:
+`candump -l` or `rosbag record` do, written as it arrives (ehss_rt.telemetry_mcap:
 chunks flushed every second, memory flat). With rotation the files are
 OUT-0000.mcap, OUT-0001.mcap, ...: a new one when the current reaches M megabytes or
 S seconds; each is complete on its own (own header and config).
@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ehss_rt.channel.client import Client, Telemetry
-from ehss_rt.host.mcap_rec import McapWriter
+from ehss_rt.telemetry_mcap import McapWriter
 
 
 class Rotation:

@@ -5,7 +5,7 @@ CSV: ``# key: <json>`` header lines, then one header row of field names, then on
 sample (``pandas.read_csv(path, comment="#")`` reads it). NPZ (``.npz``): the same columns
 as float64/int64 arrays and the metadata as a JSON string in ``meta`` -- about 10x smaller
 and exact. MCAP (``.mcap``): written while recording, crash-safe, for long runs
-(ehss_rt.host.mcap_rec).
+(ehss_rt.telemetry_mcap, the format the service's black box writes too).
 """
 
 from __future__ import annotations
@@ -19,12 +19,8 @@ from typing import Any
 
 import numpy as np
 
-FORMAT = "ehss-rt recording 1"
-UNITS = {
-    "t": "s", "seq": "-", "state": "index", "ref": "m", "x": "m", "p1": "Pa", "p2": "Pa",
-    "u": "V", "e": "m", "controller": "index", "lateness_us": "us", "compute_us": "us",
-    "fault": "index",
-}
+from ehss_rt.telemetry_mcap import FORMAT, UNITS
+
 INT_FIELDS = frozenset({"seq", "state", "controller", "fault"})
 
 
@@ -111,10 +107,11 @@ class Recording:
     @classmethod
     def load(cls, path: str | Path) -> Recording:
         p = Path(path)
-        if p.suffix == ".mcap":  # written as recorded (ehss_rt.host.mcap_rec)
-            from ehss_rt.host.mcap_rec import read_mcap
+        if p.suffix == ".mcap":  # written as recorded (ehss_rt.telemetry_mcap)
+            from ehss_rt.telemetry_mcap import read_mcap
 
-            return read_mcap(p)
+            got = read_mcap(p)
+            return cls(got.fields, got.meta, got.cols, got.lost)
         if p.suffix == ".npz":
             with np.load(p) as z:
                 meta_npz: dict[str, Any] = json.loads(str(z["meta"]))

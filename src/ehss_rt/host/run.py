@@ -52,7 +52,7 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
     were lost, which is counted, never hidden. The indices use the samples from t_start
     seconds into the run on (0: all of them), as `ehss-rt simulate --t-start` does.
 
-    `writer` (an ehss_rt.host.mcap_rec.McapWriter factory: fields, meta -> writer): every
+    `writer` (an ehss_rt.telemetry_mcap.McapWriter factory: fields, meta -> writer): every
     sample goes to the file as it arrives and nothing is kept in memory; the indices are
     then accumulated as the samples pass (ehss_rt.host.running_indices).
     """

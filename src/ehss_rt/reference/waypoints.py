@@ -7,16 +7,66 @@ and last knot, so the trajectory starts and ends at rest). Result: it passes thr
 every point, x1d, x1d' and x1d'' are continuous, x1d''' is finite (piecewise smooth),
 and each segment depends only on its neighbours (local, cheap to extend).
 Before t0 it holds the first point; after the last knot it holds the last one.
+
+`parse_waypoints` reads a waypoint file's text (as `ehss-host run --waypoints` and the
+console's upload take it) into the trajectory spec the host link loads.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from ehss_rt.reference.base import Reference
 from ehss_rt.signals import RefSample
+
+
+class WaypointError(ValueError):
+    """A waypoint file that cannot be read; `needs_rate`: one column and no rate given."""
+
+    def __init__(self, message: str, needs_rate: bool = False) -> None:
+        super().__init__(message)
+        self.needs_rate = needs_rate
+
+
+def read_columns(text: str, source: str) -> list[list[float]]:
+    """Rows of numbers (comma or blank separated, # comments, one header row allowed)."""
+    rows: list[list[float]] = []
+    for i, line in enumerate(text.splitlines(), 1):
+        s = line.split("#", 1)[0].strip()
+        if not s:
+            continue
+        try:
+            rows.append([float(v) for v in s.replace(",", " ").split()])
+        except ValueError:
+            if not rows:  # a header row
+                continue
+            raise WaypointError(f"{source}:{i}: not numbers: {line!r}") from None
+    if not rows:
+        raise WaypointError(f"{source}: no data rows")
+    return rows
+
+
+def parse_waypoints(text: str, rate_hz: float | None, source: str = "waypoints") -> dict[str, Any]:
+    """The trajectory spec of a waypoint file: one column of positions [m] at `rate_hz`,
+    or two columns t [s], x [m] at even spacing. `source` names the file in errors
+    (WaypointError)."""
+    rows = read_columns(text, source)
+    if len(rows[0]) == 1:
+        if rate_hz is None:
+            raise WaypointError("a file of one column (positions) needs the rate [Hz]",
+                                needs_rate=True)
+        return {"name": "waypoints", "rate_hz": rate_hz, "points": [r[0] for r in rows]}
+    t = [r[0] for r in rows]
+    if len(t) < 2:
+        raise WaypointError(f"{source}: need at least two waypoints")
+    dt = (t[-1] - t[0]) / (len(t) - 1)
+    if dt <= 0 or any(abs((t[i + 1] - t[i]) - dt) > 1e-6 + 1e-3 * dt for i in range(len(t) - 1)):
+        raise WaypointError(f"{source}: waypoint times must be evenly spaced (or give one column)")
+    return {"name": "waypoints", "rate_hz": 1.0 / dt, "points": [r[1] for r in rows],
+            "t0": max(0.0, t[0])}
 
 
 def _segments(

@@ -15,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import tempfile
 import time
 from collections.abc import AsyncIterator
 from importlib import resources
@@ -243,22 +242,17 @@ def _plain(o: Any) -> Any:
 
 def _waypoints(msg: dict[str, Any]) -> dict[str, Any]:
     """An uploaded waypoint file, read as `ehss-host run --waypoints` reads it."""
-    from ehss_rt.host.cli import waypoints_spec
+    from ehss_rt.reference.waypoints import WaypointError, parse_waypoints
 
     text = msg.get("text")
     if not isinstance(text, str) or not text.strip():
         raise ChannelError("bad_trajectory", "the waypoint file is empty")
     rate = msg.get("rate")
-    with tempfile.NamedTemporaryFile("w", suffix=".txt", delete=True) as fh:
-        fh.write(text)
-        fh.flush()
-        try:
-            return waypoints_spec(fh.name, float(rate) if rate else None)
-        except SystemExit as exc:  # the CLI's readable message, in the page's words
-            text = str(exc).replace(fh.name, str(msg.get("filename") or "file")).replace(
-                "--waypoints with one column needs --rate HZ",
-                "a file of one column (positions) needs the rate [Hz]")
-            raise ChannelError("bad_trajectory", text) from None
+    try:
+        return parse_waypoints(text, float(rate) if rate else None,
+                               source=str(msg.get("filename") or "file"))
+    except WaypointError as exc:  # its message, in the page's words
+        raise ChannelError("bad_trajectory", str(exc)) from None
 
 
 def _static(name: str) -> str:

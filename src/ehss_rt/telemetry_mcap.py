@@ -1,4 +1,7 @@
-"""Recordings that survive a crash: telemetry written as it arrives, in MCAP.
+"""The recording format: telemetry written as it arrives, in MCAP, crash-safe. The
+service's black box writes it and the host app records and reads it, so it lives beside
+the telemetry ring, not in either (host/recording.py adds CSV and NPZ of the same
+columns, `FORMAT` and `UNITS`).
 
 Why MCAP (the `mcap` package, Foxglove's reference library, pure Python + zstd): it is
 an append-only, chunked log made for robots that may die mid-recording. Every chunk is
@@ -15,13 +18,15 @@ one message per telemetry batch, log time = the batch's first sample's loop time
 metadata ``ehss-rt end`` (samples, lost, indices) last, written by `close`. A file
 without ``ehss-rt end`` was cut short: `read_mcap` says so (``meta["cut_short"]``).
 
-pandas/numpy: ``read_mcap(path).array("x")`` or ``pandas.DataFrame(read_mcap(p).cols)``.
+pandas: ``pandas.DataFrame(read_mcap(p).cols)``; ``Recording.load(p)`` (host app) reads
+the same file into a Recording.
 """
 
 from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -30,8 +35,12 @@ from mcap.records import Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from ehss_rt.host.recording import FORMAT, UNITS, Recording
-
+FORMAT = "ehss-rt recording 1"
+UNITS = {
+    "t": "s", "seq": "-", "state": "index", "ref": "m", "x": "m", "p1": "Pa", "p2": "Pa",
+    "u": "V", "e": "m", "controller": "index", "lateness_us": "us", "compute_us": "us",
+    "fault": "index",
+}
 TOPIC = "/ehss/telemetry"
 META_START = "ehss-rt recording"
 META_END = "ehss-rt end"
@@ -103,7 +112,26 @@ class McapWriter:
         return self.path
 
 
-def read_mcap(path: str | Path) -> Recording:
+@dataclass
+class McapTelemetry:
+    """What `read_mcap` read: the columns, the metadata (start and end records merged,
+    plus ``cut_short``, ``cut_reason``, ``samples``) and the samples missing in between."""
+
+    fields: tuple[str, ...]
+    meta: dict[str, Any] = field(default_factory=dict)
+    cols: dict[str, list[Any]] = field(default_factory=dict)
+    lost: int = 0
+
+    def __len__(self) -> int:
+        return len(self.cols.get("seq", ()))
+
+    def gaps(self) -> int:
+        """Missing samples between the first and last read (from seq)."""
+        s = self.cols.get("seq", [])
+        return (s[-1] - s[0] + 1 - len(s)) if s else 0
+
+
+def read_mcap(path: str | Path) -> McapTelemetry:
     """Every sample up to the last complete chunk; ``meta["cut_short"]`` is True (and
     ``meta["cut_reason"]`` says why) when the writer never closed the file."""
     meta: dict[str, Any] = {}
@@ -128,8 +156,7 @@ def read_mcap(path: str | Path) -> Recording:
                         cols[f].extend(body["cols"][f])
         except (McapError, EOFError, ValueError, OSError) as exc:
             reason = f"{type(exc).__name__}: {exc}"  # a truncated tail: keep what came before
-    out = Recording(fields, meta)
-    out.cols = cols
+    out = McapTelemetry(fields, meta, cols)
     seqs = cols.get("seq", [])
     out.meta["cut_short"] = end is None
     if end is None:
