@@ -45,10 +45,11 @@ NOISE_BLOCK = 4096  # Plant.measure draws its normals in blocks of this size
 
 @njit("float64(int64, float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], "
       "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], "
+      "float64[::1], "
       "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], "
       "float64[::1], float64, float64)")  # fmt: skip
 def trajectory_loop(
-    kind: int, cc: np.ndarray, cs: np.ndarray, cW: np.ndarray,
+    kind: int, cc: np.ndarray, cs: np.ndarray, cW: np.ndarray, cP: np.ndarray,
     ec: np.ndarray, es: np.ndarray,
     pc: np.ndarray, ts: np.ndarray, dF: np.ndarray, ps: np.ndarray,
     noise: np.ndarray, XD: np.ndarray, XD1: np.ndarray,
@@ -77,7 +78,7 @@ def trajectory_loop(
         xd1 = XD1[k]
         # control (Controller.step: the law, its non-finite guard, |u| <= u_max)
         if kind == KIND_RBF:
-            u = K.rbf_backstepping_step(cc, cs, cW, x, x2, x3, xd, xd1)
+            u = K.rbf_backstepping_step(cc, cs, cW, cP, x, x2, x3, xd, xd1)
         elif kind == KIND_DSC:
             u, cs[0], cs[1] = K.dsc_step(cc, cs[0], cs[1], x, x2, x3, xd, xd1)
         else:
@@ -120,14 +121,16 @@ def _noise(plant: Plant, n: int) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate(blocks)[: 4 * n])
 
 
-def _controller_arrays(ctrl: object) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+def _controller_arrays(
+    ctrl: object,
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     empty = np.zeros(0)
     if isinstance(ctrl, RBFBackstepping):
-        return KIND_RBF, ctrl._c, ctrl._s, ctrl._W
+        return KIND_RBF, ctrl._c, ctrl._s, ctrl._W, ctrl._P
     if isinstance(ctrl, DSC):
-        return KIND_DSC, ctrl._c, np.array([ctrl.x2c, ctrl.x3c]), empty
+        return KIND_DSC, ctrl._c, np.array([ctrl.x2c, ctrl.x3c]), empty, empty
     if isinstance(ctrl, PID):
-        return KIND_PID, ctrl._c, np.array([ctrl.I, ctrl.D, ctrl.e_prev]), empty
+        return KIND_PID, ctrl._c, np.array([ctrl.I, ctrl.D, ctrl.e_prev]), empty, empty
     raise TypeError(f"no compiled kernel for {type(ctrl).__name__}")
 
 
@@ -147,7 +150,7 @@ def run_case_compiled(case: RunCase, config: Config | None = None) -> RunResult:
     # --- the trajectory, compiled
     T = np.arange(1, n + 1, dtype=np.float64) * dt
     XD, XD1 = (np.ascontiguousarray(a, dtype=np.float64) for a in st.ref.sample_array(T))
-    kind, cc, cs, cW = _controller_arrays(ctrl)
+    kind, cc, cs, cW, cP = _controller_arrays(ctrl)
     es = np.array([est.x1_hat, est.x2_hat, est.a_hat, est._x3_prev])
     ps = np.array([plant.t, plant.y, plant.v, plant.PL, plant.xv, plant.u])
     lim = np.array([ctrl.u_max, 1.0 if use_limit else 0.0, sup.u_max, sup.slew_step, sup.u_last])
@@ -155,7 +158,7 @@ def run_case_compiled(case: RunCase, config: Config | None = None) -> RunResult:
     Y, U, XM, X2 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     noise = _noise(plant, n)
     t0 = time.perf_counter()
-    trajectory_loop(kind, cc, cs, cW, est._c, es, plant._c, plant._ts, plant._dF, ps,
+    trajectory_loop(kind, cc, cs, cW, cP, est._c, es, plant._c, plant._ts, plant._dF, ps,
                     noise, XD, XD1, Y, U, XM, X2, lim, flags, A, dt)  # fmt: skip
     wall = time.perf_counter() - t0
     # write the state back to its owners

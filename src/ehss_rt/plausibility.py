@@ -80,6 +80,8 @@ class MotionPlausibility:
         f = max(1.0, model_factor)
         self._l = (kl / f, kl * f)
         self._c = (kc / f, kc * f)
+        self._l0, self._l1 = self._l  # l0 <= l1, both >= 0
+        self._c0, self._c1 = self._c
         self._Ps = p.Ps
         # the spool follows the command with a lag: x_v' = (Ksv u - x_v) / tau (Euler)
         self._a = dt / (spool_tau_s + dt)
@@ -110,22 +112,23 @@ class MotionPlausibility:
         self._rpl0 = math.nan  # P_L of the last sample that moved
 
     def implied(self, F: float, L: float, D: float) -> float:
-        """min |F - l L - c D| over the parameter box (module doc)."""
-        lo = hi = 0.0
-        first = True
-        for lc in self._l:
-            for cc in self._c:
-                s = F - lc * L - cc * D
-                if first:
-                    lo = hi = s
-                    first = False
-                elif s < lo:
-                    lo = s
-                elif s > hi:
-                    hi = s
-        if lo <= 0.0 <= hi:
-            return 0.0
-        return lo if lo > 0.0 else -hi
+        """min |F - l L - c D| over the parameter box (module doc). Closed form: with
+        l, c >= 0 the smallest of the four corners takes the larger l where L > 0 (the
+        larger c where D > 0), the largest the other two; the same products as on the
+        corners, so the same floats as evaluating all four."""
+        if L > 0.0:
+            l_lo, l_hi = self._l1, self._l0
+        else:
+            l_lo, l_hi = self._l0, self._l1
+        if D > 0.0:
+            c_lo, c_hi = self._c1, self._c0
+        else:
+            c_lo, c_hi = self._c0, self._c1
+        lo = F - l_lo * L - c_lo * D
+        if lo > 0.0:
+            return lo
+        hi = F - l_hi * L - c_hi * D
+        return 0.0 if hi >= 0.0 else -hi
 
     def update(self, x: float, p1: float, p2: float, u_prev: float) -> bool:
         """Add this period's sample; `u_prev` is the command held since the last one.

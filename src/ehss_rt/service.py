@@ -296,7 +296,7 @@ class Service:
         state = sup.state
         if state == ACTIVE:
             u = p.control(t)
-            if p.slot.ctrl.nonfinite or u - u != 0.0:
+            if p.slot.ctrl.nonfinite:  # Controller.step returned 0.0 for it: u is finite
                 s, r = p.s, p.r
                 self._trip(
                     F_CONTROLLER,

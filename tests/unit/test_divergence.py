@@ -10,7 +10,9 @@ import math
 from ehss_sim.study import build_config
 
 from ehss_rt.bench.weights import ABSURD, DT, closed_loop
+from ehss_rt.controllers import kernels
 from ehss_rt.period import Period
+from ehss_rt.signals import RefSample, State
 from ehss_rt.supervisor import Supervisor
 
 
@@ -37,7 +39,10 @@ def test_nonfinite_weights_trip_and_laws_without_weights_never() -> None:
     sup = Supervisor(cfg.supervisor, DT)
     law = Period(cfg, DT, sup, "proposed").slot.ctrl
     assert law.adaptive_peak() == 0.0 and sup.diverged(law) == ""
-    law._W[-1] = math.nan  # type: ignore[attr-defined]
+    # the law's own update makes its last weight NaN (0 x inf): the peak it keeps is inf
+    law._c[kernels.C_L3] = math.inf  # type: ignore[attr-defined]
+    law.step(State(), RefSample())
+    assert law._W[-1] != law._W[-1]  # type: ignore[attr-defined]
     assert law.adaptive_peak() == math.inf and "inf" in sup.diverged(law)
     pid = Period(cfg, DT, sup, "pid").slot.ctrl
     assert pid.adaptive_peak() == 0.0 and sup.diverged(pid) == ""

@@ -110,3 +110,30 @@ def test_a_quantised_slow_piston_repeats_its_value_without_tripping() -> None:
         y += v * DT
         assert not chk.update(round(y / 1e-6) * 1e-6, (P.Ps + pl) / 2, (P.Ps - pl) / 2, u)
     assert 0.0 < chk.closest < 0.01e-3
+
+
+def _implied_corners(chk: MotionPlausibility, F: float, L: float, D: float) -> float:
+    """min |F - l L - c D| as the four corners of the box give it (the loop the closed
+    form replaced)."""
+    s = [F - lc * L - cc * D for lc in chk._l for cc in chk._c]
+    lo, hi = min(s), max(s)
+    if lo <= 0.0 <= hi:
+        return 0.0
+    return lo if lo > 0.0 else -hi
+
+
+def test_implied_closed_form_equals_the_corners() -> None:
+    """The closed form picks the same corners, so the same floats, for every sign of F, L
+    and D (zeros included) and for a model factor of 1 (a point, not a box)."""
+    import random
+
+    rng = random.Random(7)
+    for factor in (1.0, 1.5, 3.0):
+        chk = _check(model_factor=factor)
+        kl, kc = chk._l[1], chk._c[1]
+        for _ in range(20000):
+            L = rng.choice([0.0, -0.0, rng.uniform(-3e7, 3e7)])
+            D = rng.choice([0.0, rng.uniform(-2e7, 2e7)])
+            # F near the leakage and compression terms, so the box often straddles 0
+            F = rng.choice([0.0, rng.uniform(-1, 1) * (abs(kl * L) + abs(kc * D) + 1e-6)])
+            assert chk.implied(F, L, D) == _implied_corners(chk, F, L, D), (F, L, D)

@@ -6,12 +6,17 @@ once as a function on flat float64 arrays: compiled by numba where it is install
 period, and so does every offline run (simulate, compare, tune, robustness) through
 the same object: one implementation of each law.
 
-Arrays (owned by the controller object; the kernel writes `s` and `W` in place):
+Arrays (owned by the controller object, allocated once; the kernel writes `s`, `W` and
+`P` in place and allocates nothing):
 - ``c``: constants, laid out by the C_* indices below (gains folded with dt, scales,
   nominal-model coefficients), rebuilt by `set_gains`;
-- ``s``: x2c, x3c, z1, z2, z3, x1_hat, x2_hat, x3_hat (S_* indices);
+- ``s``: x2c, x3c, z1, z2, z3, x1_hat, x2_hat, x3_hat, and at S_PEAK max |W_hat| after
+  the last committed step (inf if one is non-finite: the supervisor's divergence check
+  reads it, no pass over W of its own);
 - ``W``: W1_hat, W2_hat, W3_hat end to end (rbf.Layout.offsets: 7 + 7 + 7 weights on
-  the diagonal layout, 5 + 25 + 125 on the lattice; c[C_LAYOUT] says which).
+  the diagonal layout, 5 + 25 + 125 on the lattice; c[C_LAYOUT] says which);
+- ``P``: scratch of N_SCRATCH values: Phi1 | Phi2 | Phi3, then the lattice's 1-D
+  Gaussians.
 
 A non-finite command or adaptation signal commits nothing (returns NaN, `s` and `W`
 untouched), so one bad sample cannot poison the weights.
@@ -39,7 +44,8 @@ from ehss_rt.jit import njit
  C_RT1, C_RT2, C_RT3, C_L1, C_L2, C_L3, C_A21, C_A22, C_C2, C_A32, C_A33, C_PS, C_IA,
  C_DPMIN, C_KG3, C_DT, C_B1, C_B2, C_B3, C_GZ1, C_GZ2, C_GZ3, C_SATC, C_UMAX,
  C_LAYOUT, N_CONST) = range(38)  # fmt: skip
-N_STATE = 8
+N_STATE = 9
+S_PEAK = 8  # max |W_hat| (s[S_PEAK])
 _CENTRES = np.array(CENTRES)
 _Q = 1.0 / (2.0 * SIGMA * SIGMA)
 _O2, _O3 = OFFSETS[1], OFFSETS[2]
@@ -47,6 +53,8 @@ _DCENTRES = np.array(DIAGONAL_CENTRES)
 _D2, _D3, _DW = N_DIAG, 2 * N_DIAG, 3 * N_DIAG  # diagonal layout: offsets, weights
 # 1 / (2 sigma_n^2), sigma_n = 0.5 sqrt(n) (rbf.phi_diagonal)
 _QD1, _QD2, _QD3 = 1.0 / 0.5, 1.0 / 1.0, 1.0 / 1.5
+_G1, _G2, _G3 = N_WEIGHTS, N_WEIGHTS + N_C, N_WEIGHTS + 2 * N_C  # lattice: 1-D Gaussians in P
+N_SCRATCH = N_WEIGHTS + 3 * N_C  # P's length, enough for either layout
 
 
 @njit("UniTuple(float64, 3)(float64, float64, float64, float64[::1], float64[::1])")
@@ -54,40 +62,37 @@ def lattice_phi(
     xi1: float, xi2: float, xi3: float, W: np.ndarray, P: np.ndarray
 ) -> tuple[float, float, float]:
     """eq. (9) on the lattice, normalised (rbf.phi_lattice): P <- Phi1 | Phi2 | Phi3
-    (155 values), returns (W1^T Phi1, W2^T Phi2, W3^T Phi3). 1-D Gaussians per input,
-    node values products."""
-    g1 = np.empty(N_C)
-    g2 = np.empty(N_C)
-    g3v = np.empty(N_C)
+    (155 values), returns (W1^T Phi1, W2^T Phi2, W3^T Phi3). 1-D Gaussians per input
+    (kept in P after the node values), node values products."""
     for j in range(N_C):
         cj = _CENTRES[j]
-        g1[j] = math.exp(-_Q * (xi1 - cj) * (xi1 - cj))
-        g2[j] = math.exp(-_Q * (xi2 - cj) * (xi2 - cj))
-        g3v[j] = math.exp(-_Q * (xi3 - cj) * (xi3 - cj))
+        P[_G1 + j] = math.exp(-_Q * (xi1 - cj) * (xi1 - cj))
+        P[_G2 + j] = math.exp(-_Q * (xi2 - cj) * (xi2 - cj))
+        P[_G3 + j] = math.exp(-_Q * (xi3 - cj) * (xi3 - cj))
     # partition of unity (rbf.phi_lattice): the node sum factorises over the inputs, so
     # normalising each input's Gaussians normalises every network's node values
-    n1 = 1.0 / (g1[0] + g1[1] + g1[2] + g1[3] + g1[4])
-    n2 = 1.0 / (g2[0] + g2[1] + g2[2] + g2[3] + g2[4])
-    n3 = 1.0 / (g3v[0] + g3v[1] + g3v[2] + g3v[3] + g3v[4])
+    n1 = 1.0 / (P[_G1] + P[_G1 + 1] + P[_G1 + 2] + P[_G1 + 3] + P[_G1 + 4])
+    n2 = 1.0 / (P[_G2] + P[_G2 + 1] + P[_G2 + 2] + P[_G2 + 3] + P[_G2 + 4])
+    n3 = 1.0 / (P[_G3] + P[_G3 + 1] + P[_G3 + 2] + P[_G3 + 3] + P[_G3 + 4])
     for j in range(N_C):
-        g1[j] *= n1
-        g2[j] *= n2
-        g3v[j] *= n3
+        P[_G1 + j] *= n1
+        P[_G2 + j] *= n2
+        P[_G3 + j] *= n3
     acc1 = 0.0
     acc2 = 0.0
     acc3 = 0.0
     for i in range(N_C):
-        p = g1[i]
+        p = P[_G1 + i]
         P[i] = p
         acc1 += W[i] * p
         for j in range(N_C):
-            pij = p * g2[j]
+            pij = p * P[_G2 + j]
             m = _O2 + i * N_C + j
             P[m] = pij
             acc2 += W[m] * pij
             base = _O3 + (i * N_C + j) * N_C
             for k in range(N_C):
-                pijk = pij * g3v[k]
+                pijk = pij * P[_G3 + k]
                 P[base + k] = pijk
                 acc3 += W[base + k] * pijk
     return acc1, acc2, acc3
@@ -119,25 +124,24 @@ def diagonal_phi(
     return acc1, acc2, acc3
 
 
-@njit("float64(float64[::1], float64[::1], float64[::1], float64, float64, float64, "
-      "float64, float64)")  # fmt: skip
+@njit("float64(float64[::1], float64[::1], float64[::1], float64[::1], float64, float64, "
+      "float64, float64, float64)")  # fmt: skip
 def rbf_backstepping_step(
-    c: np.ndarray, s: np.ndarray, W: np.ndarray,
+    c: np.ndarray, s: np.ndarray, W: np.ndarray, P: np.ndarray,
     x1: float, x2: float, x3: float, xd: float, xd1: float,
 ) -> float:  # fmt: skip
     """One period of eq. (12)-(40) (compensated, c[C_COMP] = 1) or (49) (c[C_COMP] = 0).
-    Returns the unsaturated command u [V] (NaN: nothing committed)."""
+    Returns the unsaturated command u [V] (NaN: nothing committed); s[S_PEAK] is then
+    max |W_hat| (module docstring)."""
     # RBF networks (8)-(9) on normalised inputs, on the configured layout
     xi1 = x1 * c[C_IX1]
     xi2 = x2 * c[C_IV]
     xi3 = x3 * c[C_IF]
     if c[C_LAYOUT] == 0.0:
         o2, o3, nw = _D2, _D3, _DW
-        P = np.empty(_DW)  # Phi1 | Phi2 | Phi3
-        acc1, acc2, acc3 = diagonal_phi(xi1, xi2, xi3, W, P)
+        acc1, acc2, acc3 = diagonal_phi(xi1, xi2, xi3, W, P)  # P: Phi1 | Phi2 | Phi3
     else:
         o2, o3, nw = _O2, _O3, N_WEIGHTS
-        P = np.empty(N_WEIGHTS)
         acc1, acc2, acc3 = lattice_phi(xi1, xi2, xi3, W, P)
     d1_hat = c[C_S1] * acc1
     d2_hat = c[C_S2] * acc2
@@ -187,16 +191,31 @@ def rbf_backstepping_step(
     if not math.isfinite(u + q1 + q2 + q3 + acc1 + acc2 + acc3):
         return math.nan  # commit nothing
 
-    # adaptive laws (20)(30)(40), explicit Euler: W <- W (1 - dt gamma delta) + q Phi
+    # adaptive laws (20)(30)(40), explicit Euler: W <- W (1 - dt gamma delta) + q Phi,
+    # and max |W_hat| on the way (a NaN or inf weight makes it inf)
     l1 = c[C_L1]
     l2 = c[C_L2]
     l3 = c[C_L3]
+    peak = 0.0
     for m in range(o2):
-        W[m] = W[m] * l1 + q1 * P[m]
+        w = W[m] * l1 + q1 * P[m]
+        W[m] = w
+        aw = abs(w)
+        if not aw <= peak:
+            peak = aw if aw == aw else math.inf
     for m in range(o2, o3):
-        W[m] = W[m] * l2 + q2 * P[m]
+        w = W[m] * l2 + q2 * P[m]
+        W[m] = w
+        aw = abs(w)
+        if not aw <= peak:
+            peak = aw if aw == aw else math.inf
     for m in range(o3, nw):
-        W[m] = W[m] * l3 + q3 * P[m]
+        w = W[m] * l3 + q3 * P[m]
+        W[m] = w
+        aw = abs(w)
+        if not aw <= peak:
+            peak = aw if aw == aw else math.inf
+    s[S_PEAK] = peak
 
     dt = c[C_DT]
     s[0] = x2c + dt * x2c_dot  # (14)

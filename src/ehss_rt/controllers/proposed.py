@@ -113,6 +113,7 @@ class RBFBackstepping(Controller):
         self.s3 = n.kg3 * math.sqrt(n.Ps) * u_max  # d3 scale [N/s]
         self._s = np.zeros(K.N_STATE)
         self._W = np.zeros(self.layout.n_weights)
+        self._P = np.zeros(K.N_SCRATCH)  # the kernel's scratch (node values)
         g = self.Gains.model_validate(gains)
         assert isinstance(g, NetworkGains)  # every Gains of this family is one
         self._apply(g)
@@ -186,14 +187,12 @@ class RBFBackstepping(Controller):
         return self._W[self.layout.offsets[2] :].tolist()
 
     def adaptive_peak(self) -> float:
-        """max |W_i_hat| over the three networks (20)(30)(40); inf if one is non-finite."""
-        W = self._W  # ndarray: its own max/min, no temporaries (a Python loop was 7 us)
-        hi, lo = float(W.max()), float(W.min())
-        peak = hi if hi > -lo else -lo
-        return peak if peak == peak else math.inf  # a NaN among them: NaN
+        """max |W_i_hat| over the three networks (20)(30)(40); inf if one is non-finite.
+        The kernel keeps it while it updates the weights (kernels.S_PEAK)."""
+        return float(self._s[K.S_PEAK])
 
     def _clear(self) -> None:
-        self._s[:] = 0.0  # x2c, x3c, z1, z2, z3, x1_hat, x2_hat, x3_hat
+        self._s[:] = 0.0  # x2c, x3c, z1, z2, z3, x1_hat, x2_hat, x3_hat, max |W_hat|
         self._W[:] = 0.0
         self._started = False
 
@@ -223,7 +222,7 @@ class RBFBackstepping(Controller):
     def _step(self, s: State, r: RefSample) -> float:
         if not self._started:
             self._reset(s, r, 0.0)
-        return _kernel(self._c, self._s, self._W, s.x1, s.x2, s.x3, r.xd, r.xd1)
+        return _kernel(self._c, self._s, self._W, self._P, s.x1, s.x2, s.x3, r.xd, r.xd1)
 
 
 class Proposed(RBFBackstepping):

@@ -1,0 +1,195 @@
+"""The RBF laws' kernel as it was before its scratch and peak were preallocated (it
+allocated Phi and the lattice's 1-D Gaussians on every call, and the divergence check
+took max |W| with numpy): the reference tests/unit/test_kernels.py checks the
+allocation-free kernel against, on fixed inputs. Plain Python, never compiled."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ehss_rt.controllers.rbf import (
+    CENTRES,
+    DIAGONAL_CENTRES,
+    N_C,
+    N_DIAG,
+    N_WEIGHTS,
+    OFFSETS,
+    SIGMA,
+)  # fmt: skip
+
+# constant-vector layout (see RBFBackstepping._apply for the values)
+(C_COMP, C_K1, C_K2, C_K3, C_IA2, C_IA3, C_IX1, C_IV, C_IF, C_S1, C_S2, C_S3,
+ C_RT1, C_RT2, C_RT3, C_L1, C_L2, C_L3, C_A21, C_A22, C_C2, C_A32, C_A33, C_PS, C_IA,
+ C_DPMIN, C_KG3, C_DT, C_B1, C_B2, C_B3, C_GZ1, C_GZ2, C_GZ3, C_SATC, C_UMAX,
+ C_LAYOUT, N_CONST) = range(38)  # fmt: skip
+N_STATE = 8
+_CENTRES = np.array(CENTRES)
+_Q = 1.0 / (2.0 * SIGMA * SIGMA)
+_O2, _O3 = OFFSETS[1], OFFSETS[2]
+_DCENTRES = np.array(DIAGONAL_CENTRES)
+_D2, _D3, _DW = N_DIAG, 2 * N_DIAG, 3 * N_DIAG  # diagonal layout: offsets, weights
+# 1 / (2 sigma_n^2), sigma_n = 0.5 sqrt(n) (rbf.phi_diagonal)
+_QD1, _QD2, _QD3 = 1.0 / 0.5, 1.0 / 1.0, 1.0 / 1.5
+
+
+def lattice_phi(
+    xi1: float, xi2: float, xi3: float, W: np.ndarray, P: np.ndarray
+) -> tuple[float, float, float]:
+    """eq. (9) on the lattice, normalised (rbf.phi_lattice): P <- Phi1 | Phi2 | Phi3
+    (155 values), returns (W1^T Phi1, W2^T Phi2, W3^T Phi3). 1-D Gaussians per input,
+    node values products."""
+    g1 = np.empty(N_C)
+    g2 = np.empty(N_C)
+    g3v = np.empty(N_C)
+    for j in range(N_C):
+        cj = _CENTRES[j]
+        g1[j] = math.exp(-_Q * (xi1 - cj) * (xi1 - cj))
+        g2[j] = math.exp(-_Q * (xi2 - cj) * (xi2 - cj))
+        g3v[j] = math.exp(-_Q * (xi3 - cj) * (xi3 - cj))
+    # partition of unity (rbf.phi_lattice): the node sum factorises over the inputs, so
+    # normalising each input's Gaussians normalises every network's node values
+    n1 = 1.0 / (g1[0] + g1[1] + g1[2] + g1[3] + g1[4])
+    n2 = 1.0 / (g2[0] + g2[1] + g2[2] + g2[3] + g2[4])
+    n3 = 1.0 / (g3v[0] + g3v[1] + g3v[2] + g3v[3] + g3v[4])
+    for j in range(N_C):
+        g1[j] *= n1
+        g2[j] *= n2
+        g3v[j] *= n3
+    acc1 = 0.0
+    acc2 = 0.0
+    acc3 = 0.0
+    for i in range(N_C):
+        p = g1[i]
+        P[i] = p
+        acc1 += W[i] * p
+        for j in range(N_C):
+            pij = p * g2[j]
+            m = _O2 + i * N_C + j
+            P[m] = pij
+            acc2 += W[m] * pij
+            base = _O3 + (i * N_C + j) * N_C
+            for k in range(N_C):
+                pijk = pij * g3v[k]
+                P[base + k] = pijk
+                acc3 += W[base + k] * pijk
+    return acc1, acc2, acc3
+
+
+def diagonal_phi(
+    xi1: float, xi2: float, xi3: float, W: np.ndarray, P: np.ndarray
+) -> tuple[float, float, float]:
+    """eq. (9) on the diagonal layout (rbf.py): P <- Phi1 | Phi2 | Phi3 (7 values
+    each), returns (W1^T Phi1, W2^T Phi2, W3^T Phi3)."""
+    acc1 = 0.0
+    acc2 = 0.0
+    acc3 = 0.0
+    for j in range(N_DIAG):
+        cj = _DCENTRES[j]
+        d1 = (xi1 - cj) * (xi1 - cj)
+        d2 = d1 + (xi2 - cj) * (xi2 - cj)
+        d3 = d2 + (xi3 - cj) * (xi3 - cj)
+        p1 = math.exp(-_QD1 * d1)
+        p2 = math.exp(-_QD2 * d2)
+        p3 = math.exp(-_QD3 * d3)
+        P[j] = p1
+        P[_D2 + j] = p2
+        P[_D3 + j] = p3
+        acc1 += W[j] * p1
+        acc2 += W[_D2 + j] * p2
+        acc3 += W[_D3 + j] * p3
+    return acc1, acc2, acc3
+
+
+def rbf_backstepping_step(
+    c: np.ndarray, s: np.ndarray, W: np.ndarray,
+    x1: float, x2: float, x3: float, xd: float, xd1: float,
+) -> float:  # fmt: skip
+    """One period of eq. (12)-(40) (compensated, c[C_COMP] = 1) or (49) (c[C_COMP] = 0).
+    Returns the unsaturated command u [V] (NaN: nothing committed)."""
+    # RBF networks (8)-(9) on normalised inputs, on the configured layout
+    xi1 = x1 * c[C_IX1]
+    xi2 = x2 * c[C_IV]
+    xi3 = x3 * c[C_IF]
+    if c[C_LAYOUT] == 0.0:
+        o2, o3, nw = _D2, _D3, _DW
+        P = np.empty(_DW)  # Phi1 | Phi2 | Phi3
+        acc1, acc2, acc3 = diagonal_phi(xi1, xi2, xi3, W, P)
+    else:
+        o2, o3, nw = _O2, _O3, N_WEIGHTS
+        P = np.empty(N_WEIGHTS)
+        acc1, acc2, acc3 = lattice_phi(xi1, xi2, xi3, W, P)
+    d1_hat = c[C_S1] * acc1
+    d2_hat = c[C_S2] * acc2
+    d3_hat = c[C_S3] * acc3
+
+    x2c = s[0]
+    x3c = s[1]
+    k1 = c[C_K1]
+    k2 = c[C_K2]
+    k3 = c[C_K3]
+    c2 = c[C_C2]
+    # step 1
+    e1 = x1 - xd  # (12)
+    x2d = -d1_hat - k1 * e1 + xd1  # (13), sign fixed
+    x2c_dot = (x2d - x2c) * c[C_IA2]  # (14)
+    # step 2
+    e2 = x2 - x2c  # (22)
+    f2 = -c[C_A21] * x1 - c[C_A22] * x2  # (7), nominal
+    x3d = (-d2_hat - k2 * e2 - e1 + x2c_dot - f2) / c2  # (23), g1 = 1
+    x3c_dot = (x3d - x3c) * c[C_IA3]  # (24)
+    # step 3
+    e3 = x3 - x3c  # (32)
+    f3 = -c[C_A32] * x2 - c[C_A33] * x3  # (7), nominal
+    num = -d3_hat - k3 * e3 - c2 * e2 + x3c_dot - f3
+    # g3 > 0 for either sign of u, so sign(u) = sign(num); drop floored at dp_min
+    dp = c[C_PS] - x3 * c[C_IA] if num > 0.0 else c[C_PS] + x3 * c[C_IA]
+    if not dp > c[C_DPMIN]:
+        dp = c[C_DPMIN]
+    g3 = c[C_KG3] * math.sqrt(dp)
+    u = num / g3  # (49) when not compensated
+
+    comp = c[C_COMP] != 0.0
+    z1 = s[2]
+    z2 = s[3]
+    z3 = s[4]
+    zb1 = x1 - s[5]  # (18)(28)(38)
+    zb2 = x2 - s[6]
+    zb3 = x3 - s[7]
+    if comp:  # compensated errors (17)(27)(37) plus prediction errors -> (20)(30)(40)
+        q1 = (e1 - z1 + c[C_GZ1] * zb1) * c[C_RT1]
+        q2 = (e2 - z2 + c[C_GZ2] * zb2) * c[C_RT2]
+        q3 = (e3 - z3 + c[C_GZ3] * zb3) * c[C_RT3]
+    else:  # (49): the classic tuning law on e_i (v_i = e_i, no zb_i)
+        q1 = e1 * c[C_RT1]
+        q2 = e2 * c[C_RT2]
+        q3 = e3 * c[C_RT3]
+    if not math.isfinite(u + q1 + q2 + q3 + acc1 + acc2 + acc3):
+        return math.nan  # commit nothing
+
+    # adaptive laws (20)(30)(40), explicit Euler: W <- W (1 - dt gamma delta) + q Phi
+    l1 = c[C_L1]
+    l2 = c[C_L2]
+    l3 = c[C_L3]
+    for m in range(o2):
+        W[m] = W[m] * l1 + q1 * P[m]
+    for m in range(o2, o3):
+        W[m] = W[m] * l2 + q2 * P[m]
+    for m in range(o3, nw):
+        W[m] = W[m] * l3 + q3 * P[m]
+
+    dt = c[C_DT]
+    s[0] = x2c + dt * x2c_dot  # (14)
+    s[1] = x3c + dt * x3c_dot  # (24)
+    if not comp:  # (49): only the filters; z_i, x_i_hat stay 0, unstepped
+        return u
+    um = c[C_UMAX]
+    u_sat = um if u > um else (-um if u < -um else u)  # the command actually applied
+    s[2] = z1 + dt * (-k1 * z1 + z2 + (x2c - x2d))  # (16)
+    s[3] = z2 + dt * (-k2 * z2 - z1 + c2 * z3 + c2 * (x3c - x3d))  # (26)
+    s[4] = z3 + dt * (-k3 * z3 - c2 * z2 + c[C_SATC] * g3 * (u_sat - u))  # (36)
+    s[5] = s[5] + dt * (d1_hat + x2 + c[C_B1] * zb1)  # (19)
+    s[6] = s[6] + dt * (d2_hat + c2 * x3 + f2 + c[C_B2] * zb2)  # (29)
+    s[7] = s[7] + dt * (d3_hat + g3 * u_sat + f3 + c[C_B3] * zb3)  # (39)
+    return u
