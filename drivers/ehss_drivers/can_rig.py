@@ -34,6 +34,7 @@ from ehss_drivers import frames as F
 from ehss_drivers.bus import open_bus
 from ehss_drivers.conditions import Conditions
 from ehss_drivers.options import CanRigOptions, parse_options
+from ehss_drivers.packed import PackedFrame
 from ehss_rt.loop import Histogram
 from ehss_rt.rig import Command, Measurement, Rig
 from ehss_rt.supervisor import SETTLED_PERIODS
@@ -75,10 +76,33 @@ class CanRig(Rig):
             else opts.response_timeout * self.period
         )
         self._pct_per_volt = 100.0 / opts.u_full_scale
+        self._build_frames()
         self.bus: can.BusABC | None = None
         self._meas = Measurement(fresh=False)
         self.rtt_us = Histogram(max_us=20_000.0, bin_us=2.0)  # 10k bins: cheap to summarise
         self._reset_state()
+
+    def _build_frames(self) -> None:
+        """The period's frames, built once from the DBC (packed.py): SYNC and setpoint
+        are packed into in place, sensor frames unpacked by struct, no dicts."""
+        c = self.codec
+        self._sync = can.Message(arbitration_id=c.sync_id, data=bytearray(1),
+                                 is_extended_id=False)
+        self._sp = can.Message(arbitration_id=c.setpoint_id,
+                               data=bytearray(c.message(F.SETPOINT).length), is_extended_id=False)
+        sp = self._sp_frame = PackedFrame(c.message(F.SETPOINT))
+        assert sp.names == ("SpoolCommand", "Enable", "SetpointCounter")  # ehss.dbc's order
+        self._sp_lo, self._sp_hi = c.signal_range(F.SETPOINT, "SpoolCommand")
+        # arbitration id -> (bit, frame, per-signal [lo, hi], counter index, status index)
+        self._sensors: dict[int, tuple[int, PackedFrame, tuple[tuple[float, float], ...],
+                                       int, int]] = {}
+        for kind, bit in _BIT.items():
+            fr = PackedFrame(c.message(kind))
+            _, counter, status = F._LAYOUT[kind]
+            assert counter is not None and status is not None  # sensor frames carry both
+            limits = tuple(c.signal_range(kind, n) for n in fr.names)
+            self._sensors[c.ids[kind]] = (bit, fr, limits, fr.names.index(counter),
+                                          fr.names.index(status))
 
     @classmethod
     def from_config(cls, config: Any) -> CanRig:
@@ -170,7 +194,9 @@ class CanRig(Rig):
         try:
             self._drain()  # frames of earlier periods: late, repeated, heartbeats, EMCY
             t_sync = time.perf_counter()
-            self._send(self.codec.sync(self.counter))
+            sync = self._sync
+            sync.data[0] = self.counter  # < COUNTER_MODULO = 256
+            self._send(sync)
             self.count["syncs"] += 1
             deadline = t_sync + self._timeout
             recv = self.bus.recv
@@ -199,10 +225,13 @@ class CanRig(Rig):
 
     def _write(self, command: Command) -> None:
         u = command.u
-        if command.enable and math.isfinite(u):
-            msg = self.codec.setpoint(u * self._pct_per_volt, True, self.counter)
+        msg = self._sp
+        if command.enable and math.isfinite(u):  # NaN never reaches the valve
+            pct = u * self._pct_per_volt  # clamped to the DBC's range, as codec.setpoint
+            pct = self._sp_lo if pct < self._sp_lo else (self._sp_hi if pct > self._sp_hi else pct)
+            self._sp_frame.pack_into(msg.data, self._sp_frame.raw(0, pct), 1, self.counter)
         else:
-            msg = self.codec.setpoint(0.0, False, self.counter)  # NaN never reaches the valve
+            self._sp_frame.pack_into(msg.data, 0, 0, self.counter)
         self._send(msg)
         self.count["setpoints_tx"] += 1
         self._raise_pending()
@@ -324,6 +353,10 @@ class CanRig(Rig):
         if msg.arbitration_id in self._own_ids and not msg.is_extended_id:
             self.count["own_echo"] += 1  # udp_multicast hears its own frames
             return
+        sensor = self._sensors.get(msg.arbitration_id)
+        if sensor is not None and not (msg.is_extended_id or msg.is_remote_frame):
+            self._sensor_frame(msg, *sensor)
+            return
         try:
             d = self.codec.decode(msg)
         except F.FrameError as exc:
@@ -333,19 +366,25 @@ class CanRig(Rig):
             self.count["unknown_ids"] += 1
             return
         kind = d.kind
-        bit = _BIT.get(kind)
-        if bit is not None:
-            self._sensor_frame(d, bit)
-        elif kind == F.HEARTBEAT:
+        if kind == F.HEARTBEAT:
             self._heartbeat(d)
         elif kind == F.EMCY:
             self._emergency(d)
         # a SYNC or setpoint from another master would land here: ignored (own IDs above)
 
-    def _sensor_frame(self, d: F.Decoded, bit: int) -> None:
-        c = F.counter_of(d)
-        if c is None:  # sensor frames always carry one (frames.py's layout)
+    def _sensor_frame(self, msg: can.Message, bit: int, fr: PackedFrame,
+                      limits: tuple[tuple[float, float], ...], ci: int, si: int) -> None:
+        """A sensor frame, checked as FrameCodec.decode checks it (length, DBC range)."""
+        data = msg.data
+        if msg.dlc != fr.length or len(data) != fr.length:
+            self._reject("length")
             return
+        v = fr.unpack(data)
+        for val, (lo, hi) in zip(v, limits, strict=True):
+            if not (lo <= val <= hi):
+                self._reject("range")
+                return
+        c = v[ci]
         if c != self.counter:
             age = (self.counter - c) % F.COUNTER_MODULO
             if age == 1 and self._prev_got & bit:
@@ -359,15 +398,14 @@ class CanRig(Rig):
             self._reject("repeated")  # two answers to one SYNC: which one is true?
             self._suspect = True
             return
-        v = d.values
-        if bit == 1:
-            self._x = v["Position"] * 1e-3
-        elif bit == 2:
-            self._p1 = v["P1"] * 1e6
-            self._p2 = v["P2"] * 1e6
-        else:
-            self._force = v["Force"]
-        self._sensor_status |= F.status_of(d)
+        if bit == 1:  # Position [mm]
+            self._x = v[0] * 1e-3
+        elif bit == 2:  # P1, P2 [MPa]
+            self._p1 = v[0] * 1e6
+            self._p2 = v[1] * 1e6
+        else:  # Force [N]
+            self._force = v[0]
+        self._sensor_status |= int(v[si])
         self._got |= bit
 
     def _heartbeat(self, d: F.Decoded) -> None:
