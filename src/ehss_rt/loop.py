@@ -21,6 +21,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import gc
+import math
 import os
 import sys
 import time
@@ -268,6 +269,10 @@ class FixedRateLoop:
         self.rt: dict[str, dict[str, Any]] = {}
         self._running = False
         self.t = 0.0
+        # perf_counter time of the deadline the loop waits for, or whose period it runs
+        # (real-time mode; NaN otherwise): the one value other threads time their work by
+        # (channel/phase.py)
+        self.deadline = math.nan
 
     def stop(self) -> None:
         self._running = False
@@ -294,6 +299,7 @@ class FixedRateLoop:
                 self._run_realtime(max_periods)
         finally:
             self._running = False
+            self.deadline = math.nan
             if apply_settings:
                 restore_gc(self.cfg)
 
@@ -318,6 +324,7 @@ class FixedRateLoop:
         deadline = t0 + period
         k = 0
         while self._running and k != limit:
+            self.deadline = deadline
             # sleep, then spin on perf_counter for the last `spin` seconds
             now = perf()
             dt = deadline - now - spin

@@ -580,7 +580,10 @@ def _loop_phase(service: Any) -> Any:
     loop = getattr(getattr(service, "config", None), "loop", None)
     if loop is None or getattr(loop, "mode", "realtime") != "realtime":
         return None
-    return LoopPhase(service.telemetry, float(loop.period), float(loop.spin_us) * 1e-6)
+    running = getattr(service, "loop", None)  # FixedRateLoop: it publishes its deadline
+    if running is None or not hasattr(running, "deadline"):
+        return None
+    return LoopPhase(running, float(loop.period), float(loop.spin_us) * 1e-6)
 
 
 def _telemetry_tables() -> dict[str, Any]:
