@@ -23,7 +23,7 @@ from ehss_rt.procs import EHSS_RT
 
 @pytest.fixture(scope="module")
 def link() -> Any:
-    with running_service({"heartbeat_timeout_s": 0.4}) as pair:
+    with running_service({"heartbeat_timeout_s": 0.4, "request_process": True}) as pair:
         yield pair
 
 
@@ -107,7 +107,7 @@ def test_in_process_requests_run_the_same_code() -> None:
 
 def test_a_killed_service_takes_its_front_along(tmp_path: Path) -> None:
     cfg = tmp_path / "serve.toml"
-    cfg.write_text("[channel]\ncommand_port = 0\ntelemetry_port = 0\n")
+    cfg.write_text("[channel]\ncommand_port = 0\ntelemetry_port = 0\nrequest_process = true\n")
     p = subprocess.Popen([*EHSS_RT, "serve", "--config", str(cfg), "--json"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

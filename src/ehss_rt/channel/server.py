@@ -89,7 +89,7 @@ class ChannelServer:
     """Host link for one Service. ``start()`` binds (raising on failure) and starts the
     command and telemetry threads; ``stop()`` joins them and closes the sockets.
 
-    With ``request_process`` (the default) the command side runs in the request front, a
+    With ``request_process`` (off by default) the command side runs in the request front, a
     process of its own (channel/front.py, role "front": this class with `service` a
     proxy), and this process keeps the telemetry thread and the back link
     (channel/frontlink.py)."""
