@@ -101,7 +101,7 @@ class ChannelServer:
     """Host link for one Service. ``start()`` binds (raising on failure) and starts the
     command and telemetry threads; ``stop()`` joins them and closes the sockets.
 
-    With ``request_process`` (the default) the command side runs in the request front, a
+    With ``request_process`` (off by default) the command side runs in the request front, a
     process of its own (channel/front.py, role "front": this class with `service` a
     proxy), and this process keeps the telemetry thread and the back link
     (channel/frontlink.py)."""
@@ -660,7 +660,10 @@ def _loop_phase(service: Any) -> Any:
     loop = getattr(getattr(service, "config", None), "loop", None)
     if loop is None or getattr(loop, "mode", "realtime") != "realtime":
         return None
-    return LoopPhase(service.telemetry, float(loop.period), float(loop.spin_us) * 1e-6)
+    running = getattr(service, "loop", None)  # FixedRateLoop: it publishes its deadline
+    if running is None or not hasattr(running, "deadline"):
+        return None
+    return LoopPhase(running, float(loop.period), float(loop.spin_us) * 1e-6)
 
 
 def _loop_limits(cfg: Any) -> dict[str, Any]:

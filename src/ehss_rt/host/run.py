@@ -129,7 +129,7 @@ def run_trajectory(client: Client, tlm: Telemetry, spec: dict[str, Any], control
     exits.Interrupted) leaves through exits.leave: stop, hold or deactivate (`on_exit`),
     release; `say` gets its line as soon as it is done.
 
-    `writer` (an ehss_rt.host.mcap_rec.McapWriter factory: fields, meta -> writer): every
+    `writer` (an ehss_rt.telemetry_mcap.McapWriter factory: fields, meta -> writer): every
     sample goes to the file as it arrives and nothing is kept in memory; the indices are
     then accumulated as the samples pass (ehss_rt.host.running_indices).
     """
