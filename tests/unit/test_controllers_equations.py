@@ -288,8 +288,10 @@ def test_sign_of_u_resolves_g3(x3: float, xd: float, drop_MPa: float) -> None:
 
 
 def _snapshot(c: object) -> dict:
-    """vars(c) with the state arrays as lists (arrays do not compare as one bool)."""
-    return {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in vars(c).items()}
+    """vars(c) with the state arrays as lists (arrays do not compare as one bool); the
+    kernel's scratch `_P` is working memory, overwritten by every call, not state."""
+    return {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in vars(c).items()
+            if k != "_P"}
 
 
 @pytest.mark.parametrize("cls", [DSC, NNBackstepping, Proposed])
