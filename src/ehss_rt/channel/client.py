@@ -85,11 +85,16 @@ class Client:
                 self.sock.send(payload)
 
     def recv_reply(self, timeout: float | None = None) -> dict[str, Any] | None:
-        """The next reply as a dict, or None after timeout."""
+        """The next reply as a dict, or None after timeout. The service's unasked `probe`
+        (sent to a commander after some connection closed) is no reply: skipped."""
+        deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
         with self._lock:
-            if not self.sock.poll(int(1000 * (self.timeout if timeout is None else timeout))):
-                return None
-            return decode(self.sock.recv())
+            while self.sock.poll(max(0, int(1000 * (deadline - time.monotonic())))):
+                reply = decode(self.sock.recv())
+                if not (isinstance(reply, dict) and reply.get("type") == "probe"
+                        and reply.get("id") is None):
+                    return reply
+            return None
 
     def call(self, msg: dict[str, Any], timeout: float | None = None) -> dict[str, Any]:
         """Send one request map (id filled in) and return the whole reply map."""
