@@ -35,6 +35,18 @@ test-vcan: $(STAMP)
 
 test: lint typecheck test-host test-vcan
 
+# The documentation site into out/site, strict: a broken link or anchor, a page missing
+# from docs/ or from the nav fails it. tools/docgen/hooks.py generates the reference pages
+# from the code and the results pages from docs/results/data/*.json at every build.
+.PHONY: docs
+DOCS_STAMP := $(VENV)/.docs-installed
+$(DOCS_STAMP): $(STAMP)
+	$(BIN)/pip install -q -e '.[docs]'
+	touch $(DOCS_STAMP)
+
+docs: $(DOCS_STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+
 compare: $(STAMP)
 	$(BIN)/ehss-rt compare --suite all --out out/compare
 

@@ -33,16 +33,16 @@ class Identity(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    vendor_id: int | None = Field(None, ge=0, le=0xFFFFFFFF)
-    product_code: int | None = Field(None, ge=0, le=0xFFFFFFFF)
-    revision: int | None = Field(None, ge=0, le=0xFFFFFFFF)
-    serial: int | None = Field(None, ge=0, le=0xFFFFFFFF)
+    vendor_id: int | None = Field(None, ge=0, le=0xFFFFFFFF, description="0x1018:01")
+    product_code: int | None = Field(None, ge=0, le=0xFFFFFFFF, description="0x1018:02")
+    revision: int | None = Field(None, ge=0, le=0xFFFFFFFF, description="0x1018:03")
+    serial: int | None = Field(None, ge=0, le=0xFFFFFFFF, description="0x1018:04")
 
 
 class Device(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    node_id: int = Field(ge=1, le=127)
+    node_id: int = Field(ge=1, le=127, description="the device's CANopen node id")
     eds: str | None = Field(None, description="EDS/DCF path; default: the shipped emulated one")
     identity: Identity = Field(default_factory=Identity)
 

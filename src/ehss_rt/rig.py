@@ -64,7 +64,9 @@ class RigConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     backend: str = Field("sim", description="entry-point name in the ehss_rt.rigs group")
-    options: dict[str, Any] = Field(default_factory=dict)
+    options: dict[str, Any] = Field(
+        default_factory=dict, description="the backend's own options, validated by it"
+    )
 
 
 class Rig(ABC):

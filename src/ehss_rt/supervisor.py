@@ -143,7 +143,7 @@ class SupervisorConfig(BaseModel):
         0.3,
         gt=0.0,
         le=100.0,
-        description="measured |dx/dt| (rig timestamps) beyond this while active: fault",
+        description="measured |dx/dt| (rig timestamps) beyond this while active: fault [m/s]",
     )
     pressure_min: float = Field(-1e6, ge=-1e8, le=1e9, description="lowest valid p1, p2 [Pa]")
     pressure_max: float = Field(23e6, gt=0.0, le=1e9, description="highest valid p1, p2 [Pa]")

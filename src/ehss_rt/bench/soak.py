@@ -117,6 +117,19 @@ def _pct(a: np.ndarray) -> dict[str, float]:
             "p99": round(float(np.percentile(a, 99)), 1), "max": round(float(a.max()), 1)}
 
 
+def _wait_host_link(status_cmd: list[str], service: subprocess.Popen[str],
+                    limit_s: float = 60.0) -> None:
+    """Until the service answers `status`: its start (imports, the compiled laws, the
+    request front) takes seconds on a loaded machine, and a recorder or commander started
+    before it answers times out."""
+    end = time.monotonic() + limit_s
+    while time.monotonic() < end and service.poll() is None:
+        if subprocess.run(status_cmd, capture_output=True, timeout=limit_s).returncode == 0:
+            return
+        time.sleep(0.5)
+    raise SystemExit(f"ehss-rt bench soak: the service did not answer within {limit_s:.0f} s")
+
+
 def run(args: argparse.Namespace) -> int:
     if not args.minutes > 0:
         raise SystemExit("ehss-rt bench soak: --minutes must be > 0")
@@ -153,7 +166,9 @@ def run(args: argparse.Namespace) -> int:
                 procs["service"] = subprocess.Popen(
                     ns.cmd([*rt, "serve", "--config", str(cfg), "--json"]),
                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                time.sleep(3.0)
+                _wait_host_link(ns.cmd([*host, "status", "--command",
+                                        f"tcp://127.0.0.1:{PORTS[0]}", "--telemetry",
+                                        f"tcp://127.0.0.1:{PORTS[1]}"]), procs["service"])
                 procs["recorder"] = subprocess.Popen(
                     ns.cmd([*host, "record", str(work / "soak.mcap"), "--rotate-s", "60",
                             "--json", "--command", f"tcp://127.0.0.1:{PORTS[0]}",

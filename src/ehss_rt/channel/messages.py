@@ -64,6 +64,8 @@ class _Request(_Strict):
 
 
 class Hello(_Request):
+    """Server name, version, protocol, limits and the decoding tables."""
+
     type: Literal["hello"] = "hello"
     client: Annotated[str, Field(max_length=MAX_ID_LEN)] = ""  # a name for logs/health
 
@@ -86,10 +88,14 @@ class GetConfig(_Request):
 
 
 class Claim(_Request):
+    """Become the commander (one client at a time)."""
+
     type: Literal["claim"] = "claim"
 
 
 class Release(_Request):
+    """Give the claim up."""
+
     type: Literal["release"] = "release"
 
 
@@ -277,6 +283,9 @@ ERROR_CODES: dict[str, str] = {
     "timeout": "the control loop did not take the request in time",
     "busy": "the server is shutting down",
     "internal": "an unexpected server error (reported, never raised into the loop)",
+    # from Service.start(): `ehss-rt serve` exits with them, no client sees them as replies
+    "rig_open": "the service could not start: the rig did not open (the message says why)",
+    "already_started": "start() of a service that is already running",
 }
 
 

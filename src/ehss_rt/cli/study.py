@@ -96,7 +96,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--n-init", type=int, default=47, help="random initial candidates")
     p.add_argument("--rounds", type=int, default=6, help="refinement rounds")
     p.add_argument("--batch", type=int, default=12, help="candidates per round")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="search seed")
     p.add_argument(
         "--duration-scale",
         type=_positive,
@@ -106,6 +106,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", default=None, help="output file (default: ehss_rt/data/tuned_gains.json)"
     )
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_tune)

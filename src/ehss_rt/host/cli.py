@@ -338,7 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("status", help="service version, state and channel health")
     add_connection_args(s)
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_status)
 
     r = sub.add_parser("run", help="run a trajectory, record every sample, print M_e/mu/sigma")
@@ -348,7 +348,7 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--waypoints", help="file: one column x [m] (with --rate) or t [s], x [m]")
     r.add_argument("--param", action="append", default=[], help="reference NAME=VALUE")
     r.add_argument("--rate", type=float, default=None, help="waypoint rate [Hz]")
-    r.add_argument("--controller", default="proposed")
+    r.add_argument("--controller", default="proposed", help="the law to run it with")
     r.add_argument("--duration", type=float, required=True, help="recorded time [s]")
     r.add_argument("--approach", action="store_true",
                    help="move smoothly to the trajectory's start first (else a start farther "
@@ -367,7 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--seconds", type=float, default=None, help="stop after S seconds")
     rc.add_argument("--rotate-mb", type=float, default=None, help="new file every M MB")
     rc.add_argument("--rotate-s", type=float, default=None, help="new file every S seconds")
-    rc.add_argument("--json", action="store_true")
+    rc.add_argument("--json", action="store_true", help="print one JSON object at the end")
     add_connection_args(rc)
     rc.set_defaults(func=cmd_record)
 
@@ -375,7 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
     bb.add_argument("action", choices=("list", "plot"))
     bb.add_argument("target", help="list: the [blackbox] dir; plot: one fault-*.mcap file")
     bb.add_argument("--out", default=None, help="plot: figure file (default FILE.png)")
-    bb.add_argument("--json", action="store_true")
+    bb.add_argument("--json", action="store_true", help="list: print one JSON object")
     bb.set_defaults(func=cmd_blackbox)
 
     w = sub.add_parser("watch", help="live view of state and error")
@@ -386,16 +386,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     st = sub.add_parser("stream", help="stream time-stamped setpoints from a file (t_s x_m)")
     add_connection_args(st)
-    st.add_argument("file")
+    st.add_argument("file", help="setpoint file: lines of t [s] and x [m]")
     st.add_argument("--lead", type=float, default=0.2, help="send this far ahead [s]")
-    st.add_argument("--controller", default=None)
+    st.add_argument("--controller", default=None, help="select this law first")
     st.set_defaults(func=cmd_stream)
 
     k = sub.add_parser("keygen", help="make CURVE keys and the allow-list")
-    k.add_argument("--dir", default="keys")
+    k.add_argument("--dir", default="keys", help="where the keys and allowed/ go")
     k.add_argument("--client", default="client", help="name of this host's key pair")
     k.add_argument("--force", action="store_true", help="replace existing keys")
-    k.add_argument("--json", action="store_true")
+    k.add_argument("--json", action="store_true", help="print the key paths as JSON")
     k.set_defaults(func=cmd_keygen)
 
     con = sub.add_parser("console", help="the operator's web page: live plots and controls "
