@@ -265,8 +265,43 @@ def compare_page(env: dict[str, Any]) -> str:
     return "\n\n".join(parts)
 
 
+# ------------------------------------------------------------------ robustness ------
+def _pct(x: Any) -> str:
+    return "-" if x is None else f"{100 * x:.1f} %"
+
+
+def robustness_page(env: dict[str, Any]) -> str:
+    res = env["result"]
+    out = [f"{res['samples']} plants drawn with seed {res['seed']} from the box "
+           f"`{Path(res['box']['file']).name}` (base scenario "
+           f"`{res['box'].get('base_scenario', '?')}`), every controller on every reference. "
+           f"Simulated {res['simulated_s']:.0f} s in {res['wall_s']:.1f} s wall, "
+           f"{res['realtime_factor_per_core']:.0f} x real time per core.", "",
+           "## Per controller and reference", "",
+           "| reference | controller | M_e median / p95 / max (mm) | mu p95 (mm) | diverged "
+           "| rings |", "|---|---|---|---|---|---|"]
+    order = {r: i for i, r in enumerate(REF_ORDER)}
+    rows = sorted(res["summary"], key=lambda r: (order.get(r["reference"], 99),
+                                                  res["controllers"].index(r["controller"])))
+    for r in rows:
+        me = r["Me_mm"]
+        out.append(f"| {r['reference']} | {r['controller']} | {me['median']:.2f} / "
+                   f"{me['p95']:.2f} / {me['max']:.2f} | {r['mu_mm']['p95']:.2f} | "
+                   f"{_pct(r.get('diverged_frac'))} | {_pct(r.get('ringing_frac'))} |")
+    out += ["", "## Targets", "", "| target | reference | met | figures |", "|---|---|---|---|"]
+    for t in res.get("targets", []):
+        figs = ", ".join(f"{k} {_fmt(v)}" for k, v in t.items()
+                         if k not in ("target", "reference", "met"))
+        out.append(f"| {t['target']} | {t.get('reference', '')} | {_fmt(t.get('met'))} | "
+                   f"{figs} |")
+    out += ["", "Detectors: " + ", ".join(f"`{k}` = {_fmt(v)}"
+                                           for k, v in res.get("detectors", {}).items()) + "."]
+    return "\n".join(out)
+
+
 # ------------------------------------------------------------------ the pages ---------
-BODIES: dict[str, Callable[[dict[str, Any]], str]] = {"compare": compare_page}
+BODIES: dict[str, Callable[[dict[str, Any]], str]] = {"compare": compare_page,
+                                                      "robustness": robustness_page}
 
 
 def page(name: str) -> str:

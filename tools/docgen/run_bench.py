@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     DATA.mkdir(parents=True, exist_ok=True)
     out = DATA / f"{args.name}.json"
     out.write_text(json.dumps(envelope, indent=1, sort_keys=False) + "\n")
-    print(f"run_bench: {out.relative_to(ROOT)} ({wall:.0f} s)")
+    print(f"run_bench: {out} ({wall:.0f} s)")
     return 0
 
 
