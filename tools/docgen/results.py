@@ -255,11 +255,7 @@ def compare_page(env: dict[str, Any]) -> str:
     if setup:
         parts.insert(0, "## What is compared\n\n" + setup)
     if findings:
-        parts.append("## What reproduces, and what does not\n\n"
-                     "Written against the run of 15 Dec 2026 (carried over); the simulation "
-                     "is deterministic, so the tables above, made by the command at the top, "
-                     "hold the same figures unless the laws or the plant changed since.\n\n"
-                     + findings)
+        parts.append("## What reproduces, and what does not\n\n" + findings)
     parts.append("Every deviation of the code from the paper, with its reason: "
                  "[paper notes](../paper-notes.md).")
     return "\n\n".join(parts)
