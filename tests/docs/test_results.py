@@ -74,3 +74,15 @@ def test_run_bench_refuses_a_failed_command(tmp_path, monkeypatch):
     monkeypatch.setattr(run_bench, "DATA", tmp_path)
     assert run_bench.main(["probe", "--", "python3", "-c", "raise SystemExit(3)"]) == 1
     assert not (tmp_path / "probe.json").exists()
+
+
+def test_every_stored_run_file_belongs_to_a_page_and_is_shown_on_it():
+    files = sorted(results.DATA.glob("*.json"))
+    assert files
+    for p in files:
+        name = p.stem.split("--", 1)[0]
+        assert name in results.PAGES, f"{p.name} feeds no results page"
+        env = json.loads(p.read_text())
+        assert not [k for k in REQUIRED if k not in env], p.name
+        text = results.page(name)
+        assert results._command(env) in text and env["date"] in text, p.name

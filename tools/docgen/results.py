@@ -74,6 +74,22 @@ def load(name: str) -> dict[str, Any] | None:
     return json.loads(p.read_text()) if p.exists() else None
 
 
+def runs(name: str) -> list[tuple[str, dict[str, Any]]]:
+    """The stored runs of one page: NAME.json first, then its variants NAME--VARIANT.json
+    (the same benchmark with other options, e.g. under SCHED_FIFO), as (variant, run)."""
+    out = []
+    main = load(name)
+    if main is not None:
+        out.append(("", main))
+    for p in sorted(DATA.glob(f"{name}--*.json")):
+        out.append((p.stem.split("--", 1)[1], json.loads(p.read_text())))
+    return out
+
+
+def _demote(md: str) -> str:
+    return re.sub(r"^(#{2,5}) ", r"#\1 ", md, flags=re.M)
+
+
 def _fragment(kind: str, name: str) -> str:
     p = HERE / kind / f"{name}.md"
     return p.read_text() if p.exists() else ""
@@ -300,23 +316,32 @@ BODIES: dict[str, Callable[[dict[str, Any]], str]] = {"compare": compare_page,
                                                       "robustness": robustness_page}
 
 
+def _run_section(name: str, env: dict[str, Any]) -> list[str]:
+    parts = [header(name, env)]
+    body = BODIES.get(name)
+    if body is not None:
+        parts.append(body(env))
+    else:
+        t = targets(env["result"])
+        if t:
+            parts.append(t)
+        parts += ["## Figures", figures(env["result"], skip=("targets",))]
+    return parts
+
+
 def page(name: str) -> str:
     title, what = PAGES[name]
-    env = load(name)
+    stored = runs(name)
     parts = [f"# {title}", what]
-    if env is None:
+    if not stored:
         parts.append("No generated run is stored for this page "
                      f"(`docs/results/data/{name}.json`).")
+    elif len(stored) == 1:
+        parts += ["## This run", *_run_section(name, stored[0][1])]
     else:
-        parts += ["## This run", header(name, env)]
-        body = BODIES.get(name)
-        if body is not None:
-            parts.append(body(env))
-        else:
-            t = targets(env["result"])
-            if t:
-                parts.append(t)
-            parts += ["## Figures", figures(env["result"], skip=("targets",))]
+        for variant, env in stored:
+            parts += [f"## Run: `{_command(env)}`" if variant else "## Run: the defaults",
+                      *(_demote(p) for p in _run_section(name, env))]
     carried = _fragment("carried", name)
     if carried:
         parts += ["## Carried over: earlier, longer runs",
@@ -337,12 +362,12 @@ def index_page() -> str:
            "commit the JSON.", "",
            "| page | command | date | commit |", "|---|---|---|---|"]
     for name, (title, _) in PAGES.items():
-        env = load(name)
-        if env is None:
+        stored = runs(name)
+        if not stored:
             out.append(f"| [{title}]({name}.md) | - | - | - |")
-        else:
-            out.append(f"| [{title}]({name}.md) | `{_command(env)}` | {env['date']} | "
-                       f"`{env['commit']}` |")
+        for i, (_, env) in enumerate(stored):
+            link = f"[{title}]({name}.md)" if i == 0 else ""
+            out.append(f"| {link} | `{_command(env)}` | {env['date']} | `{env['commit']}` |")
     out += ["", "Results measured before the pages were generated, for which no page above "
             "has a newer run, are on [Carried over](carried-over.md)."]
     return "\n".join(out) + "\n"

@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     wall = time.monotonic() - t0
-    if proc.returncode != 0 and not args.json_file:
+    if proc.returncode != 0:
         sys.stderr.write(proc.stderr[-4000:])
         print(f"run_bench: {shlex.join(cmd)} exited {proc.returncode}", file=sys.stderr)
         return 1
