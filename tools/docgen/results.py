@@ -311,9 +311,25 @@ def robustness_page(env: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
+# ------------------------------------------------------------------ identification --
+def identification_page(env: dict[str, Any]) -> str:
+    """bench/identify_box.py's own tables of its JSON (the script owns their layout)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("identify_box",
+                                                  ROOT / "bench" / "identify_box.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = env["result"]
+    return (f"{len(res['rows'])} plant(s), a {res['duration_s']:g} s experiment each, "
+            f"{res['wall_s']:.0f} s in all.\n\n" + _demote(mod.table(res)))
+
+
 # ------------------------------------------------------------------ the pages ---------
 BODIES: dict[str, Callable[[dict[str, Any]], str]] = {"compare": compare_page,
-                                                      "robustness": robustness_page}
+                                                      "robustness": robustness_page,
+                                                      "identification": identification_page}
 
 
 def _run_section(name: str, env: dict[str, Any]) -> list[str]:

@@ -79,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     if not cmd:
         ap.error("no command")
     before = machine()
+    commit = _commit()  # the tree the command runs, taken before it starts
     started = dt.datetime.now(dt.UTC)
     t0 = time.monotonic()
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
@@ -98,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         "command": shlex.join(shown),
         "date": started.strftime("%Y-%m-%d %H:%M UTC"),
         "wall_s": round(wall, 1),
-        "commit": _commit(),
+        "commit": commit,
         "machine": {**before, "load_average_after": after["load_average"]},
         "exit_status": proc.returncode,
         "note": args.note,
