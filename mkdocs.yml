@@ -71,7 +71,7 @@ nav:
       - Host link protocol: protocol.md
   - Results:
       - results/index.md
-      - Paper comparison: results/compare.md
+      - "The paper's tables, re-run": results/compare.md
       - Robustness: results/robustness.md
       - The 1 kHz loop: results/loop.md
       - CAN: results/can.md
@@ -81,4 +81,4 @@ nav:
       - Soak: results/soak.md
       - Identification: results/identification.md
       - Carried over: results/carried-over.md
-  - Paper comparison: paper-notes.md
+  - "Paper comparison: every deviation": paper-notes.md
