@@ -8,6 +8,7 @@ without a description."""
 from __future__ import annotations
 
 import argparse
+import ast
 import re
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -143,17 +144,41 @@ def test_every_request_operation_and_error_code_is_listed():
         assert not bare, f"{kind} without a description: {bare}"
 
 
-def test_every_error_code_raised_in_the_code_is_documented():
-    """A ServiceError / MessageError / CodedError code raised anywhere reaches a client as
-    an error reply, so it must be one of ERROR_CODES (the reference's table)."""
+def _raised_codes(path: Path) -> dict[str, str]:
+    """code -> the function raising it, for every ServiceError / MessageError("code", ...)
+    in `path`."""
+    tree = ast.parse(path.read_text())
+    out: dict[str, str] = {}
+
+    def visit(node: ast.AST, func: str) -> None:
+        for child in ast.iter_child_nodes(node):
+            name = child.name if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef) \
+                else func
+            if (isinstance(child, ast.Call) and isinstance(child.func, ast.Name)
+                    and child.func.id in ("ServiceError", "MessageError") and child.args
+                    and isinstance(child.args[0], ast.Constant)
+                    and isinstance(child.args[0].value, str)):
+                out.setdefault(child.args[0].value, f"{path.name}:{name}")
+            visit(child, name)
+
+    visit(tree, "<module>")
+    return out
+
+
+def test_every_error_code_a_client_can_get_is_documented():
+    """A ServiceError / MessageError raised on the request path reaches a client as an
+    error reply, so its code must be one of ERROR_CODES (the reference's table). Those of
+    `Service.start` are start-up failures, which `ehss-rt serve` prints as it exits; no
+    client is connected then."""
     from ehss_rt.channel.messages import ERROR_CODES
 
-    raised = set()
+    raised: dict[str, str] = {}
     for path in (ROOT / "src").rglob("*.py"):
-        raised |= set(re.findall(r'(?:ServiceError|MessageError)\(\s*"([a-z_]+)"',
-                                 path.read_text()))
-    assert raised, "found no raise sites: the pattern no longer matches the code"
-    undocumented = sorted(raised - set(ERROR_CODES))
+        raised.update(_raised_codes(path))
+    assert len(raised) > 10, "found few raise sites: the scan no longer matches the code"
+    startup = {c for c, where in raised.items() if where == "service.py:start"}
+    assert startup, "Service.start raises no coded error any more: revisit this test"
+    undocumented = sorted(c for c in set(raised) - startup if c not in ERROR_CODES)
     assert not undocumented, f"error codes raised but not in ERROR_CODES: {undocumented}"
 
 

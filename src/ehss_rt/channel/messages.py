@@ -283,9 +283,6 @@ ERROR_CODES: dict[str, str] = {
     "timeout": "the control loop did not take the request in time",
     "busy": "the server is shutting down",
     "internal": "an unexpected server error (reported, never raised into the loop)",
-    # from Service.start(): `ehss-rt serve` exits with them, no client sees them as replies
-    "rig_open": "the service could not start: the rig did not open (the message says why)",
-    "already_started": "start() of a service that is already running",
 }
 
 
