@@ -1,9 +1,10 @@
 """Commissioning targets over sampled plants: identify each through the service on the
 lock-step simulated rig, compare with the truth, and track with `proposed` on the
-identified vs the paper's nominal (issue 12's targets; README "Commissioning").
+identified vs the paper's nominal (the commissioning targets; the results page
+"Identification over sampled plants").
 
     python bench/identify_box.py --plants 10 --duration 30 --json out/identify_box.json
-    python bench/identify_box.py --table out/identify_box.json     # the README tables
+    python bench/identify_box.py --table out/identify_box.json     # the Markdown tables
     python bench/identify_box.py --plants 2 --first 2 --step 3 --noise-repeats 26 \
         --duration 20 --json out/identify_noise.json   # interval coverage over noise
 

@@ -1,5 +1,5 @@
-"""Lattice network variants in closed loop (issue 10: why the lattice first lost to the
-diagonal layout). Each variant replaces the lattice's node values (kernels.lattice_phi)
+"""Lattice network variants in closed loop: why raw-Gaussian lattices lose to the
+diagonal layout. Each variant replaces the lattice's node values (kernels.lattice_phi)
 by Gaussians of width SIGMA, raw or normalised to a partition of unity, with the
 adaptation rate matched to the diagonal layout's Phi^T Phi at the origin or not; the
 rest of the law is the shipped kernel (run as Python, so the variant is picked up).

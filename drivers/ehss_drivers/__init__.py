@@ -1,0 +1,1 @@
+"""Rig backends on a CAN bus: DBC frames (`can`) and CANopen devices (`canopen`)."""

@@ -1,4 +1,4 @@
-"""The offline runner's trajectory periods as one compiled loop (issue 10, item 4).
+"""The offline runner's trajectory periods as one compiled loop.
 
 `run_case_compiled(case)` returns what `study.run_case(case)` returns, sample for sample
 (tests/unit/test_batch.py checks it to rounding on every controller): the start-up

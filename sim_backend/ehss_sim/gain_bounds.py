@@ -1,5 +1,5 @@
-"""Gain bounds from measured stability (issue 9: a gain the service accepts must not make
-the law diverge).
+"""Gain bounds from measured stability: a gain the service accepts must not make the law
+diverge.
 
 For each law (pid, dsc, nn, proposed) and each of its float gains, with the other gains
 at a known-good set (the paper's, and the tuned set of tuned_gains.json: `bases`), the

@@ -1,4 +1,4 @@
-"""`ehss-rt robustness`: Monte Carlo over a family of true plants (issue 10).
+"""`ehss-rt robustness`: Monte Carlo over a family of true plants.
 
 Each sample draws a true plant, load and sensor noise from a box (TOML; the default is
 ehss_sim/data/robustness_box.toml) laid over a base scenario, while every controller

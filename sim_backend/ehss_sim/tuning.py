@@ -22,7 +22,7 @@ Search, in log10 space of each gain, bounded by a box:
 Seeded (`seed`): the same command gives the same gains. Candidates go through any
 concurrent.futures-style executor (default: local processes; see ehss_sim.executor).
 
-Robust tuning (`ehss-rt tune --robust N`, issue 10): instead of the two scenarios, each
+Robust tuning (`ehss-rt tune --robust N`): instead of the two scenarios, each
 candidate runs on N true plants drawn from the robustness box (ehss_sim.robustness,
 draws seeded by `robust_seed`, default 1: not the plants `robustness --seed 0` judges
 them on) x the same three references, and

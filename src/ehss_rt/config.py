@@ -43,7 +43,7 @@ class Config(BaseModel):
     loop: LoopConfig = Field(default_factory=LoopConfig)
     supervisor: SupervisorConfig = Field(default_factory=SupervisorConfig)
     channel: ChannelConfig = Field(default_factory=ChannelConfig)
-    blackbox: BlackBoxConfig = Field(default_factory=BlackBoxConfig)  # issue 9
+    blackbox: BlackBoxConfig = Field(default_factory=BlackBoxConfig)  # fault files
 
 
 def _first_error(exc: ValidationError) -> str:

@@ -17,7 +17,7 @@ Collaborators (each owns its state; in the spirit of ros2_control's split):
 Nothing raises out of the loop: every period is wrapped, and an exception there is a
 latched fault with the safe output applied.
 
-One period (DESIGN.md "One period, as the data flows"):
+One period, as the data flows:
   rig.read -> supervisor check -> estimate -> reference -> control -> limit / safe
   output -> rig.write -> one telemetry sample -> poll the command queue.
 """
@@ -305,7 +305,7 @@ class Service:
                     k,
                 )
                 state = sup.state
-            elif why := sup.diverged(p.slot.ctrl):  # weights blown up (issue 9)
+            elif why := sup.diverged(p.slot.ctrl):  # weights blown up
                 self._trip(F_DIVERGED, why, k)
                 state = sup.state
             else:

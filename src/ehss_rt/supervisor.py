@@ -72,7 +72,7 @@ FAULT_CODES: tuple[str, ...] = (
     "rig_status",  # backend reported status bits
     "velocity",  # measured |dx/dt| beyond velocity_trip
     "internal",  # an exception in the service's own per-period code
-    "frozen_sensor",  # measured motion disagrees with valve flow and pressures (issue 9)
+    "frozen_sensor",  # measured motion disagrees with valve flow and pressures
     "controller_diverged",  # the law's adaptive weights non-finite or beyond weight_max
 )
 FAULT_INDEX: dict[str, int] = {c: i for i, c in enumerate(FAULT_CODES)}

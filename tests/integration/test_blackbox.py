@@ -1,4 +1,4 @@
-"""The fault black box (issue 9) on a real lock-step Service on the simulated rig: a fault
+"""The fault black box on a real lock-step Service on the simulated rig: a fault
 injected through the rig latches, and the black-box thread writes the pre_s before and
 the post_s after it (1 s and 0.5 s here; 10 s and 1 s by default) with the fault record
 and the config; disk use is bounded (oldest removed first); `ehss-host blackbox

@@ -1,4 +1,4 @@
-"""A position sensor frozen while its counter advances (issue 9): a lock-step Service on
+"""A position sensor frozen while its counter advances: a lock-step Service on
 the simulated rig tracking the paper's multi-sine, the freeze injected through the rig
 while the axis moves; `frozen_sensor` latches within 50 periods with the valve null, and
 the same run without the freeze trips nothing."""

@@ -1,4 +1,4 @@
-"""No unauthenticated exposure (issue 9): `ehss-rt serve` as a real process refuses a
+"""No unauthenticated exposure: `ehss-rt serve` as a real process refuses a
 non-loopback bind without CURVE, and a secret key readable by others, naming it; with
 ``allow_insecure_network = true`` it starts and says so in the banner, `hello` and
 health. The allowed insecure bind runs inside a private network namespace that has only

@@ -1,4 +1,4 @@
-"""Recordings that survive a crash (issue 9): `ehss-host record` and `ehss-host run
+"""Recordings that survive a crash: `ehss-host record` and `ehss-host run
 --record x.mcap` as real processes against a real service and host link; `kill -9` of
 the recorder leaves an MCAP file that holds every sample up to its last flush (no gap),
 and the reader says it was cut short; rotation splits a recording without losing a

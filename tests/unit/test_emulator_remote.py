@@ -1,6 +1,6 @@
-"""Regression: a remote frame (RTR, no data) on the SYNC or setpoint ID is ignored by the
-rig emulator, as a real node ignores what it does not serve; before the fix one on the
-SYNC ID killed the emulator's thread (found by `ehss-rt bench fuzz --can-frames`)."""
+"""A remote frame (RTR, no data) on the SYNC or setpoint ID is ignored by the rig
+emulator, as a real node ignores what it does not serve (one on the SYNC ID must not
+stop the emulator's thread; `ehss-rt bench fuzz --can-frames` sends such frames)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The frozen-sensor check (ehss_rt.plausibility, issue 9) on samples made by the
+"""The frozen-sensor check (ehss_rt.plausibility) on samples made by the
 nominal model's own equations (2)-(3): a healthy moving piston, a piston held against
 a stop with the valve open (the flow only compresses the oil), and a frozen position
 whose counter keeps coming."""

@@ -1,5 +1,5 @@
-"""The networks can approximate (issue 10, item 1): the adaptive law alone, driven along
-a recorded closed-loop trajectory, learns a known function of (x1, x2); the former
+"""The networks can approximate: the adaptive law alone, driven along a recorded
+closed-loop trajectory, learns a known function of (x1, x2) on the lattice layout; the
 diagonal layout cannot.
 
 Trajectory: `simulate`'s run of the proposed controller (lattice networks) on

@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
             f"rt: "
             + ", ".join(f"{k} asked {v['asked']} granted {v['granted']}" for k, v in rt.items())
         )
-        if cfg.blackbox.dir:  # issue 9: every latched fault leaves a file
+        if cfg.blackbox.dir:  # every latched fault leaves a file
             from ehss_rt.blackbox import BlackBox
 
             blackbox = BlackBox(svc, cfg.blackbox)

@@ -96,7 +96,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _kinds(arg: str) -> list[str]:
-    from ehss_rt.bench.faults_can import CAN, CAN_QUICK  # issue 9b: the CAN kinds
+    from ehss_rt.bench.faults_can import CAN, CAN_QUICK  # the CAN kinds
 
     every = [*SIL, *PROCESS, "config_invalid", *CAN]
     if arg == "all":

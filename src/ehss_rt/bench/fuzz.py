@@ -188,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
     from ehss_rt.bench.faults_can import check_can_arguments
 
     check_can_arguments(args, "fuzz")
-    if args.messages == 0 and args.can_frames > 0:  # the CAN side alone (issue 9b)
+    if args.messages == 0 and args.can_frames > 0:  # the CAN side alone
         import tempfile
         from pathlib import Path
 
@@ -288,7 +288,7 @@ def run(args: argparse.Namespace) -> int:
             "rss_growth_lt_5mb": rss1 - rss0 < 5.0, "rig_unchanged": not changed},
         "wall_s": round(time.perf_counter() - t_wall, 1),
     }
-    if args.can_frames > 0:  # the CAN side, after the host link's (issue 9b)
+    if args.can_frames > 0:  # the CAN side, after the host link's
         from ehss_rt.bench.fuzz_can import run_can_fuzz
 
         with tempfile.TemporaryDirectory(prefix="ehss-fuzz-can-") as tmp:

@@ -1,0 +1,1 @@
+"""The host link: messages, codec, server (in-process or the request front), client."""

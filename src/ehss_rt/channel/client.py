@@ -42,7 +42,7 @@ def _curve(sock: zmq.Socket, server_key: str | Path | None, client_secret: str |
         return
     if server_key is None or client_secret is None:
         raise ValueError("CURVE needs both the server public key and the client secret key")
-    check_secret_key(client_secret)  # a secret readable by others is refused (issue 9)
+    check_secret_key(client_secret)  # a secret readable by others is refused
     server_pub, _ = zmq.auth.load_certificate(str(server_key))
     pub, sec = zmq.auth.load_certificate(str(client_secret))
     if sec is None:

@@ -11,7 +11,7 @@ from typing import Any
 
 import msgpack
 
-# Structural limits of a request (issue 9, measured with `ehss-rt bench fuzz`): no request
+# Structural limits of a request (measured with `ehss-rt bench fuzz`): no request
 # has more than a few dozen keys in a map or nests deeper than a few levels, and beyond
 # them validation runs in C for milliseconds (a 5000-key spec: 108 ms) while holding the
 # GIL that the 1 kHz loop needs. Sequences (waypoints) are not limited here.

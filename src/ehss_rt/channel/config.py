@@ -29,7 +29,7 @@ class ChannelConfig(BaseModel):
     curve_allow_dir: str = Field(
         "keys/allowed", description="directory of allowed client *.key public key files"
     )
-    # issue 9: a non-loopback bind without CURVE is refused unless this says otherwise
+    # a non-loopback bind without CURVE is refused unless this says otherwise
     allow_insecure_network: bool = Field(
         False, description="allow a non-loopback bind without CURVE (banner and health warn)"
     )
@@ -56,7 +56,7 @@ class ChannelConfig(BaseModel):
     request_timeout_s: float = Field(
         1.0, gt=0.0, le=30.0, description="how long a request may wait for the loop"
     )
-    # issue 9: decode and validation of requests hold the GIL for up to hundreds of us;
+    # decode and validation of requests hold the GIL for up to hundreds of us;
     # in a process of their own (channel/front.py) they cannot delay the loop
     request_process: bool = Field(
         True, description="receive and validate requests in a process of their own "

@@ -3,7 +3,7 @@
 The 1 kHz loop shares its interpreter's GIL with whatever else runs in the service
 process. msgpack decode and pydantic validation of a hostile request are single C calls
 that hold the GIL for up to hundreds of microseconds, and the loop thread that wakes
-during one waits (issue 9, `ehss-rt bench fuzz`). So the ROUTER socket, the size limit,
+during one waits (measured by `ehss-rt bench fuzz`). So the ROUTER socket, the size limit,
 decode, parse/validate, gains validation, the rate limit, the claim and every error
 reply live here, in the SAME ChannelServer code as the in-process path; only requests
 that passed validation reach the service, as small trusted msgpack frames over a

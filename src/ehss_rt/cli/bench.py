@@ -14,7 +14,7 @@ KINDS = {
     "can": "service and CAN rig emulator over udp_multicast in a private netns",
     "channel": "loop lateness under host-link traffic and a flood of malformed messages",
     "controllers": "arithmetic cost of one period per controller and of the estimator",
-    # issue 9: the reliability campaign
+    # the reliability campaign
     "faults": "fault matrix: each fault through a real seam while tracking; periods to safe",
     "plausibility": "frozen-sensor check over the compare suite: false trips and margin",
     "fuzz": "host link under N fuzzed requests while tracking: replies, rig, lateness, RSS",

@@ -225,7 +225,7 @@ class RBFBackstepping(Controller):
 
     def adaptive_peak(self) -> float:
         """max |W_i_hat| over the three networks (20)(30)(40); inf if one is non-finite."""
-        W = self._W  # ndarray: its own max/min, no temporaries (a Python loop was 7 us)
+        W = self._W  # ndarray: its own max/min, no temporaries (a Python loop costs ~7 us)
         hi, lo = float(W.max()), float(W.min())
         peak = hi if hi > -lo else -lo
         return peak if peak == peak else math.inf  # a NaN among them: NaN

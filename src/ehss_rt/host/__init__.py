@@ -1,0 +1,1 @@
+"""`ehss-host`, the host PC's side: runs, recordings, keys, the console."""

@@ -104,7 +104,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         spec = {"name": args.reference, "params": _params(args.param)}
     ep = endpoints_from_args(args)
     show = None if (args.quiet or args.json) else progress_bar()
-    streaming = bool(args.record) and args.record.endswith(".mcap")  # issue 9
+    streaming = bool(args.record) and args.record.endswith(".mcap")  # crash-safe
     writer = None
     if streaming:  # written as it records
         from ehss_rt.host.mcap_rec import McapWriter

@@ -35,7 +35,7 @@ class Recording:
     cols: dict[str, list[Any]] = field(default_factory=dict)
     lost: int = 0  # samples missing inside the recorded range (sequence gaps)
     _next: int | None = None
-    # issue 9: a sink gets every kept slice as it arrives (a crash-safe file writer);
+    # a sink gets every kept slice as it arrives (a crash-safe file writer);
     # keep = False then holds nothing in memory (count says how many went through)
     sink: Any = None
     keep: bool = True

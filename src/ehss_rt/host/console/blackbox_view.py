@@ -1,4 +1,4 @@
-"""The service's fault black-box files (issue 9's ``[blackbox] dir``) for the console page:
+"""The service's fault black-box files (``[blackbox] dir``) for the console page:
 a list (name, fault code, time, size) and the files themselves to download.
 
 Only where the console can see that directory: it takes the service's TOML (``--config``,
