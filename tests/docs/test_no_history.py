@@ -47,8 +47,9 @@ def _text(path: Path) -> str | None:
 
 def test_no_tracked_file_refers_to_history_outside_the_changelog_and_results():
     hits = []
+    this = Path(__file__).resolve().relative_to(ROOT).as_posix()  # its rules' own examples
     for rel in _tracked():
-        if rel == HISTORY:
+        if rel in (HISTORY, this):
             continue
         text = _text(ROOT / rel)
         if text is None:
