@@ -72,7 +72,7 @@ FAULT_CODES: tuple[str, ...] = (
     "rig_status",  # backend reported status bits
     "velocity",  # measured |dx/dt| beyond velocity_trip
     "internal",  # an exception in the service's own per-period code
-    "frozen_sensor",  # measured motion disagrees with valve flow and pressures (issue 9)
+    "frozen_sensor",  # measured motion disagrees with valve flow and pressures
     "controller_diverged",  # the law's adaptive weights non-finite or beyond weight_max
 )
 FAULT_INDEX: dict[str, int] = {c: i for i, c in enumerate(FAULT_CODES)}
@@ -143,7 +143,7 @@ class SupervisorConfig(BaseModel):
         0.3,
         gt=0.0,
         le=100.0,
-        description="measured |dx/dt| (rig timestamps) beyond this while active: fault",
+        description="measured |dx/dt| (rig timestamps) beyond this while active: fault [m/s]",
     )
     pressure_min: float = Field(-1e6, ge=-1e8, le=1e9, description="lowest valid p1, p2 [Pa]")
     pressure_max: float = Field(23e6, gt=0.0, le=1e9, description="highest valid p1, p2 [Pa]")

@@ -31,7 +31,7 @@ class ChannelConfig(BaseModel):
     curve_allow_dir: str = Field(
         "keys/allowed", description="directory of allowed client *.key public key files"
     )
-    # issue 9: a non-loopback bind without CURVE is refused unless this says otherwise
+    # a non-loopback bind without CURVE is refused unless this says otherwise
     allow_insecure_network: bool = Field(
         False, description="allow a non-loopback bind without CURVE (banner and health warn)"
     )

@@ -64,6 +64,8 @@ class _Request(_Strict):
 
 
 class Hello(_Request):
+    """Server name, version, protocol, limits and the decoding tables."""
+
     type: Literal["hello"] = "hello"
     client: Annotated[str, Field(max_length=MAX_ID_LEN)] = ""  # a name for logs/health
 
@@ -86,10 +88,14 @@ class GetConfig(_Request):
 
 
 class Claim(_Request):
+    """Become the commander (one client at a time)."""
+
     type: Literal["claim"] = "claim"
 
 
 class Release(_Request):
+    """Give the claim up."""
+
     type: Literal["release"] = "release"
 
 
