@@ -2,7 +2,8 @@
 lock-step simulated rig, compare with the truth, and track with `proposed` on the
 identified vs the paper's nominal (issue 12's targets; README "Commissioning").
 
-    python bench/identify_box.py --plants 10 --duration 30 --json out/identify_box.json
+    python bench/identify_box.py --plants 10 --duration 30 --no-lag-every 2 \
+        --json out/identify_box.json   # every second plant with no spool lag
     python bench/identify_box.py --table out/identify_box.json     # the README tables
     python bench/identify_box.py --plants 2 --first 2 --step 3 --noise-repeats 26 \
         --duration 20 --json out/identify_noise.json   # interval coverage over noise
@@ -25,13 +26,16 @@ TOL = {"Kq": 0.10, "c": 0.10, "Ctl": 0.10, "m": 0.10, "B": 0.10, "Fc": 0.20}
 SHOWN = ("Kq", "c", "Ctl", "m", "B", "K", "Fc", "tau")
 
 
-def run(n: int, duration: float, first: int) -> dict:
-    from ehss_sim.commission import commission_case
+def run(n: int, duration: float, first: int, no_lag_every: int = 0) -> dict:
+    from ehss_sim.commission import commission_case, draw_plant
 
     rows = []
     t0 = time.perf_counter()
     for seed in range(first, first + n):
-        row = commission_case(seed, duration=duration)
+        truth = draw_plant(seed)
+        if no_lag_every and seed % no_lag_every == 0:  # a fast valve: no spool lag at all
+            truth["plant"].update(tau_v=0.0, substeps=1)
+        row = commission_case(seed, duration=duration, truth=truth)
         rows.append(row)
         status = "error " + row["error"] if "error" in row else "ok"
         ratio = row.get("Me_ratio", float("nan"))
@@ -109,6 +113,8 @@ def main() -> int:
     ap.add_argument("--first", type=int, default=1, help="first plant seed")
     ap.add_argument("--step", type=int, default=1, help="plant seeds first, first+step, ...")
     ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--no-lag-every", type=int, default=0, metavar="K",
+                    help="plants whose seed is a multiple of K get no spool lag (tau_v = 0)")
     ap.add_argument("--noise-repeats", type=int, default=0,
                     help="identify each plant this many times with the noise varied")  # fmt: skip
     ap.add_argument("--json", default=None, help="write the results here")
@@ -125,7 +131,7 @@ def main() -> int:
             Path(a.json).write_text(json.dumps(data, indent=1))
         print(json.dumps(data, indent=1))
         return 0
-    data = run(a.plants, a.duration, a.first)
+    data = run(a.plants, a.duration, a.first, a.no_lag_every)
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(data, indent=1))

@@ -32,6 +32,11 @@ class HydraulicParams(BaseModel):
     beta_e: float = Field(7e8, gt=0, description="effective bulk modulus [Pa]")
     Ps: float = Field(21e6, gt=0, description="supply pressure [Pa]")
     w: float = Field(0.05, gt=0, description="valve area gradient [m]")
+    # Coulomb friction in eq. (4)'s force balance, m x'' = P_L A - K x - B x' - F_f - F_L,
+    # F_f = Fc tanh(x'/v_s): the paper leaves it in d2; a nominal Fc (from `identify`)
+    # moves the known part into f2 (eq. (7)). 0 = the paper's model.
+    Fc: float = Field(0.0, ge=0, description="Coulomb friction force [N]")
+    v_s: float = Field(1e-3, gt=0, description="friction smoothing velocity [m/s]: Fc*tanh(v/v_s)")
 
     def natural_frequency(self) -> float:
         """Small-signal hydraulic natural frequency sqrt(4 beta_e A^2 / (Vt m)) [rad/s]."""
@@ -49,8 +54,9 @@ def g2_nominal(p: HydraulicParams) -> float:
 
 
 def f2_nominal(p: HydraulicParams, x1: float, x2: float) -> float:
-    """f2 = -(K/m) x1 - (B/m) x2, eq. (7) with F_L = 0 and d2 = 0 (both unknown)."""
-    return (-p.K * x1 - p.B * x2) / p.m
+    """f2 = -(K/m) x1 - (B/m) x2 - (Fc/m) tanh(x2/v_s), eq. (7) with F_L = 0 and d2 = 0
+    (both unknown) and the nominal Coulomb friction of eq. (4) (0 in the paper)."""
+    return (-p.K * x1 - p.B * x2 - p.Fc * math.tanh(x2 / p.v_s)) / p.m
 
 
 def f3_nominal(p: HydraulicParams, x2: float, x3: float) -> float:
@@ -86,15 +92,18 @@ class NominalCoeffs:
     """The constants of eq. (7) computed once, so a controller's hot path multiplies
     plain floats instead of re-deriving them from HydraulicParams every period.
 
-    f2 = -a21 x1 - a22 x2; g2 = c2; f3 = -a32 x2 - a33 x3;
+    f2 = -a21 x1 - a22 x2 - a2f tanh(x2 * inv_vs); g2 = c2; f3 = -a32 x2 - a33 x3;
     g3 = kg3 * sqrt(max(Ps - sign(u) x3 * inv_A, dp_min)), kg3 includes 1/sqrt(rho).
     """
 
-    __slots__ = ("Ps", "a21", "a22", "a32", "a33", "c2", "dp_min", "inv_A", "kg3")
+    __slots__ = ("Ps", "a21", "a22", "a2f", "a32", "a33", "c2", "dp_min", "inv_A", "inv_vs",
+                 "kg3")  # fmt: skip
 
     def __init__(self, p: HydraulicParams, dp_min_frac: float = 0.01) -> None:
         self.a21 = p.K / p.m
         self.a22 = p.B / p.m
+        self.a2f = p.Fc / p.m  # eq. (4)'s Coulomb friction per unit mass [m/s^2]
+        self.inv_vs = 1.0 / p.v_s
         self.c2 = 1.0 / p.m
         self.a32 = 4.0 * p.beta_e * p.A**2 / p.Vt
         self.a33 = 4.0 * p.beta_e * p.Ctl / p.Vt
@@ -104,3 +113,7 @@ class NominalCoeffs:
         # Floor of the valve pressure drop when a controller divides by g3: 1 % of Ps
         # keeps 1/g3 finite (the saturation then limits u) near a stalled chamber.
         self.dp_min = dp_min_frac * p.Ps
+
+    def f2(self, x1: float, x2: float) -> float:
+        """f2 of eq. (7), as f2_nominal."""
+        return -self.a21 * x1 - self.a22 * x2 - self.a2f * math.tanh(x2 * self.inv_vs)

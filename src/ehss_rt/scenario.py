@@ -27,8 +27,7 @@ class PlantConfig(HydraulicParams):
     tau_v: float = Field(
         0.0, ge=0, description="valve spool time constant [s]; 0 = static valve, eq. (1)"
     )
-    Fc: float = Field(0.0, ge=0, description="Coulomb friction force [N]")
-    v_s: float = Field(1e-3, gt=0, description="friction smoothing velocity [m/s]: Fc*tanh(v/v_s)")
+    # Fc, v_s: the true friction (HydraulicParams' fields, here the plant's)
     # Vt = 9e-5 m^3 over A = 3e-4 m^2 is a 0.3 m stroke; centre at y = 0.
     y_min: float = Field(-0.15, description="lower end stop [m]")
     y_max: float = Field(0.15, description="upper end stop [m]")

@@ -175,3 +175,59 @@ def test_identified_plant_within_intervals_and_tracks_better(seed: int) -> None:
         assert p["half_width"] <= TOLERANCE[k] * abs(p["value"]), (k, p)
     assert row["validation"]["x"] >= 0.95
     assert row["Me_identified_mm"] < row["Me_paper_mm"], row
+
+
+FAST_TIGHT = """
+[loop]
+mode = "lockstep"
+[plant]
+beta_e = 6e8
+m = 550.0
+B = 1500.0
+Ctl = 0.0
+[sensor]
+x_noise_std = 2e-6
+x_quant = 1e-6
+p_noise_std = 2e4
+p_quant = 5e3
+seed = 3
+"""
+
+
+def test_fast_valve_tight_cylinder_is_identified_with_the_unresolved_fixed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """No spool lag, no leakage, no friction: an ordinary plant, not an error. What the
+    data do not resolve is fixed at its documented value (ehss_rt.ident.fit.FIXABLE),
+    reported with its 95 % bound, and the fit goes on; --out DIR writes DIR/identified.toml."""
+    from ehss_rt.ident.fit import FIXABLE
+
+    rig = tmp_path / "rig.toml"
+    rig.write_text(FAST_TIGHT)
+    out_dir = tmp_path / "commissioned"
+    out_dir.mkdir()
+    rc = main(["identify", "--config", str(rig), "--duration", "12", "--out", str(out_dir),
+               "--json"])  # fmt: skip
+    assert rc == 0, capsys.readouterr().err
+    res = json.loads(capsys.readouterr().out)
+    assert {"tau", "Ctl", "Fc"} <= set(res["fixed"]), res["fixed"]
+    for k, f in res["fixed"].items():
+        assert f["value"] == FIXABLE[k] == res["params"][k]["value"]
+        assert f["bound"] >= 0.0 and f["reason"]
+    assert res["fixed"]["tau"]["bound"] < 1e-3  # [s]: the data rule out a 1 ms spool
+    written = out_dir / "identified.toml"
+    assert res["out"] == str(written) and (out_dir / "identified.csv").exists()
+    cfg = load_config(written)
+    assert cfg.plant.tau_v == 0.0 and cfg.nominal.Ctl == 0.0 and cfg.nominal.Fc == 0.0
+    assert cfg.nominal.beta_e == pytest.approx(6e8, rel=0.1)
+    assert cfg.nominal.m == pytest.approx(550.0, rel=0.1)
+    assert cfg.nominal.B == pytest.approx(1500.0, rel=0.1)
+    assert "fixed: not resolved" in written.read_text()
+
+
+def test_out_that_is_neither_a_toml_file_nor_a_directory_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc = main(["identify", "--config", str(_rig(tmp_path)), "--out", str(tmp_path / "x.txt")])
+    assert rc == 2
+    assert "--out" in capsys.readouterr().err

@@ -17,7 +17,7 @@ from ehss_rt.controllers import REGISTRY, gains_model, load_tuned_gains, make_co
 from ehss_rt.controllers.dsc import DSC, DSCGains
 from ehss_rt.controllers.nn import NNBackstepping, NNGains
 from ehss_rt.controllers.proposed import Proposed, ProposedGains
-from ehss_rt.model import HydraulicParams, force_max, g3_nominal, velocity_max
+from ehss_rt.model import HydraulicParams, f2_nominal, force_max, g3_nominal, velocity_max
 from ehss_rt.signals import RefSample, State
 
 DT = 0.001
@@ -65,8 +65,9 @@ class LiteralProposed:
         self.W = [[0.0] * n for n in self.layout.n_nodes]
         self.started = False
 
-    def f2(self, x1: float, x2: float) -> float:
-        return (-self.p.K * x1 - self.p.B * x2) / self.p.m
+    def f2(self, x1: float, x2: float) -> float:  # (7), with eq. (4)'s nominal friction
+        p = self.p
+        return (-p.K * x1 - p.B * x2 - p.Fc * math.tanh(x2 / p.v_s)) / p.m
 
     def f3(self, x2: float, x3: float) -> float:
         p = self.p
@@ -177,6 +178,24 @@ def test_nn_matches_literal_equations(layout: str) -> None:
         s, r = _trajectory(k)
         assert fast._step(s, r) == pytest.approx(ref.step(s, r), rel=1e-9, abs=1e-12), k
     assert fast.W2_hat == pytest.approx(ref.W[1], rel=1e-8, abs=1e-15)
+
+
+def test_nominal_friction_enters_f2_of_every_model_based_law() -> None:
+    """[nominal] Fc (eq. (4)'s Coulomb friction) is in f2 of eq. (7): the compiled laws
+    match the literal equations with it, and it changes the command (0 = the paper's)."""
+    pf = P.model_copy(update={"Fc": 300.0, "v_s": 2e-3})
+    g = ProposedGains()
+    fast, ref, plain = Proposed(g, pf, DT), LiteralProposed(g, pf, DT), Proposed(g, P, DT)
+    dsc_f, dsc_p = DSC(DSCGains(), pf, DT), DSC(DSCGains(), P, DT)
+    dev = dev_dsc = 0.0
+    for k in range(500):
+        s, r = _trajectory(k)
+        uf = fast._step(s, r)
+        assert uf == pytest.approx(ref.step(s, r), rel=1e-8, abs=1e-12), k
+        dev = max(dev, abs(uf - plain._step(s, r)))
+        dev_dsc = max(dev_dsc, abs(dsc_f._step(s, r) - dsc_p._step(s, r)))
+    assert dev > 1e-3 and dev_dsc > 1e-3  # [V]
+    assert f2_nominal(pf, 0.0, 1.0) == pytest.approx(-300.0 * math.tanh(500.0) / pf.m - 1200.0 / pf.m)
 
 
 def test_nn_is_the_proposed_law_with_compensation_off() -> None:

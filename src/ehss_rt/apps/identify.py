@@ -48,6 +48,22 @@ def _design(args: argparse.Namespace, base: Any) -> Any:
         raise ConfigError(f"--excitation {key}: {err['msg']}") from None
 
 
+IDENTIFIED_NAME = "identified.toml"  # what `--out DIR` writes in DIR
+
+
+def out_file(out: str | None) -> str | None:
+    """--out as a file: a directory (existing, or named with a trailing slash) gets
+    IDENTIFIED_NAME inside it; any other path is the file itself."""
+    if out is None:
+        return None
+    p = Path(out)
+    if p.is_dir() or out.endswith(("/", "\\")):
+        return str(p / IDENTIFIED_NAME)
+    if p.suffix.lower() != ".toml":
+        raise ConfigError(f"--out {out}: expected a .toml file or a directory")
+    return out
+
+
 def _user_data(path: str | None) -> dict[str, Any]:
     return {} if path is None else tomllib.loads(Path(path).read_text())
 
@@ -66,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config)
     out: dict[str, Any] = {"config": args.config, "backend": cfg.rig.backend}
+    args.out = out_file(args.out)
     rec_path = args.recording or (str(Path(args.out).with_suffix(".csv")) if args.out else None)
     if args.from_recording:
         rec = Recording.load(args.from_recording)
@@ -101,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
             "start": res.start[k]}
         for k, v in res.params.items()
     }
+    out["fixed"] = res.fixed
     out.update(derived=res.derived, Ps=res.Ps, fit=res.fit, validation=res.validation,
                delay_periods=res.delay_periods,
                correlation_max=res.correlation_max, nfev=res.nfev,
@@ -131,6 +149,11 @@ def _print(out: dict[str, Any]) -> None:
           f"({out['backend']} rig), 95 % intervals:")  # fmt: skip
     for k, p in out["params"].items():
         v, h = p["value"], p["half_width"]
+        if k in out["fixed"]:
+            f = out["fixed"][k]
+            print(f"  {k:4s} {v:12.5g} fixed: not resolved ({f['reason']}), "
+                  f"95 % bound {f['bound']:.3g}")  # fmt: skip
+            continue
         flag = "" if p["identifiable"] else "  weakly identifiable"
         print(f"  {k:4s} {v:12.5g} +- {h:10.3g} ({h / abs(v) if v else math.inf:6.1%}){flag}")
     for k, d in out["derived"].items():
@@ -140,6 +163,8 @@ def _print(out: dict[str, Any]) -> None:
           f"x {q['x']:.4f} p1 {q['p1']:.4f} p2 {q['p2']:.4f}")  # fmt: skip
     if "out" in out:
         print(f"written: {out['out']}")
+    if "recording" in out:
+        print(f"recording: {out['recording']}")
 
 
 def _plot(path: Path, rec: Any, res: Any) -> Path:

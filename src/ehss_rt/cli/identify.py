@@ -23,7 +23,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--excitation", default="",
                    help="design overrides, e.g. amplitude=2,f_lo=0.5,f_hi=40,lines=24,kp=300 "
                    "(keys of [controller.sysid])")  # fmt: skip
-    p.add_argument("--out", default=None, help="write the identified config here (TOML)")
+    p.add_argument("--out", default=None,
+                   help="write the identified config here: a .toml file, or a directory "
+                   "(then DIR/identified.toml)")
     p.add_argument("--recording", default=None,
                    help="keep the recording here (CSV; default: next to --out)")
     p.add_argument("--from-recording", default=None,

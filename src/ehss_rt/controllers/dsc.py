@@ -14,7 +14,7 @@ the NN terms, compensation signals and prediction models of the proposed design:
     u   = (-k3 e3 - g2 e2 + x3c' - f3_nom) / g3               (48); S2/tau2 is x3c'
 
 g1 = 1; f2_nom, f3_nom, g2, g3 from eq. (7) with the nominal parameters (F_L = 0,
-d_i = 0). V = (e1^2 + e2^2 + e3^2)/2 gives V' = -sum k_i e_i^2 + (filter errors).
+d_i = 0); f2_nom carries [nominal] Fc, eq. (4)'s Coulomb friction (model.f2_nominal). V = (e1^2 + e2^2 + e3^2)/2 gives V' = -sum k_i e_i^2 + (filter errors).
 g3 > 0 for every sign, so sign(u) = sign(numerator) resolves g3's sign(u) exactly.
 The filters are integrated by explicit Euler at dt (alpha > dt/2 is enforced). The
 period is `kernels.dsc_step` (numba-compiled where installed), shared with the batch.
@@ -77,7 +77,7 @@ class DSC(Controller):
         self.inv_alpha3 = 1.0 / g.alpha3
         n, dt = self.nom, self.dt
         c = (g.k1, g.k2, g.k3, self.inv_alpha2, self.inv_alpha3, n.a21, n.a22, n.c2, n.a32,
-             n.a33, n.Ps, n.inv_A, n.dp_min, n.kg3, dt)  # fmt: skip
+             n.a33, n.Ps, n.inv_A, n.dp_min, n.kg3, dt, n.a2f, n.inv_vs)  # fmt: skip
         assert len(c) == K.N_DSC  # the layout of kernels.D_*
         self._c = np.array(c, dtype=np.float64)
 
@@ -95,7 +95,7 @@ class DSC(Controller):
         e1 = x1 - r.xd
         x2d = -self.k1 * e1 + r.xd1
         e2 = x2 - x2d
-        f2 = -n.a21 * x1 - n.a22 * x2
+        f2 = n.f2(x1, x2)  # (7)
         x3d = (-self.k2 * e2 - e1 - f2) / n.c2
         if math.isfinite(x2d + x3d):
             self.x2c, self.x3c = x2d, x3d

@@ -38,7 +38,7 @@ from ehss_rt.jit import njit
 (C_COMP, C_K1, C_K2, C_K3, C_IA2, C_IA3, C_IX1, C_IV, C_IF, C_S1, C_S2, C_S3,
  C_RT1, C_RT2, C_RT3, C_L1, C_L2, C_L3, C_A21, C_A22, C_C2, C_A32, C_A33, C_PS, C_IA,
  C_DPMIN, C_KG3, C_DT, C_B1, C_B2, C_B3, C_GZ1, C_GZ2, C_GZ3, C_SATC, C_UMAX,
- C_LAYOUT, N_CONST) = range(38)  # fmt: skip
+ C_LAYOUT, C_A2F, C_IVS, N_CONST) = range(40)  # fmt: skip
 N_STATE = 8
 _CENTRES = np.array(CENTRES)
 _Q = 1.0 / (2.0 * SIGMA * SIGMA)
@@ -155,7 +155,7 @@ def rbf_backstepping_step(
     x2c_dot = (x2d - x2c) * c[C_IA2]  # (14)
     # step 2
     e2 = x2 - x2c  # (22)
-    f2 = -c[C_A21] * x1 - c[C_A22] * x2  # (7), nominal
+    f2 = -c[C_A21] * x1 - c[C_A22] * x2 - c[C_A2F] * math.tanh(x2 * c[C_IVS])  # (7), (4)'s Fc
     x3d = (-d2_hat - k2 * e2 - e1 + x2c_dot - f2) / c2  # (23), g1 = 1
     x3c_dot = (x3d - x3c) * c[C_IA3]  # (24)
     # step 3
@@ -241,7 +241,7 @@ def pid_step(
 
 
 (D_K1, D_K2, D_K3, D_IA2, D_IA3, D_A21, D_A22, D_C2, D_A32, D_A33, D_PS, D_IA, D_DPMIN,
- D_KG3, D_DT, N_DSC) = range(16)  # fmt: skip
+ D_KG3, D_DT, D_A2F, D_IVS, N_DSC) = range(18)  # fmt: skip
 
 
 @njit("UniTuple(float64, 3)(float64[::1], float64, float64, float64, float64, float64, "
@@ -257,7 +257,7 @@ def dsc_step(
     x2d = -c[D_K1] * e1 + xd1  # (13), no NN term
     x2c_dot = (x2d - x2c) * c[D_IA2]  # (14)
     e2 = x2 - x2c  # (22)
-    f2 = -c[D_A21] * x1 - c[D_A22] * x2  # (7), nominal
+    f2 = -c[D_A21] * x1 - c[D_A22] * x2 - c[D_A2F] * math.tanh(x2 * c[D_IVS])  # (7), (4)'s Fc
     x3d = (-c[D_K2] * e2 - e1 + x2c_dot - f2) / c2  # (23), g1 = 1
     x3c_dot = (x3d - x3c) * c[D_IA3]  # (24)
     e3 = x3 - x3c  # (32)

@@ -5,6 +5,10 @@ Plant in the form (6) with nominal model functions (7) and unknown lumped terms 
 
     x1' = x2 + d1,   x2' = g2 x3 + f2_nom + d2,   x3' = g3 u + f3_nom + d3.
 
+f2_nom = -(K/m) x1 - (B/m) x2 - (Fc/m) tanh(x2/v_s): eq. (7) plus the Coulomb friction of
+eq. (4) when [nominal] Fc > 0 (identified by `ehss-rt identify`; 0, the paper's f2, by
+default): the known part of the friction leaves d2, so W2_hat learns only the rest.
+
 Each d_i is estimated by an RBF network (8)-(9), d_i_hat = s_i W_i_hat^T Phi_i(X_i),
 X1 = [x1], X2 = [x1, x2], X3 = [x1, x2, x3] (normalised, see rbf.py), s_i a physical
 scale (below). Per step, as implemented (g1 = 1):
@@ -191,6 +195,8 @@ class RBFBackstepping(Controller):
             *self._compensation_gains(g),
             self.u_max,
             self.layout.code,
+            n.a2f,  # eq. (4)'s nominal Coulomb friction in f2 (7)
+            n.inv_vs,
         )
         assert len(c) == K.N_CONST  # the layout of kernels.C_*
         self._c = np.array(c, dtype=np.float64)
@@ -250,7 +256,7 @@ class RBFBackstepping(Controller):
         e1 = x1 - xd
         x2d = -g.k1 * e1 + xd1  # (13) with W1_hat = 0
         e2 = x2 - x2d
-        f2 = -n.a21 * x1 - n.a22 * x2
+        f2 = n.f2(x1, x2)  # (7)
         x3d = (-g.k2 * e2 - e1 - f2) / n.c2  # (23) with W2_hat = 0, x2c' = 0
         self._s[0] = x2d
         self._s[1] = x3d

@@ -33,9 +33,19 @@ What the data can tell (x, p1, p2, u measured; geometry A, Vt, rho, Cd, w given)
    measured state at the start of each part: fit part and the held-out last
    `validation_share` of the record; 1 - NRMSE of x and of p1, p2.
 
-A fit that does not converge, or whose required parameters (REQUIRED) come out with an
-interval wider than +-MAX_REL_HALF_WIDTH of the estimate, or a singular J'J, is a
-FitError that says which: nothing is written.
+Parameters the data may not resolve on an ordinary plant (FIXABLE: the spool lag of a
+fast valve, the leakage of a tight cylinder, a friction, spring or static load too small
+to see) are not an error. When one comes out with an interval wider than
++-MAX_REL_HALF_WIDTH of its estimate (or the data do not depend on it at all), it is
+fixed at its documented value FIXABLE[name] (0: eq. (1)'s static valve, no leakage, no
+friction, no spring, no static load), the fit is repeated without it, and it is reported
+as unresolved with its 95 % bound: the largest value the data allow, from the linearised
+interval of a secant step PROBE[name] away from the fixed value (`FitResult.bounds`).
+
+A fit that does not converge, whose required parameters (REQUIRED: the flow gain, the
+oil stiffness, the mass and the damping the model-based laws depend on most) come out
+with an interval wider than +-MAX_REL_HALF_WIDTH, or a singular J'J, is a FitError
+that says which: nothing is written.
 """
 
 from __future__ import annotations
@@ -51,8 +61,12 @@ from ehss_rt.ident.experiment import Recording
 from ehss_rt.ident.model_sim import PARAMS, P, simulate
 from ehss_rt.model import HydraulicParams
 
-REQUIRED = ("Kq", "c", "Ctl", "m", "B")  # what the model-based laws depend on most
+REQUIRED = ("Kq", "c", "m", "B")  # what the model-based laws depend on most
 MAX_REL_HALF_WIDTH = 0.5
+# unresolved -> fixed at this value (module docstring); the secant step for its bound
+FIXABLE: dict[str, float] = {"tau": 0.0, "Ctl": 0.0, "Fc": 0.0, "K": 0.0, "F0": 0.0}
+PROBE: dict[str, float] = {"tau": 1e-3, "Ctl": 4e-13, "Fc": 50.0, "K": 1000.0, "F0": 50.0}
+MAX_REFITS = 2  # fix-and-refit rounds (each round fixes every parameter found unresolved)
 TAU_GRID_S = (0.0, 0.5e-3, 1e-3, 2e-3, 3e-3, 4e-3, 5e-3, 7e-3, 10e-3)
 DELAYS = (0, 1, 2, 3)  # whole periods of I/O dead time tried (a CAN rig's SYNC cycle: 1)
 MIN_U_STD = 0.01  # [V] below this the command excited nothing: refused before fitting
@@ -90,6 +104,8 @@ class FitResult:
     delay_periods: int = 0  # I/O dead time found: commands act this many periods later
     validation_from: int = 0  # first sample of the held-out part
     validation_sim: dict[str, np.ndarray] = field(default_factory=dict)  # x, PL simulated
+    # unresolved parameters, fixed at FIXABLE[k]: the 95 % bound the data allow and why
+    fixed: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def interval(self, name: str) -> tuple[float, float]:
         v, h = self.params[name], self.half_width[name]
@@ -245,31 +261,41 @@ class _Segments:
 
 
 def output_error(
-    d: _Data, n_fit: int, start: dict[str, float], nom: HydraulicParams, opt: FitOptions
-) -> tuple[np.ndarray, np.ndarray, Any, _Segments]:
-    """least_squares over z = (theta / scale, dx0, dv0); the Jacobian by forward
-    differences in one simulation: P sets for theta, and one set each moving every
-    segment's start at once (the segments are independent, so each segment's rows give
-    that segment's own column)."""
+    d: _Data, n_fit: int, start: dict[str, float], nom: HydraulicParams, opt: FitOptions,
+    fixed: dict[str, float] | None = None,
+) -> tuple[np.ndarray, np.ndarray, Any, _Segments, np.ndarray]:
+    """least_squares over z = (free theta / scale, dx0, dv0), the `fixed` parameters
+    held at their values; the Jacobian by forward differences in one simulation: a set
+    per free parameter, and one set each moving every segment's start at once (the
+    segments are independent, so each segment's rows give that segment's own column).
+    Returns (theta, scale, result, segments, indices of the free parameters)."""
     from scipy.optimize import least_squares
 
     seg = _Segments(d, n_fit, opt)
     G = seg.G
     sc = _scales(nom)
-    lo = np.concatenate([[1e-3, 1e-3, 0.0, 1e-3, 0.0, 0.0, 0.0, -np.inf, 0.0],
-                         np.full(2 * G, -np.inf)])  # fmt: skip
-    hi = np.concatenate([[np.inf] * 8 + [20.0], np.full(2 * G, np.inf)])
-    th0 = np.array([start[k] for k in PARAMS]) / sc
-    if not np.all(np.isfinite(th0)):
+    start = {**start, **(fixed or {})}
+    free = np.array([i for i, k in enumerate(PARAMS) if k not in (fixed or {})])
+    F = len(free)
+    lo_all = np.array([1e-3, 1e-3, 0.0, 1e-3, 0.0, 0.0, 0.0, -np.inf, 0.0])
+    hi_all = np.array([np.inf] * 8 + [20.0])
+    lo = np.concatenate([lo_all[free], np.full(2 * G, -np.inf)])
+    hi = np.concatenate([hi_all[free], np.full(2 * G, np.inf)])
+    th_all = np.array([start[k] for k in PARAMS]) / sc
+    if not np.all(np.isfinite(th_all)):
         raise FitError(f"the equation-error start is not finite: {start}")
-    th0 = np.clip(th0, lo[:P] + 1e-6, np.minimum(hi[:P] - 1e-6, 1e6))
-    th0[[0, 1, 3]] = np.maximum(th0[[0, 1, 3]], 0.05)  # a start at a bound cannot move
-    z0 = np.concatenate([th0, np.zeros(2 * G)])
+    th_all = np.clip(th_all, lo_all + 1e-6, np.minimum(hi_all - 1e-6, 1e6))
+    th_all[[0, 1, 3]] = np.maximum(th_all[[0, 1, 3]], 0.05)  # a start at a bound cannot move
+    for k, v in (fixed or {}).items():
+        th_all[PARAMS.index(k)] = v / sc[PARAMS.index(k)]
+    z0 = np.concatenate([th_all[free], np.zeros(2 * G)])
     h_ic = 1e-3
     last: dict[str, Any] = {}  # the residual at the last point: the Jacobian reuses it
 
     def split(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return z[:P], z[P : P + G], z[P + G :]
+        th = th_all.copy()
+        th[free] = z[:F]
+        return th, z[F : F + G], z[F + G :]
 
     def fun(z: np.ndarray) -> np.ndarray:
         th, ex, ev = split(z)
@@ -282,58 +308,86 @@ def output_error(
         if last.get("key") != z.tobytes():
             fun(z)
         r0 = last["r"]  # (G, R)
-        steps = 1e-6 * np.maximum(np.abs(th), 1e-2)
-        sets = np.vstack([th + np.diag(steps), th, th]) * sc
-        dx = np.tile(ex, (P + 2, 1))
-        dv = np.tile(ev, (P + 2, 1))
-        dx[P] += h_ic
-        dv[P + 1] += h_ic
-        R = seg.residuals(sets, dx, dv)  # (P + 2, G, R)
-        J = np.zeros((r0.size, P + 2 * G))
-        J[:, :P] = ((R[:P] - r0).reshape(P, -1) / steps[:, None]).T
+        steps = 1e-6 * np.maximum(np.abs(th[free]), 1e-2)
+        sets = np.tile(th, (F + 2, 1))
+        sets[np.arange(F), free] += steps
+        dx = np.tile(ex, (F + 2, 1))
+        dv = np.tile(ev, (F + 2, 1))
+        dx[F] += h_ic
+        dv[F + 1] += h_ic
+        R = seg.residuals(sets * sc, dx, dv)  # (F + 2, G, R)
+        J = np.zeros((r0.size, F + 2 * G))
+        J[:, :F] = ((R[:F] - r0).reshape(F, -1) / steps[:, None]).T
         Rr = R.shape[2]
         for g in range(G):
             rows = slice(g * Rr, (g + 1) * Rr)
-            J[rows, P + g] = (R[P, g] - r0[g]) / h_ic
-            J[rows, P + G + g] = (R[P + 1, g] - r0[g]) / h_ic
+            J[rows, F + g] = (R[F, g] - r0[g]) / h_ic
+            J[rows, F + G + g] = (R[F + 1, g] - r0[g]) / h_ic
         return J
 
     res = least_squares(fun, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0,
                         max_nfev=opt.max_nfev)  # fmt: skip
-    return res.x[:P] * sc, sc, res, seg
+    theta, _, _ = split(res.x)
+    return theta * sc, sc, res, seg, free
 
 
 def _intervals(
-    seg: _Segments, res: Any, sc: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """95 % half-widths (module docstring, step 3) and the correlation matrix."""
+    seg: _Segments, res: Any, sc: np.ndarray, theta: np.ndarray, free: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """95 % half-widths of every parameter (module docstring, step 3; inf for a free one
+    the data do not depend on), the correlation matrix of the free ones, and for each
+    fixed one the half-width of the interval it would have if freed: its column a
+    secant PROBE away from the fixed value (module docstring)."""
     from scipy.stats import t as student
 
-    J = res.jac  # (n_res, P + 2 G): theta / scale, then the segments' start offsets
+    F, G = len(free), seg.G
+    fixed = [i for i in range(P) if i not in set(free.tolist())]
+    J = res.jac  # (n_res, F + 2 G): free theta / scale, then the segments' start offsets
     r = res.fun
-    n, G = len(r), seg.G
-    Q = J.shape[1]
-    JtJ = J.T @ J
-    d = np.sqrt(np.diag(JtJ))
-    if np.any(d == 0.0):
-        bad = [PARAMS[i] if i < P else f"segment start {i - P}" for i in np.flatnonzero(d == 0)]
-        raise FitError(f"the data do not depend on {bad}: not identifiable")
-    Jn = J / d
+    if fixed:  # secant columns of the fixed parameters, after the free ones
+        ex, ev = res.x[F : F + G], res.x[F + G :]
+        sets = np.tile(theta, (len(fixed), 1))
+        for j, i in enumerate(fixed):
+            sets[j, i] += PROBE[PARAMS[i]]
+        R = seg.residuals(sets, np.tile(ex, (len(fixed), 1)), np.tile(ev, (len(fixed), 1)))
+        r0 = r.reshape(G, -1)
+        cols = [((R[j] - r0) / (PROBE[PARAMS[i]] / sc[i])).ravel() for j, i in enumerate(fixed)]
+        J = np.column_stack([J[:, :F], np.column_stack(cols), J[:, F:]])
+    idx = np.concatenate([free, np.array(fixed, int)]).astype(int)  # theta index per column
+    Pc = len(idx)
+    n, Q = len(r), J.shape[1]
+    d = np.sqrt(np.sum(J * J, axis=0))
+    dead = d == 0.0  # the data do not depend on this column
+    if np.any(dead[Pc:]):
+        raise FitError("a segment's start does not change the residuals: not identifiable")
+    keep = np.flatnonzero(~dead)
+    Jk = J[:, keep]
+    Jn = Jk / d[keep]
     cond = np.linalg.cond(Jn.T @ Jn)
     if not cond < 1e12:
         raise FitError(f"J'J is singular (condition {cond:.3g}): parameters not identifiable")
+    JtJ = Jk.T @ Jk
     Hinv = np.linalg.inv(JtJ)
     s2 = float(r @ r) / max(1, n - Q)
-    Jg = J.reshape(G, -1, Q)
+    Qk = len(keep)
+    Jg = Jk.reshape(G, -1, Qk)
     rg = r.reshape(G, -1)
     sg = np.einsum("gnq,gn->gq", Jg, rg)
     meat = sg.T @ sg * (G / max(1, G - 1))
-    cov = (Hinv @ meat @ Hinv)[:P, :P]
-    var = np.maximum(np.diag(cov), s2 * np.diag(Hinv)[:P])
+    cov = Hinv @ meat @ Hinv
+    var = np.maximum(np.diag(cov), s2 * np.diag(Hinv))
     tq = float(student.ppf(0.975, max(1, G - 1)))
-    sd = np.sqrt(var)
-    corr = cov / np.outer(np.sqrt(np.diag(cov)), np.sqrt(np.diag(cov)))
-    return tq * sd * sc, corr
+    half = np.full(P, np.inf)
+    for col, q in enumerate(keep):
+        if q < Pc:
+            half[idx[q]] = tq * math.sqrt(var[col]) * sc[idx[q]]
+    nf = int(np.sum(keep < F))  # the free parameters with a column come first
+    cf = cov[:nf, :nf]
+    sd = np.sqrt(np.diag(cf))
+    corr = np.zeros((P, P))
+    fi = idx[keep[:nf]]
+    corr[np.ix_(fi, fi)] = cf / np.outer(sd, sd)
+    return half, corr, np.array(fixed, int)
 
 
 # --- 4. validation -----------------------------------------------------------------
@@ -373,17 +427,41 @@ def fit(rec: Recording, nominal: HydraulicParams, opt: FitOptions | None = None)
     for delay in sorted({d_ee, max(0, d_ee - 1)}):
         st = {**start, "tau": start["tau"] + (d_ee - delay) * rec.dt}
         d.delay, d.u = delay, _delayed(u_rec, delay)
-        theta, sc, res, seg = output_error(d, n_fit, st, nominal, opt)
+        theta, sc, res, seg, free = output_error(d, n_fit, st, nominal, opt)
         if res.status > 0 and (best is None or res.cost < best[2].cost):
-            best = (theta, sc, res, seg, delay)
+            best = (theta, sc, res, seg, free, delay)
     if best is None:
         raise FitError(f"the output-error fit did not converge: {res.message}")
-    theta, sc, res, seg, d.delay = best
+    theta, sc, res, seg, free, d.delay = best
     d.u = _delayed(u_rec, d.delay)
-    half, corr = _intervals(seg, res, sc)
+    half, corr, _ = _intervals(seg, res, sc, theta, free)
+    fixed: dict[str, dict[str, Any]] = {}
+    for _ in range(MAX_REFITS):
+        new = [k for k in FIXABLE if k not in fixed
+               and not half[PARAMS.index(k)] <= MAX_REL_HALF_WIDTH * abs(theta[PARAMS.index(k)])]
+        if not new:
+            break
+        for k in new:
+            i = PARAMS.index(k)
+            why = ("the data do not depend on it" if not math.isfinite(half[i]) else
+                   f"{theta[i]:.4g} +- {half[i]:.3g}, wider than +-{MAX_REL_HALF_WIDTH:.0%}")
+            fixed[k] = {"value": FIXABLE[k], "estimate": float(theta[i]), "reason": why}
+        st = {**{k: float(v) for k, v in zip(PARAMS, theta, strict=True)},
+              **{k: f["value"] for k, f in fixed.items()}}  # fmt: skip
+        theta, sc, res, seg, free = output_error(
+            d, n_fit, st, nominal, opt, {k: f["value"] for k, f in fixed.items()}
+        )
+        if res.status <= 0:
+            raise FitError(f"the output-error fit did not converge: {res.message}")
+        half, corr, _ = _intervals(seg, res, sc, theta, free)
+    for k, f in fixed.items():
+        i = PARAMS.index(k)
+        # the 95 % bound: the fixed value plus the interval the data would give it
+        f["bound"] = max(f["value"] + float(half[i]), abs(f["estimate"]))
     params = {k: float(v) for k, v in zip(PARAMS, theta, strict=True)}
     hw = {k: float(v) for k, v in zip(PARAMS, half, strict=True)}
-    ident = {k: bool(hw[k] <= MAX_REL_HALF_WIDTH * abs(params[k])) for k in PARAMS}
+    ident = {k: bool(k not in fixed and hw[k] <= MAX_REL_HALF_WIDTH * abs(params[k]))
+             for k in PARAMS}  # fmt: skip
     bad = [k for k in REQUIRED if not ident[k]]
     if bad:
         detail = ", ".join(f"{k} = {params[k]:.4g} +- {hw[k]:.3g}" for k in bad)
@@ -421,4 +499,5 @@ def fit(rec: Recording, nominal: HydraulicParams, opt: FitOptions | None = None)
         delay_periods=d.delay,
         validation_from=n_fit,
         validation_sim={"x": x_val, "PL": pl_val},
+        fixed=fixed,
     )

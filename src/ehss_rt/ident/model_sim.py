@@ -13,7 +13,11 @@ Parameters (PARAMS, SI): the groups the measured x, P_L = p1 - p2 and u determin
     tau  spool time constant                s' = (u - s) / tau  (s: spool in volts)
 
 The spool is advanced exactly (s = u + (s0 - u) exp(-t/tau) over a period with u held),
-so tau may go to 0 (eq. (1)'s static valve) without the RK4 stability limit.
+so tau may go to 0 (eq. (1)'s static valve) without the RK4 stability limit. RK4's first
+stage carries the first sixth of the step (weight h/6), so it sees the spool's mean over
+[0, h/6], not its value at 0: for a lag much longer than the step the two agree, and as
+tau -> 0 the whole step sees the new command, as the simulated plant's static valve does
+(the value at 0, the previous command, would be a lag of about h/6 even at tau = 0).
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ def simulate(
     h2, h6 = 0.5 * h, h / 6.0
     ti = np.maximum(tau, 1e-12)
     e_half, e_full = np.exp(-h2 / ti), np.exp(-h / ti)
+    e_first = (6.0 * ti / h) * -np.expm1(-h / (6.0 * ti))  # mean of exp(-t/tau) on [0, h/6]
     inv_m = 1.0 / m
     y = np.broadcast_to(x0[0], (S, G)).copy()
     v = np.broadcast_to(x0[1], (S, G)).copy()
@@ -78,7 +83,7 @@ def simulate(
             sent.append(np.clip(kp * (xd[j] - y) + u[:, j], -umax, umax))
             uc = sent[j - delay] if j >= delay else np.full((S, G), u_pre[j])
         for _ in range(n_sub):
-            s1 = s
+            s1 = uc + (s - uc) * e_first
             s2 = uc + (s - uc) * e_half
             s4 = uc + (s - uc) * e_full
             b1, c1 = f(y, v, PL, s1)

@@ -3,10 +3,11 @@
 `identify --out FILE` writes the rig's own config file (the keys the user wrote, so the
 presets of `tune`/`simulate` are not overridden by defaults) with
 
-- ``[nominal]`` replaced by the identified eq. (1)-(5) parameters: what `serve`, `tune`
-  and `robustness` give the model-based laws (Ksv for the given Cd, w, rho; beta_e for
-  the given Vt: see ehss_rt.ident.fit for what is identifiable);
-- ``[plant]`` set to the same model plus the identified spool lag and Coulomb friction:
+- ``[nominal]`` replaced by the identified eq. (1)-(5) parameters and the Coulomb
+  friction of eq. (4): what `serve`, `tune` and `robustness` give the model-based laws
+  (Ksv for the given Cd, w, rho; beta_e for the given Vt; Fc in f2 of eq. (7): see
+  ehss_rt.ident.fit for what is identifiable, and what is fixed when it is not);
+- ``[plant]`` set to the same model plus the identified spool lag:
   the identified rig as a simulated plant, so that `tune --config FILE` and `simulate
   --config FILE` run on it. A CAN rig ignores ``[plant]``; on the simulated rig it
   replaces the simulated plant by the identified one.
@@ -39,18 +40,15 @@ def nominal_section(res: FitResult, given: HydraulicParams) -> dict[str, float]:
         B=p["B"],
         K=max(0.0, p["K"]),
         Ps=res.Ps,
+        Fc=max(0.0, p["Fc"]),  # eq. (4)'s Coulomb friction: f2 of eq. (7) (model.f2_nominal)
+        v_s=res.geometry["v_s"],
     )
     return HydraulicParams.model_validate(out).model_dump()
 
 
 def plant_section(res: FitResult, given: HydraulicParams) -> dict[str, float]:
-    """[plant]: [nominal] plus the identified spool lag and friction."""
-    return {
-        **nominal_section(res, given),
-        "tau_v": res.params["tau"],
-        "Fc": max(0.0, res.params["Fc"]),
-        "v_s": res.geometry["v_s"],
-    }
+    """[plant]: [nominal] (with its friction) plus the identified spool lag."""
+    return {**nominal_section(res, given), "tau_v": res.params["tau"]}
 
 
 def _fmt(v: float, h: float) -> str:
@@ -61,6 +59,11 @@ def _fmt(v: float, h: float) -> str:
 def header(res: FitResult, command: str) -> str:
     lines = [f"made by: {command}", "95 % intervals of the fitted groups (ehss_rt.ident.fit):"]
     for k, v in res.params.items():
+        if k in res.fixed:
+            f = res.fixed[k]
+            lines.append(f"  {k:4s} = {v:.6g} fixed: not resolved ({f['reason']}); "
+                         f"95 % bound {f['bound']:.3g}")  # fmt: skip
+            continue
         flag = "" if res.identifiable[k] else "   (weakly identifiable)"
         lines.append(f"  {k:4s} = {_fmt(v, res.half_width[k])}{flag}")
     for k, d in res.derived.items():
