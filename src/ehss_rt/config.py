@@ -17,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from ehss_rt.blackbox import BlackBoxConfig
 from ehss_rt.channel.config import ChannelConfig
 from ehss_rt.controllers import ControllerConfig
+from ehss_rt.controllers.tuned import merge_fragment
 from ehss_rt.errors import first_error
 from ehss_rt.loop import LoopConfig
 from ehss_rt.model import HydraulicParams
@@ -64,7 +65,7 @@ def load_config(path: str | Path | None) -> Config:
     if path is None:
         return Config()
     p = Path(path)
-    return config_from_dict(read_toml(p), str(p))
+    return config_from_dict(merge_fragment(read_toml(p), p), str(p))  # + tuned gains
 
 
 def read_toml(p: Path) -> dict[str, Any]:

@@ -96,7 +96,7 @@ class NominalCoeffs:
     g3 = kg3 * sqrt(max(Ps - sign(u) x3 * inv_A, dp_min)), kg3 includes 1/sqrt(rho).
     """
 
-    __slots__ = ("Ps", "a21", "a22", "a2f", "a32", "a33", "c2", "dp_min", "inv_A", "inv_vs",
+    __slots__ = ("Ps", "a2f", "a21", "a22", "a32", "a33", "c2", "dp_min", "inv_A", "inv_vs",
                  "kg3")  # fmt: skip
 
     def __init__(self, p: HydraulicParams, dp_min_frac: float = 0.01) -> None:

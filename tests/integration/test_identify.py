@@ -212,7 +212,7 @@ def test_fast_valve_tight_cylinder_is_identified_with_the_unresolved_fixed(
     res = json.loads(capsys.readouterr().out)
     assert {"tau", "Ctl", "Fc"} <= set(res["fixed"]), res["fixed"]
     for k, f in res["fixed"].items():
-        assert f["value"] == FIXABLE[k] == res["params"][k]["value"]
+        assert res["params"][k]["value"] == f["value"] == FIXABLE[k]
         assert f["bound"] >= 0.0 and f["reason"]
     assert res["fixed"]["tau"]["bound"] < 1e-3  # [s]: the data rule out a 1 ms spool
     written = out_dir / "identified.toml"
@@ -221,7 +221,7 @@ def test_fast_valve_tight_cylinder_is_identified_with_the_unresolved_fixed(
     assert cfg.plant.tau_v == 0.0 and cfg.nominal.Ctl == 0.0 and cfg.nominal.Fc == 0.0
     assert cfg.nominal.beta_e == pytest.approx(6e8, rel=0.1)
     assert cfg.nominal.m == pytest.approx(550.0, rel=0.1)
-    assert cfg.nominal.B == pytest.approx(1500.0, rel=0.1)
+    assert abs(cfg.nominal.B / 1500.0 - 1.0) <= 0.1
     assert "fixed: not resolved" in written.read_text()
 
 

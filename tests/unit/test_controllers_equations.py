@@ -195,7 +195,8 @@ def test_nominal_friction_enters_f2_of_every_model_based_law() -> None:
         dev = max(dev, abs(uf - plain._step(s, r)))
         dev_dsc = max(dev_dsc, abs(dsc_f._step(s, r) - dsc_p._step(s, r)))
     assert dev > 1e-3 and dev_dsc > 1e-3  # [V]
-    assert f2_nominal(pf, 0.0, 1.0) == pytest.approx(-300.0 * math.tanh(500.0) / pf.m - 1200.0 / pf.m)
+    f2 = (-300.0 * math.tanh(500.0) - 1200.0) / pf.m
+    assert f2_nominal(pf, 0.0, 1.0) == pytest.approx(f2)
 
 
 def test_nn_is_the_proposed_law_with_compensation_off() -> None:

@@ -67,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
         rt = svc.health()["loop"]["rt"]
         _log(
             f"rig {cfg.rig.backend} ({svc.rig.stats().get('mode', '')}), loop "
-            f"{cfg.loop.rate_hz:g} Hz {cfg.loop.mode}, controller {cfg.controller.name}; "
+            f"{cfg.loop.rate_hz:g} Hz {cfg.loop.mode}, controller {cfg.controller.name} "
+            f"(gains: {svc.core.slot.ctrl.gains_source}); "
             f"rt: "
             + ", ".join(f"{k} asked {v['asked']} granted {v['granted']}" for k, v in rt.items())
         )

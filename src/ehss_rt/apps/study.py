@@ -3,7 +3,7 @@ arguments): offline studies on the simulated plant, their tables, CSV and figure
 
     ehss-rt simulate --controller proposed --reference sim-multisine [--scenario uncertain]
     ehss-rt compare --suite all --json --out out/compare
-    ehss-rt tune --jobs 2
+    ehss-rt tune --config rig/identified.toml --jobs 2   # -> rig/identified.tuned.toml
 
 A ``--config FILE`` (TOML: [plant], [nominal], [disturbance], [sensor], [controller.*],
 [reference]) is laid key by key over the chosen scenario's preset.
@@ -34,6 +34,7 @@ from ehss_sim.study import (
 )
 
 from ehss_rt.config import ConfigError
+from ehss_rt.controllers.tuned import fragment_path, merge_fragment, write_fragment
 from ehss_rt.scenario import SCENARIO_NAMES
 
 
@@ -41,8 +42,8 @@ def _read_overlay(path: str | None) -> tuple[dict[str, Any], str]:
     if path is None:
         return {}, ""
     p = Path(path)
-    try:
-        return tomllib.loads(p.read_text()), str(p)
+    try:  # with the rig's tuned gains (controllers/tuned.py), as serve reads them
+        return merge_fragment(tomllib.loads(p.read_text()), p), str(p)
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such file") from None
     except tomllib.TOMLDecodeError as exc:
@@ -202,7 +203,22 @@ def format_table(out: dict[str, Any]) -> str:
 
 # --- tune -------------------------------------------------------------------------
 def tuned_gains_path() -> Path:
+    """The package's stored gains (tuned on the paper's plant): `tune` never writes it."""
     return Path(str(resources.files("ehss_rt").joinpath("data", "tuned_gains.json")))
+
+
+def tune_out_path(args: argparse.Namespace, overlay: dict[str, Any]) -> Path:
+    """--out, else the fragment the config names ([controller] tuned_gains) or
+    `<config stem>.tuned.toml` beside it, else ./tuned.toml; never the package's data."""
+    if args.out:
+        out = Path(args.out)
+        if out.resolve() == tuned_gains_path().resolve():
+            raise ConfigError(f"--out {out}: the package's stored gains are the defaults for "
+                              "the paper's plant; write the rig's gains beside its config")
+        return out
+    if args.config:
+        return fragment_path(args.config, overlay.get("controller", {}).get("tuned_gains", ""))
+    return Path("tuned.toml")
 
 
 def _robust_plants(args: argparse.Namespace) -> tuple[tuple[dict[str, Any], ...], str]:
@@ -231,9 +247,10 @@ def run_tune(args: argparse.Namespace) -> int:
     executor = make_executor(args.jobs, args.executor, args.dask)
     log = (lambda msg: print(msg, file=sys.stderr)) if not args.quiet else None
     plants, kind = _robust_plants(args)
-    out_path = Path(args.out) if args.out else tuned_gains_path()
+    out_path = tune_out_path(args, overlay)
+    as_json = out_path.suffix.lower() == ".json"  # the full search record (bench use)
     record: dict[str, Any] = {}
-    if out_path.exists():
+    if as_json and out_path.exists():
         try:
             record = json.loads(out_path.read_text())
         except ValueError:
@@ -279,8 +296,19 @@ def run_tune(args: argparse.Namespace) -> int:
                         "seed": args.seed, "config": source or None,
                         "robust": args.robust or None, "box": args.box,
                         "robust_seed": args.robust_seed}  # fmt: skip
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    out_path.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+    if as_json:
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        out_path.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+    else:  # the rig's [controller.tuned] fragment, read by serve (controllers/tuned.py)
+        comment = [f"made by: {record['command']}", f"cases: {kind}",
+                   f"objective: {record['objective']}"]  # fmt: skip
+        comment += [f"{n}: J = {record['objective_mm'][n]:.4f} mm (start "
+                    f"{record['search'][n]['start_objective_mm']:.4f} mm), "
+                    f"{record['search'][n]['evaluations']} evaluations" for n in names]
+        comment.append("read by the -tuned laws of a config whose [controller] tuned_gains "
+                       "names this file")  # fmt: skip
+        write_fragment(out_path, {n: record[n] for n in names}, record["command"], comment)
+        record["out"] = str(out_path)
     if args.json:
         print(json.dumps(record))
     else:
@@ -288,6 +316,15 @@ def run_tune(args: argparse.Namespace) -> int:
             print(f"{name}: {record[name]}  J = {record['objective_mm'][name]:.4f} mm "
                   f"(start {record['search'][name]['start_objective_mm']:.4f})")  # fmt: skip
         print(f"written: {out_path}")
+        if not as_json and args.config:
+            named = overlay.get("controller", {}).get("tuned_gains", "")
+            if fragment_path(args.config, named).resolve() == out_path.resolve() and named:
+                print(f"{args.config} names it ([controller] tuned_gains): serve reads it")
+            else:
+                rel = out_path.resolve().relative_to(Path(args.config).resolve().parent) \
+                    if out_path.resolve().is_relative_to(Path(args.config).resolve().parent) \
+                    else out_path.resolve()
+                print(f"to use it: [controller] tuned_gains = \"{rel}\" in {args.config}")
     return 0
 
 

@@ -76,7 +76,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "tune",
         help="search PID and DSC gains on the SIL model",
         description="Search the baselines' gains (PID, DSC) on the simulated plant with the "
-        "same effort budget, and store them for the -tuned controllers.",
+        "same effort budget and write them as a [controller.tuned] TOML fragment beside "
+        "--config (the file its [controller] tuned_gains names, else STEM.tuned.toml), "
+        "which serve reads for the -tuned controllers. The package's stored gains are "
+        "never written.",
     )
     p.add_argument("--controllers", default="pid,dsc", help="comma list of pid, dsc")
     p.add_argument("--config", default=None, help="TOML laid over both scenario presets")
@@ -104,7 +107,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="scale the tuning runs' durations (smoke tests)",
     )
     p.add_argument(
-        "--out", default=None, help="output file (default: ehss_rt/data/tuned_gains.json)"
+        "--out", default=None, help="the fragment (TOML; default: beside --config, else "
+        "./tuned.toml), or a .json file for the whole search record"
     )
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")

@@ -6,12 +6,14 @@
 
 Names: pid, pid-tuned, dsc, dsc-tuned, nn, nn-tuned, proposed, proposed-tuned, and
 sysid (the identification experiment of `ehss-rt identify`, not a tracking law). The
-``-tuned`` variants take their gains from package data ``ehss_rt/data/tuned_gains.json``
-(written by ``ehss-rt tune``: ``{"pid": {...}, "dsc": {...}, "command": "...", ...}``);
-while that file is missing or unusable they fall back to the paper's gains, and say so
-in ``controller.gains_source``. ``nn-tuned`` and ``proposed-tuned`` take only the tuned
-DSC's backstepping backbone (k1, k2, k3, alpha2, alpha3) and keep their own network
-gains: on the same backbone, the comparison then shows what the networks add.
+``-tuned`` variants take their gains from the config's ``[controller.tuned]`` (the
+fragment ``ehss-rt tune`` writes for a rig: controllers/tuned.py), else from package data
+``ehss_rt/data/tuned_gains.json`` (tuned on the paper's plant: ``{"pid": {...}, "dsc":
+{...}, "command": "...", ...}``); while that file is missing or unusable they fall back to
+the paper's gains, and say so in ``controller.gains_source``. ``nn-tuned`` and
+``proposed-tuned`` take only the tuned DSC's backstepping backbone (k1, k2, k3, alpha2,
+alpha3) and keep their own network gains: on the same backbone, the comparison then
+shows what the networks add.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from ehss_rt.controllers.proposed import (
     RBFBackstepping,
 )  # fmt: skip
 from ehss_rt.controllers.sysid import Sysid, SysidGains
+from ehss_rt.controllers.tuned import TunedGains, missing_note
 
 if TYPE_CHECKING:
     from ehss_rt.config import Config
@@ -124,6 +127,11 @@ class ControllerConfig(BaseModel):
     nn: NNGains = Field(default_factory=NNGains)
     proposed: ProposedGains = Field(default_factory=ProposedGains)
     sysid: SysidGains = Field(default_factory=SysidGains)
+    tuned_gains: str = Field(
+        "", description="the fragment `ehss-rt tune` writes ([controller.tuned]), relative "
+        "to this file; the -tuned laws take their gains from it (controllers/tuned.py)"
+    )
+    tuned: TunedGains = Field(default_factory=TunedGains)
 
     @field_validator("name")
     @classmethod
@@ -167,7 +175,13 @@ def make_controller(name: str, config: Config, dt: float) -> Controller:
     section = _SECTION[name]
     if name in _TUNED:
         key, fields = _TUNED[name]
-        tuned, source = load_tuned_gains(key)
+        rig_tuned = getattr(cfg.tuned, key)  # this rig's, else the paper plant's
+        if rig_tuned is not None:
+            tuned = rig_tuned.model_dump()
+            source = f"tuned ([controller.tuned.{key}], made by: {cfg.tuned.made_by or '?'})"
+        else:
+            tuned, source = load_tuned_gains(key)
+            source += missing_note(config)
         gains = cls.Gains()  # the paper's gains unless the tuned ones validate
         if tuned is not None:
             if fields is not None:  # backbone only, network gains from the config

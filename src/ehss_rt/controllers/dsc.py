@@ -14,7 +14,8 @@ the NN terms, compensation signals and prediction models of the proposed design:
     u   = (-k3 e3 - g2 e2 + x3c' - f3_nom) / g3               (48); S2/tau2 is x3c'
 
 g1 = 1; f2_nom, f3_nom, g2, g3 from eq. (7) with the nominal parameters (F_L = 0,
-d_i = 0); f2_nom carries [nominal] Fc, eq. (4)'s Coulomb friction (model.f2_nominal). V = (e1^2 + e2^2 + e3^2)/2 gives V' = -sum k_i e_i^2 + (filter errors).
+d_i = 0); f2_nom carries [nominal] Fc, eq. (4)'s Coulomb friction (model.f2_nominal).
+V = (e1^2 + e2^2 + e3^2)/2 gives V' = -sum k_i e_i^2 + (filter errors).
 g3 > 0 for every sign, so sign(u) = sign(numerator) resolves g3's sign(u) exactly.
 The filters are integrated by explicit Euler at dt (alpha > dt/2 is enforced). The
 period is `kernels.dsc_step` (numba-compiled where installed), shared with the batch.

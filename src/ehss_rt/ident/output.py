@@ -23,6 +23,7 @@ from typing import Any
 
 import tomli_w
 
+from ehss_rt.controllers.tuned import TUNED_SUFFIX
 from ehss_rt.ident.fit import FitResult
 from ehss_rt.model import HydraulicParams
 from ehss_rt.scenario import deep_merge
@@ -95,6 +96,14 @@ def identified_config(
     return data
 
 
+def name_tuned_fragment(data: dict[str, Any], path: Path) -> dict[str, Any]:
+    """The config to write at `path`, naming its tuned-gains fragment (`<stem>.tuned.toml`,
+    which `tune --config` writes and serve reads) unless it names one already."""
+    ctrl = data.setdefault("controller", {})
+    ctrl.setdefault("tuned_gains", path.stem + TUNED_SUFFIX)
+    return data
+
+
 def write_identified(
     path: str | Path,
     res: FitResult,
@@ -105,9 +114,9 @@ def write_identified(
     """Validate the whole file as a Config, then write it (header comment + TOML)."""
     from ehss_rt.config import config_from_dict
 
-    data = identified_config(res, given, user_data)
-    config_from_dict(data, "identified config")  # never write a file serve would refuse
     p = Path(path)
+    data = name_tuned_fragment(identified_config(res, given, user_data), p)
+    config_from_dict(data, "identified config")  # never write a file serve would refuse
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(header(res, command) + tomli_w.dumps(data))
     return p
