@@ -13,7 +13,7 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from importlib.metadata import entry_points
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -59,12 +59,38 @@ class Command:
 
 
 class RigConfig(BaseModel):
-    """``[rig]``: which backend, and that backend's own options (it validates them)."""
+    """``[rig]``: which backend, that backend's own options (it validates them), and the
+    axis frame every backend shares, applied once in `Rig.read` / `Rig.write`.
+
+    The frame is the model's (eq. (3)-(4)): +x is the way the piston moves when chamber 1
+    (p1) fills, and a positive command u fills chamber 1. `ehss-rt commission check`
+    measures all three signs with a small open-loop pulse and names the key to change.
+    """
 
     model_config = ConfigDict(extra="forbid")
 
     backend: str = Field("sim", description="entry-point name in the ehss_rt.rigs group")
     options: dict[str, Any] = Field(default_factory=dict)
+    position_offset: float = Field(
+        0.0, ge=-10.0, le=10.0,
+        description="the position sensor's reading at the axis's x = 0 [m] (mid-stroke): "
+        "x = position_sign * (reading - position_offset)",
+    )
+    position_sign: Literal[1, -1] = Field(
+        1, description="+1 when the sensor's reading grows as chamber 1 fills, else -1"
+    )
+    valve_polarity: Literal[1, -1] = Field(
+        1, description="+1 when a positive command fills chamber 1 (p1 rises), else -1: "
+        "every command is multiplied by it before the backend sees it"
+    )
+    chambers_swapped: bool = Field(
+        False, description="the backend's p1 is the chamber that pushes towards -x: swap them"
+    )
+
+    @property
+    def identity_frame(self) -> bool:
+        return (self.position_offset == 0.0 and self.position_sign == 1
+                and self.valve_polarity == 1 and not self.chambers_swapped)  # fmt: skip
 
 
 class Rig(ABC):
@@ -84,6 +110,21 @@ class Rig(ABC):
     simulates_physics: ClassVar[bool] = False
     plant_s: float = 0.0
     is_open: bool = False
+    # the axis frame (RigConfig): None = the backend's own (identity), no cost per period
+    _frame: tuple[float, float, float, bool] | None = None
+    _framed: Measurement | None = None
+    _cmd: Command | None = None
+
+    def set_frame(self, rig: RigConfig) -> None:
+        """Apply [rig] position_offset, position_sign, valve_polarity, chambers_swapped
+        in `read` and `write` (the service calls it once, for every backend)."""
+        if rig.identity_frame:
+            self._frame = None
+            return
+        self._frame = (float(rig.position_sign), rig.position_offset,
+                       float(rig.valve_polarity), rig.chambers_swapped)  # fmt: skip
+        self._framed = Measurement()
+        self._cmd = Command()
 
     @classmethod
     @abstractmethod
@@ -121,12 +162,29 @@ class Rig(ABC):
     def read(self) -> Measurement:
         if not self.is_open:
             raise RigError("not_open", f"{self.name} rig read before open()")
-        return self._read()
+        m = self._read()
+        if self._frame is None:
+            return m
+        # a copy in the axis frame: the backend may return (and update) the same object
+        sign, offset, _, swapped = self._frame
+        out = self._framed
+        assert out is not None
+        out.copy_from(m)
+        out.x = sign * (m.x - offset)
+        if swapped:
+            out.p1, out.p2 = m.p2, m.p1
+        return out
 
     def write(self, command: Command) -> None:
         if not self.is_open:
             raise RigError("not_open", f"{self.name} rig write before open()")
-        self._write(command)
+        if self._frame is None or self._frame[2] > 0.0:
+            self._write(command)
+            return
+        cmd = self._cmd
+        assert cmd is not None
+        cmd.u, cmd.enable, cmd.seq = -command.u, command.enable, command.seq
+        self._write(cmd)
 
     def safe_output(self) -> None:
         """The valve to its safe state, while open; an I/O error here is raised for the

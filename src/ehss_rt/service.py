@@ -65,6 +65,7 @@ class Service:
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
             rig = cls.from_config(config)
+        rig.set_frame(config.rig)  # [rig] offset, signs: once here, for every backend
         self.rig = rig
         self.sup = Supervisor(config.supervisor, dt, rig, config.nominal)
         self.period = dt  # [s]
