@@ -46,11 +46,14 @@ def _config(tmp_path: Path) -> Path:
     (another run holds them) the same file plus free ports for the host link."""
     if _port_free(7410) and _port_free(7411):
         return SIM_TOML
+    import tomllib
+
+    import tomli_w
+
+    data = tomllib.loads(SIM_TOML.read_text())  # it writes [channel] out: change the ports
+    data["channel"].update(command_port=_free_port(), telemetry_port=_free_port())
     p = tmp_path / "sim-ports.toml"
-    p.write_text(
-        SIM_TOML.read_text()
-        + f"\n[channel]\ncommand_port = {_free_port()}\ntelemetry_port = {_free_port()}\n"
-    )
+    p.write_text(tomli_w.dumps(data))
     return p
 
 

@@ -21,7 +21,7 @@ DESCRIPTION = (
 
 # Each module defines add_parser(subparsers) -> None.
 COMMAND_MODULES = ("study", "robustness", "gain_bounds", "serve", "identify", "bench", "emulator",
-                   "demo")
+                   "demo", "config", "commission")
 
 
 def build_parser() -> argparse.ArgumentParser:
