@@ -1,0 +1,497 @@
+"""`ehss-rt commission check`: the numbered checks a rig passes before its first closed
+loop, each with pass/fail, what was measured and, when it fails, the config line to
+change. It stops at the first failed step (the later ones are "not run"), as a machine
+controller's configuration checks do: a step is only meaningful on a rig that passed
+the ones before it.
+
+1. config: valid and complete (ehss_rt.configcheck: no REQUIRED key left at the
+   simulator's default on a real rig).
+2. sensors, valve at null: every sample read, fresh and new (the sample counter moves);
+   plausible at rest: x inside the stroke, p1, p2 inside [pressure_min, pressure_max],
+   p1 + p2 within SUPPLY_TOL of [nominal] Ps (a symmetric valve at null holds each
+   chamber near half the supply), the axis still (drift below REST_DRIFT_M).
+3. loop timing: the service's own loop for `timing_s` with the valve at null; fails when
+   the configured overrun limit latched a fault (lateness and overruns reported).
+   A lock-step config has no wall-clock deadlines: skipped.
+4. valve polarity, 5. valve scale, 6. valve null: a small bounded open-loop pulse,
+   +u_p then -u_p for `pulse_s` each with the valve nulled between and after, u_p sized
+   so that a valve FLOW_MARGIN faster than [nominal] predicts (eq. (2) at Ps, no load)
+   moves `travel_m`; it is cut short (valve null) beyond 2 travel_m or velocity_trip.
+   Polarity: +u_p must move +x and raise p1 - p2 (its mean over the pulse: m v =
+   integral of P_L A - B v - K x, so its sign is the sign of the velocity reached; the
+   mismatch names position_sign, valve_polarity or chambers_swapped). Scale: the measured
+   velocity per volt over the pulse's second half within [1/FLOW_MARGIN, FLOW_MARGIN] of
+   the model's (the identification experiment's safety margin relies on it). Null: after
+   the pulse the axis stops (drift below NULL_DRIFT_SHARE of the pulse's travel).
+7. fault reaction: the service active on the configured law holding the measured
+   position, then a commanded trip (the host watchdog, armed and never fed) must latch
+   a fault whose reaction (supervisor.fault_reaction) nulls the valve (or holds the
+   position), and reset must clear it.
+
+The rig is driven directly (steps 2, 4-6: the Rig interface with its frame, paced at the
+loop period) or through the Service (3, 7); the valve is nulled and the rig closed after
+each step, whatever happened.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ehss_rt.config import Config, config_from_dict
+from ehss_rt.ident.excitation import FLOW_MARGIN
+from ehss_rt.model import velocity_max
+from ehss_rt.rig import Command, Measurement, Rig, RigError, load_backend
+
+SUPPLY_TOL = 0.25  # |p1 + p2 - Ps| at rest, share of Ps
+REST_DRIFT_M = 0.5e-3  # largest drift of the axis at rest over the sensor window [m]
+NULL_DRIFT_SHARE = 0.25  # after the pulse: drift within this share of the pulse travel
+FRESH_SHARE = 0.99  # fresh samples at rest
+
+PASS, FAIL, SKIP, NOT_RUN = "PASS", "FAIL", "SKIP", "NOT RUN"
+
+
+@dataclass
+class Step:
+    n: int
+    name: str
+    status: str = NOT_RUN
+    summary: str = ""
+    measured: dict[str, Any] = field(default_factory=dict)
+    fix: str = ""  # the config line to change (or what to do) when it failed
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"n": self.n, "name": self.name, "status": self.status, "summary": self.summary,
+                "measured": self.measured, "fix": self.fix}  # fmt: skip
+
+
+@dataclass
+class Options:
+    sensor_s: float = 0.5  # rest window [s]
+    timing_s: float = 2.0  # loop timing window [s]
+    travel_m: float = 2e-3  # pulse travel budget at FLOW_MARGIN x the model's flow [m]
+    pulse_s: float = 0.2  # each pulse [s]
+    rest_s: float = 0.2  # valve null between and after the pulses [s]
+    u_pulse_max: float = 2.0  # [V]
+
+
+STEPS = ("config", "sensors", "loop timing", "valve polarity", "valve scale", "valve null",
+         "fault reaction")  # fmt: skip
+
+
+class _Fail(Exception):
+    """A step's failure: summary, fix, measured."""
+
+    def __init__(self, summary: str, fix: str, measured: dict[str, Any] | None = None) -> None:
+        super().__init__(summary)
+        self.summary, self.fix, self.measured = summary, fix, measured or {}
+
+
+class _Driver:
+    """The rig read and written at the loop period (lock-step: as fast as it goes)."""
+
+    def __init__(self, rig: Rig, dt: float, realtime: bool) -> None:
+        self.rig, self.dt, self.realtime = rig, dt, realtime
+        self.seq = 0
+        self.next = time.monotonic()
+        self.cmd = Command()
+
+    def period(self, u: float, enable: bool) -> Measurement:
+        """This period's sample (a copy), then u written."""
+        if self.realtime:
+            self.next += self.dt
+            delay = self.next - time.monotonic()
+            if delay > 0.0:
+                time.sleep(delay)
+            else:
+                self.next = time.monotonic()
+        m = Measurement()
+        m.copy_from(self.rig.read())
+        self.seq += 1
+        self.cmd.u, self.cmd.enable, self.cmd.seq = u, enable, self.seq
+        self.rig.write(self.cmd)
+        return m
+
+
+def _open_rig(cfg: Config) -> Rig:
+    try:
+        cls = load_backend(cfg.rig.backend)
+    except ValueError as exc:
+        raise _Fail(str(exc), "[rig] backend: an installed backend") from None
+    rig = cls.from_config(cfg)
+    rig.set_frame(cfg.rig)
+    try:
+        rig.open()
+    except RigError as exc:
+        raise _Fail(f"the rig did not open: {exc}", "the bus, the devices and [rig.options] "
+                    "(deploy/README.md)") from None  # fmt: skip
+    return rig
+
+
+def _realtime(cfg: Config) -> bool:
+    return cfg.loop.mode != "lockstep"
+
+
+# --- 1 ---------------------------------------------------------------------------
+def step_config(cfg: Config, user: dict[str, Any] | None) -> tuple[str, dict[str, Any]]:
+    from ehss_rt.configcheck import check
+
+    rep = check(cfg, user or {})
+    if rep.missing:
+        raise _Fail(f"{len(rep.missing)} REQUIRED key(s) at the simulator's defaults",
+                    "set " + ", ".join(rep.missing) + " (`ehss-rt config check FILE` says how "
+                    "to size each)", {"missing": rep.missing})  # fmt: skip
+    return f"valid; {len(rep.defaults)} value(s) from defaults", {"defaults": len(rep.defaults)}
+
+
+# --- 2 ---------------------------------------------------------------------------
+def step_sensors(cfg: Config, opt: Options) -> tuple[str, dict[str, Any]]:
+    sup, nom = cfg.supervisor, cfg.nominal
+    dt = cfg.loop.period
+    n = max(20, round(opt.sensor_s / dt))
+    rig = _open_rig(cfg)
+    rows: list[tuple[float, float, float, int, bool]] = []
+    try:
+        drv = _Driver(rig, dt, _realtime(cfg))
+        for _ in range(n):
+            try:
+                m = drv.period(0.0, False)
+            except RigError as exc:
+                raise _Fail(f"read failed after {len(rows)} samples: {exc}",
+                            "the sensors' bus and [rig.options]") from None  # fmt: skip
+            rows.append((m.x, m.p1, m.p2, m.seq, m.fresh))
+    finally:
+        rig.close()
+    x, p1, p2 = (np.array([r[i] for r in rows]) for i in range(3))
+    seqs = len({r[3] for r in rows})
+    fresh = sum(r[4] for r in rows)
+    meas = {
+        "samples": n, "fresh": fresh, "distinct_seq": seqs,
+        "x_m": float(np.mean(x)), "x_noise_m": float(np.std(x)),
+        "drift_m": float(x[-1] - x[0]) if np.all(np.isfinite(x)) else math.nan,
+        "p1_Pa": float(np.mean(p1)), "p2_Pa": float(np.mean(p2)),
+    }  # fmt: skip
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p1)) and np.all(np.isfinite(p2))):
+        raise _Fail("non-finite samples", "the sensors' decoding ([rig.options])", meas)
+    if fresh < FRESH_SHARE * n or seqs < FRESH_SHARE * n:
+        raise _Fail(f"only {fresh} of {n} samples fresh, {seqs} distinct sample counters: the "
+                    "sensors do not send every period", "the sensors' transmission rate "
+                    "(SYNC / TPDO mapping) or [rig.options] response_timeout", meas)  # fmt: skip
+    xm = meas["x_m"]
+    if not sup.stroke_min <= xm <= sup.stroke_max:
+        frame = cfg.rig
+        raw = xm / frame.position_sign + frame.position_offset
+        raise _Fail(
+            f"x = {xm:.5g} m is outside the stroke [{sup.stroke_min:g}, {sup.stroke_max:g}] m",
+            f"with the piston at mid-stroke: [rig] position_offset = {raw:.6g}; else "
+            "[supervisor] stroke_min / stroke_max", meas)  # fmt: skip
+    for name, p in (("p1", meas["p1_Pa"]), ("p2", meas["p2_Pa"])):
+        if not sup.pressure_min <= p <= sup.pressure_max:
+            raise _Fail(f"{name} = {p / 1e6:.4g} MPa outside [{sup.pressure_min / 1e6:g}, "
+                        f"{sup.pressure_max / 1e6:g}] MPa", "the transducer's scale in "
+                        "[rig.options] (e.g. pressure_unit_pa), else [supervisor] "
+                        "pressure_min / pressure_max", meas)  # fmt: skip
+    total = meas["p1_Pa"] + meas["p2_Pa"]
+    meas["p1_plus_p2_Pa"] = total
+    if abs(total - nom.Ps) > SUPPLY_TOL * nom.Ps:
+        raise _Fail(f"p1 + p2 = {total / 1e6:.4g} MPa at rest, [nominal] Ps = {nom.Ps / 1e6:.4g} "
+                    f"MPa (a symmetric valve at null holds about Ps / 2 in each chamber)",
+                    f"[nominal] Ps = {total:.4g} if that is the supply; else the pressure "
+                    "transducers' scale or wiring", meas)  # fmt: skip
+    if abs(meas["drift_m"]) > REST_DRIFT_M:
+        raise _Fail(f"the axis moved {meas['drift_m'] * 1e3:.3g} mm in {n * dt:g} s with the "
+                    "valve at null", "the valve's null (its null adjustment, [rig.options] "
+                    "hold_setpoint_pct), or a load driving the axis", meas)  # fmt: skip
+    return (f"x = {xm * 1e3:.3f} mm (noise {meas['x_noise_m'] * 1e6:.2g} um), p1 "
+            f"{meas['p1_Pa'] / 1e6:.3f} MPa, p2 {meas['p2_Pa'] / 1e6:.3f} MPa, fresh {fresh}/{n}",
+            meas)  # fmt: skip
+
+
+# --- 3 ---------------------------------------------------------------------------
+def _service_config(cfg: Config, **supervisor: Any) -> Config:
+    data = cfg.model_dump()
+    data["channel"]["enabled"] = False  # the checks need no host link
+    data["blackbox"]["dir"] = ""
+    data["supervisor"].update(supervisor)
+    return config_from_dict(data, "commission check")
+
+
+def step_timing(cfg: Config, opt: Options) -> tuple[str, dict[str, Any]]:
+    from ehss_rt.service import Service, ServiceError
+
+    if not _realtime(cfg):
+        return "lock-step config: virtual time, no deadlines to keep (skipped)", {"skipped": True}
+    svc = Service(_service_config(cfg))
+    try:
+        svc.start()
+    except ServiceError as exc:
+        raise _Fail(f"the service did not start: {exc}", "see the message") from None
+    try:
+        n = max(10, round(opt.timing_s / svc.period))
+        ran = svc.wait_periods(n, timeout=3.0 * opt.timing_s + 5.0)
+        h = svc.health()
+        st = svc.status()
+    finally:
+        svc.stop()
+    lp = h["loop"]
+    meas = {"periods": lp.get("periods"), "rate_hz": lp.get("rate_hz"),
+            "lateness_us": lp.get("lateness_us"), "compute_us": lp.get("compute_us"),
+            "overruns": lp.get("overruns"),
+            "max_consecutive_overruns": lp.get("max_consecutive_overruns"),
+            "rt": lp.get("rt"), "state": st["state"]}  # fmt: skip
+    late = lp.get("lateness_us", {})
+    if not ran or st["state"] == "fault":
+        why = (st.get("fault") or {}).get("message", "")
+        raise _Fail(f"the loop did not keep {cfg.loop.rate_hz:g} Hz: state {st['state']} "
+                    f"({why}), {lp.get('overruns')} overruns, lateness p99 "
+                    f"{late.get('p99', math.nan):.0f} us", "[loop] rate_hz lower, or sched_fifo "
+                    "/ cpu_affinity / mlockall (deploy/README.md)", meas)  # fmt: skip
+    return (f"{lp.get('periods')} periods at {cfg.loop.rate_hz:g} Hz: lateness p50 "
+            f"{late.get('p50', math.nan):.0f} us, p99 {late.get('p99', math.nan):.0f} us, "
+            f"{lp.get('overruns')} overruns (limit {cfg.loop.max_consecutive_overruns} in a row)",
+            meas)  # fmt: skip
+
+
+# --- 4, 5, 6 ---------------------------------------------------------------------
+@dataclass
+class Pulse:
+    u_p: float
+    kv_model: float  # the model's velocity per volt [m/s/V]
+    x0: float
+    dx: dict[str, float] = field(default_factory=dict)  # "+", "-" travel [m]
+    v: dict[str, float] = field(default_factory=dict)  # velocity, second half [m/s]
+    pl: dict[str, float] = field(default_factory=dict)  # mean P_L over the pulse [Pa]
+    null_drift: float = math.nan  # [m] over the last rest
+    cut: str = ""  # why the pulse was cut short ("" = it was not)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"u_pulse_V": self.u_p, "velocity_per_volt_model": self.kv_model,
+                "x0_m": self.x0, "travel_m": self.dx, "velocity_mps": self.v,
+                "mean_PL_Pa": self.pl, "null_drift_m": self.null_drift,
+                "cut_short": self.cut}  # fmt: skip
+
+
+def run_pulse(cfg: Config, opt: Options) -> Pulse:
+    """The bounded open-loop pulse (module docstring, steps 4-6); the valve is nulled and
+    the rig closed however it ends."""
+    sup, dt = cfg.supervisor, cfg.loop.period
+    kv = velocity_max(cfg.nominal, 1.0)
+    rig = _open_rig(cfg)
+    try:
+        drv = _Driver(rig, dt, _realtime(cfg))
+        x0 = float(np.mean([drv.period(0.0, False).x for _ in range(20)]))
+        room = min(sup.stroke_max - x0, x0 - sup.stroke_min)
+        travel = min(opt.travel_m, 0.5 * room)
+        if travel < 0.1e-3:
+            raise _Fail(f"x = {x0:.4g} m leaves {room * 1e3:.3g} mm to the stroke's end",
+                        "move the axis towards mid-stroke (or [rig] position_offset)")  # fmt: skip
+        u_p = min(opt.u_pulse_max, sup.u_max, travel / (FLOW_MARGIN * kv * opt.pulse_s))
+        res = Pulse(u_p, kv, x0)
+        n_p, n_r = max(4, round(opt.pulse_s / dt)), max(4, round(opt.rest_s / dt))
+        rig.on_activate()
+        try:
+            for sign, key in ((1.0, "+"), (-1.0, "-")):
+                xs, pls = [], []
+                start = drv.period(sign * u_p, True)
+                xs.append(start.x)
+                for _ in range(n_p - 1):
+                    m = drv.period(sign * u_p, True)
+                    xs.append(m.x)
+                    pls.append(m.p1 - m.p2)
+                    if abs(m.x - x0) > 2.0 * travel:
+                        res.cut = f"moved {abs(m.x - x0) * 1e3:.3g} mm, budget {2e3 * travel:.3g}"
+                    elif len(xs) > 2 and abs(xs[-1] - xs[-2]) / dt > sup.velocity_trip:
+                        res.cut = f"faster than velocity_trip {sup.velocity_trip:g} m/s"
+                    if res.cut:
+                        break
+                last = drv.period(0.0, False)  # null
+                xs.append(last.x)
+                a = np.asarray(xs)
+                half = a[len(a) // 2 : -1]
+                if len(half) >= 3:
+                    res.v[key] = float(np.polyfit(np.arange(len(half)) * dt, half, 1)[0])
+                else:
+                    res.v[key] = float((a[-1] - a[0]) / (len(a) * dt))
+                res.dx[key] = float(a[-1] - a[0])
+                res.pl[key] = float(np.mean(pls)) if pls else math.nan
+                rest = [drv.period(0.0, False).x for _ in range(n_r)]
+                res.null_drift = float(rest[-1] - rest[0])
+                if res.cut:
+                    break
+        finally:
+            rig.safe_output()
+            rig.on_deactivate()
+    finally:
+        rig.close()
+    return res
+
+
+def check_polarity(cfg: Config, p: Pulse) -> tuple[str, dict[str, Any]]:
+    fr = cfg.rig
+    meas = p.as_dict()
+    v, pl = p.v.get("+", math.nan), p.pl.get("+", math.nan)
+    text = (f"+{p.u_p:.3g} V moved x by {p.dx.get('+', math.nan) * 1e3:+.3f} mm "
+            f"(p1 - p2 {pl / 1e6:+.3f} MPa)")  # fmt: skip
+    if not (math.isfinite(v) and math.isfinite(pl)):
+        raise _Fail(text + ": no usable response", "the valve's enable and wiring", meas)
+    moved_plus, chamber1 = v > 0.0, pl > 0.0
+    if moved_plus and chamber1:
+        if "-" in p.v and not p.v["-"] < 0.0:
+            raise _Fail(text + f", but -{p.u_p:.3g} V did not move -x "
+                        f"({p.dx['-'] * 1e3:+.3f} mm)", "the valve's null / overlap "
+                        "(one direction does not open)", meas)  # fmt: skip
+        return text + ": +x, chamber 1 fills", meas
+    if not moved_plus and chamber1:
+        fix = (f"[rig] position_sign = {-fr.position_sign}  (chamber 1 fills but the reading "
+               "falls: the sensor counts the other way)")  # fmt: skip
+    elif not moved_plus and not chamber1:
+        fix = (f"[rig] valve_polarity = {-fr.valve_polarity}  (a positive command fills "
+               "chamber 2: the valve is driven the other way)")  # fmt: skip
+    else:
+        fix = (f"[rig] chambers_swapped = {'false' if fr.chambers_swapped else 'true'}  (the "
+               "axis moved +x but p2 rose: the transducers' channels are exchanged; or both "
+               "position_sign and valve_polarity are reversed)")  # fmt: skip
+    raise _Fail(text + ": a positive command must move +x and fill chamber 1", fix, meas)
+
+
+def check_scale(cfg: Config, p: Pulse) -> tuple[str, dict[str, Any]]:
+    meas = p.as_dict()
+    v = [abs(p.v[k]) for k in ("+", "-") if k in p.v]
+    ratio = float(np.mean(v)) / (p.kv_model * p.u_p) if v else math.nan
+    meas["ratio_to_model"] = ratio
+    text = (f"{float(np.mean(v)) if v else math.nan:.4g} m/s at {p.u_p:.3g} V: "
+            f"{ratio:.3g} x the model's {p.kv_model * p.u_p:.4g} m/s")  # fmt: skip
+    if p.cut or not (1.0 / FLOW_MARGIN <= ratio <= FLOW_MARGIN):
+        why = f" (cut short: {p.cut})" if p.cut else ""
+        opts = cfg.rig.options
+        scale = f"[rig.options] u_full_scale (now {opts['u_full_scale']:g} V) must be the " \
+            "valve's full-scale input; " if "u_full_scale" in opts else ""
+        raise _Fail(text + why + f", outside [{1 / FLOW_MARGIN:.3g}, {FLOW_MARGIN:g}]",
+                    scale + f"if the scale is right: [nominal] Ksv = "
+                    f"{cfg.nominal.Ksv * ratio:.4g} (now {cfg.nominal.Ksv:.4g}), or Ps, A",
+                    meas)  # fmt: skip
+    return text, meas
+
+
+def check_null(cfg: Config, p: Pulse) -> tuple[str, dict[str, Any]]:
+    meas = p.as_dict()
+    travel = max(abs(p.dx.get("+", 0.0)), abs(p.dx.get("-", 0.0)))
+    text = f"{p.null_drift * 1e3:+.3f} mm in the rest after the pulse (pulse {travel * 1e3:.3f} mm)"
+    if not abs(p.null_drift) <= NULL_DRIFT_SHARE * travel:
+        raise _Fail(text + ": the axis kept moving with the valve at null",
+                    "the valve's null adjustment (or [rig.options] hold_setpoint_pct)", meas)
+    return text, meas
+
+
+# --- 7 ---------------------------------------------------------------------------
+def step_fault(cfg: Config, opt: Options) -> tuple[str, dict[str, Any]]:
+    from ehss_rt.service import Service, ServiceError
+    from ehss_rt.telemetry import FAULT
+
+    reaction = cfg.supervisor.fault_reaction
+    svc = Service(_service_config(cfg, heartbeat_reaction=reaction))
+    dt = svc.period
+    try:
+        svc.start()
+    except ServiceError as exc:
+        raise _Fail(f"the service did not start: {exc}", "see the message") from None
+    meas: dict[str, Any] = {"reaction": reaction}
+    try:
+        if not svc.wait_periods(20, timeout=10.0):
+            raise _Fail("the loop did not run", "step 3")
+        try:
+            svc.call("activate", timeout=5.0)
+        except ServiceError as exc:
+            raise _Fail(f"activate refused: {exc}", "see the message") from None
+        svc.wait_periods(max(5, round(0.05 / dt)), timeout=10.0)
+        seq = svc.telemetry.last()["seq"] + 1  # type: ignore[index]
+        svc.call("set_host_watchdog", {"timeout_s": max(0.02, 5 * dt)}, timeout=5.0)
+        deadline = time.monotonic() + 10.0
+        while svc.status()["state"] != "fault" and time.monotonic() < deadline:
+            time.sleep(0.002)
+        st = svc.status()
+        if st["state"] != "fault":
+            raise _Fail(f"no fault latched: state {st['state']}", "the supervisor", meas)
+        meas["fault"] = st["fault"]
+        svc.wait_periods(max(10, round(0.1 / dt)), timeout=10.0)
+        out, _ = svc.telemetry.read(seq, svc.telemetry.capacity)
+        after = [i for i, s in enumerate(out["state"]) if s == FAULT]
+        u = [out["u"][i] for i in after]
+        x = [out["x"][i] for i in after]
+        meas.update(periods_in_fault=len(after), u_max_after_V=max(map(abs, u), default=math.nan),
+                    x_moved_after_m=(x[-1] - x[0]) if x else math.nan)  # fmt: skip
+        try:
+            cleared = svc.call("reset", timeout=5.0)
+        except ServiceError as exc:
+            raise _Fail(f"reset refused: {exc}", "see the message", meas) from None
+        meas["reset"] = cleared
+    finally:
+        svc.stop()
+    if not after:
+        raise _Fail("no period in fault recorded", "the supervisor", meas)
+    u_after, x_after = meas["u_max_after_V"], meas["x_moved_after_m"]
+    if reaction == "null" and u_after != 0.0:
+        raise _Fail(f"the valve was not null after the trip: |u| up to {u_after:.3g} V",
+                    "[supervisor] fault_reaction", meas)  # fmt: skip
+    if abs(x_after) > 1e-3:
+        raise _Fail(f"the axis moved {x_after * 1e3:.3g} mm after the trip",
+                    "the valve's fail-safe / null ([rig.options] fault_reaction)",
+                    meas)  # fmt: skip
+    if meas["reset"].get("state") != "inactive":
+        raise _Fail(f"reset left the service {meas['reset']}", "see the message", meas)
+    code = (meas["fault"] or {}).get("code", "?")
+    return (f"trip ({code}) latched; valve {reaction} for {len(after)} periods "
+            f"(|u| <= {u_after:.3g} V, axis {x_after * 1e3:+.3f} mm); reset cleared it",
+            meas)  # fmt: skip
+
+
+# --- the procedure ---------------------------------------------------------------
+def run_checks(cfg: Config, user: dict[str, Any] | None = None, opt: Options | None = None,
+               log: Callable[[Step], None] | None = None) -> list[Step]:  # fmt: skip
+    """Every step in order; the first failure stops the procedure (module docstring)."""
+    opt = opt or Options()
+    steps = [Step(i + 1, name) for i, name in enumerate(STEPS)]
+    pulse: list[Pulse] = []
+
+    def pulse_once() -> Pulse:
+        if not pulse:
+            pulse.append(run_pulse(cfg, opt))
+        return pulse[0]
+
+    runners: list[Callable[[], tuple[str, dict[str, Any]]]] = [
+        lambda: step_config(cfg, user),
+        lambda: step_sensors(cfg, opt),
+        lambda: step_timing(cfg, opt),
+        lambda: check_polarity(cfg, pulse_once()),
+        lambda: check_scale(cfg, pulse_once()),
+        lambda: check_null(cfg, pulse_once()),
+        lambda: step_fault(cfg, opt),
+    ]
+    for step, runner in zip(steps, runners, strict=True):
+        try:
+            step.summary, step.measured = runner()
+            step.status = SKIP if step.measured.get("skipped") else PASS
+        except _Fail as f:
+            step.status, step.summary, step.fix = FAIL, f.summary, f.fix
+            step.measured = f.measured
+        except RigError as exc:
+            step.status, step.summary = FAIL, f"rig error: {exc}"
+            step.fix = "the bus, the devices and [rig.options]"
+        if log:
+            log(step)
+        if step.status == FAIL:
+            break
+    return steps
+
+
+def format_step(s: Step) -> str:
+    head = f"{s.n}. {s.name} ".ljust(22, ".") + f" {s.status}"
+    lines = [head + (f"  {s.summary}" if s.summary else "")]
+    if s.fix:
+        lines.append(f"   fix: {s.fix}")
+    return "\n".join(lines)
