@@ -6,23 +6,28 @@ the ones before it.
 
 1. config: valid and complete (ehss_rt.configcheck: no REQUIRED key left at the
    simulator's default on a real rig).
-2. sensors, valve at null: every sample read, fresh and new (the sample counter moves);
+2. sensors, valve at null, once they have settled (10 fresh samples in a row within
+   supervisor.startup_grace_s of start): every sample read, no stale run longer than
+   supervisor.max_stale_periods (what would latch a fault in operation), the sample
+   counter moving;
    plausible at rest: x inside the stroke, p1, p2 inside [pressure_min, pressure_max],
    p1 + p2 within SUPPLY_TOL of [nominal] Ps (a symmetric valve at null holds each
    chamber near half the supply), the axis still (drift below REST_DRIFT_M).
 3. loop timing: the service's own loop for `timing_s` with the valve at null; fails when
    the configured overrun limit latched a fault (lateness and overruns reported).
    A lock-step config has no wall-clock deadlines: skipped.
-4. valve polarity, 5. valve scale, 6. valve null: a small bounded open-loop pulse,
-   +u_p then -u_p for `pulse_s` each with the valve nulled between and after, u_p sized
-   so that a valve FLOW_MARGIN faster than [nominal] predicts (eq. (2) at Ps, no load)
-   moves `travel_m`; it is cut short (valve null) beyond 2 travel_m or velocity_trip.
-   Polarity: +u_p must move +x and raise p1 - p2 (its mean over the pulse: m v =
-   integral of P_L A - B v - K x, so its sign is the sign of the velocity reached; the
-   mismatch names position_sign, valve_polarity or chambers_swapped). Scale: the measured
-   velocity per volt over the pulse's second half within [1/FLOW_MARGIN, FLOW_MARGIN] of
-   the model's (the identification experiment's safety margin relies on it). Null: after
-   the pulse the axis stops (drift below NULL_DRIFT_SHARE of the pulse's travel).
+4. valve polarity, 5. valve scale, 6. valve null: a small bounded open-loop pulse, a
+   staircase of levels (`run_pulse`) positive then negative, the valve nulled between
+   and after, stopped at the second level that moves or when `travel_m` is spent, and
+   cut short (valve null) beyond 2 travel_m or velocity_trip. Polarity: a positive
+   command must move +x and raise p1 - p2 (its mean over the pulse: m v = integral of
+   P_L A - B v - K x, so its sign is the sign of the velocity reached; the mismatch names
+   position_sign, valve_polarity or chambers_swapped). Scale: the measured dv/du between
+   the two highest levels within [1/FLOW_MARGIN, FLOW_MARGIN] of the model's (eq. (2) at
+   Ps, no load; the identification experiment's safety margin relies on it); the slope,
+   not v/u, so that friction and leakage, which stall a small opening, do not read as a
+   small valve. Null: after the pulse the axis stops (drift below NULL_DRIFT_SHARE of
+   the pulse's travel).
 7. fault reaction: the service active on the configured law holding the measured
    position, then a commanded trip (the host watchdog, armed and never fed) must latch
    a fault whose reaction (supervisor.fault_reaction) nulls the valve (or holds the
@@ -51,7 +56,6 @@ from ehss_rt.rig import Command, Measurement, Rig, RigError, load_backend
 SUPPLY_TOL = 0.25  # |p1 + p2 - Ps| at rest, share of Ps
 REST_DRIFT_M = 0.5e-3  # largest drift of the axis at rest over the sensor window [m]
 NULL_DRIFT_SHARE = 0.25  # after the pulse: drift within this share of the pulse travel
-FRESH_SHARE = 0.99  # fresh samples at rest
 
 PASS, FAIL, SKIP, NOT_RUN = "PASS", "FAIL", "SKIP", "NOT RUN"
 
@@ -74,10 +78,10 @@ class Step:
 class Options:
     sensor_s: float = 0.5  # rest window [s]
     timing_s: float = 2.0  # loop timing window [s]
-    travel_m: float = 2e-3  # pulse travel budget at FLOW_MARGIN x the model's flow [m]
-    pulse_s: float = 0.2  # each pulse [s]
-    rest_s: float = 0.2  # valve null between and after the pulses [s]
-    u_pulse_max: float = 2.0  # [V]
+    travel_m: float = 5e-3  # the staircase stops once it has moved this far [m]
+    pulse_s: float = 0.4  # each level [s]: its last 60 % spans 2-3 hydraulic periods
+    rest_s: float = 0.2  # valve null between and after the staircases [s]
+    u_pulse_max: float = 3.0  # highest level [V]
 
 
 STEPS = ("config", "sensors", "loop timing", "valve polarity", "valve scale", "valve null",
@@ -100,6 +104,21 @@ class _Driver:
         self.seq = 0
         self.next = time.monotonic()
         self.cmd = Command()
+
+    def settle(self, grace_s: float, n: int = 10) -> int:
+        """Valve null until `n` fresh samples in a row (a bus and devices coming up, as
+        the supervisor's start-up grace); the periods it took. Raises _Fail after
+        `grace_s`."""
+        run, k = 0, 0
+        limit = max(n, round(grace_s / self.dt))
+        while run < n:
+            if k >= limit:
+                raise _Fail(f"the sensors did not send {n} fresh samples in a row within "
+                            f"{grace_s:g} s of start", "the bus, the sensors' transmission "
+                            "(SYNC / TPDO mapping), [rig.options]")  # fmt: skip
+            run = run + 1 if self.period(0.0, False).fresh else 0
+            k += 1
+        return k
 
     def period(self, u: float, enable: bool) -> Measurement:
         """This period's sample (a copy), then u written."""
@@ -141,6 +160,19 @@ def _realtime(cfg: Config) -> bool:
 def step_config(cfg: Config, user: dict[str, Any] | None) -> tuple[str, dict[str, Any]]:
     from ehss_rt.configcheck import check
 
+    from pydantic import ValidationError
+
+    from ehss_rt.config import ConfigError
+    from ehss_rt.controllers import make_controller
+    from ehss_rt.service import check_gain_bounds
+
+    try:  # what the service builds at start: the law at this loop period, its bounds
+        check_gain_bounds(cfg)
+        make_controller(cfg.controller.name, cfg, cfg.loop.period)
+    except (ConfigError, ValueError, ValidationError) as exc:
+        raise _Fail(f"[controller] {cfg.controller.name!r} cannot run at "
+                    f"{cfg.loop.rate_hz:g} Hz: {exc}", "[controller] name or its gains "
+                    "section, or [loop] rate_hz") from None  # fmt: skip
     rep = check(cfg, user or {})
     if rep.missing:
         raise _Fail(f"{len(rep.missing)} REQUIRED key(s) at the simulator's defaults",
@@ -158,6 +190,7 @@ def step_sensors(cfg: Config, opt: Options) -> tuple[str, dict[str, Any]]:
     rows: list[tuple[float, float, float, int, bool]] = []
     try:
         drv = _Driver(rig, dt, _realtime(cfg))
+        warmup = drv.settle(max(sup.startup_grace_s, 20 * dt))
         for _ in range(n):
             try:
                 m = drv.period(0.0, False)
@@ -171,16 +204,22 @@ def step_sensors(cfg: Config, opt: Options) -> tuple[str, dict[str, Any]]:
     seqs = len({r[3] for r in rows})
     fresh = sum(r[4] for r in rows)
     meas = {
-        "samples": n, "fresh": fresh, "distinct_seq": seqs,
+        "samples": n, "fresh": fresh, "distinct_seq": seqs, "warmup_periods": warmup,
         "x_m": float(np.mean(x)), "x_noise_m": float(np.std(x)),
         "drift_m": float(x[-1] - x[0]) if np.all(np.isfinite(x)) else math.nan,
         "p1_Pa": float(np.mean(p1)), "p2_Pa": float(np.mean(p2)),
     }  # fmt: skip
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p1)) and np.all(np.isfinite(p2))):
         raise _Fail("non-finite samples", "the sensors' decoding ([rig.options])", meas)
-    if fresh < FRESH_SHARE * n or seqs < FRESH_SHARE * n:
-        raise _Fail(f"only {fresh} of {n} samples fresh, {seqs} distinct sample counters: the "
-                    "sensors do not send every period", "the sensors' transmission rate "
+    longest = run = 0
+    for r in rows:
+        run = 0 if r[4] else run + 1
+        longest = max(longest, run)
+    meas["longest_stale_run"] = longest
+    if longest > sup.max_stale_periods or seqs < n // 2:
+        raise _Fail(f"{fresh} of {n} samples fresh, {seqs} distinct sample counters, "
+                    f"{longest} stale in a row (max_stale_periods {sup.max_stale_periods}): "
+                    "the sensors do not send every period", "the sensors' transmission rate "
                     "(SYNC / TPDO mapping) or [rig.options] response_timeout", meas)  # fmt: skip
     xm = meas["x_m"]
     if not sup.stroke_min <= xm <= sup.stroke_max:
@@ -260,65 +299,99 @@ def step_timing(cfg: Config, opt: Options) -> tuple[str, dict[str, Any]]:
 # --- 4, 5, 6 ---------------------------------------------------------------------
 @dataclass
 class Pulse:
-    u_p: float
+    levels: list[float]  # the staircase's commands [V], positive
     kv_model: float  # the model's velocity per volt [m/s/V]
     x0: float
     dx: dict[str, float] = field(default_factory=dict)  # "+", "-" travel [m]
-    v: dict[str, float] = field(default_factory=dict)  # velocity, second half [m/s]
-    pl: dict[str, float] = field(default_factory=dict)  # mean P_L over the pulse [Pa]
+    v: dict[str, list[float]] = field(default_factory=dict)  # velocity per level [m/s]
+    pl: dict[str, float] = field(default_factory=dict)  # mean P_L over the staircase [Pa]
+    slope: dict[str, float] = field(default_factory=dict)  # d v / d u, moving levels [m/s/V]
     null_drift: float = math.nan  # [m] over the last rest
-    cut: str = ""  # why the pulse was cut short ("" = it was not)
+    cut: str = ""  # why the staircase was cut short ("" = it was not)
+
+    @property
+    def u_p(self) -> float:
+        return self.levels[-1] if self.levels else 0.0
 
     def as_dict(self) -> dict[str, Any]:
-        return {"u_pulse_V": self.u_p, "velocity_per_volt_model": self.kv_model,
+        return {"levels_V": self.levels, "velocity_per_volt_model": self.kv_model,
                 "x0_m": self.x0, "travel_m": self.dx, "velocity_mps": self.v,
-                "mean_PL_Pa": self.pl, "null_drift_m": self.null_drift,
-                "cut_short": self.cut}  # fmt: skip
+                "mean_PL_Pa": self.pl, "slope_mps_per_V": self.slope,
+                "null_drift_m": self.null_drift, "cut_short": self.cut}  # fmt: skip
+
+
+LEVEL_RATIO = 1.5  # each level of the staircase this much above the one before
+V_FIRST = 2.5e-3  # the model's velocity at the first level [m/s]
+# A level moves when its velocity is above MOVING of the model's and above V_MOVING:
+# slower is a friction's creep (or stick-slip) near a stalled opening, not the valve's flow
+MOVING = 0.3
+V_MOVING = 3e-3  # [m/s]
 
 
 def run_pulse(cfg: Config, opt: Options) -> Pulse:
-    """The bounded open-loop pulse (module docstring, steps 4-6); the valve is nulled and
-    the rig closed however it ends."""
+    """The bounded open-loop pulse (module docstring, steps 4-6), as a staircase: levels
+    u_k = u_0 LEVEL_RATIO^k of `pulse_s` each, up to the second level that moves (a
+    friction or leakage dead zone of unknown width comes first on some axes), then null;
+    the same levels negative. The flow gain is the slope dv/du between the two highest
+    levels: what a dead zone adds to each level cancels. The valve is nulled and the rig
+    closed however it ends."""
     sup, dt = cfg.supervisor, cfg.loop.period
     kv = velocity_max(cfg.nominal, 1.0)
     rig = _open_rig(cfg)
     try:
         drv = _Driver(rig, dt, _realtime(cfg))
+        drv.settle(max(sup.startup_grace_s, 20 * dt))
         x0 = float(np.mean([drv.period(0.0, False).x for _ in range(20)]))
         room = min(sup.stroke_max - x0, x0 - sup.stroke_min)
         travel = min(opt.travel_m, 0.5 * room)
         if travel < 0.1e-3:
             raise _Fail(f"x = {x0:.4g} m leaves {room * 1e3:.3g} mm to the stroke's end",
                         "move the axis towards mid-stroke (or [rig] position_offset)")  # fmt: skip
-        u_p = min(opt.u_pulse_max, sup.u_max, travel / (FLOW_MARGIN * kv * opt.pulse_s))
-        res = Pulse(u_p, kv, x0)
-        n_p, n_r = max(4, round(opt.pulse_s / dt)), max(4, round(opt.rest_s / dt))
+        u_top = min(opt.u_pulse_max, sup.u_max)
+        u0 = min(u_top, V_FIRST / kv)
+        ladder = [u0 * LEVEL_RATIO**k for k in range(12) if u0 * LEVEL_RATIO**k <= u_top + 1e-12]
+        res = Pulse([], kv, x0)
+        n_l, n_r = max(6, round(opt.pulse_s / dt)), max(4, round(opt.rest_s / dt))
         rig.on_activate()
         try:
             for sign, key in ((1.0, "+"), (-1.0, "-")):
-                xs, pls = [], []
-                start = drv.period(sign * u_p, True)
-                xs.append(start.x)
-                for _ in range(n_p - 1):
-                    m = drv.period(sign * u_p, True)
-                    xs.append(m.x)
-                    pls.append(m.p1 - m.p2)
-                    if abs(m.x - x0) > 2.0 * travel:
-                        res.cut = f"moved {abs(m.x - x0) * 1e3:.3g} mm, budget {2e3 * travel:.3g}"
-                    elif len(xs) > 2 and abs(xs[-1] - xs[-2]) / dt > sup.velocity_trip:
-                        res.cut = f"faster than velocity_trip {sup.velocity_trip:g} m/s"
-                    if res.cut:
+                levels = ladder if key == "+" else res.levels
+                start = drv.period(0.0, False).x
+                vs, pls, used = [], [], []
+                x_prev = start
+                for u in levels:
+                    xs = []
+                    for _ in range(n_l):
+                        m = drv.period(sign * u, True)
+                        xs.append(m.x)
+                        pls.append(m.p1 - m.p2)
+                        if abs(m.x - x0) > 2.0 * travel:
+                            res.cut = (f"moved {abs(m.x - x0) * 1e3:.3g} mm, budget "
+                                       f"{2e3 * travel:.3g} mm")  # fmt: skip
+                        elif abs(m.x - x_prev) / dt > sup.velocity_trip:
+                            res.cut = f"faster than velocity_trip {sup.velocity_trip:g} m/s"
+                        x_prev = m.x
+                        if res.cut:
+                            break
+                    half = np.asarray(xs[(2 * len(xs)) // 5 :])  # the level's last 60 %
+                    v = float(np.polyfit(np.arange(len(half)) * dt, half, 1)[0]) \
+                        if len(half) >= 3 else math.nan
+                    vs.append(v)
+                    used.append(u)
+                    moving = [abs(w) > max(MOVING * kv * uu, V_MOVING)
+                              for w, uu in zip(vs, used, strict=True)]  # fmt: skip
+                    if res.cut or (key == "+" and len(moving) >= 2 and all(moving[-2:])):
                         break
-                last = drv.period(0.0, False)  # null
-                xs.append(last.x)
-                a = np.asarray(xs)
-                half = a[len(a) // 2 : -1]
-                if len(half) >= 3:
-                    res.v[key] = float(np.polyfit(np.arange(len(half)) * dt, half, 1)[0])
-                else:
-                    res.v[key] = float((a[-1] - a[0]) / (len(a) * dt))
-                res.dx[key] = float(a[-1] - a[0])
+                    if key == "+" and abs(xs[-1] - start) > travel:
+                        break  # the budget is spent: what moved so far decides
+                end = drv.period(0.0, False).x  # null
+                if key == "+":
+                    res.levels = used
+                res.v[key] = vs
+                res.dx[key] = float(end - start)
                 res.pl[key] = float(np.mean(pls)) if pls else math.nan
+                if len(vs) >= 2 and math.isfinite(vs[-1] - vs[-2]):
+                    res.slope[key] = (vs[-1] - vs[-2]) / (sign * (used[-1] - used[-2]))
                 rest = [drv.period(0.0, False).x for _ in range(n_r)]
                 res.null_drift = float(rest[-1] - rest[0])
                 if res.cut:
@@ -334,18 +407,20 @@ def run_pulse(cfg: Config, opt: Options) -> Pulse:
 def check_polarity(cfg: Config, p: Pulse) -> tuple[str, dict[str, Any]]:
     fr = cfg.rig
     meas = p.as_dict()
-    v, pl = p.v.get("+", math.nan), p.pl.get("+", math.nan)
-    text = (f"+{p.u_p:.3g} V moved x by {p.dx.get('+', math.nan) * 1e3:+.3f} mm "
+    dx, pl = p.dx.get("+", math.nan), p.pl.get("+", math.nan)
+    text = (f"+{p.u_p:.3g} V (staircase) moved x by {dx * 1e3:+.3f} mm "
             f"(p1 - p2 {pl / 1e6:+.3f} MPa)")  # fmt: skip
-    if not (math.isfinite(v) and math.isfinite(pl)):
-        raise _Fail(text + ": no usable response", "the valve's enable and wiring", meas)
-    moved_plus, chamber1 = v > 0.0, pl > 0.0
+    if not (math.isfinite(dx) and math.isfinite(pl)) or abs(dx) < 5e-6:
+        raise _Fail(text + ": no motion", "the valve's enable and wiring; [rig.options] "
+                    "u_full_scale", meas)  # fmt: skip
+    moved_plus, chamber1 = dx > 0.0, pl > 0.0
     if moved_plus and chamber1:
-        if "-" in p.v and not p.v["-"] < 0.0:
-            raise _Fail(text + f", but -{p.u_p:.3g} V did not move -x "
-                        f"({p.dx['-'] * 1e3:+.3f} mm)", "the valve's null / overlap "
-                        "(one direction does not open)", meas)  # fmt: skip
-        return text + ": +x, chamber 1 fills", meas
+        back = p.dx.get("-", math.nan)
+        if not back < 0.0:
+            raise _Fail(text + f", but -{p.u_p:.3g} V did not move -x ({back * 1e3:+.3f} mm)",
+                        "the valve's null / overlap (one direction does not open)",
+                        meas)  # fmt: skip
+        return text + f", -{p.u_p:.3g} V {back * 1e3:+.3f} mm: +x, chamber 1 fills", meas
     if not moved_plus and chamber1:
         fix = (f"[rig] position_sign = {-fr.position_sign}  (chamber 1 fills but the reading "
                "falls: the sensor counts the other way)")  # fmt: skip
@@ -361,20 +436,23 @@ def check_polarity(cfg: Config, p: Pulse) -> tuple[str, dict[str, Any]]:
 
 def check_scale(cfg: Config, p: Pulse) -> tuple[str, dict[str, Any]]:
     meas = p.as_dict()
-    v = [abs(p.v[k]) for k in ("+", "-") if k in p.v]
-    ratio = float(np.mean(v)) / (p.kv_model * p.u_p) if v else math.nan
+    slopes = [p.slope[k] for k in ("+", "-") if k in p.slope]
+    slope = float(np.mean(slopes)) if slopes else math.nan
+    ratio = slope / p.kv_model
     meas["ratio_to_model"] = ratio
-    text = (f"{float(np.mean(v)) if v else math.nan:.4g} m/s at {p.u_p:.3g} V: "
-            f"{ratio:.3g} x the model's {p.kv_model * p.u_p:.4g} m/s")  # fmt: skip
+    text = (f"dv/du {slope * 1e3:.4g} mm/s per V over {len(p.levels)} levels up to "
+            f"{p.u_p:.3g} V: {ratio:.3g} x the model's {p.kv_model * 1e3:.4g}")  # fmt: skip
     if p.cut or not (1.0 / FLOW_MARGIN <= ratio <= FLOW_MARGIN):
         why = f" (cut short: {p.cut})" if p.cut else ""
+        if not math.isfinite(ratio):
+            why += " (fewer than two moving levels)"
         opts = cfg.rig.options
         scale = f"[rig.options] u_full_scale (now {opts['u_full_scale']:g} V) must be the " \
             "valve's full-scale input; " if "u_full_scale" in opts else ""
+        ksv = (f"[nominal] Ksv = {cfg.nominal.Ksv * ratio:.4g} (now {cfg.nominal.Ksv:.4g})"
+               if math.isfinite(ratio) else "[nominal] Ksv")  # fmt: skip
         raise _Fail(text + why + f", outside [{1 / FLOW_MARGIN:.3g}, {FLOW_MARGIN:g}]",
-                    scale + f"if the scale is right: [nominal] Ksv = "
-                    f"{cfg.nominal.Ksv * ratio:.4g} (now {cfg.nominal.Ksv:.4g}), or Ps, A",
-                    meas)  # fmt: skip
+                    scale + f"if the scale is right: {ksv}, or Ps, A", meas)  # fmt: skip
     return text, meas
 
 

@@ -24,9 +24,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     csub = p.add_subparsers(dest="commission_command", required=True)
     c = csub.add_parser("check", help="run the checks procedure on the config's rig")
     c.add_argument("--config", required=True, help="the rig's TOML config")
-    c.add_argument("--travel-mm", type=float, default=2.0,
-                   help="pulse travel budget at 1.5x the model's flow [mm] (default 2)")
-    c.add_argument("--pulse-s", type=float, default=0.2, help="each pulse [s] (default 0.2)")
+    c.add_argument("--travel-mm", type=float, default=5.0,
+                   help="the pulse stops once it has moved this far; cut short at twice it "
+                   "[mm] (default 5)")
+    c.add_argument("--pulse-s", type=float, default=0.4,
+                   help="each level of the pulse [s] (default 0.4)")
+    c.add_argument("--pulse-max-v", type=float, default=3.0,
+                   help="the pulse's highest level [V] (default 3)")
     c.add_argument("--timing-s", type=float, default=2.0,
                    help="loop timing window [s] (default 2)")
     c.add_argument("--json", action="store_true", help="print one JSON object at the end")
@@ -51,7 +55,8 @@ def run_check(args: argparse.Namespace) -> int:
     path = Path(args.config)
     cfg = load_config(path)  # ConfigError: exit 2 naming the key (cli.main)
     user = merge_fragment(read_toml(path), path)
-    opt = Options(travel_m=args.travel_mm * 1e-3, pulse_s=args.pulse_s, timing_s=args.timing_s)
+    opt = Options(travel_m=args.travel_mm * 1e-3, pulse_s=args.pulse_s, timing_s=args.timing_s,
+                  u_pulse_max=args.pulse_max_v)
 
     def show(s: Step) -> None:
         print(format_step(s), file=sys.stderr if args.json else sys.stdout, flush=True)
