@@ -158,11 +158,10 @@ def _realtime(cfg: Config) -> bool:
 
 # --- 1 ---------------------------------------------------------------------------
 def step_config(cfg: Config, user: dict[str, Any] | None) -> tuple[str, dict[str, Any]]:
-    from ehss_rt.configcheck import check
-
     from pydantic import ValidationError
 
     from ehss_rt.config import ConfigError
+    from ehss_rt.configcheck import check
     from ehss_rt.controllers import make_controller
     from ehss_rt.service import check_gain_bounds
 
