@@ -78,14 +78,17 @@ def _wait_ready(emu: subprocess.Popen[str], timeout: float = 60.0) -> None:
     pytest.fail(f"the rig emulator did not come up: {''.join(seen)[-2000:]}")
 
 
-def check_over_can(ns: PrivateNetns, tmp_path: Path, seed: int, rig: dict[str, Any] | None = None,
-                   options: dict[str, Any] | None = None) -> tuple[int, dict[str, Any], str]:  # fmt: skip
+def check_over_can(
+    ns: PrivateNetns, tmp_path: Path, seed: int, rig: dict[str, Any] | None = None,
+    options: dict[str, Any] | None = None,
+) -> tuple[int, dict[str, Any], str]:  # fmt: skip
     emu_cfg = tmp_path / f"emulator-{seed}.toml"
     emu_cfg.write_text(tomli_w.dumps(can_config(seed)))  # the rig as it is
     cfg = tmp_path / f"rig-{seed}.toml"
     cfg.write_text(tomli_w.dumps(can_config(seed, rig, options)))  # what its config says
     emu = subprocess.Popen(ns.cmd([*EHSS_RT, "rig-emulator", "--config", str(emu_cfg)]),
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                           text=True)  # fmt: skip
     try:
         _wait_ready(emu)  # as a user would: the rig powered up before the check starts
         r = subprocess.run(ns.cmd([*EHSS_RT, "commission", "check", "--config", str(cfg),

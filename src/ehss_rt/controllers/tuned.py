@@ -58,7 +58,9 @@ def merge_fragment(data: dict[str, Any], config_path: Path) -> dict[str, Any]:
     from ehss_rt.config import ConfigError, read_toml
 
     ctrl = data.get("controller")
-    name = ctrl.get("tuned_gains") if isinstance(ctrl, dict) else None
+    if not isinstance(ctrl, dict):
+        return data
+    name = ctrl.get("tuned_gains")
     if not name or not isinstance(name, str):
         return data
     frag_path = fragment_path(config_path, name)

@@ -442,10 +442,10 @@ def fit(rec: Recording, nominal: HydraulicParams, opt: FitOptions | None = None)
         if not new:
             break
         for k in new:
-            i = PARAMS.index(k)
-            why = ("the data do not depend on it" if not math.isfinite(half[i]) else
-                   f"{theta[i]:.4g} +- {half[i]:.3g}, wider than +-{MAX_REL_HALF_WIDTH:.0%}")
-            fixed[k] = {"value": FIXABLE[k], "estimate": float(theta[i]), "reason": why}
+            q = PARAMS.index(k)
+            why = ("the data do not depend on it" if not math.isfinite(half[q]) else
+                   f"{theta[q]:.4g} +- {half[q]:.3g}, wider than +-{MAX_REL_HALF_WIDTH:.0%}")
+            fixed[k] = {"value": FIXABLE[k], "estimate": float(theta[q]), "reason": why}
         st = {**{k: float(v) for k, v in zip(PARAMS, theta, strict=True)},
               **{k: f["value"] for k, f in fixed.items()}}  # fmt: skip
         theta, sc, res, seg, free = output_error(
@@ -455,9 +455,8 @@ def fit(rec: Recording, nominal: HydraulicParams, opt: FitOptions | None = None)
             raise FitError(f"the output-error fit did not converge: {res.message}")
         half, corr, _ = _intervals(seg, res, sc, theta, free)
     for k, f in fixed.items():
-        i = PARAMS.index(k)
         # the 95 % bound: the fixed value plus the interval the data would give it
-        f["bound"] = max(f["value"] + float(half[i]), abs(f["estimate"]))
+        f["bound"] = max(f["value"] + float(half[PARAMS.index(k)]), abs(f["estimate"]))
     params = {k: float(v) for k, v in zip(PARAMS, theta, strict=True)}
     hw = {k: float(v) for k, v in zip(PARAMS, half, strict=True)}
     ident = {k: bool(k not in fixed and hw[k] <= MAX_REL_HALF_WIDTH * abs(params[k]))
