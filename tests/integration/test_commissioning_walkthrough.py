@@ -111,7 +111,9 @@ def test_walkthrough_on_the_can_rig_emulator(tmp_path: Path) -> None:
                                text=True)  # fmt: skip
         try:
             _wait_ready(emu)
-            out = _walk(tmp_path, data, "pid-tuned", "pid", "8", ns)
+            # 20 s: at 200 Hz this heavily damped plant (B 3.5 kN s/m, a 4.5 ms spool)
+            # left B +-55 % after 8 s (measured), the fit refusing it (exit 5)
+            out = _walk(tmp_path, data, "pid-tuned", "pid", "20", ns)
         finally:
             if emu.poll() is None:
                 emu.terminate()
