@@ -40,12 +40,13 @@ def _verdict(steps: list[dict[str, Any]], step: str | None, fix: str) -> bool:
                                                               or "Ksv" in failed[0]["fix"])
 
 
-def run_sil(seeds: list[int]) -> dict[str, Any]:
+def run_sil(seeds: list[int], cases: list[str]) -> dict[str, Any]:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "integration"))
     from test_commission_check import _config, _run
 
     out: dict[str, Any] = {}
-    for case, (frame, _opts, plant, step, fix) in CASES.items():
+    for case in cases:
+        frame, _opts, plant, step, fix = CASES[case]
         ok = []
         for seed in seeds:
             steps = [s.as_dict() for s in _run(_config(seed, frame, plant))]
@@ -55,7 +56,7 @@ def run_sil(seeds: list[int]) -> dict[str, Any]:
     return out
 
 
-def run_can(seeds: list[int], tmp: Path) -> dict[str, Any]:
+def run_can(seeds: list[int], cases: list[str], tmp: Path) -> dict[str, Any]:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "integration"))
     from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
     from test_commission_can import check_over_can
@@ -65,7 +66,8 @@ def run_can(seeds: list[int], tmp: Path) -> dict[str, Any]:
         raise SystemExit(f"no private network namespace: {reason}")
     out: dict[str, Any] = {}
     with PrivateNetns("ehss-bench-cm") as ns:
-        for case, (frame, opts, _plant, step, fix) in CASES.items():
+        for case in cases:
+            frame, opts, _plant, step, fix = CASES[case]
             ok = []
             for seed in seeds:
                 d = tmp / f"{case.replace(' ', '_')}-{seed}"
@@ -82,11 +84,16 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--can", action="store_true", help="over the CAN rig emulator")
     ap.add_argument("--tmp", default="out/commission_seeded", help="configs for --can")
+    ap.add_argument("--cases", default=",".join(CASES), help="comma list of: " + ", ".join(CASES))
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     seeds = list(range(1, a.seeds + 1))
     t0 = time.perf_counter()
-    res = run_can(seeds, Path(a.tmp)) if a.can else run_sil(seeds)
+    cases = [c.strip() for c in a.cases.split(",") if c.strip()]
+    bad = [c for c in cases if c not in CASES]
+    if bad:
+        raise SystemExit(f"--cases: unknown {bad}; known: {list(CASES)}")
+    res = run_can(seeds, cases, Path(a.tmp)) if a.can else run_sil(seeds, cases)
     data = {"command": "python " + " ".join(sys.argv), "backend": "can" if a.can else "sim",
             "seeds": seeds, "cases": res, "wall_s": time.perf_counter() - t0}  # fmt: skip
     if a.json:
