@@ -357,31 +357,43 @@ def run_pulse(cfg: Config, opt: Options) -> Pulse:
                 levels = ladder if key == "+" else res.levels
                 start = drv.period(0.0, False).x
                 vs, pls, used = [], [], []
-                x_prev = start
+                x_prev, stale = start, 0
+                k_prev = -1
                 for u in levels:
-                    xs = []
-                    for _ in range(n_l):
+                    ks, xs = [], []  # fresh samples only: a stale one repeats old data
+                    for k in range(n_l):
                         m = drv.period(sign * u, True)
+                        stale = 0 if m.fresh else stale + 1
+                        if stale > sup.max_stale_periods:
+                            raise _Fail(f"{stale} stale samples in a row during the pulse",
+                                        "the sensors' bus ([rig.options]), then run again")
+                        if not m.fresh:
+                            continue
+                        ks.append(k)
                         xs.append(m.x)
                         pls.append(m.p1 - m.p2)
+                        gap = k - k_prev  # periods since the last fresh sample
                         if abs(m.x - x0) > 2.0 * travel:
                             res.cut = (f"moved {abs(m.x - x0) * 1e3:.3g} mm, budget "
                                        f"{2e3 * travel:.3g} mm")  # fmt: skip
-                        elif abs(m.x - x_prev) / dt > sup.velocity_trip:
-                            res.cut = f"faster than velocity_trip {sup.velocity_trip:g} m/s"
-                        x_prev = m.x
+                        elif abs(m.x - x_prev) / (gap * dt) > sup.velocity_trip:
+                            res.cut = (f"faster than velocity_trip {sup.velocity_trip:g} m/s: "
+                                       f"x {x_prev:.6g} -> {m.x:.6g} m in {gap} period(s)")
+                        x_prev, k_prev = m.x, k
                         if res.cut:
                             break
-                    half = np.asarray(xs[(2 * len(xs)) // 5 :])  # the level's last 60 %
-                    v = float(np.polyfit(np.arange(len(half)) * dt, half, 1)[0]) \
-                        if len(half) >= 3 else math.nan
+                    k_prev -= n_l  # in the next level's clock
+                    tail = [(kk, xx) for kk, xx in zip(ks, xs, strict=True)
+                            if kk >= (2 * n_l) // 5]  # the level's last 60 %  # fmt: skip
+                    v = float(np.polyfit([kk * dt for kk, _ in tail], [xx for _, xx in tail],
+                                         1)[0]) if len(tail) >= 3 else math.nan  # fmt: skip
                     vs.append(v)
                     used.append(u)
                     moving = [abs(w) > max(MOVING * kv * uu, V_MOVING)
                               for w, uu in zip(vs, used, strict=True)]  # fmt: skip
                     if res.cut or (key == "+" and len(moving) >= 2 and all(moving[-2:])):
                         break
-                    if key == "+" and abs(xs[-1] - start) > travel:
+                    if key == "+" and xs and abs(xs[-1] - start) > travel:
                         break  # the budget is spent: what moved so far decides
                 end = drv.period(0.0, False).x  # null
                 if key == "+":
