@@ -18,10 +18,10 @@ the ones before it.
    A lock-step config has no wall-clock deadlines: skipped.
 4. valve polarity, 5. valve scale, 6. valve null: a small bounded open-loop pulse, a
    staircase of levels (`run_pulse`) positive then negative, the valve nulled between
-   and after, stopped at the second level that moves or when `travel_m` is spent, and
-   cut short (valve null) beyond 2 travel_m or velocity_trip. Polarity: a positive
-   command must move +x and raise p1 - p2 (its mean over the pulse: m v = integral of
-   P_L A - B v - K x, so its sign is the sign of the velocity reached; the mismatch names
+   and after, stopped at the second level that moves or as soon as it has moved
+   `travel_m`, and cut short (valve null) beyond 2 travel_m or velocity_trip.
+   Polarity: a positive command must move +x and raise p1 - p2 (its mean over the
+   pulse: m v = integral of P_L A - B v - K x, so its sign is the sign of the velocity reached; the mismatch names
    position_sign, valve_polarity or chambers_swapped). Scale: the measured dv/du between
    the two highest levels within [1/FLOW_MARGIN, FLOW_MARGIN] of the model's (eq. (2) at
    Ps, no load; the identification experiment's safety margin relies on it); the slope,
@@ -357,7 +357,7 @@ def run_pulse(cfg: Config, opt: Options) -> Pulse:
                 levels = ladder if key == "+" else res.levels
                 start = drv.period(0.0, False).x
                 vs, pls, used = [], [], []
-                x_prev, stale = start, 0
+                x_prev, stale, spent = start, 0, False
                 k_prev = -1
                 for u in levels:
                     ks, xs = [], []  # fresh samples only: a stale one repeats old data
@@ -380,28 +380,31 @@ def run_pulse(cfg: Config, opt: Options) -> Pulse:
                             res.cut = (f"faster than velocity_trip {sup.velocity_trip:g} m/s: "
                                        f"x {x_prev:.6g} -> {m.x:.6g} m in {gap} period(s)")
                         x_prev, k_prev = m.x, k
-                        if res.cut:
+                        spent = abs(m.x - start) > travel  # stop here: what moved decides
+                        if res.cut or spent:
                             break
                     k_prev -= n_l  # in the next level's clock
                     tail = [(kk, xx) for kk, xx in zip(ks, xs, strict=True)
                             if kk >= (2 * n_l) // 5]  # the level's last 60 %  # fmt: skip
                     v = float(np.polyfit([kk * dt for kk, _ in tail], [xx for _, xx in tail],
                                          1)[0]) if len(tail) >= 3 else math.nan  # fmt: skip
-                    vs.append(v)
-                    used.append(u)
+                    if math.isfinite(v) or not spent:  # a level cut before its tail: dropped
+                        vs.append(v)
+                        used.append(u)
                     moving = [abs(w) > max(MOVING * kv * uu, V_MOVING)
                               for w, uu in zip(vs, used, strict=True)]  # fmt: skip
-                    if res.cut or (key == "+" and len(moving) >= 2 and all(moving[-2:])):
+                    if res.cut or spent or (key == "+" and len(moving) >= 2 and all(moving[-2:])):
                         break
-                    if key == "+" and xs and abs(xs[-1] - start) > travel:
-                        break  # the budget is spent: what moved so far decides
                 end = drv.period(0.0, False).x  # null
                 if key == "+":
                     res.levels = used
                 res.v[key] = vs
                 res.dx[key] = float(end - start)
                 res.pl[key] = float(np.mean(pls)) if pls else math.nan
-                if len(vs) >= 2 and math.isfinite(vs[-1] - vs[-2]):
+                # the slope between the two highest levels (the negative staircase's only
+                # when it reached the positive's: lower ones may still be in a dead zone)
+                same = key == "+" or len(used) == len(res.levels)
+                if same and len(vs) >= 2 and math.isfinite(vs[-1] - vs[-2]):
                     res.slope[key] = (vs[-1] - vs[-2]) / (sign * (used[-1] - used[-2]))
                 rest = [drv.period(0.0, False).x for _ in range(n_r)]
                 res.null_drift = float(rest[-1] - rest[0])
