@@ -21,8 +21,9 @@ the ones before it.
    and after, stopped at the second level that moves or as soon as it has moved
    `travel_m`, and cut short (valve null) beyond 2 travel_m or velocity_trip.
    Polarity: a positive command must move +x and raise p1 - p2 (its mean over the
-   pulse: m v = integral of P_L A - B v - K x, so its sign is the sign of the velocity reached; the mismatch names
-   position_sign, valve_polarity or chambers_swapped). Scale: the measured dv/du between
+   pulse: m v = integral of P_L A - B v - K x, so its sign is the sign of the velocity
+   reached; the mismatch names position_sign, valve_polarity or chambers_swapped).
+   Scale: the measured dv/du between
    the two highest levels within [1/FLOW_MARGIN, FLOW_MARGIN] of the model's (eq. (2) at
    Ps, no load; the identification experiment's safety margin relies on it); the slope,
    not v/u, so that friction and leakage, which stall a small opening, do not read as a
