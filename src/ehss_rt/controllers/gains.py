@@ -46,6 +46,19 @@ class DSCGains(BaseModel):
     alpha3: float = Field(0.002, gt=5e-4, le=1.0, description="filter (24) time constant [s]")
 
 
+class TunedGains(BaseModel):
+    """``[controller.tuned]``: gains `ehss-rt tune` found for this rig (controllers/tuned.py)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    made_by: str = Field("", description="the command that found them (tune writes it)")
+    pid: PIDGains | None = Field(None, description="pid-tuned's gains (eq. (47))")
+    dsc: DSCGains | None = Field(
+        None, description="dsc-tuned's gains (eq. (48)); nn-tuned and proposed-tuned take "
+        "its backbone k1, k2, k3, alpha2, alpha3"
+    )
+
+
 class NetworkGains(BaseModel):
     """The gains both RBF backstepping laws have: backbone k_i, alpha_i (13)(14)(23)(24),
     networks gamma_i, delta_i, x1_scale (20)(30)(40), or (49) for the NN baseline.
@@ -152,6 +165,11 @@ class ControllerConfig(BaseModel):
     nn: NNGains = Field(default_factory=NNGains)
     proposed: ProposedGains = Field(default_factory=ProposedGains)
     sysid: SysidGains = Field(default_factory=SysidGains)
+    tuned_gains: str = Field(
+        "", description="the fragment `ehss-rt tune` writes ([controller.tuned]), relative "
+        "to this file; the -tuned laws take their gains from it (controllers/tuned.py)"
+    )
+    tuned: TunedGains = Field(default_factory=TunedGains)
 
     @field_validator("name")
     @classmethod

@@ -33,6 +33,7 @@ from ehss_rt.controllers.nn import NNBackstepping
 from ehss_rt.controllers.pid import PID
 from ehss_rt.controllers.proposed import Proposed, RBFBackstepping
 from ehss_rt.controllers.sysid import Sysid
+from ehss_rt.controllers.tuned import missing_note
 
 if TYPE_CHECKING:
     from ehss_rt.config import Config
@@ -86,7 +87,13 @@ def make_controller(name: str, config: Config, dt: float) -> Controller:
     section = SECTION[name]
     if name in TUNED:
         key, fields = TUNED[name]
-        tuned, source = load_tuned_gains(key)
+        rig_tuned = getattr(cfg.tuned, key)  # this rig's, else the paper plant's
+        if rig_tuned is not None:
+            tuned = rig_tuned.model_dump()
+            source = f"tuned ([controller.tuned.{key}], made by: {cfg.tuned.made_by or '?'})"
+        else:
+            tuned, source = load_tuned_gains(key)
+            source += missing_note(config)
         gains = cls.Gains()  # the paper's gains unless the tuned ones validate
         if tuned is not None:
             if fields is not None:  # backbone only, network gains from the config
