@@ -38,7 +38,11 @@ from ehss_rt.jit import njit
 (C_COMP, C_K1, C_K2, C_K3, C_IA2, C_IA3, C_IX1, C_IV, C_IF, C_S1, C_S2, C_S3,
  C_RT1, C_RT2, C_RT3, C_L1, C_L2, C_L3, C_A21, C_A22, C_C2, C_A32, C_A33, C_PS, C_IA,
  C_DPMIN, C_KG3, C_DT, C_B1, C_B2, C_B3, C_GZ1, C_GZ2, C_GZ3, C_SATC, C_UMAX,
- C_LAYOUT, N_CONST) = range(38)  # fmt: skip
+ C_LAYOUT, C_WM1, C_WM2, C_WM3, C_EM1, C_EM2, C_EM3, C_DZ, C_FRZ,
+ N_CONST) = range(46)  # fmt: skip
+# C_WM*..C_FRZ: the robust-adaptive options (proposed.RobustOptions; all 0 = off, the
+# paper's law): projection radius of each W_i, e-modification gain of each W_i (the
+# sigma leak C_L* is then 1), dead zone on |e1| [m], adaptation frozen under saturation.
 N_STATE = 8
 _CENTRES = np.array(CENTRES)
 _Q = 1.0 / (2.0 * SIGMA * SIGMA)
@@ -119,6 +123,20 @@ def diagonal_phi(
     return acc1, acc2, acc3
 
 
+@njit("void(float64[::1], int64, int64, float64)")
+def project_ball(W: np.ndarray, lo: int, hi: int, radius: float) -> None:
+    """W[lo:hi] <- its Euclidean projection onto the ball ||w|| <= radius (the
+    discrete-time parameter projection of Ioannou & Sun, Robust Adaptive Control, ch. 8):
+    scaled back onto the sphere when the step left the ball, untouched inside."""
+    n2 = 0.0
+    for m in range(lo, hi):
+        n2 += W[m] * W[m]
+    if n2 > radius * radius:
+        f = radius / math.sqrt(n2)
+        for m in range(lo, hi):
+            W[m] *= f
+
+
 @njit("float64(float64[::1], float64[::1], float64[::1], float64, float64, float64, "
       "float64, float64)")  # fmt: skip
 def rbf_backstepping_step(
@@ -187,23 +205,36 @@ def rbf_backstepping_step(
     if not math.isfinite(u + q1 + q2 + q3 + acc1 + acc2 + acc3):
         return math.nan  # commit nothing
 
-    # adaptive laws (20)(30)(40), explicit Euler: W <- W (1 - dt gamma delta) + q Phi
-    l1 = c[C_L1]
-    l2 = c[C_L2]
-    l3 = c[C_L3]
-    for m in range(o2):
-        W[m] = W[m] * l1 + q1 * P[m]
-    for m in range(o2, o3):
-        W[m] = W[m] * l2 + q2 * P[m]
-    for m in range(o3, nw):
-        W[m] = W[m] * l3 + q3 * P[m]
+    um = c[C_UMAX]
+    # robust options: no adaptation inside the dead zone or, if asked, while saturated
+    adapt = not (c[C_DZ] > 0.0 and abs(e1) <= c[C_DZ])
+    if c[C_FRZ] != 0.0 and (u > um or u < -um):
+        adapt = False
+    if adapt:
+        # adaptive laws (20)(30)(40), explicit Euler: W <- W (1 - dt gamma delta) + q Phi
+        l1 = c[C_L1]
+        l2 = c[C_L2]
+        l3 = c[C_L3]
+        if c[C_EM1] + c[C_EM2] + c[C_EM3] > 0.0:  # e-modification: leak delta |q_i|
+            l1 = 1.0 - c[C_EM1] * abs(q1)
+            l2 = 1.0 - c[C_EM2] * abs(q2)
+            l3 = 1.0 - c[C_EM3] * abs(q3)
+        for m in range(o2):
+            W[m] = W[m] * l1 + q1 * P[m]
+        for m in range(o2, o3):
+            W[m] = W[m] * l2 + q2 * P[m]
+        for m in range(o3, nw):
+            W[m] = W[m] * l3 + q3 * P[m]
+        if c[C_WM1] > 0.0:  # projection onto ||W_i|| <= M_i, after the step
+            project_ball(W, 0, o2, c[C_WM1])
+            project_ball(W, o2, o3, c[C_WM2])
+            project_ball(W, o3, nw, c[C_WM3])
 
     dt = c[C_DT]
     s[0] = x2c + dt * x2c_dot  # (14)
     s[1] = x3c + dt * x3c_dot  # (24)
     if not comp:  # (49): only the filters; z_i, x_i_hat stay 0, unstepped
         return u
-    um = c[C_UMAX]
     u_sat = um if u > um else (-um if u < -um else u)  # the command actually applied
     s[2] = z1 + dt * (-k1 * z1 + z2 + (x2c - x2d))  # (16)
     s[3] = z2 + dt * (-k2 * z2 - z1 + c2 * z3 + c2 * (x3c - x3d))  # (26)

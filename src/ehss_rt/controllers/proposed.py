@@ -63,7 +63,7 @@ behave identically).
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -99,6 +99,23 @@ class NetworkGains(BaseModel):
     delta3: float = Field(0.001, ge=0.0, le=10.0, description="sigma-modification, step 3 (40)")
     x1_scale: float = Field(
         0.01, gt=0.0, le=10.0, description="position normalisation of RBF input / e1 [m]"
+    )
+    # robust-adaptive options (docs/robust-control.md); the defaults are the paper's law
+    leakage: Literal["sigma", "e"] = Field(
+        "sigma",
+        description="leakage of (20)(30)(40): sigma = -delta_i W_i (the paper's), e = "
+        "-delta_i |q_i| W_i (e-modification: leaks only while the error is large)",
+    )
+    w_max: float = Field(
+        0.0, ge=0.0, le=1e3,
+        description="projection: every ||W_i_hat|| kept <= w_max (normalised weights; 0 = off)",
+    )  # fmt: skip
+    dead_zone: float = Field(
+        0.0, ge=0.0, le=0.01,
+        description="dead zone: no adaptation while |e1| <= dead_zone [m] (0 = off)",
+    )  # fmt: skip
+    freeze_on_saturation: bool = Field(
+        False, description="no adaptation in a period whose command exceeds u_max"
     )
 
 
@@ -184,13 +201,19 @@ class RBFBackstepping(Controller):
             dt * g.gamma1 / (g.x1_scale * rho[0]),
             dt * g.gamma2 / (self.v_max * rho[1]),
             dt * g.gamma3 / (self.F_max * rho[2]),
-            1.0 - dt * g.gamma1 * g.delta1 / rho[0],
-            1.0 - dt * g.gamma2 * g.delta2 / rho[1],
-            1.0 - dt * g.gamma3 * g.delta3 / rho[2],
+            *((1.0, 1.0, 1.0) if g.leakage == "e" else (  # e-mod: leak in the kernel
+                1.0 - dt * g.gamma1 * g.delta1 / rho[0],
+                1.0 - dt * g.gamma2 * g.delta2 / rho[1],
+                1.0 - dt * g.gamma3 * g.delta3 / rho[2],
+            )),
             *(n.a21, n.a22, n.c2, n.a32, n.a33, n.Ps, n.inv_A, n.dp_min, n.kg3, dt),
             *self._compensation_gains(g),
             self.u_max,
             self.layout.code,
+            *(g.w_max,) * 3,
+            *((g.delta1, g.delta2, g.delta3) if g.leakage == "e" else (0.0, 0.0, 0.0)),
+            g.dead_zone,
+            1.0 if g.freeze_on_saturation else 0.0,
         )
         assert len(c) == K.N_CONST  # the layout of kernels.C_*
         self._c = np.array(c, dtype=np.float64)
