@@ -49,6 +49,7 @@ import numpy as np
 from ehss_rt.config import ConfigError, read_toml
 from ehss_rt.model import HydraulicParams
 from ehss_rt.scenario import SCENARIO_NAMES, DisturbanceConfig, PlantConfig, SensorConfig
+from ehss_sim import feasibility
 from ehss_sim.batch import run_case_compiled
 from ehss_sim.study import CONTROLLERS, SUITES, RunCase, build_config
 
@@ -59,6 +60,9 @@ RING_F_MIN = 5.0  # [Hz]
 RING_RMS_MM = 0.02
 RING_REL = 0.25
 WORST = 3  # worst samples listed per controller and reference
+RECOVERY_S = 0.5  # [s] after an infeasible stretch, the error must be back by then
+RECOVERY_MIN_S = 0.1  # [s] shortest post-stretch window that counts as a measurement
+RECOVERY_FACTOR = 2.0  # back = under this x the feasible runs' median M_e
 REFERENCES: tuple[str, ...] = tuple(SUITES["all"])
 # highest frequency in each paper reference [Hz] (presets in ehss_rt.reference); a
 # square's is its fundamental: its edges' harmonics are transients the 4-part test
@@ -225,10 +229,12 @@ def run_task(task: Task) -> dict[str, Any]:
     Me = ind["Me_mm"] if not nonfinite else math.inf
     f_lo = max(RING_F_MIN, 4.0 * REF_BAND_HZ.get(task.reference, 1.0))
     rings, ring_level = (False, math.nan) if nonfinite else ringing(win, case.dt, f_lo)
+    feas = run_feasibility(case, cfg, t, e)
     return {
         "sample": task.sample,
         "reference": task.reference,
         "controller": task.controller,
+        **feas,
         "Me_mm": Me,
         "mu_mm": ind["mu_mm"] if not nonfinite else math.inf,
         "sigma_mm": ind["sigma_mm"] if not nonfinite else math.inf,
@@ -241,6 +247,36 @@ def run_task(task: Task) -> dict[str, Any]:
         "W_end": res.W_end,
         "simulated_s": case.duration,
         "cpu_s": time.process_time() - c0,  # the whole task, on the worker's core
+    }
+
+
+def run_feasibility(case: RunCase, cfg: Any, t: np.ndarray, e: np.ndarray) -> dict[str, Any]:
+    """Whether the plant can follow the reference in the run's index window
+    (ehss_sim.feasibility: capacity use c(t) <= 1 everywhere), and the recovery after each
+    infeasible stretch: the largest |e| [mm] over RECOVERY_S .. 2 RECOVERY_S after the
+    stretch ends (cut at the next stretch and the run's end; stretches that leave less
+    than RECOVERY_MIN_S of it are not measured). Controller-independent but for e."""
+    ts = t  # reference time of each sample (run_case's T)
+    win = ts >= case.t_start
+    # plant time of sample k is t_plant0 + k dt = T_k + t_plant0 - dt (run_case's F_L)
+    offset = (max(1, case.inactive_periods) + max(0, case.hold_periods) - 1) * case.dt
+    d = feasibility.demand(cfg.plant, cfg.disturbance, case.reference_spec, ts[win],
+                           cfg.controller.u_max, offset)  # fmt: skip
+    bad = feasibility.stretches(ts[win], d.use)
+    post = []
+    t_end = float(ts[-1]) if len(ts) else 0.0
+    for j, (_, b) in enumerate(bad):
+        lo = b + RECOVERY_S
+        hi = min(b + 2.0 * RECOVERY_S, bad[j + 1][0] if j + 1 < len(bad) else t_end)
+        if hi - lo >= RECOVERY_MIN_S:
+            sel = (ts >= lo) & (ts <= hi)
+            post.append(float(np.max(np.abs(e[sel]))) * 1e3)
+    n_bad = int(np.sum(d.use > 1.0))
+    return {
+        "feasible": not bad,
+        "capacity_use_max": float(d.use.max()) if len(d.use) else 0.0,
+        "infeasible_frac": n_bad / len(d.use) if len(d.use) else 0.0,
+        "recovery_mm": max(post) if post else math.nan,  # nan: no stretch measurable
     }
 
 
@@ -306,6 +342,19 @@ def replay_command(
     return cmd
 
 
+def _stats(rs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Distributions of the indices and the diverge / ring fractions of runs `rs`."""
+    out: dict[str, Any] = {"runs": len(rs)}
+    for key in ("Me_mm", "mu_mm", "sigma_mm"):
+        x = np.array([r[key] for r in rs], dtype=float)
+        out[key] = {"median": _pct(x, 50), "p95": _pct(x, 95),
+                    "max": float(x.max()) if len(x) else math.nan}  # fmt: skip
+    n = len(rs) or math.nan
+    out["diverged_frac"] = sum(r["diverged"] for r in rs) / n
+    out["ringing_frac"] = sum(r["rings"] for r in rs) / n
+    return out
+
+
 def summarise(
     rows: list[dict[str, Any]], samples: dict[int, Sample], sample_dir: str = "SAMPLE_DIR"
 ) -> list[dict[str, Any]]:
@@ -315,12 +364,18 @@ def summarise(
         groups.setdefault((r["controller"], r["reference"]), []).append(r)
     out = []
     for (ctrl, ref), rs in groups.items():
-        stats: dict[str, Any] = {"controller": ctrl, "reference": ref, "runs": len(rs)}
-        for key in ("Me_mm", "mu_mm", "sigma_mm"):
-            x = np.array([r[key] for r in rs], dtype=float)
-            stats[key] = {"median": _pct(x, 50), "p95": _pct(x, 95), "max": float(x.max())}
-        stats["diverged_frac"] = sum(r["diverged"] for r in rs) / len(rs)
-        stats["ringing_frac"] = sum(r["rings"] for r in rs) / len(rs)
+        stats: dict[str, Any] = {"controller": ctrl, "reference": ref, **_stats(rs)}
+        feas = [r for r in rs if r.get("feasible", True)]
+        infeas = [r for r in rs if not r.get("feasible", True)]
+        stats["feasible"] = _stats(feas)
+        stats["infeasible"] = _stats(infeas)
+        # recovery: each infeasible run's post-stretch error against the feasible median
+        thr = RECOVERY_FACTOR * stats["feasible"]["Me_mm"]["median"]
+        rec = [r["recovery_mm"] for r in infeas if math.isfinite(r.get("recovery_mm", math.nan))]
+        stats["recovery"] = {
+            "threshold_mm": thr, "measured_runs": len(rec),
+            "recovered_frac": sum(x < thr for x in rec) / len(rec) if rec else math.nan,
+        }  # fmt: skip
         worst = sorted(rs, key=lambda r: -r["Me_mm"])[:WORST]
         stats["worst"] = []
         for r in worst:
@@ -370,6 +425,52 @@ def check_targets(summary: list[dict[str, Any]], references: Sequence[str]) -> l
                 out.append({"target": "best proposed variant p95 M_e <= 0.3 mm",
                             "reference": ref, "met": min(best) <= 0.3,
                             "best_p95_mm": min(best)})  # fmt: skip
+    out += check_robust_targets(summary, references)
+    return out
+
+
+def check_robust_targets(
+    summary: list[dict[str, Any]], references: Sequence[str]
+) -> list[dict[str, Any]]:
+    """The robust-control targets, on feasible runs (docs/robust-control.md): no -tuned
+    law nor proposed-robust diverges; proposed-robust rings in < 2 %, median M_e <= 1.1x
+    proposed-tuned's, p95 <= 0.5x pid-tuned's, sines p95 <= 0.3 mm; recovery after
+    infeasible stretches in >= 95 % of the measured infeasible runs."""
+    by = {(s["controller"], s["reference"]): s for s in summary}
+    out: list[dict[str, Any]] = []
+
+    def add(target: str, ref: str, met: bool, **kw: Any) -> None:
+        out.append({"target": target, "reference": ref, "met": bool(met), **kw})
+
+    judged = [c for c, _ in by if c.endswith("-tuned") or c == "proposed-robust"]
+    for ref in references:
+        for c in dict.fromkeys(judged):
+            if (c, ref) in by:
+                f = by[(c, ref)]["feasible"]
+                add(f"{c}: feasible runs never diverge", ref,
+                    f["runs"] > 0 and f["diverged_frac"] == 0.0, feasible_runs=f["runs"],
+                    diverged_frac=f["diverged_frac"])  # fmt: skip
+        if ("proposed-robust", ref) not in by:
+            continue
+        s = by[("proposed-robust", ref)]
+        f = s["feasible"]
+        med, p95 = f["Me_mm"]["median"], f["Me_mm"]["p95"]
+        add("proposed-robust: rings in < 2 % of feasible runs", ref,
+            f["ringing_frac"] < 0.02, ringing_frac=f["ringing_frac"])  # fmt: skip
+        if ("proposed-tuned", ref) in by:
+            mt = by[("proposed-tuned", ref)]["feasible"]["Me_mm"]["median"]
+            add("proposed-robust: feasible median M_e <= 1.1x proposed-tuned's", ref,
+                med <= 1.1 * mt, median_mm=med, proposed_tuned_median_mm=mt)  # fmt: skip
+        if ("pid-tuned", ref) in by:
+            pp = by[("pid-tuned", ref)]["feasible"]["Me_mm"]["p95"]
+            add("proposed-robust: feasible p95 M_e <= 0.5x pid-tuned's", ref,
+                p95 <= 0.5 * pp, p95_mm=p95, pid_tuned_p95_mm=pp)  # fmt: skip
+        if "sine" in ref:
+            add("proposed-robust: feasible p95 M_e <= 0.3 mm", ref, p95 <= 0.3, p95_mm=p95)
+        rec = s["recovery"]
+        if rec["measured_runs"]:
+            add("proposed-robust: back under 2x the feasible median within 0.5 s in >= 95 % "
+                "of infeasible runs", ref, rec["recovered_frac"] >= 0.95, **rec)  # fmt: skip
     return out
 
 

@@ -56,6 +56,10 @@ def _f(x: Any, nd: int = 3) -> str:
     return "  --  " if x is None or not math.isfinite(x) else f"{x:.{nd}f}"
 
 
+def _pc(x: Any) -> str:
+    return "  --" if x is None or not math.isfinite(x) else f"{100 * x:.1f}%"
+
+
 def format_summary(out: dict[str, Any]) -> str:
     rf = out.get("realtime_factor_per_core")
     lines = [
@@ -73,6 +77,23 @@ def format_summary(out: dict[str, Any]) -> str:
             f"{s['reference']:14s} {s['controller']:15s} {_f(me['median']):>8s} "
             f"{_f(me['p95']):>8s} {_f(me['max']):>8s} {_f(s['mu_mm']['p95']):>8s} "
             f"{100 * s['diverged_frac']:7.1f}% {100 * s['ringing_frac']:5.1f}%"
+        )
+    lines += ["", "feasible runs (ehss_sim.feasibility: the valve can deliver the demand) / "
+              "infeasible runs; recovery: infeasible runs whose error is back under "
+              "2x the feasible median 0.5 s after each infeasible stretch", "",
+              f"{'reference':14s} {'controller':15s} {'feas':>4s} {'M_e med':>8s} "
+              f"{'p95':>8s} {'diverge':>8s} {'ring':>6s} | {'infeas':>6s} {'M_e med':>8s} "
+              f"{'diverge':>8s} {'ring':>6s} {'recov':>6s}"]
+    for s in out["summary"]:
+        f, i, rec = s.get("feasible"), s.get("infeasible"), s.get("recovery")
+        if not f or not i or not rec:
+            continue
+        lines.append(
+            f"{s['reference']:14s} {s['controller']:15s} {f['runs']:4d} "
+            f"{_f(f['Me_mm']['median']):>8s} {_f(f['Me_mm']['p95']):>8s} "
+            f"{_pc(f['diverged_frac']):>8s} {_pc(f['ringing_frac']):>6s} | {i['runs']:6d} "
+            f"{_f(i['Me_mm']['median']):>8s} {_pc(i['diverged_frac']):>8s} "
+            f"{_pc(i['ringing_frac']):>6s} {_pc(rec['recovered_frac']):>6s}"
         )
     lines.append("")
     for t in out["targets"]:
