@@ -28,6 +28,7 @@ import collections
 import threading
 import time
 
+from ehss_rt.capacity import CapacityMonitor
 from ehss_rt.commands import COMMANDS_PER_PERIOD, OPS, Request
 from ehss_rt.config import Config, ConfigError
 from ehss_rt.controllers.bounds import out_of_bounds
@@ -71,6 +72,7 @@ class Service:
         self.period = dt  # [s]
         self.core = Period(config, dt, self.sup)
         self.telemetry = TelemetryRing()
+        self.capacity = CapacityMonitor(config.supervisor.capacity_warn_s, dt)
         self.loop = FixedRateLoop(config.loop, self._period, self._on_overruns)
         self._queue: collections.deque[Request] = collections.deque()
         self._lock = threading.Lock()  # serialises callers (stream producer, builds)
@@ -311,6 +313,9 @@ class Service:
                 state = sup.state
             else:
                 enable = True
+                self.capacity.update(t, u, sup.u_max, p.s.x1 - p.r.xd)
+        if not enable:
+            self.capacity.reset()
         if state == FAULT:
             hold = sup.fault_output(ok, p.s.x1, p.s.x2)
             if hold is not None:
@@ -366,6 +371,7 @@ class Service:
             lat_us,
             comp_us,
             sup.fault_code,
+            self.capacity.bits,
         )
 
     # ================================================================ read-outs ====
@@ -382,6 +388,7 @@ class Service:
             "seq": self.telemetry.head,
             "x": self._m.x,
             "u": self._cmd.u,
+            "warnings": ["trajectory_exceeds_capacity"] if self.capacity.active else [],
             "rig": self.rig_source,
             "host_watchdog": {
                 "timeout_s": sup.hb_timeout or None,
@@ -407,6 +414,7 @@ class Service:
             "plant_us": self.plant_us.summary((50.0, 99.0)) if self._sim else None,
             "commands": {"applied": self.commands_applied, "refused": self.commands_refused},
             "rig_errors": sup.rig_errors,
+            "capacity": self.capacity.summary(),
             "loop_error": self.loop_error,
             "stream": {"underruns": stream.underruns, "played": stream.played},
             "rig": rig_stats,

@@ -164,6 +164,11 @@ class SupervisorConfig(BaseModel):
     host_heartbeat_timeout_s: float = Field(
         0.0, ge=0.0, le=3600.0, description="host watchdog armed at start; 0 = off"
     )
+    capacity_warn_s: float = Field(
+        0.2, ge=0.0, le=60.0,
+        description="trajectory_exceeds_capacity warning (ehss_rt.capacity): the command "
+        "saturated this long with |e| growing; 0 = off",
+    )  # fmt: skip
     fault_reaction: Literal["null", "hold"] = Field("null", description="safe output on fault")
     heartbeat_reaction: Literal["null", "hold"] = Field(
         "hold", description="reaction to a lost host heartbeat"

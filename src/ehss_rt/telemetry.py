@@ -63,6 +63,7 @@ class TelemetryRing:
         "lateness_us",  # wake-up lateness [us]
         "compute_us",  # wake-up to end of rig.write, minus simulated physics [us]
         "fault",  # FAULT_CODES index of the latched fault (0 = none)
+        "warn",  # warning bits (capacity.WARN_CAPACITY: trajectory_exceeds_capacity)
     )
 
     def __init__(self, capacity: int = RING_CAPACITY) -> None:
@@ -85,6 +86,7 @@ class TelemetryRing:
         self.lateness_us = list(z)
         self.compute_us = list(z)
         self.fault = list(zi)
+        self.warn = list(zi)
         self._cols = tuple(getattr(self, f) for f in self.FIELDS)
         self.head = 0  # next sequence number to be written
 
@@ -102,6 +104,7 @@ class TelemetryRing:
         lateness_us: float,
         compute_us: float,
         fault: int,
+        warn: int = 0,
     ) -> None:
         """Loop thread only: fill the slot, then publish it by bumping head."""
         seq = self.head
@@ -119,6 +122,7 @@ class TelemetryRing:
         self.lateness_us[i] = lateness_us
         self.compute_us[i] = compute_us
         self.fault[i] = fault
+        self.warn[i] = warn
         self.head = seq + 1
 
     def read(self, from_seq: int, max_n: int) -> tuple[dict[str, list], int]:

@@ -189,3 +189,22 @@ def test_supervisor_config_errors_name_the_key(section: dict, key: str) -> None:
 def test_fault_codes_table() -> None:
     assert FAULT_CODES[0] == "none"
     assert len(set(FAULT_CODES)) == len(FAULT_CODES)
+
+
+# --- the trajectory_exceeds_capacity warning (ehss_rt.capacity), period by period ------
+def test_capacity_warning_needs_saturation_for_the_time_and_a_growing_error() -> None:
+    from ehss_rt.capacity import WARN_CAPACITY, CapacityMonitor
+
+    m = CapacityMonitor(0.005, 1e-3)  # 5 periods
+    for k in range(4):  # saturated, error growing, but not yet 5 periods
+        assert not m.update(k * 1e-3, 12.0, 10.0, 1e-4 * (k + 1))
+    assert m.update(4e-3, 12.0, 10.0, 6e-4) and m.bits == WARN_CAPACITY and m.warnings == 1
+    for k in range(4):  # inside the limit: the warning holds for 5 periods...
+        assert m.update(0.01, 3.0, 10.0, 0.0)
+    assert not m.update(0.01, 3.0, 10.0, 0.0)  # ...then clears
+    # saturated just as long, but the error shrinks (a transient the valve is winning)
+    m2 = CapacityMonitor(0.005, 1e-3)
+    assert not any(m2.update(0.0, -11.0, 10.0, 1e-3 / (k + 1)) for k in range(20))
+    # never saturated: never raised; off: never raised
+    assert not any(CapacityMonitor(0.005, 1e-3).update(0.0, 9.9, 10.0, k) for k in range(20))
+    assert not any(CapacityMonitor(0.0, 1e-3).update(0.0, 20.0, 10.0, k) for k in range(20))
