@@ -48,7 +48,13 @@ import numpy as np
 
 from ehss_rt.config import ConfigError, read_toml
 from ehss_rt.model import HydraulicParams
-from ehss_rt.scenario import SCENARIO_NAMES, DisturbanceConfig, PlantConfig, SensorConfig
+from ehss_rt.scenario import (
+    SCENARIO_NAMES,
+    DisturbanceConfig,
+    PlantConfig,
+    SensorConfig,
+    deep_merge,
+)  # fmt: skip
 from ehss_sim import feasibility
 from ehss_sim.batch import run_case_compiled
 from ehss_sim.study import CONTROLLERS, SUITES, RunCase, build_config
@@ -524,7 +530,10 @@ def run_study(
     executor: Executor | None = None,
     progress: bool = False,
     duration: float = 0.0,
+    overlay: dict[str, Any] | None = None,
 ) -> Study:
+    """`overlay` (a config's TOML data, e.g. controller options) is laid under every
+    sample's drawn values, and so is in its replay TOML."""
     box = box or load_box()
     bad = [r for r in references if r not in SUITES["all"]]
     if bad:
@@ -533,6 +542,10 @@ def run_study(
     if bad:
         raise ValueError(f"controllers: unknown {bad}; known: {list(CONTROLLERS)}")
     drawn = draw_samples(box, samples, seed)
+    if overlay:
+        for smp in drawn:
+            smp.overlay = deep_merge(overlay, smp.overlay)
+        drawn[0].config()  # a bad key: one ConfigError now, not one per task
     tasks = make_tasks(drawn, references, controllers, duration)
     t0 = time.perf_counter()
     rows = map_tasks(run_task, tasks, executor, progress, desc="robustness")

@@ -18,6 +18,8 @@ def run_robustness(args: argparse.Namespace) -> int:
     from ehss_sim.executor import make_executor
     from ehss_sim.robustness import REFERENCES, load_box, run_study, write_sample_files
 
+    from ehss_rt.config import read_toml
+
     box = load_box(args.box)
     refs = [r.strip() for r in args.references.split(",")] if args.references else REFERENCES
     controllers = _controller_list(args.controllers)
@@ -26,8 +28,10 @@ def run_robustness(args: argparse.Namespace) -> int:
     executor = make_executor(args.jobs, args.executor, args.dask) if (
         args.dask or args.executor or (args.jobs or 1) > 1) else None  # fmt: skip
     try:
+        overlay = read_toml(Path(args.config)) if getattr(args, "config", None) else None
         study = run_study(args.samples, box, args.seed, refs, controllers, executor,
-                          progress=not args.no_progress, duration=args.duration or 0.0)  # fmt: skip
+                          progress=not args.no_progress, duration=args.duration or 0.0,
+                          overlay=overlay)  # fmt: skip
     except ValueError as exc:
         raise SystemExit(f"ehss-rt: {exc}") from None
     finally:

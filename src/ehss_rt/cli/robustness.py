@@ -19,6 +19,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="draws are reproducible from it")
     p.add_argument("--references", default=None, help="comma list (default: all five)")
     p.add_argument("--controllers", default=None, help="comma list (default: all)")
+    p.add_argument("--config", default=None,
+                   help="TOML laid under every sampled plant (e.g. [controller.proposed] "
+                   "options); the box's drawn values win")
     p.add_argument("--duration", type=float, default=None,
                    help="seconds per run for every reference (default: as compare)")
     g = p.add_mutually_exclusive_group()
