@@ -199,7 +199,7 @@ def test_capacity_warning_needs_saturation_for_the_time_and_a_growing_error() ->
     for k in range(4):  # saturated, error growing, but not yet 5 periods
         assert not m.update(k * 1e-3, 12.0, 10.0, 1e-4 * (k + 1))
     assert m.update(4e-3, 12.0, 10.0, 6e-4) and m.bits == WARN_CAPACITY and m.warnings == 1
-    for k in range(4):  # inside the limit: the warning holds for 5 periods...
+    for _ in range(4):  # inside the limit: the warning holds for 5 periods...
         assert m.update(0.01, 3.0, 10.0, 0.0)
     assert not m.update(0.01, 3.0, 10.0, 0.0)  # ...then clears
     # saturated just as long, but the error shrinks (a transient the valve is winning)
