@@ -40,6 +40,10 @@ from ehss_sim.plant import Plant, plant_step_k, sense_k
 from ehss_sim.study import RunCase, RunResult, case_indices, start_case
 
 KIND_PID, KIND_DSC, KIND_RBF = 0, 1, 2
+# numba's cache of trajectory_loop is keyed on this file only (ehss_rt.jit): a change of
+# a kernel it calls (e.g. kernels.N_CONST, the RBF laws' options) needs its *.nbi/*.nbc
+# deleted; tests/unit/test_robust_adaptive.py::test_compiled_runner_runs_the_options
+# fails on such a stale cache
 NOISE_BLOCK = 4096  # Plant.measure draws its normals in blocks of this size
 
 

@@ -57,7 +57,7 @@ from ehss_rt.scenario import (
 )  # fmt: skip
 from ehss_sim import feasibility
 from ehss_sim.batch import run_case_compiled
-from ehss_sim.study import CONTROLLERS, SUITES, RunCase, build_config
+from ehss_sim.study import CONTROLLERS, EXTRA_CONTROLLERS, SUITES, RunCase, build_config
 
 DIVERGED_MM = 5.0
 RING_SEGMENTS = 4
@@ -538,9 +538,10 @@ def run_study(
     bad = [r for r in references if r not in SUITES["all"]]
     if bad:
         raise ValueError(f"references: unknown {bad}; known: {list(SUITES['all'])}")
-    bad = [c for c in controllers if c not in CONTROLLERS]
+    known = (*CONTROLLERS, *EXTRA_CONTROLLERS)
+    bad = [c for c in controllers if c not in known]
     if bad:
-        raise ValueError(f"controllers: unknown {bad}; known: {list(CONTROLLERS)}")
+        raise ValueError(f"controllers: unknown {bad}; known: {list(known)}")
     drawn = draw_samples(box, samples, seed)
     if overlay:
         for smp in drawn:

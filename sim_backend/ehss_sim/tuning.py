@@ -69,6 +69,28 @@ SEARCH_BOX: dict[str, dict[str, tuple[float, float]]] = {
     },
 }
 
+# `proposed-robust` (docs/robust-control.md): the proposed law (11)-(40), run as
+# "proposed" with its whole [controller.proposed] set, the robust-adaptive options on,
+# started from the tuned DSC's backbone (tuned_gains.json "dsc", as proposed-tuned);
+# searched: the backbone, the adaptation rates, the e-modification gains and the
+# projection radius (the dead zone on e1 is left off: alone it made the family ring
+# more, docs/robust-control.md).
+# Its robust objective adds RING_MM x the fraction of ringing runs (the study's detector,
+# ehss_sim.robustness.ringing), so the search cannot buy M_e with sustained oscillation.
+SEARCH_BOX["proposed-robust"] = {
+    **SEARCH_BOX["dsc"],  # the backbone too: the tuned DSC's rings on part of the family
+    "gamma1": (0.5, 50.0),
+    "gamma2": (0.5, 50.0),
+    "gamma3": (0.5, 50.0),
+    "delta1": (0.1, 100.0),
+    "delta2": (0.1, 100.0),
+    "delta3": (0.1, 100.0),
+    "w_max": (0.02, 2.0),
+}
+ROBUST_FIXED: dict[str, Any] = {"leakage": "e", "freeze_on_saturation": True}
+TUNE_AS = {"proposed-robust": "proposed"}  # tuned name -> the law (and section) it runs
+RING_MM = 5.0  # [mm] x the ringing fraction, added to J_robust (proposed-robust only)
+
 # reference -> (duration, start of the index window) [s], windows as in compare
 TUNE_REFERENCES: dict[str, tuple[float, float]] = {
     "sim-multisine": (6.0, 1.0),
@@ -126,24 +148,40 @@ def evaluate_robust(c: Candidate) -> float:
     """J_robust(gains): a high percentile of M_e over the sampled plants (module doc)."""
     me: list[float] = []
     du: list[float] = []
+    law = TUNE_AS.get(c.controller, c.controller)
+    rings = c.controller in TUNE_AS  # the ringing penalty (see RING_MM)
+    n_ring = 0
     for plant in c.plants:
-        over = deep_merge(deep_merge(c.overlay, plant), {"controller": {c.controller: c.gains}})
+        over = deep_merge(deep_merge(c.overlay, plant), {"controller": {law: c.gains}})
         try:
             cfg = build_config(c.robust_base, over, c.source)
         except ConfigError:
             return PENALTY
         for ref, (dur, t_start) in c.references.items():
             d = dur * c.duration_scale
-            case = RunCase(c.robust_base, ref, c.controller, d, over, c.source, record=False,
+            case = RunCase(c.robust_base, ref, law, d, over, c.source, record=rings,
                            t_start=min(t_start, 0.5 * d))  # fmt: skip
             try:
-                i = run_case_compiled(case, config=cfg).indices
+                res = run_case_compiled(case, config=cfg)
             except (ValueError, ValidationError):
                 return PENALTY
+            i = res.indices
             bad = i["diverged"] or i["nonfinite"] or not math.isfinite(i["Me_mm"])
+            n_ring += rings and not bad and _rings(res, case)
             me.append(DIVERGED_MM if bad else min(i["Me_mm"], DIVERGED_MM))
             du.append(0.0 if bad else i["du_mean_V"])
-    return float(np.percentile(me, ROBUST_Q)) + LAMBDA_DU * float(np.mean(du))
+    ring = RING_MM * n_ring / len(me) if me else 0.0
+    return float(np.percentile(me, ROBUST_Q)) + LAMBDA_DU * float(np.mean(du)) + ring
+
+
+def _rings(res: Any, case: RunCase) -> bool:
+    """The study's ringing detector on the run's index window."""
+    from ehss_sim.robustness import REF_BAND_HZ, RING_F_MIN, ringing
+
+    t = np.asarray(res.t)
+    e = (np.asarray(res.y) - np.asarray(res.xd))[t >= case.t_start]
+    f_lo = max(RING_F_MIN, 4.0 * REF_BAND_HZ.get(case.reference_name, 1.0))
+    return ringing(e, case.dt, f_lo)[0]
 
 
 def _to_log(g: dict[str, float], box: dict[str, tuple[float, float]]) -> list[float]:
@@ -184,6 +222,12 @@ def tune_controller(
         raise ValueError(f"tune: no search box for {controller!r}; known: {list(SEARCH_BOX)}")
     box = SEARCH_BOX[controller]
     defaults = REGISTRY[controller].Gains().model_dump()
+    if controller in TUNE_AS:  # on the tuned DSC backbone, options on (see SEARCH_BOX)
+        from ehss_rt.controllers import BACKBONE, load_tuned_gains
+
+        dsc, _ = load_tuned_gains("dsc")
+        defaults = {**defaults, **{k: dsc[k] for k in BACKBONE if dsc and k in dsc},
+                    **ROBUST_FIXED}  # fmt: skip
     rng = random.Random(seed)
     lows = [math.log10(lo) for lo, _ in box.values()]
     highs = [math.log10(hi) for _, hi in box.values()]

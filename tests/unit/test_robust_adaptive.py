@@ -155,3 +155,16 @@ def test_defaults_reproduce_the_papers_law_bit_for_bit(key: str) -> None:
     r = run_case(RunCase(sc, ref, ctrl, 2.0))
     h = hashlib.sha256(np.asarray(r.u).tobytes() + np.asarray(r.y).tobytes()).hexdigest()[:16]
     assert h == json.loads(GOLDEN.read_text())[key]
+
+
+def test_compiled_runner_runs_the_options() -> None:
+    """The compiled batch (ehss_sim.batch, which the studies and tune use) runs the same
+    law as run_case with every option on: a stale numba cache of its loop (compiled
+    against an older kernel, see ehss_rt.jit) would not."""
+    from ehss_sim.batch import run_case_compiled
+
+    opts = {"leakage": "e", "delta1": 2.0, "w_max": 0.3, "dead_zone": 2e-5,
+            "freeze_on_saturation": True}  # fmt: skip
+    case = RunCase("uncertain", "sim-square", "proposed", 2.0, {"controller": {"proposed": opts}})
+    a, b = run_case(case), run_case_compiled(case)
+    assert list(a.u) == pytest.approx(list(b.u), rel=1e-9, abs=1e-9)

@@ -25,6 +25,7 @@ from typing import Any
 
 from ehss_sim.study import (
     CONTROLLERS,
+    EXTRA_CONTROLLERS,
     SUITES,
     RunCase,
     RunResult,
@@ -162,9 +163,10 @@ def _controller_list(text: str | None) -> list[str]:
     if not text:
         return list(CONTROLLERS)
     names = [c.strip() for c in text.split(",") if c.strip()]
-    bad = [c for c in names if c not in CONTROLLERS]
+    known = (*CONTROLLERS, *EXTRA_CONTROLLERS)
+    bad = [c for c in names if c not in known]
     if bad:
-        raise SystemExit(f"ehss-rt: --controllers: unknown {bad}; known: {list(CONTROLLERS)}")
+        raise SystemExit(f"ehss-rt: --controllers: unknown {bad}; known: {list(known)}")
     return names
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from ehss_sim.study import CONTROLLERS, SUITES
+from ehss_sim.study import CONTROLLERS, EXTRA_CONTROLLERS, SUITES
 
 from ehss_rt.apps.study import run_compare, run_simulate, run_tune
 from ehss_rt.reference import REFERENCE_NAMES
@@ -33,7 +33,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "service's own period and start-up; prints the tracking indices (M_e, mu, sigma), "
         "optionally a CSV trace and a figure.",
     )
-    p.add_argument("--controller", choices=CONTROLLERS, default="proposed")
+    p.add_argument("--controller", choices=(*CONTROLLERS, *EXTRA_CONTROLLERS), default="proposed")
     p.add_argument(
         "--reference",
         choices=REFERENCE_NAMES[:-1],

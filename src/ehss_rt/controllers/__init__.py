@@ -12,6 +12,8 @@ while that file is missing or unusable they fall back to the paper's gains, and 
 in ``controller.gains_source``. ``nn-tuned`` and ``proposed-tuned`` take only the tuned
 DSC's backstepping backbone (k1, k2, k3, alpha2, alpha3) and keep their own network
 gains: on the same backbone, the comparison then shows what the networks add.
+``proposed-robust`` takes its whole gain set, robust-adaptive options included, from the
+file's ``"proposed-robust"`` entry (``ehss-rt tune --controllers proposed --robust N``).
 """
 
 from __future__ import annotations
@@ -64,6 +66,14 @@ class ProposedTuned(Proposed):
     name = "proposed-tuned"
 
 
+class ProposedRobust(Proposed):
+    """The proposed controller (11)-(40) with a whole gain set, robust-adaptive options
+    included, found by `ehss-rt tune --robust` over a plant family
+    (docs/robust-control.md)."""
+
+    name = "proposed-robust"
+
+
 REGISTRY: dict[str, type[Controller]] = {
     "pid": PID,
     "pid-tuned": PIDTuned,
@@ -73,6 +83,7 @@ REGISTRY: dict[str, type[Controller]] = {
     "nn-tuned": NNTuned,
     "proposed": Proposed,
     "proposed-tuned": ProposedTuned,
+    "proposed-robust": ProposedRobust,
     "sysid": Sysid,  # the identification experiment (ehss-rt identify), not a tracking law
 }
 
@@ -86,6 +97,7 @@ _SECTION = {
     "nn-tuned": "nn",
     "proposed": "proposed",
     "proposed-tuned": "proposed",
+    "proposed-robust": "proposed",
     "sysid": "sysid",
 }
 BACKBONE = ("k1", "k2", "k3", "alpha2", "alpha3")
@@ -95,6 +107,7 @@ _TUNED: dict[str, tuple[str, tuple[str, ...] | None]] = {
     "dsc-tuned": ("dsc", None),
     "nn-tuned": ("dsc", BACKBONE),
     "proposed-tuned": ("dsc", BACKBONE),
+    "proposed-robust": ("proposed-robust", None),
 }
 
 
