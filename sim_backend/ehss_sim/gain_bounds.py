@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ehss_rt.controllers import _TUNED, gains_model, load_tuned_gains
+from ehss_rt.controllers.proposed import ROBUST_OPTIONS
 from ehss_sim.robustness import DIVERGED_MM, Task, map_tasks, run_task
 from ehss_sim.study import SUITES
 
@@ -48,10 +49,11 @@ BOUNDS_FILE = "gain_bounds.json"
 
 def float_gains(law: str) -> dict[str, tuple[float, float, bool]]:
     """{gain: (schema lower limit, schema upper limit, lower limit inclusive)} of the
-    law's float gains, read from its pydantic model."""
+    law's float gains, read from its pydantic model (the robust-adaptive options of the
+    NN laws are not gains: they bound the adaptation, off by default)."""
     out = {}
     for name, f in gains_model(law).model_fields.items():
-        if f.annotation is not float:
+        if f.annotation is not float or name in ROBUST_OPTIONS:
             continue
         lo, hi, incl = 0.0, math.inf, True
         for m in f.metadata:

@@ -9,6 +9,7 @@ from ehss_sim.sim_rig import SimRig
 from ehss_rt.config import ConfigError, config_from_dict
 from ehss_rt.controllers import gains_model, load_tuned_gains
 from ehss_rt.controllers.bounds import measured_bounds, out_of_bounds
+from ehss_rt.controllers.proposed import ROBUST_OPTIONS
 from ehss_rt.service import Service
 
 
@@ -18,7 +19,8 @@ def test_every_float_gain_has_a_maximum_inside_the_schema_and_above_the_known_se
     tuned = {"pid": load_tuned_gains("pid")[0], "dsc": load_tuned_gains("dsc")[0]}
     for law, per in b.items():
         model = gains_model(law)
-        floats = {n for n, f in model.model_fields.items() if f.annotation is float}
+        floats = {n for n, f in model.model_fields.items()
+                  if f.annotation is float and n not in ROBUST_OPTIONS}  # fmt: skip
         assert set(per) == floats, law
         paper = model().model_dump()
         for g, hi in per.items():

@@ -78,6 +78,11 @@ from ehss_rt.signals import RefSample, State
 _kernel = K.rbf_backstepping_step
 
 
+# the robust-adaptive options of NetworkGains (not stability-bounded gains: they bound
+# the adaptation; controllers/bounds.py and ehss-rt gain-bounds leave them out)
+ROBUST_OPTIONS = ("leakage", "w_max", "dead_zone", "freeze_on_saturation")
+
+
 class NetworkGains(BaseModel):
     """The gains both RBF backstepping laws have: backbone k_i, alpha_i (13)(14)(23)(24),
     networks gamma_i, delta_i, x1_scale (20)(30)(40), or (49) for the NN baseline.
