@@ -4,6 +4,8 @@ computes, and a demand just inside it is feasible, just outside it is not."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from ehss_sim.feasibility import demand, max_speed, stretches
@@ -69,3 +71,18 @@ def test_stretches() -> None:
     t = np.arange(8.0)
     use = np.array([0.5, 1.2, 1.3, 0.9, 0.9, 2.0, 0.1, 3.0])
     assert stretches(t, use) == [(1.0, 2.0), (5.0, 5.0), (7.0, 7.0)]
+
+
+def test_study_run_reports_feasibility_and_recovery() -> None:
+    """A run of the robustness study on a valve too weak for part of each sine period:
+    infeasible, with a recovery error measured after the stretches; the nominal plant
+    follows the same sine: feasible, nothing to recover from."""
+    from ehss_sim.robustness import Task, run_task
+
+    ref = "exp-sine"  # 5 mm at 1 Hz: 31 mm/s
+    weak = run_task(Task(0, {"plant": {"Ksv": 2.5e-7}}, "uncertain", ref, "proposed"))
+    assert not weak["feasible"] and weak["capacity_use_max"] > 1.0
+    assert 0.0 < weak["infeasible_frac"] < 1.0
+    assert math.isfinite(weak["recovery_mm"])
+    ok = run_task(Task(0, {}, "uncertain", ref, "proposed"))
+    assert ok["feasible"] and ok["capacity_use_max"] < 1.0 and math.isnan(ok["recovery_mm"])

@@ -167,7 +167,7 @@ def load_tuned_gains(key: str) -> tuple[dict[str, Any] | None, str]:
             raise TypeError(f"{key} is not an object")
     except (ValueError, KeyError, TypeError) as exc:
         return None, f"paper ({TUNED_GAINS_FILE} unusable: {exc})"
-    cmd = data.get("command", "?")
+    cmd = data.get("search", {}).get(key, {}).get("command") or data.get("command", "?")
     return gains, f"tuned ({TUNED_GAINS_FILE}, made by: {cmd})"
 
 
