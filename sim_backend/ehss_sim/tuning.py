@@ -89,7 +89,7 @@ SEARCH_BOX["proposed-robust"] = {
 }
 ROBUST_FIXED: dict[str, Any] = {"leakage": "e", "freeze_on_saturation": True}
 TUNE_AS = {"proposed-robust": "proposed"}  # tuned name -> the law (and section) it runs
-RING_MM = 5.0  # [mm] x the ringing fraction, added to J_robust (proposed-robust only)
+RING_MM = 20.0  # [mm] x the ringing fraction, added to J_robust (proposed-robust only)
 
 # reference -> (duration, start of the index window) [s], windows as in compare
 TUNE_REFERENCES: dict[str, tuple[float, float]] = {
