@@ -167,7 +167,7 @@ class SupervisorConfig(BaseModel):
     capacity_warn_s: float = Field(
         0.2, ge=0.0, le=60.0,
         description="trajectory_exceeds_capacity warning (ehss_rt.capacity): the command "
-        "saturated this long with |e| growing; 0 = off",
+        "saturated in 90 % of a window this long with |e| growing; 0 = off",
     )  # fmt: skip
     fault_reaction: Literal["null", "hold"] = Field("null", description="safe output on fault")
     heartbeat_reaction: Literal["null", "hold"] = Field(

@@ -192,19 +192,24 @@ def test_fault_codes_table() -> None:
 
 
 # --- the trajectory_exceeds_capacity warning (ehss_rt.capacity), period by period ------
-def test_capacity_warning_needs_saturation_for_the_time_and_a_growing_error() -> None:
+def test_capacity_warning_needs_a_saturated_window_and_a_growing_error() -> None:
     from ehss_rt.capacity import WARN_CAPACITY, CapacityMonitor
 
-    m = CapacityMonitor(0.005, 1e-3)  # 5 periods
-    for k in range(4):  # saturated, error growing, but not yet 5 periods
+    m = CapacityMonitor(0.010, 1e-3)  # a window of 10 periods
+    for k in range(9):  # saturated, error growing, but the window is not yet full
         assert not m.update(k * 1e-3, 12.0, 10.0, 1e-4 * (k + 1))
-    assert m.update(4e-3, 12.0, 10.0, 6e-4) and m.bits == WARN_CAPACITY and m.warnings == 1
-    for _ in range(4):  # inside the limit: the warning holds for 5 periods...
+    assert m.update(9e-3, 12.0, 10.0, 1e-3) and m.bits == WARN_CAPACITY and m.warnings == 1
+    # one period inside the limit (9 of 10 saturated) keeps it; so do a few more...
+    for _ in range(5):
         assert m.update(0.01, 3.0, 10.0, 0.0)
-    assert not m.update(0.01, 3.0, 10.0, 0.0)  # ...then clears
+    assert not m.update(0.01, 3.0, 10.0, 0.0)  # ...until fewer than half are saturated
+    # a dip inside the limit does not restart the count (90 % of the window is enough)
+    d = CapacityMonitor(0.010, 1e-3)
+    raised = [d.update(0.0, 3.0 if k == 4 else 12.0, 10.0, 1e-4 * k) for k in range(10)]
+    assert raised[-1] and not any(raised[:-1])
     # saturated just as long, but the error shrinks (a transient the valve is winning)
-    m2 = CapacityMonitor(0.005, 1e-3)
-    assert not any(m2.update(0.0, -11.0, 10.0, 1e-3 / (k + 1)) for k in range(20))
+    m2 = CapacityMonitor(0.010, 1e-3)
+    assert not any(m2.update(0.0, -11.0, 10.0, 1e-3 / (k + 1)) for k in range(30))
     # never saturated: never raised; off: never raised
-    assert not any(CapacityMonitor(0.005, 1e-3).update(0.0, 9.9, 10.0, k) for k in range(20))
-    assert not any(CapacityMonitor(0.0, 1e-3).update(0.0, 20.0, 10.0, k) for k in range(20))
+    assert not any(CapacityMonitor(0.01, 1e-3).update(0.0, 9.9, 10.0, k) for k in range(30))
+    assert not any(CapacityMonitor(0.0, 1e-3).update(0.0, 20.0, 10.0, k) for k in range(30))
