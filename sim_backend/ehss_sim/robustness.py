@@ -28,9 +28,15 @@ two detectors:
   (Calibrated on draws of the default box: PID's out-of-band share is 0.02-0.17, the
   backstepping laws' 0.3-0.95 where they visibly ring at 4-15 Hz.)
 
+Per run also: whether the plant can follow the reference at all (ehss_sim.feasibility:
+the valve's capacity at the instantaneous load pressure, `run_feasibility`) and, on an
+infeasible run, the error after each infeasible stretch (recovery).
+
 Per controller and reference (`summarise`): median / p95 / max of the three indices,
-the fractions of diverging and ringing runs, and the worst samples (largest M_e) with
-their parameters and the `ehss-rt simulate` command that replays one exactly.
+the fractions of diverging and ringing runs, the same for feasible and for infeasible
+runs apart, the recovered fraction of infeasible runs, and the worst samples (largest
+M_e) with their parameters and the `ehss-rt simulate` command that replays one exactly.
+`check_robust_targets` judges the robust-control targets (docs/robust-control.md).
 """
 
 from __future__ import annotations

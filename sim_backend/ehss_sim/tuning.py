@@ -30,6 +30,10 @@ J_robust = the ROBUST_Q = 90th percentile of M_e over those runs [mm] + LAMBDA_D
 |du| [V per period]; a diverged or non-finite run counts as DIVERGED_MM = 100 mm, so a
 candidate that loses more than 10 % of the plants is never chosen. Every run uses the
 compiled runner (ehss_sim.batch, equal to run_case to rounding).
+
+`proposed-robust` (`tune --controllers proposed-robust --robust N`): the proposed law's
+whole gain set with the robust-adaptive options (SEARCH_BOX below), the ringing fraction
+added to J_robust (RING_MM); stored under "proposed-robust" (docs/robust-control.md).
 """
 
 from __future__ import annotations
