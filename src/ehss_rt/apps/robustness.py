@@ -18,6 +18,8 @@ def run_robustness(args: argparse.Namespace) -> int:
     from ehss_sim.executor import make_executor
     from ehss_sim.robustness import REFERENCES, load_box, run_study, write_sample_files
 
+    from ehss_rt.config import read_toml
+
     box = load_box(args.box)
     refs = [r.strip() for r in args.references.split(",")] if args.references else REFERENCES
     controllers = _controller_list(args.controllers)
@@ -26,8 +28,10 @@ def run_robustness(args: argparse.Namespace) -> int:
     executor = make_executor(args.jobs, args.executor, args.dask) if (
         args.dask or args.executor or (args.jobs or 1) > 1) else None  # fmt: skip
     try:
+        overlay = read_toml(Path(args.config)) if getattr(args, "config", None) else None
         study = run_study(args.samples, box, args.seed, refs, controllers, executor,
-                          progress=not args.no_progress, duration=args.duration or 0.0)  # fmt: skip
+                          progress=not args.no_progress, duration=args.duration or 0.0,
+                          overlay=overlay)  # fmt: skip
     except ValueError as exc:
         raise SystemExit(f"ehss-rt: {exc}") from None
     finally:
@@ -56,6 +60,10 @@ def _f(x: Any, nd: int = 3) -> str:
     return "  --  " if x is None or not math.isfinite(x) else f"{x:.{nd}f}"
 
 
+def _pc(x: Any) -> str:
+    return "  --" if x is None or not math.isfinite(x) else f"{100 * x:.1f}%"
+
+
 def format_summary(out: dict[str, Any]) -> str:
     rf = out.get("realtime_factor_per_core")
     lines = [
@@ -73,6 +81,23 @@ def format_summary(out: dict[str, Any]) -> str:
             f"{s['reference']:14s} {s['controller']:15s} {_f(me['median']):>8s} "
             f"{_f(me['p95']):>8s} {_f(me['max']):>8s} {_f(s['mu_mm']['p95']):>8s} "
             f"{100 * s['diverged_frac']:7.1f}% {100 * s['ringing_frac']:5.1f}%"
+        )
+    lines += ["", "feasible runs (ehss_sim.feasibility: the valve can deliver the demand) / "
+              "infeasible runs; recovery: infeasible runs whose error is back under "
+              "2x the feasible median 0.5 s after each infeasible stretch", "",
+              f"{'reference':14s} {'controller':15s} {'feas':>4s} {'M_e med':>8s} "
+              f"{'p95':>8s} {'diverge':>8s} {'ring':>6s} | {'infeas':>6s} {'M_e med':>8s} "
+              f"{'diverge':>8s} {'ring':>6s} {'recov':>6s}"]
+    for s in out["summary"]:
+        f, i, rec = s.get("feasible"), s.get("infeasible"), s.get("recovery")
+        if not f or not i or not rec:
+            continue
+        lines.append(
+            f"{s['reference']:14s} {s['controller']:15s} {f['runs']:4d} "
+            f"{_f(f['Me_mm']['median']):>8s} {_f(f['Me_mm']['p95']):>8s} "
+            f"{_pc(f['diverged_frac']):>8s} {_pc(f['ringing_frac']):>6s} | {i['runs']:6d} "
+            f"{_f(i['Me_mm']['median']):>8s} {_pc(i['diverged_frac']):>8s} "
+            f"{_pc(i['ringing_frac']):>6s} {_pc(rec['recovered_frac']):>6s}"
         )
     lines.append("")
     for t in out["targets"]:

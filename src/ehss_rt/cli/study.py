@@ -52,12 +52,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def _simulate_args(p: argparse.ArgumentParser) -> None:
     # the choices come from the study and the core (imported when `simulate` is parsed)
-    from ehss_sim.study import CONTROLLERS
+    from ehss_sim.study import CONTROLLERS, EXTRA_CONTROLLERS
 
     from ehss_rt.reference import REFERENCE_NAMES
     from ehss_rt.scenario import SCENARIO_NAMES
 
-    p.add_argument("--controller", choices=CONTROLLERS, default="proposed")
+    p.add_argument("--controller", choices=(*CONTROLLERS, *EXTRA_CONTROLLERS),
+                   default="proposed")
     p.add_argument(
         "--reference",
         choices=REFERENCE_NAMES[:-1],

@@ -4,7 +4,10 @@ importing the laws themselves (their compiled kernels load only where a law is b
 `ehss_rt.controllers.registry`).
 
 Names: pid, pid-tuned, dsc, dsc-tuned, nn, nn-tuned, proposed, proposed-tuned, and
-sysid (the identification experiment of `ehss-rt identify`, not a tracking law).
+sysid (the identification experiment of `ehss-rt identify`, not a tracking law), and
+``proposed-robust``: the proposed law with its whole gain set, robust-adaptive options
+included, from tuned_gains.json's ``"proposed-robust"`` entry (``ehss-rt tune
+--controllers proposed-robust --robust N``).
 """
 
 from __future__ import annotations
@@ -59,6 +62,11 @@ class TunedGains(BaseModel):
     )
 
 
+# the robust-adaptive options of NetworkGains (not stability-bounded gains: they bound
+# the adaptation; controllers/bounds.py and ehss-rt gain-bounds leave them out)
+ROBUST_OPTIONS = ("leakage", "w_max", "dead_zone", "freeze_on_saturation")
+
+
 class NetworkGains(BaseModel):
     """The gains both RBF backstepping laws have: backbone k_i, alpha_i (13)(14)(23)(24),
     networks gamma_i, delta_i, x1_scale (20)(30)(40), or (49) for the NN baseline.
@@ -80,6 +88,23 @@ class NetworkGains(BaseModel):
     delta3: float = Field(0.001, ge=0.0, le=10.0, description="sigma-modification, step 3 (40)")
     x1_scale: float = Field(
         0.01, gt=0.0, le=10.0, description="position normalisation of RBF input / e1 [m]"
+    )
+    # robust-adaptive options (docs/robust-control.md); the defaults are the paper's law
+    leakage: Literal["sigma", "e"] = Field(
+        "sigma",
+        description="leakage of (20)(30)(40): sigma = -delta_i W_i (the paper's), e = "
+        "-delta_i |q_i| W_i (e-modification: leaks only while the error is large)",
+    )
+    w_max: float = Field(
+        0.0, ge=0.0, le=1e3,
+        description="projection: every ||W_i_hat|| kept <= w_max (normalised weights; 0 = off)",
+    )  # fmt: skip
+    dead_zone: float = Field(
+        0.0, ge=0.0, le=0.01,
+        description="dead zone: no adaptation while |e1| <= dead_zone [m] (0 = off)",
+    )  # fmt: skip
+    freeze_on_saturation: bool = Field(
+        False, description="no adaptation in a period whose command exceeds u_max"
     )
 
 
@@ -113,6 +138,7 @@ GAINS: dict[str, type[BaseModel]] = {
     "nn-tuned": NNGains,
     "proposed": ProposedGains,
     "proposed-tuned": ProposedGains,
+    "proposed-robust": ProposedGains,
     "sysid": SysidGains,  # the identification experiment (ehss-rt identify), not a tracking law
 }
 NAMES: tuple[str, ...] = tuple(GAINS)  # the registry's names, in this order
@@ -127,6 +153,7 @@ SECTION = {
     "nn-tuned": "nn",
     "proposed": "proposed",
     "proposed-tuned": "proposed",
+    "proposed-robust": "proposed",
     "sysid": "sysid",
 }
 BACKBONE = ("k1", "k2", "k3", "alpha2", "alpha3")
@@ -136,6 +163,7 @@ TUNED: dict[str, tuple[str, tuple[str, ...] | None]] = {
     "dsc-tuned": ("dsc", None),
     "nn-tuned": ("dsc", BACKBONE),
     "proposed-tuned": ("dsc", BACKBONE),
+    "proposed-robust": ("proposed-robust", None),
 }
 
 
@@ -200,5 +228,5 @@ def load_tuned_gains(key: str) -> tuple[dict[str, Any] | None, str]:
             raise TypeError(f"{key} is not an object")
     except (ValueError, KeyError, TypeError) as exc:
         return None, f"paper ({TUNED_GAINS_FILE} unusable: {exc})"
-    cmd = data.get("command", "?")
+    cmd = data.get("search", {}).get(key, {}).get("command") or data.get("command", "?")
     return gains, f"tuned ({TUNED_GAINS_FILE}, made by: {cmd})"

@@ -151,15 +151,21 @@ class RBFBackstepping(Controller):
             dt * g.gamma1 / (g.x1_scale * rho[0]),
             dt * g.gamma2 / (self.v_max * rho[1]),
             dt * g.gamma3 / (self.F_max * rho[2]),
-            1.0 - dt * g.gamma1 * g.delta1 / rho[0],
-            1.0 - dt * g.gamma2 * g.delta2 / rho[1],
-            1.0 - dt * g.gamma3 * g.delta3 / rho[2],
+            *((1.0, 1.0, 1.0) if g.leakage == "e" else (  # e-mod: leak in the kernel
+                1.0 - dt * g.gamma1 * g.delta1 / rho[0],
+                1.0 - dt * g.gamma2 * g.delta2 / rho[1],
+                1.0 - dt * g.gamma3 * g.delta3 / rho[2],
+            )),
             *(n.a21, n.a22, n.c2, n.a32, n.a33, n.Ps, n.inv_A, n.dp_min, n.kg3, dt),
             *self._compensation_gains(g),
             self.u_max,
             self.layout.code,
             n.a2f,  # eq. (4)'s nominal Coulomb friction in f2 (7)
             n.inv_vs,
+            *(g.w_max,) * 3,
+            *((g.delta1, g.delta2, g.delta3) if g.leakage == "e" else (0.0, 0.0, 0.0)),
+            g.dead_zone,
+            1.0 if g.freeze_on_saturation else 0.0,
         )
         assert len(c) == K.N_CONST  # the layout of kernels.C_*
         self._c = np.array(c, dtype=np.float64)

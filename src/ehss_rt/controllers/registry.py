@@ -63,6 +63,14 @@ class ProposedTuned(Proposed):
     name = "proposed-tuned"
 
 
+class ProposedRobust(Proposed):
+    """The proposed controller (11)-(40) with a whole gain set, robust-adaptive options
+    included, found by `ehss-rt tune --robust` over a plant family
+    (docs/robust-control.md)."""
+
+    name = "proposed-robust"
+
+
 REGISTRY: dict[str, type[Controller]] = {
     "pid": PID,
     "pid-tuned": PIDTuned,
@@ -72,6 +80,7 @@ REGISTRY: dict[str, type[Controller]] = {
     "nn-tuned": NNTuned,
     "proposed": Proposed,
     "proposed-tuned": ProposedTuned,
+    "proposed-robust": ProposedRobust,
     "sysid": Sysid,  # the identification experiment (ehss-rt identify), not a tracking law
 }
 # gains.NAMES is this registry's key list for importers that must not load the laws
@@ -87,7 +96,7 @@ def make_controller(name: str, config: Config, dt: float) -> Controller:
     section = SECTION[name]
     if name in TUNED:
         key, fields = TUNED[name]
-        rig_tuned = getattr(cfg.tuned, key)  # this rig's, else the paper plant's
+        rig_tuned = getattr(cfg.tuned, key, None)  # this rig's, else the paper plant's
         if rig_tuned is not None:
             tuned = rig_tuned.model_dump()
             source = f"tuned ([controller.tuned.{key}], made by: {cfg.tuned.made_by or '?'})"
