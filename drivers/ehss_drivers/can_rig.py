@@ -12,10 +12,12 @@ One period (CANopen-style synchronous cycle):
 
 Freshness: a sample is fresh only when every sensor frame of this period came with this
 period's counter, once. Missing, late (an older counter), repeated and out-of-order
-frames make the period stale (``Measurement.fresh = False``); ``stale_limit`` stale periods
-in a row, ``reject_limit`` rejected frames within ``reject_window`` periods, bus errors,
-bus-off, a lost heartbeat and an EMCY from the valve or sensor raise ``RigError`` once, at
-onset (the loop latches it as a fault). Persistent conditions also keep the sample
+frames make the period stale (``Measurement.fresh = False``): the driver reports each
+period's freshness, and the supervisor alone decides how many stale periods are a fault
+(``max_stale_periods``, the start-up grace). Device conditions are the driver's:
+``reject_limit`` rejected frames within ``reject_window`` periods, bus errors, bus-off, a
+lost heartbeat and an EMCY from the valve or sensor raise ``RigError`` once, at onset
+(the loop latches it as a fault). Persistent conditions also keep the sample
 stale and set driver status bits, so a reset while they last faults again. Nothing else
 raises out of ``read``/``write``: every bus exception becomes a counted error.
 """
@@ -36,10 +38,8 @@ from ehss_drivers.conditions import Conditions
 from ehss_drivers.options import CanRigOptions, parse_options
 from ehss_rt.loop import Histogram
 from ehss_rt.rig import Command, Measurement, Rig
-from ehss_rt.supervisor import SETTLED_PERIODS
 
 # Driver status bits in Measurement.status (the sensor's own 8 bits sit below).
-ST_STALE = 0x100
 ST_REJECTS = 0x200
 ST_BUS_ERROR = 0x400
 ST_BUS_OFF = 0x800
@@ -94,9 +94,7 @@ class CanRig(Rig):
         self._x = self._p1 = self._p2 = 0.0
         self._force = math.nan
         self._sensor_status = 0
-        self._consecutive_stale = 0
-        self._fresh_run = 0  # fresh periods in a row
-        self._settled = False  # SETTLED_PERIODS fresh in a row seen (supervisor.py)
+        self.last_missing = 0  # the frames (bits) the last stale period lacked
         self._rejects: deque[int] = deque(maxlen=self.opts.reject_limit)
         self._bus_errors: deque[int] = deque(maxlen=self.opts.bus_error_limit)
         self.cond = Conditions()
@@ -218,28 +216,12 @@ class CanRig(Rig):
             m.force = self._force if self.opts.use_force else math.nan
             self.rtt_us.add((t_done - t_sync) * 1e6)
             self.count["fresh_periods"] += 1
-            self._consecutive_stale = 0
-            self._fresh_run += 1
-            self._settled = self._settled or self._fresh_run >= SETTLED_PERIODS
-            self._active.discard("stale")
         else:
             self.count["stale_periods"] += 1
             missing = self._need & ~self._got
             self.count["frames_missing"] += bin(missing).count("1")
-            # until the sensors have settled the supervisor's startup_grace_s owns the wait
-            self._fresh_run = 0
-            if self._settled:
-                self._consecutive_stale += 1
-            if self._consecutive_stale >= self.opts.stale_limit:
-                self._raise_once(
-                    "stale",
-                    f"{self._consecutive_stale} stale periods in a row (stale_limit "
-                    f"{self.opts.stale_limit}); last missing sensor frames: "
-                    f"{self._missing_names(missing)}",
-                )
+            self.last_missing = missing  # 0: a repeated/suspect frame
         status = self._sensor_status
-        if self._consecutive_stale >= self.opts.stale_limit:
-            status |= ST_STALE
         blocking = False
         if self._bus_off:
             status |= ST_BUS_OFF
@@ -274,9 +256,6 @@ class CanRig(Rig):
         return ", ".join(
             f"{k[9:]} {v}" for k, v in self.count.items() if k.startswith("rejected_") and v
         )
-
-    def _raise_once(self, key: str, message: str) -> None:
-        self.cond.raise_once(key, message)
 
     def _queue(self, code: str, message: str) -> None:
         self.cond.queue(code, message)
@@ -415,7 +394,8 @@ class CanRig(Rig):
         d["periods"] = self.periods
         d["period_rtt_us"] = self.rtt_us.summary((50.0, 99.0))
         d["conditions"] = sorted(self._active | {f"emcy_{r}" for r in self._emcy})
-        d["settled"] = self._settled  # its stale_limit counts from here
+        d["last_missing"] = (self._missing_names(self.last_missing)  # last stale period's
+                             if self.count["stale_periods"] else "")
         d["bus"] = f"{self.opts.interface}:{self.opts.channel}"
         d["last_bus_error"] = self.last_bus_error
         return d

@@ -20,8 +20,11 @@ acknowledges a valve fault (rising edge of control word bit 3) and restarts node
 left NMT operational. The setpoint is effective only in ACTIVE: the valve itself ignores
 it elsewhere.
 
+Freshness: the driver flags each period's sample fresh or not; the supervisor alone
+decides how many stale periods are a fault (``max_stale_periods``, the start-up grace).
+
 Faults (``RigError`` once at onset, the loop latches them; the condition also keeps the
-sample not fresh while it lasts): stale periods, rejected frames, a valve fault state in
+sample not fresh while it lasts): rejected frames, a valve fault state in
 the status word, an EMCY with a non-zero code, a heartbeat missing or not
 "operational", a node's boot-up (it was reset), a state walk that does not complete.
 """
@@ -44,11 +47,9 @@ from ehss_drivers.conditions import Conditions
 from ehss_rt.errors import ServiceError
 from ehss_rt.loop import Histogram
 from ehss_rt.rig import Command, Measurement, Rig, RigError
-from ehss_rt.supervisor import SETTLED_PERIODS
 
 # Driver status bits in Measurement.status (0 = all good; the valve's status word is in
 # stats()["status_word"])
-ST_STALE = 0x100
 ST_REJECTS = 0x200
 ST_VALVE_FAULT = 0x400
 ST_HEARTBEAT = 0x1000
@@ -101,9 +102,6 @@ class CanopenRig(Rig):
         self._reset_edge = 0  # periods left with the fault-reset bit set
         self._reset_until = 0.0  # on_reset's grace ends (perf_counter), 0 = none
         self._have_sw = False  # a valve status word has arrived since open
-        self._consecutive_stale = 0
-        self._fresh_run = 0  # fresh periods in a row
-        self._settled = False  # SETTLED_PERIODS fresh in a row seen (supervisor.py)
         self._rejects: deque[int] = deque(maxlen=self.opts.reject_limit)
         self.cond = Conditions()
         self._active = self.cond.active
@@ -414,26 +412,11 @@ class CanopenRig(Rig):
             m.t = self._x_t - self._t0
             self.rtt_us.add((t_done - t_sync) * 1e6)
             self.count["fresh_periods"] += 1
-            self._consecutive_stale = 0
-            self._fresh_run += 1
-            self._settled = self._settled or self._fresh_run >= SETTLED_PERIODS
         else:
             self.count["stale_periods"] += 1
-            missing = _NEED & ~self._got
-            self.count["frames_missing"] += bin(missing).count("1")
-            # until the sensors have settled the supervisor's startup_grace_s owns the wait
-            self._fresh_run = 0
-            if self._settled:
-                self._consecutive_stale += 1
-            if self._consecutive_stale == self.opts.stale_limit:
-                names = [r for r, b in _BIT.items() if missing & b] or ["none (repeated)"]
-                self._queue("stale", f"{self._consecutive_stale} stale periods in a row "
-                            f"(stale_limit {self.opts.stale_limit}); missing TPDOs: "
-                            f"{', '.join(names)}")
+            self.count["frames_missing"] += bin(_NEED & ~self._got).count("1")
         status = 0  # any bit set is a fault for the supervisor: only conditions go here
         blocking = False
-        if self._consecutive_stale >= self.opts.stale_limit:
-            status |= ST_STALE
         # while a reset is being acknowledged (on_reset until the devices confirm, at most
         # reset_grace), the device conditions it clears do not block: their answers lag
         # the reset by a few periods and must not latch the fault again
@@ -495,7 +478,6 @@ class CanopenRig(Rig):
         d["periods"] = self.periods
         d["period_rtt_us"] = self.rtt_us.summary((50.0, 99.0))
         d["conditions"] = self.conditions()
-        d["settled"] = self._settled  # its stale_limit counts from here
         d["valve_state"] = self.valve_state
         d["status_word"] = self.status_word
         d["control_word"] = _LADDER[self._level]

@@ -1,6 +1,7 @@
-"""``[rig.options]`` of the CAN backend: which bus, the node ids, and the freshness and
-rejection limits. The same table is read by ``ehss-rt rig-emulator`` (it sits on the
-other end of the same bus), whose own settings live in ``[rig.options.emulator]``.
+"""``[rig.options]`` of the CAN backend: which bus, the node ids, and the rejection and
+heartbeat limits (freshness limits are the supervisor's: ``[supervisor]``). The same
+table is read by ``ehss-rt rig-emulator`` (it sits on the other end of the same bus),
+whose own settings live in ``[rig.options.emulator]``.
 """
 
 from __future__ import annotations
@@ -60,9 +61,6 @@ class BusOptions(BaseModel):
         None, gt=0, le=10.0, description="absolute wait [s]; overrides response_timeout "
         "(lock-step runs on a slow CPU)"
     )
-    stale_limit: int = Field(
-        5, ge=1, description="this many stale periods in a row is a fault (freshness limit)"
-    )
     reject_limit: int = Field(5, ge=1, description="rejected frames within reject_window ...")
     reject_window: int = Field(1000, ge=1, description="... periods: a fault")
     heartbeat_timeout_s: float = Field(
@@ -71,6 +69,17 @@ class BusOptions(BaseModel):
     emulator: dict[str, Any] = Field(
         default_factory=dict, description="read only by `ehss-rt rig-emulator`"
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_driver_freshness(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "stale_limit" in data:
+            raise ValueError(
+                "stale_limit is not a driver option: the supervisor alone judges freshness; "
+                "set [supervisor] max_stale_periods (stale periods in a row tolerated) "
+                "and startup_grace_s instead"
+            )
+        return data
 
     @model_validator(mode="after")
     def _udp_group(self) -> Self:
@@ -94,6 +103,12 @@ Opts = TypeVar("Opts", bound=BusOptions)
 
 def validate_options(model: type[Opts], options: dict[str, Any]) -> Opts:
     """Validate ``[rig.options]`` as `model`; a bad key is one ConfigError naming it."""
+    if "stale_limit" in options:  # the supervisor alone judges freshness
+        raise ConfigError(
+            "rig.options.stale_limit: not a driver option: freshness is the supervisor's; "
+            "set [supervisor] max_stale_periods (stale periods in a row tolerated) and "
+            "startup_grace_s instead"
+        )
     try:
         return model.model_validate(options)
     except ValidationError as exc:

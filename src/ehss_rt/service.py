@@ -66,7 +66,8 @@ class Service:
                 raise ConfigError(str(exc)) from None
             rig = cls.from_config(config)
         self.rig = rig
-        self.sup = Supervisor(config.supervisor, dt, rig, config.nominal)
+        self.sup = Supervisor(config.supervisor, dt, rig, config.nominal,
+                              config.loop.max_consecutive_overruns)
         self.period = dt  # [s]
         self.core = Period(config, dt, self.sup)
         self.telemetry = TelemetryRing()
@@ -176,6 +177,22 @@ class Service:
             time.sleep(0.0005)
         return True
 
+    def wait_keeping_time(self, timeout: float) -> str:
+        """Until the loop has kept time over one full timing window since start (an
+        activation at start: a cold process's first periods are late); '' then, else why
+        not after `timeout` s. Waits by polling plain attributes (loop thread untouched)."""
+        tk = self.sup.timing
+        deadline = time.monotonic() + timeout
+        while True:
+            why = tk.refusal()
+            if not why and self.k >= tk.window:
+                return ""
+            if not self.running:
+                return "the loop is not running"
+            if time.monotonic() > deadline:
+                return why or f"the loop ran {self.k} of the {tk.window} periods of a window"
+            time.sleep(0.02)
+
     # ================================================================ commands =====
     def call(self, op: str, args: dict | None = None, timeout: float = 1.0) -> dict:
         """Thread-safe; validation and builds here, the swap on the loop thread."""
@@ -226,7 +243,7 @@ class Service:
 
     # ================================================================ the period ===
     def _on_overruns(self, k: int, n: int) -> None:
-        if not self.sup.settled:  # a cold process's first periods, valve null: counted only
+        if not self.sup.overrun_run(k):  # not active, valve null: counted (health), no fault
             return
         self._trip(
             F_OVERRUNS,
@@ -243,6 +260,8 @@ class Service:
         wake = time.perf_counter()
         self.k = k
         self.t = t
+        lp, sup = self.loop, self.sup
+        sup.timing.observe(k, lp.overruns, lp.consecutive_overruns, sup.state == ACTIVE)
         try:
             comp = self._pipeline(k, t, wake)
         except Exception as exc:  # nothing raises out of the loop
@@ -402,6 +421,8 @@ class Service:
             "fault_counts": {FAULT_CODES[i]: n for i, n in enumerate(sup.fault_counts) if n and i},
             "suppressed_faults": sup.suppressed,
             "frozen_sensor_check": sup.motion_check,
+            "timing": sup.timing.summary(),
+            "freshness": sup.freshness(),
             "plant_us": self.plant_us.summary((50.0, 99.0)) if self._sim else None,
             "commands": {"applied": self.commands_applied, "refused": self.commands_refused},
             "rig_errors": sup.rig_errors,

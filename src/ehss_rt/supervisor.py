@@ -31,6 +31,18 @@ Fault reactions (CiA 408 FAULT_DISABLED / FAULT_HOLD):
   rig_write, stale, nonfinite_measurement, out_of_range, rig_status, internal) degrade a
   hold to null, and so does any later bad measurement while holding.
 
+Freshness has one owner, this module: a backend only flags each sample fresh or not
+(Measurement.fresh, seq) and reports its device conditions; the supervisor counts the
+stale run, decides when the sensors have settled (SETTLED_PERIODS fresh in a row, or the
+axis activated) and which limit applies (the start-up grace before, max_stale_periods
+after).
+
+Loop timing: an overrun run (max_consecutive_overruns late periods in a row) is the fault
+`overruns` only while ACTIVE, where a late command moves the axis. While INACTIVE (valve
+null) it is counted and shown in health, never latched: an idle service on a loaded
+machine needs no reset. Activation is refused (`not_keeping_time`) while the loop is not
+keeping time, as TimeKeeping defines from the recent periods.
+
 Host heartbeat: when a watchdog is armed (config or `set_host_watchdog`) and no heartbeat
 arrives for `timeout` seconds of loop time while ACTIVE, the fault `host_heartbeat`
 latches with `heartbeat_reaction` (default hold): the axis holds position and stays held
@@ -46,7 +58,7 @@ from typing import TYPE_CHECKING, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ehss_rt.errors import CodedError
+from ehss_rt.errors import CodedError, ServiceError
 from ehss_rt.plausibility import MotionPlausibility
 
 if TYPE_CHECKING:
@@ -161,6 +173,13 @@ class SupervisorConfig(BaseModel):
         "device or an emulator still coming up, a cold process's first periods; the valve "
         "is null meanwhile); then max_stale_periods applies",
     )
+    timing_window_s: float = Field(
+        1.0, gt=0.0, le=60.0,
+        description="activation is refused while the loop is not keeping time over the last "
+        "timing_window_s (at least 2 x max_consecutive_overruns periods): a run of "
+        "max_consecutive_overruns overruns in it, or more than half of its periods overran "
+        "(ehss_rt.supervisor.TimeKeeping)",
+    )
     host_heartbeat_timeout_s: float = Field(
         0.0, ge=0.0, le=3600.0, description="host watchdog armed at start; 0 = off"
     )
@@ -230,6 +249,99 @@ class SupervisorConfig(BaseModel):
         return self
 
 
+class TimeKeeping:
+    """Is the loop keeping time? Judged from the recent periods, for the activation gate.
+
+    The loop keeps time when, over the last `window` periods (timing_window_s, at least
+    2 x max_run), (1) no run of `max_run` (max_consecutive_overruns) overruns in a row
+    reached its end or is still going, the run that would fault an active axis, and
+    (2) at most half of them overran (a loop late every other period never makes such a
+    run, yet does not keep its rate). Overruns are also counted by state: those while
+    not ACTIVE (valve null) are shown in health and never latch.
+
+    Fed once per period by the service (`observe`, from the loop's counters) and at each
+    run of `max_run` (`run`); loop thread only, plain attributes for readers."""
+
+    __slots__ = (
+        "_last",
+        "_oldest",
+        "_ring",
+        "idle_overruns",
+        "idle_runs",
+        "k",
+        "last_run_k",
+        "max_run",
+        "period",
+        "run_now",
+        "window",
+    )
+
+    def __init__(self, period: float, max_run: int, window_s: float) -> None:
+        self.period = period
+        self.max_run = max_run
+        # at least 2 runs long (a run must fit in it), at most 100,000 periods (the ring)
+        self.window = min(max(2 * max_run, round(window_s / period)), 100_000)
+        self._ring = [0] * self.window  # the loop's overrun total at each recent period
+        self._last = 0  # the total at the last observe
+        self._oldest = 0
+        self.k = 0
+        self.run_now = 0  # overruns in a row up to the last period
+        self.last_run_k = -(1 << 62)  # period of the last run of max_run (none yet)
+        self.idle_overruns = 0  # overruns while not ACTIVE: counted, never latched
+        self.idle_runs = 0  # runs of max_run while not ACTIVE (an active axis faults)
+
+    def observe(self, k: int, total: int, in_a_row: int, active: bool) -> None:
+        """Period k starts; `total`/`in_a_row`: the loop's overrun counters so far."""
+        if total != self._last:
+            if not active:
+                self.idle_overruns += total - self._last
+            self._last = total
+        i = k % self.window
+        self._oldest = self._ring[i]  # the total `window` periods ago
+        self._ring[i] = total
+        self.k = k
+        self.run_now = in_a_row
+        if in_a_row >= self.max_run:
+            self.last_run_k = k - 1  # the run's latest late period
+
+    def run(self, k: int, active: bool) -> None:
+        """A run reached max_run overruns in a row at period k."""
+        self.last_run_k = max(self.last_run_k, k)
+        if not active:
+            self.idle_runs += 1
+
+    def in_window(self) -> int:
+        """Overruns over the last `window` periods (fewer periods early on)."""
+        return self._last - (self._oldest if self.k >= self.window else 0)
+
+    def refusal(self) -> str:
+        """'' while the loop keeps time, else why not (the activation's refusal)."""
+        w, ms = self.window, self.period * 1e3
+        on_time = self.k - 1 - self.last_run_k  # periods since the last run's last one
+        if self.run_now >= self.max_run or on_time < w:
+            ago = "now" if self.run_now >= self.max_run else f"{on_time} periods ago"
+            why = f"{self.max_run} overruns in a row (max_consecutive_overruns), {ago}"
+        elif 2 * self.in_window() > w:
+            why = f"{self.in_window()} of the last {w} periods overran"
+        else:
+            return ""
+        return (f"the loop is not keeping time: {why}; activation needs {w} periods "
+                f"({w * ms / 1e3:g} s at {ms:g} ms) with no run of {self.max_run} overruns "
+                f"and at most half of them late (health: timing)")
+
+    def summary(self) -> dict:
+        why = self.refusal()
+        return {
+            "keeping_time": not why,
+            "why_not": why or None,
+            "window_periods": self.window,
+            "overruns_in_window": self.in_window(),
+            "overruns_in_a_row": self.run_now,
+            "overruns_while_idle": self.idle_overruns,
+            "overrun_runs_while_idle": self.idle_runs,
+        }
+
+
 # a trip: (fault code, test that is True when it trips, message built only then)
 MeasurementTrip = tuple[int, Callable[["Measurement"], bool], Callable[["Measurement"], str]]
 ActiveTrip = tuple[int, Callable[[float, float], bool], Callable[[float, float], str]]
@@ -246,6 +358,7 @@ class Supervisor:
         period: float,
         rig: Rig | None = None,
         nominal: HydraulicParams | None = None,
+        max_consecutive_overruns: int = 10,
     ) -> None:
         self.cfg = cfg
         self.period = period
@@ -275,6 +388,7 @@ class Supervisor:
         self.settled = False
         self._fresh_run = 0
         self.grace_periods = max(cfg.max_stale_periods, round(cfg.startup_grace_s / period))
+        self.timing = TimeKeeping(period, max_consecutive_overruns, cfg.timing_window_s)
         self.x_lo = cfg.stroke_min - cfg.stroke_margin
         self.x_hi = cfg.stroke_max + cfg.stroke_margin
         self.p_lo, self.p_hi = cfg.pressure_min, cfg.pressure_max
@@ -318,6 +432,8 @@ class Supervisor:
         new = TRANSITIONS.get((self.state, event))
         if new is None:
             raise TransitionError(self.state, event)
+        if event == "activate" and (why := self.timing.refusal()):
+            raise ServiceError("not_keeping_time", why)  # before the rig's hook: no change
         rig = self.rig
         if rig is not None:
             if event == "activate":
@@ -497,6 +613,24 @@ class Supervisor:
             f"pressure p1={m.p1:.6g} Pa, p2={m.p2:.6g} Pa outside "
             f"[{self.p_lo:.6g}, {self.p_hi:.6g}]"
         )
+
+    def overrun_run(self, k: int) -> bool:
+        """A run of max_consecutive_overruns late periods ended at period k: True if it
+        is the `overruns` fault (ACTIVE: a late command moves the axis); while not
+        active it is counted (health: timing), never latched."""
+        active = self.state == ACTIVE
+        self.timing.run(k, active)
+        return active
+
+    def freshness(self) -> dict:
+        """The freshness judgement, for health."""
+        return {
+            "settled": self.settled,
+            "stale_in_a_row": self.stale,
+            "limit": self.cfg.max_stale_periods if self.settled else self.grace_periods,
+            "max_stale_periods": self.cfg.max_stale_periods,
+            "grace_periods": self.grace_periods,
+        }
 
     def heartbeat_expired(self, t: float) -> bool:
         return self.hb_timeout > 0.0 and t - self.hb_last > self.hb_timeout

@@ -4,10 +4,10 @@ udp_multicast inside a private network namespace the benchmark makes. A valve EM
 onto the bus latches rig_read, SIGKILL of the emulator latches stale, each reaches the
 null setpoint on the bus, and reset -> activate -> tracking works after the repair.
 
-A killed emulator is a correct detection when any of its independent detections
-latches: the supervisor's `stale` (after max_stale_periods = 3 tolerated), the driver's
-own freshness check `rig_read (stale)` (after stale_limit - 1 = 4) or a lost node
-heartbeat; which is first is a race of the 1 kHz loop under load. Nothing else is."""
+A killed emulator is a correct detection when the supervisor's `stale` latches (after
+max_stale_periods = 3 tolerated: the one judge of freshness) or a lost node heartbeat
+(a device condition of the driver) comes first. Nothing else is. The bench arms each
+try once: a try that could not be armed fails this test (nothing is retried)."""
 
 from __future__ import annotations
 
@@ -33,16 +33,16 @@ def test_can_fault_kinds_latch_reach_null_and_reset() -> None:
     assert set(rows) == {"can_valve_emcy", "emulator_killed"}
     assert rows["can_valve_emcy"]["detected_by"] == ["rig_read (emcy_valve)"]
     killed = rows["emulator_killed"]
-    assert set(killed["accepted"]) == {"stale", "rig_read (stale)",
-                                       "rig_read (heartbeat_lost_valve)",
+    assert set(killed["accepted"]) == {"stale", "rig_read (heartbeat_lost_valve)",
                                        "rig_read (heartbeat_lost_sensor)"}
     assert set(killed["detected_by"]) <= set(killed["accepted"]), killed
     # counted from the end of the window of the detection that fired
-    windows = {"stale": 3, "rig_read (stale)": 4}  # max_stale_periods, stale_limit - 1
+    windows = {"stale": 3}  # max_stale_periods
     # else a lost heartbeat: heartbeat_timeout_s 0.5 s at 100 Hz
     assert killed["window_periods"] == windows.get(killed["detected_by"][0], 50), killed
     for row in rows.values():
         assert row["path"] == "can (netns udp_multicast)"
+        assert row["tracking_before"] == 1, row["load_faults_before_injection"]
         assert row["tries"] == 1 and row["latched_every_time"], row
         assert row["safe_every_time"] and row["periods_to_safe_max"] is not None, row
         assert row["reset_ok"] == 1, row

@@ -159,21 +159,23 @@ def test_good_periods_are_fresh_and_scaled(node: Node, channel: str) -> None:
         rig.close()
 
 
-def test_missing_frames_are_stale_then_fault(node: Node, channel: str) -> None:
-    rig = make_rig(channel, stale_limit=3)
+def test_missing_frames_make_each_period_stale_and_raise_nothing(
+    node: Node, channel: str
+) -> None:
+    """The driver reports each period's freshness; how many stale periods in a row are
+    a fault is the supervisor's alone (max_stale_periods): no RigError, no status bit."""
+    rig = make_rig(channel)
     rig.open()
     try:
-        for _ in range(20):  # the driver's stale_limit counts once the sensors settled
-            cycle(rig, 10)
-            if rig.stats()["settled"]:
-                break
-        assert rig.stats()["settled"]
+        cycle(rig, 10)
         node.mode = "no_pressure"
-        res = cycle(rig, 5)
-        assert not any(f for f, _, _ in res)
-        codes = [c for _, _, c in res if c]
-        assert codes == ["stale"], res  # raised once at onset, not every period
-        assert rig.stats()["frames_missing"] >= 5
+        res = cycle(rig, 20)
+        assert not any(f for f, _, _ in res[1:]), res  # the first may race the switch
+        assert [c for _, _, c in res if c] == [], res
+        assert all(st == 0 for _, st, _ in res[1:]), res
+        s = rig.stats()
+        assert s["frames_missing"] >= 19 and s["last_missing"] == "pressure", s
+        assert "settled" not in s and "stale" not in s["conditions"], s
         node.mode = "good"
         res = cycle(rig, 5)
         assert res[-1][0] is True  # fresh again once the frames are back
@@ -181,16 +183,23 @@ def test_missing_frames_are_stale_then_fault(node: Node, channel: str) -> None:
         rig.close()
 
 
+def test_stale_limit_is_refused_with_the_supervisor_key() -> None:
+    with pytest.raises(ConfigError, match=r"rig\.options\.stale_limit: .*max_stale_periods"):
+        parse_options({"stale_limit": 5})
+
+
 @pytest.mark.parametrize("mode", ["old_counter", "repeated"])
 def test_late_and_repeated_counters_make_the_period_stale(
     node: Node, channel: str, mode: str
 ) -> None:
-    rig = make_rig(channel, stale_limit=1000)
+    rig = make_rig(channel)
     rig.open()
     try:
         cycle(rig, 3)
         node.mode = mode
-        res = cycle(rig, 6)
+        # 8 periods: a period's duplicate lands in the next one's drain (the last one's
+        # after the run) and the first may race the mode switch: >= 6 rejects, 5 fault
+        res = cycle(rig, 8)
         s = rig.stats()
         if mode == "old_counter":
             assert not any(f for f, _, _ in res), res
@@ -336,8 +345,8 @@ def test_missing_bus_or_interface_is_one_error_naming_the_key() -> None:
     rig = CanRig(parse_options({"interface": "no_such_interface"}))
     with pytest.raises(RigError, match=r"rig\.options\.interface"):
         rig.open()
-    with pytest.raises(ConfigError, match=r"rig\.options\.stale_limit"):
-        parse_options({"stale_limit": 0})
+    with pytest.raises(ConfigError, match=r"rig\.options\.reject_limit"):
+        parse_options({"reject_limit": 0})
 
 
 def test_udp_multicast_outside_a_private_netns_is_refused() -> None:

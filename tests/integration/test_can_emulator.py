@@ -142,12 +142,16 @@ def test_setpoint_timeout_drives_the_spool_to_fail_safe_and_faults(channel: str)
 def test_dropped_frames_make_stale_periods(channel: str) -> None:
     cfg = can_config(channel)
     with EmuThread(cfg, channel, {"drop_fraction": 1.0, "faults_after_s": 0.4}):
-        rig = open_rig(channel, heartbeat_timeout_s=0.0, stale_limit=3)
+        rig = open_rig(channel, heartbeat_timeout_s=0.0)
         try:
             assert periods(rig, 10) == []  # 0.2 s of good periods
-            codes = periods(rig, 20)  # frames dropped from 0.4 s on
-            assert codes == ["stale"]
-            assert rig.stats()["frames_missing"] >= 6
+            # frames dropped from 0.4 s on: each period is reported stale, and the
+            # driver raises nothing for it (how many are a fault is the supervisor's)
+            assert periods(rig, 20) == []
+            assert not rig.read().fresh
+            s = rig.stats()
+            assert s["stale_periods"] >= 6 and s["frames_missing"] >= 6, s
+            assert s["last_missing"] == "position, pressure", s
         finally:
             rig.close()
 
@@ -194,7 +198,7 @@ def test_delayed_sensor_frames_arrive_late_and_leave_periods_stale(channel: str)
     cfg = can_config(channel)
     # 15 ms late: beyond the 0.6 x 20 ms response window
     with EmuThread(cfg, channel, {"delay_s": 0.015, "faults_after_s": 0.3}):
-        rig = open_rig(channel, stale_limit=1000)
+        rig = open_rig(channel)
         try:
             periods(rig, 5)
             fresh0 = rig.count["fresh_periods"]

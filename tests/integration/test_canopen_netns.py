@@ -33,7 +33,7 @@ def write_config(tmp_path: Path, **emulator: Any) -> Path:
     data = {
         "rig": {"backend": "canopen",
                 "options": {"interface": "udp_multicast", "channel": UDP_MULTICAST_GROUP,
-                            "stale_limit": 20, "rpdo_timeout_ms": 500,
+                            "rpdo_timeout_ms": 500,
                             "heartbeat_timeout_s": 1.0, "emulator": emulator}},
         "loop": {"rate_hz": RATE},
         "supervisor": {"max_stale_periods": 20},

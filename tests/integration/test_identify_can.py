@@ -44,7 +44,7 @@ def test_identify_over_the_can_rig_emulator(netns: PrivateNetns, tmp_path: Path)
     cfg.write_text(tomli_w.dumps({
         "rig": {"backend": "can",
                 "options": {"interface": "udp_multicast", "channel": UDP_MULTICAST_GROUP,
-                            "stale_limit": 100, "reject_limit": 50,
+                            "reject_limit": 50,
                             "late_window": 64, "heartbeat_timeout_s": 5.0,
                             "emulator": {"time": "lockstep", "rx_timeout_s": 2.0}}},
         "loop": {"rate_hz": 200.0, "max_consecutive_overruns": 1000},

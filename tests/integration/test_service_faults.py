@@ -97,7 +97,12 @@ def test_stale_measurement_beyond_freshness() -> None:
 
 
 def test_consecutive_overruns_fault_and_isolated_one_does_not() -> None:
-    svc = make_service(FaultyRig, loop={"max_consecutive_overruns": 3})
+    """While ACTIVE a run of max_consecutive_overruns is the `overruns` fault; after the
+    reset the loop has not kept time within timing_window_s (10 s here: 10,000 lock-step
+    periods, far more than the calls below take), so activation is refused with the
+    reason until that many periods pass without such a run."""
+    svc = make_service(FaultyRig, loop={"max_consecutive_overruns": 3},
+                       supervisor={"timing_window_s": 10.0})
     try:
         _active_tracking(svc)
         # one slow period: counted, no fault
@@ -111,7 +116,20 @@ def test_consecutive_overruns_fault_and_isolated_one_does_not() -> None:
         at = svc.rig.arm("slow", slow_periods=10)
         f = _assert_latched(svc, "overruns", at + 2, lag=1)
         assert "3 consecutive overruns" in f["message"]
-        _assert_refused_then_reset(svc)
+        with pytest.raises(ServiceError) as ei:
+            svc.call("activate")
+        assert ei.value.code == "faulted"
+        assert svc.call("reset")["state"] == "inactive"
+        with pytest.raises(ServiceError) as ei:
+            svc.call("activate")
+        assert ei.value.code == "not_keeping_time", ei.value
+        assert "3 overruns in a row" in ei.value.message
+        assert svc.status()["state"] == "inactive"
+        timing = svc.health()["timing"]
+        assert not timing["keeping_time"] and timing["window_periods"] == 10_000
+        assert svc.wait_periods(10_000, timeout=60.0)
+        assert svc.health()["timing"]["keeping_time"]
+        assert svc.call("activate")["state"] == "active"
     finally:
         svc.stop()
 
@@ -232,5 +250,34 @@ def test_deactivate_nulls_the_valve_never_leaves_last_command() -> None:
         assert all(s == INACTIVE for s in cols["state"])
         assert svc.rig.safe_outputs == n0 + 1
         assert svc.rig._u == 0.0
+    finally:
+        svc.stop()
+
+
+def test_overruns_while_inactive_are_counted_in_health_never_latched() -> None:
+    """Idle is not a fault: the same 10-period stall that faults an active axis is, on
+    an inactive one (valve null), counted in health's `timing` and latches nothing; the
+    activation it refuses names the reason, and works once the loop keeps time."""
+    svc = make_service(FaultyRig, loop={"max_consecutive_overruns": 3},
+                       supervisor={"timing_window_s": 10.0})
+    try:
+        assert svc.wait_periods(50)
+        at = svc.rig.arm("slow", slow_periods=10)
+        assert wait_until(lambda: svc.k > at + 12)
+        assert svc.wait_periods(5)
+        st, h = svc.status(), svc.health()
+        assert st["state"] == "inactive" and st["fault"] is None, st["fault"]
+        assert h["faults"] == 0 and h["overruns"] >= 10, h["loop"]
+        t = h["timing"]
+        assert t["overruns_while_idle"] >= 10 and t["overrun_runs_while_idle"] >= 1, t
+        assert not t["keeping_time"] and "3 overruns in a row" in t["why_not"], t
+        with pytest.raises(ServiceError) as ei:
+            svc.call("activate")
+        assert ei.value.code == "not_keeping_time", ei.value
+        assert "3 overruns in a row" in ei.value.message, ei.value
+        assert svc.status()["state"] == "inactive"
+        assert svc.wait_periods(10_000, timeout=60.0)
+        assert svc.call("activate")["state"] == "active"
+        assert svc.health()["faults"] == 0
     finally:
         svc.stop()

@@ -8,6 +8,7 @@ import math
 import pytest
 
 from ehss_rt.config import ConfigError, config_from_dict
+from ehss_rt.errors import ServiceError
 from ehss_rt.rig import Measurement
 from ehss_rt.supervisor import (
     F_CONTROLLER,
@@ -189,3 +190,92 @@ def test_supervisor_config_errors_name_the_key(section: dict, key: str) -> None:
 def test_fault_codes_table() -> None:
     assert FAULT_CODES[0] == "none"
     assert len(set(FAULT_CODES)) == len(FAULT_CODES)
+
+
+def _idle_sup(max_run: int = 3, window_s: float = 0.01) -> Supervisor:
+    """A started (INACTIVE) supervisor at 1 kHz: window = max(2 x max_run, 10) periods."""
+    sup = Supervisor(SupervisorConfig(timing_window_s=window_s), 1e-3,
+                     max_consecutive_overruns=max_run)
+    sup.transition("start")
+    return sup
+
+
+def _feed(sup: Supervisor, k0: int, late: list[bool]) -> int:
+    """Feed the loop's counters as FixedRateLoop keeps them: period k0 + i overran if
+    late[i]; returns the next period. A run of max_run reports `overrun_run`."""
+    tk = sup.timing
+    total, in_a_row = tk._last, tk.run_now
+    k = k0
+    for over in late:
+        tk.observe(k, total, in_a_row, sup.state == ACTIVE)
+        if over:
+            total += 1
+            in_a_row += 1
+            if in_a_row == tk.max_run:
+                sup.overrun_run(k)
+        else:
+            in_a_row = 0
+        k += 1
+    tk.observe(k, total, in_a_row, sup.state == ACTIVE)
+    return k
+
+
+def test_overrun_runs_while_inactive_are_counted_not_latched() -> None:
+    sup = _idle_sup()
+    k = _feed(sup, 0, [True] * 5)  # a run of 3 (and 2 more) while inactive
+    assert sup.state == INACTIVE and sup.faults == 0
+    t = sup.timing.summary()
+    assert t["overruns_while_idle"] == 5 and t["overrun_runs_while_idle"] == 1
+    assert not t["keeping_time"] and "overruns in a row" in t["why_not"]
+    # activation refused with the reason, before the rig's hook; the state is unchanged
+    with pytest.raises(ServiceError) as ei:
+        sup.transition("activate")
+    assert ei.value.code == "not_keeping_time"
+    assert "3 overruns in a row (max_consecutive_overruns), now" in ei.value.message
+    assert sup.state == INACTIVE
+    # a window (10 periods) on time after the run: keeping time again, activation works
+    k = _feed(sup, k, [False] * 9)
+    assert "periods ago" in sup.timing.refusal()
+    k = _feed(sup, k, [False])
+    assert sup.timing.refusal() == ""
+    sup.transition("activate")
+    assert sup.state == ACTIVE
+
+
+def test_an_active_axis_keeps_the_overruns_fault() -> None:
+    sup = _idle_sup()
+    sup.transition("activate")
+    tk = sup.timing
+    tk.observe(0, 0, 0, True)
+    assert sup.overrun_run(0) is True  # the service trips F_OVERRUNS on True
+    assert tk.summary()["overrun_runs_while_idle"] == 0
+
+
+def test_every_other_period_late_is_not_keeping_time() -> None:
+    """No run of max_run ever, but more than half of the window late: refused."""
+    sup = _idle_sup(max_run=3)
+    k = _feed(sup, 0, [True, True, False] * 3 + [False])  # 6 of the last 10 periods late
+    assert sup.faults == 0 and sup.timing.last_run_k < 0
+    why = sup.timing.refusal()
+    assert why.startswith("the loop is not keeping time: 6 of the last 10 periods overran"), why
+    k = _feed(sup, k, [True, False] * 5)  # exactly half of the last 10: keeping time
+    assert sup.timing.refusal() == "", sup.timing.summary()
+
+
+def test_no_timing_evidence_offline_is_keeping_time() -> None:
+    """The offline runner drives no loop: no observation, never refused."""
+    sup = Supervisor(SupervisorConfig(), 1e-3)
+    sup.transition("start")
+    sup.transition("activate")
+    assert sup.state == ACTIVE
+
+
+def test_freshness_is_reported_with_its_limit() -> None:
+    sup = Supervisor(SupervisorConfig(max_stale_periods=3, startup_grace_s=0.05), 1e-3)
+    assert sup.freshness() == {"settled": False, "stale_in_a_row": 0, "limit": 50,
+                               "max_stale_periods": 3, "grace_periods": 50}
+    for k in range(1, 11):
+        sup.check(_m(k))
+    sup.check(_m(10))
+    assert sup.freshness()["settled"] and sup.freshness()["limit"] == 3
+    assert sup.freshness()["stale_in_a_row"] == 1

@@ -2,7 +2,8 @@
 service until stopped (SIGINT/SIGTERM) or for S seconds.
 
 Without --config the built-in defaults are used (the same as deploy/sim.toml: the
-simulated rig). With --activate the axis is activated at start and follows the configured
+simulated rig). With --activate the axis is activated at start, once the loop has kept
+time for one window (``[supervisor] timing_window_s``), and follows the configured
 ``[reference]``; otherwise it waits inactive (valve null) for a host to command it over
 the host link (``[channel]``, on unless ``enabled = false`` or --no-channel).
 On exit: valve null, rig closed, final statistics printed (JSON with --json).
@@ -95,7 +96,13 @@ def run(args: argparse.Namespace) -> int:
             if channel.insecure:
                 _log(channel.insecure)
             link_s["start"] = round(time.monotonic() - t_link, 3)
+        t_begin = time.monotonic()  # --duration counts from here, the wait below included
         if args.activate:
+            # activation at start waits until the loop has kept time for one window
+            # ([supervisor] timing_window_s): a cold process's first periods are late
+            why = svc.wait_keeping_time(10.0 + svc.sup.timing.window * svc.period)
+            if why:
+                _log(f"activate: still waiting for the loop to keep time: {why}")
             try:
                 svc.call("activate")
                 spec = cfg.reference.model_dump(exclude_none=True)
@@ -106,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
                 _log(f"active, tracking {cfg.reference.name}")
             except ServiceError as exc:
                 _log(f"activate refused: {exc}")
-        t_end = None if args.duration is None else time.monotonic() + args.duration
+        t_end = None if args.duration is None else t_begin + args.duration
         last = time.monotonic()
         while not stop.is_set():
             now = time.monotonic()

@@ -40,14 +40,10 @@ CAN_ERR_BUSOFF, CAN_ERR_RESTARTED = 0x040, 0x100  # linux/can/error.h (as can_ri
 
 # What is a correct detection of a fault: the fault latched, named as the table names it
 # (`detection`): the code, and for rig_read the driver condition that raised it. Frames
-# that stop coming are seen twice, independently: by the supervisor (`stale`, after
-# max_stale_periods tolerated) and by the driver's own freshness check (`rig_read
-# (stale)`, after stale_limit - 1 tolerated); a dead node also by its lost heartbeat.
-# Which one latches first is a race of the 1 kHz loop on a loaded machine (a late period
-# sees the next SYNC's answers missing too), and each is the right reaction to that
-# fault: either is accepted, each counted from the end of its own window. Any other code
-# is a wrong detection.
-MISSING = ("stale", "rig_read (stale)")
+# that stop coming are the supervisor's `stale` (after max_stale_periods tolerated: the
+# one judge of freshness); a dead node is also seen by its lost heartbeat (a device
+# condition of the driver), which may come first. Any other code is a wrong detection.
+MISSING = ("stale",)
 DEAD = (*MISSING, "rig_read (heartbeat_lost_valve)", "rig_read (heartbeat_lost_sensor)")
 # kind -> (how it is injected, accepted detections (the first is the usual one), window)
 CAN: dict[str, tuple[str, tuple[str, ...], str | None]] = {
@@ -77,14 +73,11 @@ def detection(code: str, message: str) -> str:
 
 
 # detections the loaded machine's timing makes at 1 kHz: sensor frames missing or late
-# (stale, the driver's stale), a late period (velocity spike of the real-time plant,
-# overruns), setpoints late at the valve (its own setpoint timeout, EMCY 0x8250)
-TIMING = ("stale", "rig_read (stale)", "velocity", "overruns")
+# (stale), a late period (velocity spike of the real-time plant, overruns), setpoints late
+# at the valve (its own setpoint timeout, EMCY 0x8250); the CAN fuzz attributes its
+# faults with these (bench/fuzz_can.py)
+TIMING = ("stale", "velocity", "overruns")
 SETPOINT_TIMEOUT = "rig.read raised RigError: emcy_valve: valve node emergency 0x8250"
-
-
-def is_timing(code: str, message: str) -> bool:
-    return detection(code, message) in TIMING or message.startswith(SETPOINT_TIMEOUT)
 
 
 def window_periods(label: str | None, cfg: Any) -> int:
@@ -94,8 +87,6 @@ def window_periods(label: str | None, cfg: Any) -> int:
     opts = parse_options(cfg.rig.options)
     if label == "stale":
         return int(cfg.supervisor.max_stale_periods)
-    if label == "rig_read (stale)":
-        return opts.stale_limit - 1
     if label is not None and label.startswith("rig_read (heartbeat_lost"):
         return round(opts.heartbeat_timeout_s / cfg.loop.period)
     return 0
@@ -267,7 +258,6 @@ class Trial:
         self.svc = self._service()
         self.client: Any = None
         self.after: str | None = None
-        self.reset_load_faults: list[str] = []
         self.tlm: Any = None
 
     def _emulator(self, flags: list[str]) -> subprocess.Popen[str]:
@@ -308,58 +298,45 @@ class Trial:
             self.tlm.recv(0.05)
 
     def track(self) -> bool:
-        """reset (if faulted) -> activate -> exp-sine -> tracking 1 s, no fault. A
-        timing fault (TIMING) latched in the middle of that sequence is not the reset
-        failing: it is listed in self.reset_load_faults and the sequence starts again
-        (up to 5 times); any other refusal is the reset failing."""
+        """reset (if faulted) -> activate -> exp-sine -> tracking arm_s, once. A refusal
+        is the sequence failing (self.error); a fault latched while tracking is kept in
+        self.after. Nothing is retried: a fault here is a finding, not machine load."""
         from ehss_rt.channel.client import ChannelError
 
         c = self.client
-        for _ in range(5):
-            try:
-                st = c.status()
-                if st["fault"] is not None:
-                    c.request("reset")
-                if c.status()["state"] != "active":
-                    c.request("activate")
-                c.request("load_trajectory", spec={"name": "exp-sine"}, duration=600.0,
-                          approach=True)
-                c.request("start", approach=True)
-                break
-            except ChannelError as exc:
-                self.error = str(exc)
-                f = c.status()["fault"]
-                if f is None or not is_timing(str(f["code"]), str(f["message"])):
-                    return False
-                self.reset_load_faults.append(f"{f['code']}: {f['message']}")
-                self.wait_clear(2.0)
-        else:
+        try:
+            if c.status()["fault"] is not None:
+                c.request("reset")
+            if c.status()["state"] != "active":
+                c.request("activate")
+            c.request("load_trajectory", spec={"name": "exp-sine"}, duration=600.0,
+                      approach=True)
+            c.request("start", approach=True)
+        except ChannelError as exc:
+            f = c.status()["fault"]
+            self.error = f"{exc}; fault {f}" if f is not None else str(exc)
             return False
         st = c.status()
         if not (st["state"] == "active" and st["reference"]["mode"] == "trajectory"):
             self.error = f"after start: state {st['state']}, fault {st['fault']}"
             return False
-        # then 1 s of tracking: a fault latched in it is counted apart (on this loaded
-        # machine the 1 kHz CAN loop sees load-made stale periods: bench soak)
         time.sleep(self.arm_s)
         f = c.status()["fault"]
         self.after = None if f is None else f"{f['code']}: {f['message']}"
         return True
 
-    def arm(self, tries: int = 20, until: float | None = None) -> bool:
-        """Tracking, fault-free for 1 s, before the injection (up to `tries` tries, each
-        done before the monotonic time `until`: a fault the emulator starts itself must
-        find the axis armed; a load-made fault before it is not the trial's; counted in
-        self.pre_faults)."""
+    def arm(self, until: float | None = None) -> bool:
+        """Tracking, fault-free for arm_s, before the injection: one attempt (done before
+        the monotonic time `until`: a fault the emulator starts itself must find the axis
+        armed). A try that is not armed is reported as such (pre_faults says why), never
+        run again."""
         self.pre_faults: list[str] = []
-        for _ in range(tries):
-            if until is not None and time.monotonic() + self.arm_s + 0.5 > until:
-                self.pre_faults.append("not armed before the emulator's fault started")
-                break
-            if self.track() and self.after is None:
-                return True
-            self.pre_faults.append(str(self.after or getattr(self, "error", "")))
-            self.wait_clear(2.0)
+        if until is not None and time.monotonic() + self.arm_s + 0.5 > until:
+            self.pre_faults.append("not armed before the emulator's fault started")
+            return False
+        if self.track() and self.after is None:
+            return True
+        self.pre_faults.append(str(self.after or getattr(self, "error", "")))
         return False
 
     def wait_answering(self, t: float, timeout: float = 20.0) -> bool:
@@ -481,7 +458,7 @@ def can_trial(kind: str, cfg_path: Path, cfg: Any, work: Path) -> dict[str, Any]
             "from_observable": frm, "after_window": None if frm is None else max(0, frm - w),
             "reset_ok": reset_ok, "reset_error": None if reset_ok
             else f"{getattr(tr, 'error', '')}; rig conditions before reset: {cond}",
-            "fault_in_1s_after_reset": after, "load_faults_at_reset": tr.reset_load_faults,
+            "fault_in_1s_after_reset": after,
             "lost": lost, "blackbox_file": None}
 
 
@@ -595,8 +572,6 @@ def child(spec: dict[str, Any]) -> int:
         # injection are fault trials; the others are counted (load-made faults) apart
         armed = [t for t in tries if t["tracking_before"]] or tries
         window = CAN[kind][2]
-        if window == "max_stale_periods":  # the window of the detection that fired
-            window = "max_stale_periods (stale) / stale_limit - 1 (rig_read (stale))"
         row = summarise(kind, armed, window)
         row["tries_run"] = len(tries)
         row["path"] = "can (netns udp_multicast)"
@@ -607,8 +582,6 @@ def child(spec: dict[str, Any]) -> int:
                                   if t.get("latched") not in t["accepted"]})
         row["faults_in_1s_after_reset"] = [t["fault_in_1s_after_reset"] for t in tries
                                            if t.get("fault_in_1s_after_reset")]
-        row["load_faults_at_reset"] = [f for t in tries
-                                       for f in t.get("load_faults_at_reset", [])]
         row["reset_errors"] = sorted({str(t["reset_error"]) for t in tries
                                       if not t["reset_ok"]})
         if kind == "service_killed":

@@ -24,7 +24,7 @@ Attribution (the 1 kHz loop on a loaded machine makes faults of its own, frames 
 came late). The fuzz frames are sent in chunks (500 frames, or one slow reject); the
 fault state and the driver's counters are read after each. A fault latched in a chunk
 of a must-not class counts as TIMING-MADE, apart from the target, only when both hold:
-(a) its detection is one of TIMING (`stale` / `rig_read (stale)`: sensor frames missing
+(a) its detection is one of TIMING (`stale`: sensor frames missing
 or late; `velocity` / `overruns`: a late period; the valve's own setpoint timeout EMCY
 0x8250: setpoints late), and (b) the driver took none of that chunk's frames for a
 sensor frame: no reject or repeated-frame count beyond what the chunk's frames are

@@ -271,6 +271,7 @@ ERROR_CODES: dict[str, str] = {
     "no_trajectory": "start with nothing loaded",
     "faulted": "activate while a fault is latched: reset first",
     "no_measurement": "activate without a good measurement to start from",
+    "not_keeping_time": "activate while the loop is not keeping time (health: timing)",
     "not_running": "the service's loop is not running",
     "unknown_op": "an operation the service does not know",
     "bad_transition": "a lifecycle event the supervisor's transition table refuses",
