@@ -34,13 +34,25 @@ def netns() -> Iterator[PrivateNetns]:
     assert ns.name not in r.stdout  # deleted
 
 
-def write_config(tmp_path: Path, stale_limit: int = 5, **emulator: Any) -> Path:
+# Limits sized for this harness: two processes on a shared, loaded 2-core host, where
+# either is descheduled for tens of ms at times (README "Soak": > 5 ms ~23 times in 30 s;
+# 50-100 ms seen with the host suite running beside). The tracking test is about function
+# across processes, so its limits tolerate 0.25 s of stale periods or overruns and a
+# lost heartbeat after 2 s; the kill test keeps the rig's default freshness limit.
+TOLERANT = {"max_stale_periods": 50, "max_consecutive_overruns": 50, "heartbeat_timeout_s": 2.0}
+
+
+def write_config(tmp_path: Path, max_stale_periods: int = 5,
+                 max_consecutive_overruns: int = 10, heartbeat_timeout_s: float = 0.5,
+                 **emulator: Any) -> Path:
     data = {
         "rig": {"backend": "can",
                 "options": {"interface": "udp_multicast", "channel": UDP_MULTICAST_GROUP,
-                            "stale_limit": stale_limit, "emulator": emulator}},
-        "loop": {"rate_hz": RATE},
-        "supervisor": {"max_stale_periods": stale_limit},
+                            "heartbeat_timeout_s": heartbeat_timeout_s,
+                            "emulator": {"rx_timeout_s": 2 * heartbeat_timeout_s,
+                                         **emulator}}},
+        "loop": {"rate_hz": RATE, "max_consecutive_overruns": max_consecutive_overruns},
+        "supervisor": {"max_stale_periods": max_stale_periods},
         "controller": {"name": "pid", "observer_bandwidth": 100.0},
         "reference": {"name": "exp-sine", "params": {"frequency": 0.5}},
         "channel": {"enabled": False},
@@ -72,19 +84,8 @@ def run_pair(ns: PrivateNetns, cfg: Path, seconds: float, *emu_flags: str) -> tu
 def test_serve_tracks_against_rig_emulator_in_another_process(
     netns: PrivateNetns, tmp_path: Path
 ) -> None:
-    # This test is about function across two processes, not timing: on a loaded 2-core
-    # machine either process can be descheduled for tens of ms, so the freshness limit is
-    # 100 ms here (20 periods at 200 Hz). The kill test below keeps the default limits.
-    # Even so, this VM's scheduler stalls a process for >5 ms ~23 times in 30 s (README
-    # "Soak"): a run that latched a freshness fault (stale frames, a lost heartbeat) is
-    # run once more, and the function must show in a clean run.
-    for _ in range(2):
-        final, emu_err = run_pair(netns, write_config(tmp_path, stale_limit=20), 4.0)
-        h = final["health"]
-        # a freshness fault may also have latched before `--activate` reset it (then the
-        # final status shows none): the fault counts say which kind it was
-        if h["faults"] == 0 or not set(h["fault_counts"]) <= {"stale", "rig_read"}:
-            break
+    final, emu_err = run_pair(netns, write_config(tmp_path, **TOLERANT), 4.0)
+    h = final["health"]
     assert h["faults"] == 0, (h["fault_counts"], final["status"].get("fault"))
     assert "rig-emulator: ready on udp_multicast" in emu_err
     rig = h["rig"]
@@ -100,8 +101,8 @@ def test_killing_the_emulator_faults_the_loop(netns: PrivateNetns, tmp_path: Pat
     final, _ = run_pair(netns, write_config(tmp_path), 3.0, "--die-after-s", "1.5")
     h = final["health"]
     # one latched fault: the supervisor's freshness limit (max_stale_periods stale periods
-    # in a row) or the driver's own (stale_limit / heartbeat lost), whichever comes first
+    # in a row); a lost heartbeat (0.5 s) comes 100 periods later
     assert h["faults"] == 1, h["fault_counts"]
-    assert set(h["fault_counts"]) <= {"stale", "rig_read"}, h["fault_counts"]
+    assert set(h["fault_counts"]) == {"stale"}, h["fault_counts"]
     assert h["rig"]["stale_periods"] > 3
     assert final["status"]["u"] == 0.0  # valve null after the fault

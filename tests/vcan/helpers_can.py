@@ -27,8 +27,53 @@ from ehss_rt.procs import EHSS_RT
 from ehss_rt.service import Service
 
 ROOT = Path(__file__).resolve().parents[2]
-VCAN_TOML = ROOT / "deploy" / "vcan.toml"
+DEPLOY_VCAN_TOML = ROOT / "deploy" / "vcan.toml"
 START_TIMEOUT_S = 120.0
+
+# Limits sized for the harness, not for a rig. The suite checks function (frames, codes,
+# values, reactions) inside a QEMU/TCG guest on a shared 2-core host: there one
+# python-can frame costs ~1 ms of emulated CPU, and the guest as a whole stalls for
+# hundreds of ms when the host is busy (measured: the suite passed 14/14 on a quiet
+# machine, and failed on `10 consecutive overruns` = 500 ms at 20 Hz with other work at
+# load ~1). With the rig's limits such a stall is a real, latched fault that says nothing
+# about the CAN function under test, so the suite's configs (the deploy files plus
+# these) tolerate 3 s of overruns and 1 s of stale periods, and the emulated devices' own
+# setpoint deadlines are 3 s. A test about a limit reads it from the config it runs.
+HARNESS: dict[str, dict[str, Any]] = {
+    "loop": {"max_consecutive_overruns": 60},  # 3 s at 20 Hz
+    "supervisor": {"max_stale_periods": 20},  # 1 s at 20 Hz
+}
+HARNESS_RIG = {
+    "can": {"emulator": {"rx_timeout_s": 3.0}, "heartbeat_timeout_s": 3.0},
+    "canopen": {"rpdo_timeout_ms": 3000, "heartbeat_timeout_s": 3.0},
+}
+_harness_files: dict[Path, Path] = {}
+
+
+def harness_toml(src: Path) -> Path:
+    """`src` (a deploy config) with the HARNESS limits, written once per session; the
+    emulator and the service read the same file."""
+    if src not in _harness_files:
+        import tomllib
+
+        import tomli_w
+
+        data = tomllib.loads(src.read_text())
+        for section, values in HARNESS.items():
+            data.setdefault(section, {}).update(values)
+        opts = data["rig"].setdefault("options", {})
+        for key, value in HARNESS_RIG[data["rig"]["backend"]].items():
+            if isinstance(value, dict):
+                opts.setdefault(key, {}).update(value)
+            else:
+                opts[key] = value
+        out = Path(tempfile.mkdtemp(prefix="ehss-vcan-")) / f"harness-{src.name}"
+        out.write_text(tomli_w.dumps(data))
+        _harness_files[src] = out
+    return _harness_files[src]
+
+
+VCAN_TOML = harness_toml(DEPLOY_VCAN_TOML)
 
 # candump -L line: "(1702500000.123456) vcan0 183#393000000700"
 _LOG_LINE = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-F]{3}|[0-9A-F]{8})#([0-9A-F]*)$")
@@ -39,7 +84,8 @@ def vcan_config() -> Config:
 
 
 class Emulator:
-    """`ehss-rt rig-emulator --config deploy/vcan.toml [flags]` in its own process."""
+    """`ehss-rt rig-emulator --config <deploy/vcan.toml + HARNESS> [flags]`, its own
+    process."""
 
     def __init__(self, *flags: str, config: Path = VCAN_TOML) -> None:
         self.proc = subprocess.Popen(
@@ -116,27 +162,17 @@ def wait_fresh(svc: Service, n: int = 5, timeout: float = 60.0) -> None:
     wait_for(lambda: rig.count["fresh_periods"] >= n, timeout, f"{n} fresh CAN periods")
 
 
-def settle(svc: Service, timeout: float = 60.0, tries: int = 3, clean: int = 20) -> None:
-    """Until the loop runs clean: the emulator answers, no fault latched.
-
-    Under TCG the first periods after start (and a caller thread importing modules over
-    9p, holding the GIL) can go stale or let the valve's setpoint timeout expire: those
-    are real, latched faults of a slow start, so the test resets them once the rig
-    answers again and then requires a clean loop: `clean` fresh periods with no fault
-    (1 s at 20 Hz: with the supervisor's start-up grace no fault latches in the first
-    periods, and 5 had let a test start inside the start's stalls), at most `tries`
-    times (a slow start on a loaded host can stall more than once)."""
+def settle(svc: Service, timeout: float = 60.0, clean: int = 20) -> None:
+    """Until the loop runs clean: the emulator answers, no rig condition, then `clean`
+    fresh periods (1 s at 20 Hz) with no fault. A fault latched meanwhile fails the test
+    with its message: it is never reset and tried again (HARNESS sizes the limits)."""
     wait_fresh(svc, 5, timeout)
     rig = svc.rig
-    for _ in range(tries):
-        wait_for(lambda: not rig.stats()["conditions"], timeout, "rig conditions to clear",
-                 lambda: rig.stats()["conditions"])
-        if fault_code(svc) is not None:
-            svc.call("reset", timeout=30)
-        n = rig.count["fresh_periods"]
-        wait_fresh(svc, n + clean, timeout)
-        if fault_code(svc) is None:
-            return
+    wait_for(lambda: not rig.stats()["conditions"], timeout, "rig conditions to clear",
+             lambda: rig.stats()["conditions"])
+    assert fault_code(svc) is None, svc.status()["fault"]
+    n = rig.count["fresh_periods"]
+    wait_fresh(svc, n + clean, timeout)
     assert fault_code(svc) is None, svc.status()["fault"]
 
 

@@ -1,17 +1,27 @@
 """The CANopen backend on real SocketCAN (vcan0, in the VM): the service with the canopen
 library as NMT master and SYNC producer in this process, `ehss-rt rig-emulator --profile
 canopen` (three LocalNodes from the shipped EDS) in another, at the 20 Hz of
-deploy/vcan-canopen.toml. candump and cansend (can-utils) sit on the same bus."""
+deploy/vcan-canopen.toml, with the suite's harness limits (helpers_can.HARNESS: why).
+candump and cansend (can-utils) sit on the same bus. Nothing is retried: a fault that
+latches where the test does not inject one fails it with its message."""
 
 from __future__ import annotations
 
 import collections
-import time
 
 import pytest
 from ehss_drivers import cia
 from ehss_drivers.canopen_rig import CanopenRig
-from helpers_can import ROOT, Candump, cansend, emulator, fault_code, service, wait_for
+from helpers_can import (
+    ROOT,
+    Candump,
+    cansend,
+    emulator,
+    fault_code,
+    harness_toml,
+    service,
+    wait_for,
+)
 
 from ehss_rt.config import Config, load_config
 from ehss_rt.rig import RigError
@@ -19,7 +29,7 @@ from ehss_rt.service import Service
 
 pytestmark = pytest.mark.vcan
 
-TOML = ROOT / "deploy" / "vcan-canopen.toml"
+TOML = harness_toml(ROOT / "deploy" / "vcan-canopen.toml")
 TRACK_S = 12.0
 FAULT_TIMEOUT_S = 60.0
 
@@ -34,30 +44,23 @@ def cfg() -> Config:
 
 
 def clean(svc: Service, timeout: float = 60.0) -> None:
-    """Until the loop runs clean (a slow TCG start may latch a stale fault: reset it)."""
+    """Until the loop runs clean: fresh periods, no rig condition, no fault latched."""
     rig = svc.rig
     wait_for(lambda: rig.count["fresh_periods"] >= 5, timeout, "5 fresh periods")
-    wait_for(lambda: not rig.conditions(), timeout, "rig conditions to clear")
-    if fault_code(svc) is not None:
-        svc.call("reset", timeout=30)
+    wait_for(lambda: not rig.conditions(), timeout, "rig conditions to clear",
+             lambda: rig.conditions())
     n = rig.count["fresh_periods"]
     wait_for(lambda: rig.count["fresh_periods"] >= n + 5, timeout, "5 more fresh periods")
     assert fault_code(svc) is None, svc.status()["fault"]
 
 
-def activate(svc: Service, tries: int = 3) -> None:
-    """activate, then until the valve is in DEVICE MODE ACTIVE. A stale period run under
-    TCG (a descheduled process) latches a fault and puts the valve in HOLD: reset and
-    try again, at most `tries` times (each latched fault is counted in health)."""
-    for _ in range(tries):
-        clean(svc)
-        svc.call("activate", timeout=30)
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and fault_code(svc) is None:
-            if svc.rig.valve_state == "ACTIVE":
-                return
-            time.sleep(0.2)
-    pytest.fail(f"valve not ACTIVE after {tries} tries: {svc.rig.stats()}")
+def activate(svc: Service) -> None:
+    """activate, then until the valve is in DEVICE MODE ACTIVE (the state walk)."""
+    clean(svc)
+    svc.call("activate", timeout=30)
+    wait_for(lambda: svc.rig.valve_state == "ACTIVE" or fault_code(svc) is not None, 30,
+             "valve DEVICE MODE ACTIVE", lambda: svc.rig.valve_state)
+    assert fault_code(svc) is None, svc.status()["fault"]
 
 
 def test_bringup_tracking_candump_and_cansend_nmt_stop(
@@ -71,15 +74,12 @@ def test_bringup_tracking_candump_and_cansend_nmt_stop(
             svc.call("load_trajectory", {"spec": c.reference.model_dump(exclude_none=True)},
                      timeout=60)
             n = int(TRACK_S * rate)
-            for _attempt in range(3):  # a stale run under TCG latches: reset, again
-                activate(svc)
-                svc.call("start", timeout=30)
-                k0 = svc.status()["seq"]
-                wait_for(lambda k0=k0: svc.status()["seq"] - k0 >= n
-                         or fault_code(svc) is not None, TRACK_S * 10, f"{n} periods")
-                st = svc.status()
-                if st["state"] == "active" or fault_code(svc) != "stale":
-                    break
+            activate(svc)
+            svc.call("start", timeout=30)
+            k0 = svc.status()["seq"]
+            wait_for(lambda: svc.status()["seq"] - k0 >= n or fault_code(svc) is not None,
+                     TRACK_S * 10, f"{n} periods")
+            st = svc.status()
             assert st["state"] == "active", st["fault"]
             cols, _ = svc.telemetry.read(svc.telemetry.head - int(6 * rate), int(6 * rate))
             es, xs = cols["e"], cols["x"]
@@ -127,9 +127,12 @@ def test_valve_fault_emcy_reset_then_heartbeat_loss(
                   config=TOML), service(cfg()) as svc:
         clean(svc)
         rig = svc.rig
-        # the EMCY is a fault (whatever TCG latched before it, a fault is latched now)
+        # the EMCY is the fault that latches (the valve's status word may come with it)
         wait_for(lambda: "emcy_valve" in rig.conditions(), FAULT_TIMEOUT_S, "the valve EMCY")
         wait_for(lambda: fault_code(svc) is not None, 30, "a latched fault")
+        f = svc.status()["fault"]
+        assert f["code"] == "rig_read" and ("emcy_valve" in f["message"]
+                                            or "valve_fault" in f["message"]), f
         # the status word comes with the next TPDO: FAULT_DISABLED
         wait_for(lambda: rig.valve_state == "FAULT_DISABLED", 30, "status word FAULT_DISABLED")
         assert "valve_fault" in rig.conditions()
@@ -137,12 +140,13 @@ def test_valve_fault_emcy_reset_then_heartbeat_loss(
         svc.call("reset", timeout=30)  # control word bit 3 rising edge: EMCY 0000, DISABLED
         wait_for(lambda: rig.valve_state == "DISABLED", 60, "valve DISABLED")
         wait_for(lambda: "emcy_valve" not in rig.conditions(), 60, "EMCY cleared")
-        if fault_code(svc) is not None:
-            svc.call("reset", timeout=30)  # a stale run after the valve fault (TCG)
+        assert fault_code(svc) is None, svc.status()["fault"]  # the reset held
         # the emulator stops its heartbeats: the heartbeat consumer times out
         wait_for(lambda: any(k.startswith("heartbeat_lost_") for k in rig.conditions()), 90,
                  "the heartbeat timeout")
         wait_for(lambda: fault_code(svc) is not None, 30, "a latched fault")
+        f = svc.status()["fault"]
+        assert f["code"] == "rig_read" and "heartbeat_lost_" in f["message"], f
 
 
 def test_bringup_failures_are_one_clear_error(vcan_channel: str) -> None:

@@ -34,11 +34,12 @@ def _recv_matching(bus: can.BusABC, arbitration_id: int, timeout_s: float) -> ca
     return None
 
 
-def _capture_one(channel: str, send_once, timeout_s: float = 20.0) -> str:
+def _capture_one(channel: str, send_once, retries, timeout_s: float = 20.0) -> str:
     """Start `candump -L -n 1`, repeat send_once() until it has logged one frame.
 
-    candump gives no "ready" signal, so the sender repeats (every 0.2 s) until
-    candump's socket was bound in time to log a frame and exit.
+    candump gives no "ready" signal, so the sender repeats (every 0.2 s, within
+    timeout_s) until candump's socket was bound in time to log a frame and exit; each
+    repeat is counted in the suite's retry summary (`retries`).
     """
     dump = subprocess.Popen(
         ["candump", "-L", "-n", "1", channel],
@@ -48,10 +49,13 @@ def _capture_one(channel: str, send_once, timeout_s: float = 20.0) -> str:
     )
     try:
         deadline = time.monotonic() + timeout_s
+        sends = 0
         while dump.poll() is None and time.monotonic() < deadline:
             send_once()
+            sends += 1
             with contextlib.suppress(subprocess.TimeoutExpired):
                 dump.wait(timeout=0.2)
+        retries.count("send until candump has bound its socket (no ready signal)", sends - 1)
         if dump.poll() is None:
             pytest.fail(f"candump logged no frame on {channel} within {timeout_s} s")
         out, err = dump.communicate(timeout=5)
@@ -98,7 +102,7 @@ def test_smoke_python_can_socketcan_send_receive(vcan_channel: str) -> None:
 
 
 def test_smoke_candump_captures_cansend_and_python_can_sees_it(
-    vcan_channel: str, can_utils: dict[str, str]
+    vcan_channel: str, can_utils: dict[str, str], retries
 ) -> None:
     with can.Bus(interface="socketcan", channel=vcan_channel) as bus:
 
@@ -107,7 +111,7 @@ def test_smoke_candump_captures_cansend_and_python_can_sees_it(
                 [can_utils["cansend"], vcan_channel, "123#DEADBEEF"], check=True, timeout=10
             )
 
-        line = _capture_one(vcan_channel, cansend)
+        line = _capture_one(vcan_channel, cansend, retries)
         m = _LOG_LINE.match(line)
         assert m is not None, f"unexpected candump -L line: {line!r}"
         assert (m.group(2), m.group(3), m.group(4)) == (vcan_channel, "123", "DEADBEEF")
@@ -120,13 +124,13 @@ def test_smoke_candump_captures_cansend_and_python_can_sees_it(
 
 
 def test_smoke_candump_reads_python_can_frames(
-    vcan_channel: str, can_utils: dict[str, str]
+    vcan_channel: str, can_utils: dict[str, str], retries
 ) -> None:
     with can.Bus(interface="socketcan", channel=vcan_channel) as bus:
         frame = can.Message(
             arbitration_id=0x1ABCDE0F, data=bytes.fromhex("0011223344556677"), is_extended_id=True
         )
-        line = _capture_one(vcan_channel, lambda: bus.send(frame, timeout=1.0))
+        line = _capture_one(vcan_channel, lambda: bus.send(frame, timeout=1.0), retries)
     m = _LOG_LINE.match(line)
     assert m is not None, f"unexpected candump -L line: {line!r}"
     assert (m.group(3), m.group(4)) == ("1ABCDE0F", "0011223344556677")
