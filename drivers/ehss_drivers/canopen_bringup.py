@@ -187,6 +187,29 @@ def _wait_bootups(nodes: dict[str, _Node], network: canopen.Network, timeout: fl
                            "NMT reset communication (node missing, wrong node id or bit rate)")
 
 
+def _start(nodes: dict[str, _Node], timeout: float) -> None:
+    """NMT start, then (`timeout` > 0: heartbeats on) until each node's heartbeat says
+    operational: one sent before the node took the command still says pre-operational,
+    and the cyclic path would take it for a node that left operational."""
+    up = {role: threading.Event() for role in nodes}
+    for role, n in nodes.items():
+        n.node.nmt.add_heartbeat_callback(_on_state(up[role], cia.HB_OPERATIONAL))
+    for n in nodes.values():
+        n.node.nmt.send_command(cia.NMT_START)
+    for role, n in nodes.items():
+        if timeout and not up[role].wait(timeout):
+            raise RigError("nmt_start", f"{n.where()}: no operational heartbeat within "
+                           f"{timeout} s after NMT start")
+
+
+def _on_state(ev: threading.Event, want: int) -> Callable[[int], None]:
+    def seen(state: int) -> None:
+        if state == want:
+            ev.set()
+
+    return seen
+
+
 class _Pump(threading.Thread):
     """Feeds the bus to the library during bring-up (``Network.notify``, the library's
     entry for a caller-owned bus). Joined without a timeout before the cyclic path
@@ -227,8 +250,7 @@ def bring_up(bus: can.BusABC, opts: CanopenRigOptions) -> Axis:
             nodes[role] = _Node(role, network.add_node(dev.node_id, od), opts.sdo_timeout_s)
         _wait_bootups(nodes, network, opts.bootup_timeout_s)
         axis = _configure(nodes, opts)
-        for n in nodes.values():
-            n.node.nmt.send_command(cia.NMT_START)
+        _start(nodes, opts.bootup_timeout_s if opts.heartbeat_producer_ms else 0.0)
         return axis
     finally:
         pump.done.set()

@@ -420,6 +420,9 @@ class Service:
             "faults": sup.faults,
             "fault_counts": {FAULT_CODES[i]: n for i, n in enumerate(sup.fault_counts) if n and i},
             "suppressed_faults": sup.suppressed,
+            # the latest latched fault, kept past a reset and the stop (status shows a
+            # fault only while latched)
+            "last_fault": sup.fault_log[-1][1] if sup.fault_log else None,
             "frozen_sensor_check": sup.motion_check,
             "timing": sup.timing.summary(),
             "freshness": sup.freshness(),

@@ -32,20 +32,27 @@ START_TIMEOUT_S = 120.0
 
 # Limits sized for the harness, not for a rig. The suite checks function (frames, codes,
 # values, reactions) inside a QEMU/TCG guest on a shared 2-core host: there one
-# python-can frame costs ~1 ms of emulated CPU, and the guest as a whole stalls for
-# hundreds of ms when the host is busy (measured: the suite passed 14/14 on a quiet
-# machine, and failed on `10 consecutive overruns` = 500 ms at 20 Hz with other work at
-# load ~1). With the rig's limits such a stall is a real, latched fault that says nothing
-# about the CAN function under test, so the suite's configs (the deploy files plus
-# these) tolerate 3 s of overruns and 1 s of stale periods, and the emulated devices' own
-# setpoint deadlines are 3 s. A test about a limit reads it from the config it runs.
+# python-can frame costs ~1 ms of emulated CPU, and the guest as a whole stalls when the
+# host is busy (measured: the suite passed 14/14 on a quiet machine and failed on `10
+# consecutive overruns` = 500 ms at 20 Hz at load ~1; at load ~5 a run of this suite saw
+# 1 s without a fresh period, answers more than 8 SYNCs late rejected by counter, and an
+# emulated piston run into its end stop by the real-time plant integrating a stall with
+# the last command). Such a stall latches a real fault that says nothing about the CAN
+# function under test, so the suite runs the deploy configs plus:
+# - the emulators' plants in lock-step (one period per SYNC): a stall moves nothing;
+# - 3 s of overruns and of stale periods before a fault (60 periods at 20 Hz);
+# - answers up to 64 SYNCs late are late, not out of order (late_window, the maximum);
+# - device deadlines (heartbeat consumers, the valve's setpoint timeout) of 5 s.
+# A test about a limit reads it from the config it runs.
 HARNESS: dict[str, dict[str, Any]] = {
-    "loop": {"max_consecutive_overruns": 60},  # 3 s at 20 Hz
-    "supervisor": {"max_stale_periods": 20},  # 1 s at 20 Hz
+    "loop": {"max_consecutive_overruns": 60},
+    "supervisor": {"max_stale_periods": 60},
 }
-HARNESS_RIG = {
-    "can": {"emulator": {"rx_timeout_s": 3.0}, "heartbeat_timeout_s": 3.0},
-    "canopen": {"rpdo_timeout_ms": 3000, "heartbeat_timeout_s": 3.0},
+HARNESS_RIG: dict[str, dict[str, Any]] = {
+    "can": {"emulator": {"time": "lockstep", "rx_timeout_s": 5.0},
+            "heartbeat_timeout_s": 5.0, "late_window": 64},
+    "canopen": {"emulator": {"time": "lockstep"}, "rpdo_timeout_ms": 5000,
+                "heartbeat_timeout_s": 5.0},
 }
 _harness_files: dict[Path, Path] = {}
 

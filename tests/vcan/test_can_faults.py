@@ -41,7 +41,7 @@ def test_cansend_bad_sensor_frames_are_rejected_and_fault_the_loop(
             frame = _position_frame(b"\xff\xff\xff\x7f", rig.counter)
         else:
             # a counter 100 SYNCs old: neither this period's nor a late answer
-            # (late_window 8) for the next 150 periods (7.5 s), far longer than sending
+            # (late_window 64) until the counter wraps (156 periods, 7.8 s), far longer than sending
             frame = _position_frame(b"\x10\x00\x00\x00", rig.counter - 100)
         cansend(vcan_channel, frame, times=limit + 2)
         wait_for(lambda: fault_code(svc) is not None, FAULT_TIMEOUT_S, "a latched fault")
