@@ -5,7 +5,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 
-.PHONY: venv demo test test-host test-vcan lint typecheck compare clean
+.PHONY: venv demo test test-fast test-host test-vcan chromium lint typecheck compare clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -26,7 +26,18 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-test-host: $(STAMP)
+# The inner loop, under a minute: unit tests and the quick integration tests. Deselected
+# (docs/testing.md): `slow` (real processes, real-time runs, the browser), `netns`
+# (private network namespaces), `vcan` (the QEMU VM). `make test` runs them all.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow and not netns and not vcan" tests
+
+# Debian's chromium for the browser tests, installed as the vcan suite installs QEMU
+# (root + apt-get); otherwise the tests skip naming the command, or fail under CI=true.
+chromium:
+	@bash tests/browser/install-chromium.sh
+
+test-host: $(STAMP) chromium
 	$(BIN)/python -m pytest -m "not vcan" tests
 
 # vcan suite: on a host with vcan0 it runs directly; otherwise inside a throwaway QEMU VM.

@@ -40,9 +40,10 @@ heartbeat_timeout_s = 5.0
 
 def missing(reason: str) -> None:
     if os.environ.get("CI") == "true":
-        pytest.fail(f"{reason} (CI=true: the browser tests must run; .ci/run installs chromium "
-                    "and the Makefile the 'browser' extra)")
-    pytest.skip(reason)
+        pytest.fail(f"{reason} (CI=true: the browser tests must run; install it with "
+                    "`sudo apt-get install -y chromium`, which `make chromium` does as root, "
+                    "and the 'browser' extra with `make venv`)")
+    pytest.skip(f"{reason}; install it with `sudo apt-get install -y chromium`")
 
 
 def free_ports(n: int) -> list[int]:

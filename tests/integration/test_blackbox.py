@@ -11,6 +11,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import pytest
 from ehss_sim.sim_rig import SimRig
 
 from ehss_rt.blackbox import BlackBox, list_files
@@ -62,6 +63,7 @@ def _three_faults(blackbox: dict, look_late: bool = False) -> tuple[list[int], B
     return ks, box
 
 
+@pytest.mark.slow
 def test_each_latched_fault_leaves_a_bounded_file(tmp_path: Path) -> None:
     bb_dir = tmp_path / "bb"
     ks, box = _three_faults({"dir": str(bb_dir), "max_files": 2, "pre_s": 1.0, "post_s": 0.5})

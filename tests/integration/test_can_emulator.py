@@ -182,6 +182,7 @@ def test_lockstep_emulator_advances_one_period_per_sync(channel: str) -> None:
             rig.close()
 
 
+@pytest.mark.slow
 def test_stopped_heartbeats_fault_the_driver(channel: str) -> None:
     cfg = can_config(channel)
     with EmuThread(cfg, channel, {"stop_heartbeat_after_s": 0.3}):

@@ -151,6 +151,7 @@ def test_sdo_abort_during_mapping_names_the_object_and_abort_code(pair_factory):
     assert p.emu.stats()["nmt"]["valve"] == "pre-operational" and p.emu.cw == 0
 
 
+@pytest.mark.slow
 def test_missing_node_and_bad_identity_config(pair_factory):
     p = pair_factory(options={"nodes": {"pressure": {"node_id": 9}}})
     with pytest.raises(RigError) as ei:
@@ -192,6 +193,7 @@ def test_valve_fault_emcy_latches_and_reset_acknowledges_it(pair_factory):
     assert p.rig.count["fresh_periods"] > n  # fresh samples again (not blocked)
 
 
+@pytest.mark.slow
 def test_rpdo_deadline_and_nmt_stop_fault_the_axis(pair_factory):
     p = pair_factory(options={"rpdo_timeout_ms": 150})
     p.rig.open()

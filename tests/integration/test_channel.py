@@ -23,6 +23,7 @@ def link() -> Any:
         yield pair
 
 
+@pytest.mark.slow
 def test_hello_status_health_and_lossless_telemetry(link: Any) -> None:
     svc, srv = link
     with Client(srv.command_endpoint) as c, Telemetry(srv.telemetry_endpoint) as tlm:
@@ -108,6 +109,7 @@ def test_silent_commander_loses_claim_and_axis_holds(link: Any) -> None:
     assert svc.status()["state"] == "inactive"
 
 
+@pytest.mark.slow
 def test_heartbeating_commander_keeps_the_claim(link: Any) -> None:
     _, srv = link
     with Client(srv.command_endpoint) as a:
@@ -223,6 +225,7 @@ def test_a_req_socket_client_works_too(link: Any) -> None:
         s.close()
 
 
+@pytest.mark.slow
 def test_commander_without_explicit_heartbeats_keeps_the_loop_watchdog_fed(link: Any) -> None:
     svc, srv = link
     with Client(srv.command_endpoint) as a:

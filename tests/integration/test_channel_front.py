@@ -73,10 +73,12 @@ def _front_lost_while_tracking(svc: Any, srv: Any, sig: int) -> None:
     assert svc.status()["state"] == "inactive" and svc.health()["faults"] == 0
 
 
+@pytest.mark.slow
 def test_killed_front_is_a_lost_commander_and_comes_back(link: Any) -> None:
     _front_lost_while_tracking(*link, signal.SIGKILL)
 
 
+@pytest.mark.slow
 def test_hung_front_is_killed_and_replaced(link: Any) -> None:
     _front_lost_while_tracking(*link, signal.SIGSTOP)  # silent longer than 0.4 s
 
@@ -105,6 +107,7 @@ def test_in_process_requests_run_the_same_code() -> None:
         assert ch["request_front"] is None and ch["rejected_by_code"]["bad_msgpack"] == 1
 
 
+@pytest.mark.slow
 def test_a_killed_service_takes_its_front_along(tmp_path: Path) -> None:
     cfg = tmp_path / "serve.toml"
     cfg.write_text("[channel]\ncommand_port = 0\ntelemetry_port = 0\n")

@@ -47,6 +47,7 @@ def _no_fault(svc: Any) -> None:
     assert svc.running and h["faults"] == 0 and h["loop_error"] is None
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(data=st.binary(min_size=1, max_size=512))
 def test_random_bytes_are_answered(link: Any, data: bytes) -> None:
@@ -89,6 +90,7 @@ messages = st.fixed_dictionaries(
 )
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(msg=messages, extra=st.dictionaries(field_names, values, max_size=2))
 def test_valid_looking_messages_are_answered_once(link: Any, msg: dict[str, Any],

@@ -117,6 +117,7 @@ def test_fit_without_excitation_is_refused_and_writes_nothing(
     assert out.with_suffix(".csv").exists()  # the recording is kept to look at
 
 
+@pytest.mark.slow
 def test_identify_writes_a_config_that_serve_tune_and_simulate_take(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

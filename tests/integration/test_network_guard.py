@@ -37,6 +37,7 @@ def test_loopback_addresses_are_told_apart() -> None:
         assert not is_loopback(bind), bind
 
 
+@pytest.mark.slow
 def test_serve_refuses_a_network_bind_without_curve(tmp_path: Path) -> None:
     cfg = tmp_path / "open.toml"
     cfg.write_text('[channel]\nbind = "tcp://0.0.0.0"\ncommand_port = 0\ntelemetry_port = 0\n')
@@ -46,6 +47,7 @@ def test_serve_refuses_a_network_bind_without_curve(tmp_path: Path) -> None:
     assert "allow_insecure_network" in r.stderr
 
 
+@pytest.mark.slow
 def test_serve_refuses_a_server_secret_readable_by_others(tmp_path: Path) -> None:
     keys = keygen(tmp_path / "keys")
     secret = Path(keys["server_secret"])

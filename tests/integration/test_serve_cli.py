@@ -54,6 +54,7 @@ def _config(tmp_path: Path) -> Path:
     return p
 
 
+@pytest.mark.slow
 def test_serve_tracks_the_configured_reference(tmp_path: Path) -> None:
     cfg = _config(tmp_path)
     out = subprocess.run(
@@ -86,6 +87,7 @@ def test_serve_tracks_the_configured_reference(tmp_path: Path) -> None:
     assert "active, tracking exp-sine" in out.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signal_stops_cleanly_with_final_stats(tmp_path: Path, sig: signal.Signals) -> None:
     cfg = _config(tmp_path)
@@ -123,6 +125,7 @@ def test_signal_stops_cleanly_with_final_stats(tmp_path: Path, sig: signal.Signa
     assert set(final["health"]["fault_counts"]) <= {"overruns"}  # see above
 
 
+@pytest.mark.slow
 def test_bad_config_refused_naming_the_key(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text('[rig]\nbackend = "warp-drive"\n')
@@ -146,6 +149,7 @@ def test_bad_config_refused_naming_the_key(tmp_path: Path) -> None:
     assert len(out.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_rt_settings_reported_asked_and_granted(tmp_path: Path) -> None:
     cfg = tmp_path / "rt.toml"
     cfg.write_text(
@@ -170,6 +174,7 @@ def test_rt_settings_reported_asked_and_granted(tmp_path: Path) -> None:
     assert "sched asked SCHED_FIFO 10 granted" in out.stderr  # reported at start
 
 
+@pytest.mark.slow
 def test_bench_loop_prints_the_json_object() -> None:
     """Structure only: timing numbers are never asserted."""
     out = subprocess.run(

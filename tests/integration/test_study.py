@@ -54,6 +54,7 @@ def test_compare_json_shape(tmp_path: Path) -> None:
     assert all((tmp_path / "figs" / n).stat().st_size > 10_000 for n in pngs)
 
 
+@pytest.mark.slow
 def test_compare_table_on_stdout(tmp_path: Path) -> None:
     p = _ehss_rt("compare", "--suite", "exp", "--duration", "0.3", "--controllers",
                  "pid,proposed", cwd=tmp_path)  # fmt: skip

@@ -278,6 +278,7 @@ def test_parse_status_prefers_file_then_last_console_marker() -> None:
     assert harness.parse_status(None, "c\x1b[2JEHSS_VCAN_STATUS=2") == 2
 
 
+@pytest.mark.slow
 def test_junit_summary_of_a_real_pytest_run(tmp_path: Path) -> None:
     (tmp_path / "test_mix.py").write_text(
         "import pytest\n"
@@ -340,6 +341,7 @@ def test_run_suite_prints_skip_reason_when_no_vm_can_run(ci: str, expected_rc: i
     assert "vcan suite: SKIPPED: qemu-system-nonexistent not found" in r.stdout
 
 
+@pytest.mark.slow
 def test_vcan_tests_skip_with_exact_reason_on_this_host() -> None:
     if _host_has_vcan0():
         pytest.skip("this host has vcan0: nothing to skip")
