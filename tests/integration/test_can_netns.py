@@ -81,12 +81,12 @@ def _read_until(stream: Any, marker: str, timeout: float = 60.0) -> str:
     return seen
 
 
-def run_pair(ns: PrivateNetns, cfg: Path, seconds: float,
+def run_pair(ns: PrivateNetns, cfg: Path, seconds: float, *emu_flags: str,
              kill_when_active: bool = False) -> tuple[dict, str]:
-    """The emulator, then (once it is ready) `serve --activate` for `seconds`;
-    `kill_when_active`: SIGKILL of the emulator once serve says it is tracking."""
+    """The emulator (with `emu_flags`), then, once it is ready, `serve --activate` for
+    `seconds`; `kill_when_active`: SIGKILL of the emulator once serve is tracking."""
     emu = subprocess.Popen(
-        ns.cmd([*EHSS_RT, "rig-emulator", "--config", str(cfg), "--stats"]),
+        ns.cmd([*EHSS_RT, "rig-emulator", "--config", str(cfg), "--stats", *emu_flags]),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     svc = None

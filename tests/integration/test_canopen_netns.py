@@ -63,7 +63,9 @@ def test_serve_tracks_through_the_canopen_emulator(netns: PrivateNetns, tmp_path
 
 
 def test_valve_fault_and_emcy_fault_the_loop(netns: PrivateNetns, tmp_path: Path) -> None:
-    final, _ = run_pair(netns, write_config(tmp_path), 3.0, "--valve-fault-after-s", "2.0")
+    # the emulator's fault comes 6 s after its start: the service (started once the
+    # emulator is ready, then bring-up and one timing window) is up by then
+    final, _ = run_pair(netns, write_config(tmp_path), 8.0, "--valve-fault-after-s", "6.0")
     h = final["health"]
     assert h["faults"] == 1, h["fault_counts"]
     assert set(h["fault_counts"]) <= {"rig_read", "rig_status", "stale"}, h["fault_counts"]
