@@ -51,8 +51,9 @@ class Period:
         self.r = RefSample()
         self.ready = False  # the estimator has a good sample to start from
         self.x_good = 0.0  # last good measured position (hold target)
-        self.v_meas = 0.0  # dx/dt from consecutive samples and their rig timestamps
+        self.v_meas = 0.0  # dx/dt from consecutive fresh samples and their rig timestamps
         self.t_prev = 0.0
+        self.seq_prev = -1
 
     def observe(self, m: Measurement) -> None:
         """A good sample: the state estimate and the measured velocity."""
@@ -61,8 +62,11 @@ class Period:
         x3 = (m.p1 - m.p2) * self.A
         if self.ready:
             self.estimator.update(x, x3, s)
+            # a stale sample the supervisor tolerates repeats the last x under a new
+            # stamp: the velocity waits for the next fresh one and spans the whole gap
+            # (else the motion of a stale run would count as one period's)
             dtm = m.t - self.t_prev
-            if dtm > 0.0:
+            if m.fresh and m.seq != self.seq_prev and dtm > 0.0:
                 self.v_meas = (x - self.x_good) / dtm
                 self.t_prev = m.t
         else:
@@ -71,6 +75,7 @@ class Period:
             self.ready = True
             self.v_meas = 0.0
             self.t_prev = m.t
+        self.seq_prev = m.seq
         self.x_good = x
 
     def lost(self) -> None:

@@ -279,3 +279,22 @@ def test_freshness_is_reported_with_its_limit() -> None:
     sup.check(_m(10))
     assert sup.freshness()["settled"] and sup.freshness()["limit"] == 3
     assert sup.freshness()["stale_in_a_row"] == 1
+
+
+def test_velocity_spans_a_tolerated_stale_run() -> None:
+    """A stale sample the supervisor tolerates repeats the last x under a new stamp (a
+    CAN period whose frames were late): the measured velocity waits for the next fresh
+    sample and spans the whole gap. Counting the run's motion as one period's made
+    velocity trips of a slow harness (0.45-0.58 m/s in the vcan suite, reference at
+    3 mm/s)."""
+    from ehss_rt.period import Period
+
+    cfg = config_from_dict({"controller": {"name": "pid", "observer_bandwidth": 20.0}})
+    dt = 0.05
+    p = Period(cfg, dt, Supervisor(cfg.supervisor, dt))
+    p.observe(Measurement(t=0.0, seq=1, x=0.0, p1=10e6, p2=10e6))
+    for k in range(1, 10):  # 9 stale periods: the last sample repeated, new stamps
+        p.observe(Measurement(t=k * dt, seq=1, x=0.0, p1=10e6, p2=10e6, fresh=False))
+        assert p.v_meas == 0.0
+    p.observe(Measurement(t=10 * dt, seq=2, x=0.005, p1=10e6, p2=10e6))
+    assert p.v_meas == pytest.approx(0.005 / (10 * dt))  # 10 mm/s, not 100 mm/s

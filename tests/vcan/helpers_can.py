@@ -42,15 +42,11 @@ START_TIMEOUT_S = 120.0
 # - the emulators' plants in lock-step (one period per SYNC): a stall moves nothing;
 # - 3 s of overruns and of stale periods before a fault (60 periods at 20 Hz);
 # - answers up to 64 SYNCs late are late, not out of order (late_window, the maximum);
-# - device deadlines (heartbeat consumers, the valve's setpoint timeout) of 5 s;
-# - velocity_trip 2 m/s: the velocity is taken over the SYNCs' send stamps, and under
-#   TCG a late SYNC and an early next one are a fraction of a period apart (measured:
-#   0.45 and 0.58 m/s trips right after activation in 2 of 2 runs, the reference moving
-#   at 3 mm/s). The velocity trip is tested on the host (tests/integration).
+# - device deadlines (heartbeat consumers, the valve's setpoint timeout) of 5 s.
 # A test about a limit reads it from the config it runs.
 HARNESS: dict[str, dict[str, Any]] = {
     "loop": {"max_consecutive_overruns": 60},
-    "supervisor": {"max_stale_periods": 60, "velocity_trip": 2.0},
+    "supervisor": {"max_stale_periods": 60},
 }
 HARNESS_RIG: dict[str, dict[str, Any]] = {
     "can": {"emulator": {"time": "lockstep", "rx_timeout_s": 5.0},
