@@ -70,17 +70,6 @@ class BusOptions(BaseModel):
         default_factory=dict, description="read only by `ehss-rt rig-emulator`"
     )
 
-    @model_validator(mode="before")
-    @classmethod
-    def _no_driver_freshness(cls, data: Any) -> Any:
-        if isinstance(data, dict) and "stale_limit" in data:
-            raise ValueError(
-                "stale_limit is not a driver option: the supervisor alone judges freshness; "
-                "set [supervisor] max_stale_periods (stale periods in a row tolerated) "
-                "and startup_grace_s instead"
-            )
-        return data
-
     @model_validator(mode="after")
     def _udp_group(self) -> Self:
         if self.interface == "udp_multicast" and self.channel in ("can0", "vcan0"):
