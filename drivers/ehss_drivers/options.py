@@ -34,7 +34,7 @@ class NodeIds(BaseModel):
 
 class BusOptions(BaseModel):
     """The fields every CAN backend's ``[rig.options]`` has: the bus, the valve's scale,
-    the per-period wait and the freshness/rejection/heartbeat limits."""
+    the per-period wait and the rejection/heartbeat limits."""
 
     model_config = ConfigDict(extra="forbid")
 
