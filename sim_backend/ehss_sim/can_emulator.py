@@ -245,12 +245,10 @@ class CanEmulator:
 
     # ------------------------------------------------------------------ plant
     def _advance(self, now: float) -> None:
-        """Integrate the plant with the applied input up to `now` (or one period)."""
-        if self.opts.time == "lockstep":
-            self.plant.step(self.u_applied, self.period)
-            self.t_plant = now
-            return
-        dt = now - self.t_plant
+        """Integrate the plant with the applied input up to `now` (or one period), in
+        steps of at most max_step_s: one 50 ms RK4 step (lock-step at 20 Hz) is beyond
+        its stability limit for the plant's 74.8 rad/s and makes motion that is not."""
+        dt = self.period if self.opts.time == "lockstep" else now - self.t_plant
         h = self.opts.max_step_s
         step, u = self.plant.step, self.u_applied
         while dt > 1e-9:

@@ -209,3 +209,24 @@ def test_delayed_sensor_frames_arrive_late_and_leave_periods_stale(channel: str)
             assert s["fresh_periods"] - fresh0 < 20
         finally:
             rig.close()
+
+
+def test_lockstep_plant_at_a_slow_rate_integrates_in_small_steps(channel: str) -> None:
+    """At 20 Hz one lock-step period is 50 ms: one RK4 step that long is beyond its
+    stability limit for the plant's 74.8 rad/s (the piston ran off to 1e60 m in 20
+    periods). The emulator integrates it in max_step_s steps: the same motion as the
+    real-time path's, bounded."""
+    data = can_config(channel, time="lockstep").model_dump()
+    data["loop"]["rate_hz"] = 20.0
+    data["controller"]["observer_bandwidth"] = 20.0
+    cfg = config_from_dict(data)
+    emu = make_emulator(cfg, None, bus=can.Bus(interface="virtual", channel=channel))
+    try:
+        assert emu.period == pytest.approx(0.05)
+        emu.u_applied = 2.0
+        for _ in range(20):
+            emu._advance(0.0)
+        assert abs(emu.plant.y) < 0.15 and abs(emu.plant.v) < 0.3, (emu.plant.y, emu.plant.v)
+        assert emu.plant.t == pytest.approx(1.0)
+    finally:
+        emu.bus.shutdown()
