@@ -146,6 +146,9 @@ def run_experiment(
         )
         ring = svc.telemetry
         seq = ring.head
+        # the loop must have kept time for one window (a cold process's first periods
+        # are late): activation is refused until then
+        svc.wait_keeping_time(10.0 + svc.sup.timing.window * dt)
         try:
             svc.call("activate", timeout=5.0)
         except ServiceError as exc:  # e.g. a fault latched while the valve was at null
