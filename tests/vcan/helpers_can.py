@@ -39,20 +39,24 @@ START_TIMEOUT_S = 120.0
 # emulated piston run into its end stop by the real-time plant integrating a stall with
 # the last command). Such a stall latches a real fault that says nothing about the CAN
 # function under test, so the suite runs the deploy configs plus:
-# - the emulators' plants in lock-step (one period per SYNC): a stall moves nothing;
-# - 3 s of overruns and of stale periods before a fault (60 periods at 20 Hz);
+# - lock-step: the service's loop (loop time = k periods, no sleeping) and the
+#   emulators' plants (one period per SYNC), so a stall moves neither the reference nor
+#   the piston (a lock-step plant under a real-time loop tracked 7-11 mm off after
+#   stalls, in 2 of 2 runs);
+# - 3 s of overruns and of stale periods before a fault (60 periods of 50 ms);
 # - answers up to 64 SYNCs late are late, not out of order (late_window, the maximum);
+#   reject_window 1000 periods (lock-step periods are shorter than 50 ms of wall time);
 # - device deadlines (heartbeat consumers, the valve's setpoint timeout) of 5 s.
 # A test about a limit reads it from the config it runs.
 HARNESS: dict[str, dict[str, Any]] = {
-    "loop": {"max_consecutive_overruns": 60},
+    "loop": {"mode": "lockstep", "max_consecutive_overruns": 60},
     "supervisor": {"max_stale_periods": 60},
 }
 HARNESS_RIG: dict[str, dict[str, Any]] = {
     "can": {"emulator": {"time": "lockstep", "rx_timeout_s": 5.0},
-            "heartbeat_timeout_s": 5.0, "late_window": 64},
+            "heartbeat_timeout_s": 5.0, "late_window": 64, "reject_window": 1000},
     "canopen": {"emulator": {"time": "lockstep"}, "rpdo_timeout_ms": 5000,
-                "heartbeat_timeout_s": 5.0},
+                "heartbeat_timeout_s": 5.0, "reject_window": 1000},
 }
 _harness_files: dict[Path, Path] = {}
 

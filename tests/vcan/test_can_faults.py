@@ -40,9 +40,11 @@ def test_cansend_bad_sensor_frames_are_rejected_and_fault_the_loop(
             # raw 0x7fffffff = 2147 m: outside the DBC's [-1000, 1000] mm
             frame = _position_frame(b"\xff\xff\xff\x7f", rig.counter)
         else:
-            # a counter 100 SYNCs old: neither this period's nor a late answer
-            # (late_window 64) until the counter wraps (156 periods, 7.8 s), far longer than sending
-            frame = _position_frame(b"\x10\x00\x00\x00", rig.counter - 100)
+            # a counter just beyond late_window SYNCs old: neither this period's nor a
+            # late answer until the counter wraps (250 - late_window periods later: 186
+            # at the harness's 64), longer than sending takes
+            age = rig.opts.late_window + 6
+            frame = _position_frame(b"\x10\x00\x00\x00", rig.counter - age)
         cansend(vcan_channel, frame, times=limit + 2)
         wait_for(lambda: fault_code(svc) is not None, FAULT_TIMEOUT_S, "a latched fault")
         f = svc.status()["fault"]
