@@ -39,25 +39,43 @@ START_TIMEOUT_S = 120.0
 # emulated piston run into its end stop by the real-time plant integrating a stall with
 # the last command). Such a stall latches a real fault that says nothing about the CAN
 # function under test, so the suite runs the deploy configs plus:
-# - lock-step: the service's loop (loop time = k periods, no sleeping) and the
-#   emulators' plants (one period per SYNC), so a stall moves neither the reference nor
-#   the piston (a lock-step plant under a real-time loop tracked 7-11 mm off after
-#   stalls, in 2 of 2 runs);
+# - the emulators' plants in lock-step (one period per SYNC): a stall does not move
+#   the piston (the service's loop stays real-time: in lock-step it ran ahead of an
+#   emulator slowed by the guest and every period went stale, 61 in a row);
 # - 3 s of overruns and of stale periods before a fault (60 periods of 50 ms);
 # - answers up to 64 SYNCs late are late, not out of order (late_window, the maximum);
-#   reject_window 1000 periods (lock-step periods are shorter than 50 ms of wall time);
-# - device deadlines (heartbeat consumers, the valve's setpoint timeout) of 5 s.
+# - device deadlines (heartbeat consumers, the valve's setpoint timeout) of 5 s;
+# - tracking is judged on the periods the loop kept (on_time_errors).
 # A test about a limit reads it from the config it runs.
 HARNESS: dict[str, dict[str, Any]] = {
-    "loop": {"mode": "lockstep", "max_consecutive_overruns": 60},
+    "loop": {"max_consecutive_overruns": 60},
     "supervisor": {"max_stale_periods": 60},
 }
 HARNESS_RIG: dict[str, dict[str, Any]] = {
     "can": {"emulator": {"time": "lockstep", "rx_timeout_s": 5.0},
-            "heartbeat_timeout_s": 5.0, "late_window": 64, "reject_window": 1000},
+            "heartbeat_timeout_s": 5.0, "late_window": 64},
     "canopen": {"emulator": {"time": "lockstep"}, "rpdo_timeout_ms": 5000,
-                "heartbeat_timeout_s": 5.0, "reject_window": 1000},
+                "heartbeat_timeout_s": 5.0},
 }
+
+
+def on_time_errors(t: list[float], e: list[float], period: float,
+                   settle_s: float = 2.0) -> list[float]:
+    """The tracking errors of the samples that follow `settle_s` of periods on time.
+
+    After a stall the real-time loop re-phases (its time skips the missed deadlines)
+    while the lock-step plant has moved one period: the reference is ahead of the piston
+    until the controller catches up (measured 7-11 mm after guest stalls, in 2 of 2
+    runs). That is the harness's timing, not the loop's function: those samples, and the
+    settle_s after them, are left out."""
+    need = round(settle_s / period)
+    out, run = [], 0
+    for i in range(1, len(t)):
+        run = run + 1 if t[i] - t[i - 1] < 1.5 * period else 0
+        if run >= need:
+            out.append(e[i])
+    return out
+
 _harness_files: dict[Path, Path] = {}
 
 

@@ -42,7 +42,7 @@ def test_cansend_bad_sensor_frames_are_rejected_and_fault_the_loop(
         else:
             # a counter just beyond late_window SYNCs old: neither this period's nor a
             # late answer until the counter wraps (250 - late_window periods later: 186
-            # at the harness's 64), longer than sending takes
+            # at the harness's 64, 9.3 s), far longer than sending takes
             age = rig.opts.late_window + 6
             frame = _position_frame(b"\x10\x00\x00\x00", rig.counter - age)
         cansend(vcan_channel, frame, times=limit + 2)

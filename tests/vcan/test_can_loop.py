@@ -9,7 +9,16 @@ import collections
 import itertools
 
 import pytest
-from helpers_can import Candump, decode_log, emulator, service, settle, vcan_config, wait_for
+from helpers_can import (
+    Candump,
+    decode_log,
+    emulator,
+    on_time_errors,
+    service,
+    settle,
+    vcan_config,
+    wait_for,
+)
 
 pytestmark = pytest.mark.vcan
 
@@ -38,10 +47,14 @@ def test_closed_loop_tracks_and_candump_decodes_the_frames(
             assert st["state"] == "active", st["fault"]
             cols, _ = svc.telemetry.read(svc.telemetry.head - int(6 * rate), int(6 * rate))
             xs, es, us = cols["x"], cols["e"], cols["u"]
+            run, _ = svc.telemetry.read(svc.telemetry.head - n, n)  # the tracking
+            es = on_time_errors(run["t"], run["e"], 1.0 / rate)
             rig = svc.health()["rig"]
     finally:
         dump.stop()
     # --- the loop converged: it followed the 5 mm sine with a small error
+    # tracked the 5 mm sine with a small error, on the periods the loop kept
+    assert len(es) >= 2 * rate, f"the loop kept time for only {len(es)} periods of {n}"
     assert max(abs(e) for e in es) < 1.5e-3, max(abs(e) for e in es)
     assert max(xs) - min(xs) > 4e-3
     assert rig["fresh_periods"] > 0.8 * rig["periods"], rig

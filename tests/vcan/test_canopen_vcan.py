@@ -19,6 +19,7 @@ from helpers_can import (
     emulator,
     fault_code,
     harness_toml,
+    on_time_errors,
     service,
     wait_for,
 )
@@ -83,6 +84,8 @@ def test_bringup_tracking_candump_and_cansend_nmt_stop(
             assert st["state"] == "active", st["fault"]
             cols, _ = svc.telemetry.read(svc.telemetry.head - int(6 * rate), int(6 * rate))
             es, xs = cols["e"], cols["x"]
+            run, _ = svc.telemetry.read(svc.telemetry.head - n, n)  # the tracking
+            es = on_time_errors(run["t"], run["e"], 1.0 / rate)
             # a NMT stop of the valve from can-utils: its heartbeat says stopped, the loop
             # faults, the valve sits at its fail-safe; reset restarts it (NMT start)
             cansend(vcan_channel, "000#0202")
@@ -93,6 +96,8 @@ def test_bringup_tracking_candump_and_cansend_nmt_stop(
             wait_for(lambda: not svc.rig.conditions(), 60, "conditions to clear")
     finally:
         dump.stop()
+    # tracked the 5 mm sine with a small error, on the periods the loop kept
+    assert len(es) >= 2 * rate, f"the loop kept time for only {len(es)} periods of {n}"
     assert max(abs(e) for e in es) < 1.5e-3, max(abs(e) for e in es)
     assert max(xs) - min(xs) > 4e-3
     assert "nmt_valve" in stopped["conditions"], stopped
