@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
 from ehss_drivers.options import UDP_MULTICAST_GROUP
+from test_can_netns import _read_until
 
 from ehss_rt.procs import EHSS_RT
 
@@ -57,6 +58,10 @@ def test_identify_over_the_can_rig_emulator(netns: PrivateNetns, tmp_path: Path)
     emu = subprocess.Popen(netns.cmd([*EHSS_RT, "rig-emulator", "--config", str(cfg)]),
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
+        # identify starts once the emulator is ready: before, its sensors may not answer
+        # within the start-up grace (seen: no fresh sample in 2 s, under load)
+        ready = _read_until(emu.stderr, "rig-emulator: ready")
+        assert "rig-emulator: ready" in ready, ready[-2000:]
         r = subprocess.run(
             netns.cmd([*EHSS_RT, "identify", "--config", str(cfg), "--duration", "8",
                        "--out", str(out), "--json"]),
