@@ -26,9 +26,13 @@ pytestmark = [pytest.mark.netns, pytest.mark.slow]
 RATE = ["--rate-hz", "100"]
 
 
-def test_can_fuzz_faults_only_where_the_protocol_says() -> None:
+def test_can_fuzz_faults_only_where_the_protocol_says(retries) -> None:
     out = run_bench(["fuzz", "--messages", "0", "--can-frames", "400", *RATE], 300)["can"]
     c = out["classes"]
+    # the bench sends a must-fault frame again when a timing fault latched first (at
+    # most 3 times): counted in the suite's retry summary, never hidden
+    retries.count("bench fuzz: must-fault frame sent again after a timing fault",
+                  sum(len(v.get("timing_faults_first", [])) for v in c.values()))
     assert sum(c["ignore"]["sent"].values()) == 400
     t = out["targets"]
     assert t["faults_from_frames_that_must_not_fault"] == 0, t["frame_caused"]
