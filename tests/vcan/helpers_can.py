@@ -38,24 +38,35 @@ START_TIMEOUT_S = 120.0
 # 1 s without a fresh period, answers more than 8 SYNCs late rejected by counter, and an
 # emulated piston run into its end stop by the real-time plant integrating a stall with
 # the last command). Such a stall latches a real fault that says nothing about the CAN
-# function under test, so the suite runs the deploy configs plus:
-# - the emulators' plants in lock-step (one period per SYNC): a stall does not move
-#   the piston (the service's loop stays real-time: in lock-step it ran ahead of an
-#   emulator slowed by the guest and every period went stale, 61 in a row);
-# - 3 s of overruns and of stale periods before a fault (60 periods of 50 ms);
+# function under test, so the suite runs the deploy configs plus, in lock-step (the
+# tests are about function; a real-time 20 Hz loop kept time for 0-8 of 240 periods in
+# the guest at load ~8, the reference then running ahead of the piston):
+# - the service's loop in lock-step (loop time = k periods) and the emulators' plants
+#   in lock-step (one period per SYNC): a stall moves neither;
+# - each period waits up to 1 s for its answers (response_timeout_s; with the 40 ms of
+#   0.8 period the loop ran ahead of the slowed emulator: 61 stale periods in a row),
+#   so a stale period is 1 s without an answer and 5 in a row are a fault;
+# - overruns are not judged (max_consecutive_overruns 100000): in lock-step a
+#   period's real length says nothing about function;
+# - velocity_trip 100 m/s (the largest allowed: off): the drivers stamp samples with
+#   the wall-clock SYNC time, and a lock-step period shorter than its nominal 50 ms
+#   inflates the measured velocity by that ratio (a 0.31 m/s trip measured in the guest
+#   with the reference at 3 mm/s; 0.16 m/s at 0.4 ms per period over `virtual` on the
+#   host). The velocity trip is tested on the host (tests/integration);
 # - answers up to 64 SYNCs late are late, not out of order (late_window, the maximum);
-# - device deadlines (heartbeat consumers, the valve's setpoint timeout) of 5 s;
-# - tracking is judged on the periods the loop kept (on_time_errors).
+#   reject_window 1000 periods (lock-step periods are short);
+# - device deadlines (heartbeat consumers, the valve's setpoint timeout) of 10 s, beyond
+#   the 6 s the freshness limit takes.
 # A test about a limit reads it from the config it runs.
 HARNESS: dict[str, dict[str, Any]] = {
-    "loop": {"max_consecutive_overruns": 60},
-    "supervisor": {"max_stale_periods": 60},
+    "loop": {"mode": "lockstep", "max_consecutive_overruns": 100000},
+    "supervisor": {"max_stale_periods": 5, "velocity_trip": 100.0},
 }
+_BUS = {"response_timeout_s": 1.0, "heartbeat_timeout_s": 10.0, "reject_window": 1000}
 HARNESS_RIG: dict[str, dict[str, Any]] = {
-    "can": {"emulator": {"time": "lockstep", "rx_timeout_s": 5.0},
-            "heartbeat_timeout_s": 5.0, "late_window": 64},
-    "canopen": {"emulator": {"time": "lockstep"}, "rpdo_timeout_ms": 5000,
-                "heartbeat_timeout_s": 5.0},
+    "can": {**_BUS, "emulator": {"time": "lockstep", "rx_timeout_s": 10.0},
+            "late_window": 64},
+    "canopen": {**_BUS, "emulator": {"time": "lockstep"}, "rpdo_timeout_ms": 10000},
 }
 
 
@@ -63,11 +74,12 @@ def on_time_errors(t: list[float], e: list[float], period: float,
                    settle_s: float = 2.0) -> list[float]:
     """The tracking errors of the samples that follow `settle_s` of periods on time.
 
-    After a stall the real-time loop re-phases (its time skips the missed deadlines)
-    while the lock-step plant has moved one period: the reference is ahead of the piston
-    until the controller catches up (measured 7-11 mm after guest stalls, in 2 of 2
-    runs). That is the harness's timing, not the loop's function: those samples, and the
-    settle_s after them, are left out."""
+    In the harness's lock-step every period is on time (t steps by one period); in a
+    real-time run, after a stall the loop re-phases (its time skips the missed
+    deadlines) while a lock-step plant has moved one period: the reference is ahead of
+    the piston until the controller catches up (measured 7-11 mm after guest stalls).
+    That is timing, not the loop's function: those samples and the settle_s after them
+    are left out."""
     need = round(settle_s / period)
     out, run = [], 0
     for i in range(1, len(t)):
