@@ -47,8 +47,9 @@ def test_soak_short_run_structure() -> None:
     out = json.loads(r.stdout)
     assert out["per_minute"] and out["per_minute"][0]["samples"] > 1000
     assert out["telemetry_lost"] == 0 and out["samples_recorded"] > 1000
-    # frames flowed (how many depends on how many periods a loaded machine ran: measured)
-    assert out["can_frames_tx"] > 2_000 and out["can_frames_lost"] is not None
+    # frames flowed: 12 s at 1 kHz is ~24,000 frames (SYNC + setpoint per period);
+    # measured 25,060 at a load average of ~7, so 10,000 leaves the loaded machine 2.5x
+    assert out["can_frames_tx"] > 10_000 and out["can_frames_lost"] is not None
     assert "cycles" in out["commander"]  # the commander ran (faults on a loaded machine may
     # cost it its cycles: measured, not asserted)
     assert set(out["targets"]) == {"telemetry_lost_0", "can_frames_lost_0", "faults_0",

@@ -93,6 +93,16 @@ print(json.dumps({"cycles": n, "errors": errors, "resets": resets,
 """
 
 
+def _wait_line(proc: subprocess.Popen[str], marker: str, timeout: float = 60.0) -> None:
+    """Read `proc`'s stderr until a line holds `marker` (at most `timeout` s)."""
+    assert proc.stderr is not None
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if not line or marker in line:
+            return
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--minutes", type=float, default=10.0, help="soak duration [min]")
     p.add_argument("--sched-fifo", type=int, default=50,
@@ -149,11 +159,13 @@ def run(args: argparse.Namespace) -> int:
                 procs["emulator"] = subprocess.Popen(
                     ns.cmd([*rt, "rig-emulator", "--config", str(cfg), "--stats"]),
                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                time.sleep(1.0)
+                # each next process once the last says it is up (fixed sleeps lost the
+                # race on a loaded machine: no reply to the recorder's hello)
+                _wait_line(procs["emulator"], "rig-emulator: ready")
                 procs["service"] = subprocess.Popen(
                     ns.cmd([*rt, "serve", "--config", str(cfg), "--json"]),
                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                time.sleep(3.0)
+                _wait_line(procs["service"], "host link: commands")
                 procs["recorder"] = subprocess.Popen(
                     ns.cmd([*host, "record", str(work / "soak.mcap"), "--rotate-s", "60",
                             "--json", "--command", f"tcp://127.0.0.1:{PORTS[0]}",
