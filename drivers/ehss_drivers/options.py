@@ -1,6 +1,7 @@
-"""``[rig.options]`` of the CAN backend: which bus, the node ids, and the freshness and
-rejection limits. The same table is read by ``ehss-rt rig-emulator`` (it sits on the
-other end of the same bus), whose own settings live in ``[rig.options.emulator]``.
+"""``[rig.options]`` of the CAN backend: which bus, the node ids, and the rejection and
+heartbeat limits (freshness limits are the supervisor's: ``[supervisor]``). The same
+table is read by ``ehss-rt rig-emulator`` (it sits on the other end of the same bus),
+whose own settings live in ``[rig.options.emulator]``.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ class NodeIds(BaseModel):
 
 class BusOptions(BaseModel):
     """The fields every CAN backend's ``[rig.options]`` has: the bus, the valve's scale,
-    the per-period wait and the freshness/rejection/heartbeat limits."""
+    the per-period wait and the rejection/heartbeat limits."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -59,9 +60,6 @@ class BusOptions(BaseModel):
     response_timeout_s: float | None = Field(
         None, gt=0, le=10.0, description="absolute wait [s]; overrides response_timeout "
         "(lock-step runs on a slow CPU)"
-    )
-    stale_limit: int = Field(
-        5, ge=1, description="this many stale periods in a row is a fault (freshness limit)"
     )
     reject_limit: int = Field(5, ge=1, description="rejected frames within reject_window ...")
     reject_window: int = Field(1000, ge=1, description="... periods: a fault")
@@ -94,6 +92,12 @@ Opts = TypeVar("Opts", bound=BusOptions)
 
 def validate_options(model: type[Opts], options: dict[str, Any]) -> Opts:
     """Validate ``[rig.options]`` as `model`; a bad key is one ConfigError naming it."""
+    if "stale_limit" in options:  # the supervisor alone judges freshness
+        raise ConfigError(
+            "rig.options.stale_limit: not a driver option: freshness is the supervisor's; "
+            "set [supervisor] max_stale_periods (stale periods in a row tolerated) and "
+            "startup_grace_s instead"
+        )
     try:
         return model.model_validate(options)
     except ValidationError as exc:

@@ -69,7 +69,8 @@ class Service:
         rig.set_frame(config.rig)  # [rig] offset, signs: once here, for every backend
         self.rig = rig
         self.rig_source = rig_source(config, rig)
-        self.sup = Supervisor(config.supervisor, dt, rig, config.nominal)
+        self.sup = Supervisor(config.supervisor, dt, rig, config.nominal,
+                              config.loop.max_consecutive_overruns)
         self.period = dt  # [s]
         self.core = Period(config, dt, self.sup)
         self.telemetry = TelemetryRing()
@@ -180,6 +181,22 @@ class Service:
             time.sleep(0.0005)
         return True
 
+    def wait_keeping_time(self, timeout: float) -> str:
+        """Until the loop has kept time over one full timing window since start (an
+        activation at start: a cold process's first periods are late); '' then, else why
+        not after `timeout` s. Waits by polling plain attributes (loop thread untouched)."""
+        tk = self.sup.timing
+        deadline = time.monotonic() + timeout
+        while True:
+            why = tk.refusal()
+            if not why and self.k >= tk.window:
+                return ""
+            if not self.running:
+                return "the loop is not running"
+            if time.monotonic() > deadline:
+                return why or f"the loop ran {self.k} of the {tk.window} periods of a window"
+            time.sleep(0.02)
+
     # ================================================================ commands =====
     def call(self, op: str, args: dict | None = None, timeout: float = 1.0) -> dict:
         """Thread-safe; validation and builds here, the swap on the loop thread."""
@@ -230,7 +247,7 @@ class Service:
 
     # ================================================================ the period ===
     def _on_overruns(self, k: int, n: int) -> None:
-        if not self.sup.settled:  # a cold process's first periods, valve null: counted only
+        if not self.sup.overrun_run(k):  # not active, valve null: counted (health), no fault
             return
         self._trip(
             F_OVERRUNS,
@@ -247,6 +264,8 @@ class Service:
         wake = time.perf_counter()
         self.k = k
         self.t = t
+        lp, sup = self.loop, self.sup
+        sup.timing.observe(k, lp.overruns, lp.consecutive_overruns, sup.state == ACTIVE)
         try:
             comp = self._pipeline(k, t, wake)
         except Exception as exc:  # nothing raises out of the loop
@@ -411,7 +430,12 @@ class Service:
             "faults": sup.faults,
             "fault_counts": {FAULT_CODES[i]: n for i, n in enumerate(sup.fault_counts) if n and i},
             "suppressed_faults": sup.suppressed,
+            # the latest latched fault, kept past a reset and the stop (status shows a
+            # fault only while latched)
+            "last_fault": sup.fault_log[-1][1] if sup.fault_log else None,
             "frozen_sensor_check": sup.motion_check,
+            "timing": sup.timing.summary(),
+            "freshness": sup.freshness(),
             "plant_us": self.plant_us.summary((50.0, 99.0)) if self._sim else None,
             "commands": {"applied": self.commands_applied, "refused": self.commands_refused},
             "rig_errors": sup.rig_errors,

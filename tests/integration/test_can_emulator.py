@@ -142,12 +142,16 @@ def test_setpoint_timeout_drives_the_spool_to_fail_safe_and_faults(channel: str)
 def test_dropped_frames_make_stale_periods(channel: str) -> None:
     cfg = can_config(channel)
     with EmuThread(cfg, channel, {"drop_fraction": 1.0, "faults_after_s": 0.4}):
-        rig = open_rig(channel, heartbeat_timeout_s=0.0, stale_limit=3)
+        rig = open_rig(channel, heartbeat_timeout_s=0.0)
         try:
             assert periods(rig, 10) == []  # 0.2 s of good periods
-            codes = periods(rig, 20)  # frames dropped from 0.4 s on
-            assert codes == ["stale"]
-            assert rig.stats()["frames_missing"] >= 6
+            # frames dropped from 0.4 s on: each period is reported stale, and the
+            # driver raises nothing for it (how many are a fault is the supervisor's)
+            assert periods(rig, 20) == []
+            assert not rig.read().fresh
+            s = rig.stats()
+            assert s["stale_periods"] >= 6 and s["frames_missing"] >= 6, s
+            assert s["last_missing"] == "position, pressure", s
         finally:
             rig.close()
 
@@ -178,6 +182,7 @@ def test_lockstep_emulator_advances_one_period_per_sync(channel: str) -> None:
             rig.close()
 
 
+@pytest.mark.slow
 def test_stopped_heartbeats_fault_the_driver(channel: str) -> None:
     cfg = can_config(channel)
     with EmuThread(cfg, channel, {"stop_heartbeat_after_s": 0.3}):
@@ -194,7 +199,7 @@ def test_delayed_sensor_frames_arrive_late_and_leave_periods_stale(channel: str)
     cfg = can_config(channel)
     # 15 ms late: beyond the 0.6 x 20 ms response window
     with EmuThread(cfg, channel, {"delay_s": 0.015, "faults_after_s": 0.3}):
-        rig = open_rig(channel, stale_limit=1000)
+        rig = open_rig(channel)
         try:
             periods(rig, 5)
             fresh0 = rig.count["fresh_periods"]
@@ -204,3 +209,24 @@ def test_delayed_sensor_frames_arrive_late_and_leave_periods_stale(channel: str)
             assert s["fresh_periods"] - fresh0 < 20
         finally:
             rig.close()
+
+
+def test_lockstep_plant_at_a_slow_rate_integrates_in_small_steps(channel: str) -> None:
+    """At 20 Hz one lock-step period is 50 ms: one RK4 step that long is beyond its
+    stability limit for the plant's 74.8 rad/s (the piston ran off to 1e60 m in 20
+    periods). The emulator integrates it in max_step_s steps: the same motion as the
+    real-time path's, bounded."""
+    data = can_config(channel, time="lockstep").model_dump()
+    data["loop"]["rate_hz"] = 20.0
+    data["controller"]["observer_bandwidth"] = 20.0
+    cfg = config_from_dict(data)
+    emu = make_emulator(cfg, None, bus=can.Bus(interface="virtual", channel=channel))
+    try:
+        assert emu.period == pytest.approx(0.05)
+        emu.u_applied = 2.0
+        for _ in range(20):
+            emu._advance(0.0)
+        assert abs(emu.plant.y) < 0.15 and abs(emu.plant.v) < 0.3, (emu.plant.y, emu.plant.v)
+        assert emu.plant.t == pytest.approx(1.0)
+    finally:
+        emu.bus.shutdown()

@@ -33,7 +33,7 @@ def write_config(tmp_path: Path, **emulator: Any) -> Path:
     data = {
         "rig": {"backend": "canopen",
                 "options": {"interface": "udp_multicast", "channel": UDP_MULTICAST_GROUP,
-                            "stale_limit": 20, "rpdo_timeout_ms": 500,
+                            "rpdo_timeout_ms": 500,
                             "heartbeat_timeout_s": 1.0, "emulator": emulator}},
         "loop": {"rate_hz": RATE},
         "supervisor": {"max_stale_periods": 20},
@@ -63,7 +63,9 @@ def test_serve_tracks_through_the_canopen_emulator(netns: PrivateNetns, tmp_path
 
 
 def test_valve_fault_and_emcy_fault_the_loop(netns: PrivateNetns, tmp_path: Path) -> None:
-    final, _ = run_pair(netns, write_config(tmp_path), 3.0, "--valve-fault-after-s", "2.0")
+    # the emulator's fault comes 6 s after its start: the service (started once the
+    # emulator is ready, then bring-up and one timing window) is up by then
+    final, _ = run_pair(netns, write_config(tmp_path), 8.0, "--valve-fault-after-s", "6.0")
     h = final["health"]
     assert h["faults"] == 1, h["fault_counts"]
     assert set(h["fault_counts"]) <= {"rig_read", "rig_status", "stale"}, h["fault_counts"]

@@ -27,8 +27,94 @@ from ehss_rt.procs import EHSS_RT
 from ehss_rt.service import Service
 
 ROOT = Path(__file__).resolve().parents[2]
-VCAN_TOML = ROOT / "deploy" / "vcan.toml"
+DEPLOY_VCAN_TOML = ROOT / "deploy" / "vcan.toml"
 START_TIMEOUT_S = 120.0
+
+# Limits sized for the harness, not for a rig. The suite checks function (frames, codes,
+# values, reactions) inside a QEMU/TCG guest on a shared 2-core host: there one
+# python-can frame costs ~1 ms of emulated CPU, and the guest as a whole stalls when the
+# host is busy (measured: the suite passed 14/14 on a quiet machine and failed on `10
+# consecutive overruns` = 500 ms at 20 Hz at load ~1; at load ~5 a run of this suite saw
+# 1 s without a fresh period, answers more than 8 SYNCs late rejected by counter, and an
+# emulated piston run into its end stop by the real-time plant integrating a stall with
+# the last command). Such a stall latches a real fault that says nothing about the CAN
+# function under test, so the suite runs the deploy configs plus, in lock-step (the
+# tests are about function; a real-time 20 Hz loop kept time for 0-8 of 240 periods in
+# the guest at load ~8, the reference then running ahead of the piston):
+# - the service's loop in lock-step (loop time = k periods) and the emulators' plants
+#   in lock-step (one period per SYNC): a stall moves neither;
+# - each period waits up to 1 s for its answers (response_timeout_s; with the 40 ms of
+#   0.8 period the loop ran ahead of the slowed emulator: 61 stale periods in a row),
+#   so a stale period is 1 s without an answer and 5 in a row are a fault;
+# - overruns are not judged (max_consecutive_overruns 100000): in lock-step a
+#   period's real length says nothing about function;
+# - velocity_trip 100 m/s (the largest allowed: off): the drivers stamp samples with
+#   the wall-clock SYNC time, and a lock-step period shorter than its nominal 50 ms
+#   inflates the measured velocity by that ratio (a 0.31 m/s trip measured in the guest
+#   with the reference at 3 mm/s; 0.16 m/s at 0.4 ms per period over `virtual` on the
+#   host). The velocity trip is tested on the host (tests/integration);
+# - answers up to 64 SYNCs late are late, not out of order (late_window, the maximum);
+#   reject_window 1000 periods (lock-step periods are short);
+# - device deadlines (heartbeat consumers, the valve's setpoint timeout) of 10 s, beyond
+#   the 6 s the freshness limit takes.
+# A test about a limit reads it from the config it runs.
+HARNESS: dict[str, dict[str, Any]] = {
+    "loop": {"mode": "lockstep", "max_consecutive_overruns": 100000},
+    "supervisor": {"max_stale_periods": 5, "velocity_trip": 100.0},
+}
+_BUS = {"response_timeout_s": 1.0, "heartbeat_timeout_s": 10.0, "reject_window": 1000}
+HARNESS_RIG: dict[str, dict[str, Any]] = {
+    "can": {**_BUS, "emulator": {"time": "lockstep", "rx_timeout_s": 10.0},
+            "late_window": 64},
+    "canopen": {**_BUS, "emulator": {"time": "lockstep"}, "rpdo_timeout_ms": 10000},
+}
+
+
+def on_time_errors(t: list[float], e: list[float], period: float,
+                   settle_s: float = 2.0) -> list[float]:
+    """The tracking errors of the samples that follow `settle_s` of periods on time.
+
+    In the harness's lock-step every period is on time (t steps by one period); in a
+    real-time run, after a stall the loop re-phases (its time skips the missed
+    deadlines) while a lock-step plant has moved one period: the reference is ahead of
+    the piston until the controller catches up (measured 7-11 mm after guest stalls).
+    That is timing, not the loop's function: those samples and the settle_s after them
+    are left out."""
+    need = round(settle_s / period)
+    out, run = [], 0
+    for i in range(1, len(t)):
+        run = run + 1 if t[i] - t[i - 1] < 1.5 * period else 0
+        if run >= need:
+            out.append(e[i])
+    return out
+
+_harness_files: dict[Path, Path] = {}
+
+
+def harness_toml(src: Path) -> Path:
+    """`src` (a deploy config) with the HARNESS limits, written once per session; the
+    emulator and the service read the same file."""
+    if src not in _harness_files:
+        import tomllib
+
+        import tomli_w
+
+        data = tomllib.loads(src.read_text())
+        for section, values in HARNESS.items():
+            data.setdefault(section, {}).update(values)
+        opts = data["rig"].setdefault("options", {})
+        for key, value in HARNESS_RIG[data["rig"]["backend"]].items():
+            if isinstance(value, dict):
+                opts.setdefault(key, {}).update(value)
+            else:
+                opts[key] = value
+        out = Path(tempfile.mkdtemp(prefix="ehss-vcan-")) / f"harness-{src.name}"
+        out.write_text(tomli_w.dumps(data))
+        _harness_files[src] = out
+    return _harness_files[src]
+
+
+VCAN_TOML = harness_toml(DEPLOY_VCAN_TOML)
 
 # candump -L line: "(1702500000.123456) vcan0 183#393000000700"
 _LOG_LINE = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-F]{3}|[0-9A-F]{8})#([0-9A-F]*)$")
@@ -39,7 +125,8 @@ def vcan_config() -> Config:
 
 
 class Emulator:
-    """`ehss-rt rig-emulator --config deploy/vcan.toml [flags]` in its own process."""
+    """`ehss-rt rig-emulator --config <deploy/vcan.toml + HARNESS> [flags]`, its own
+    process."""
 
     def __init__(self, *flags: str, config: Path = VCAN_TOML) -> None:
         self.proc = subprocess.Popen(
@@ -116,27 +203,17 @@ def wait_fresh(svc: Service, n: int = 5, timeout: float = 60.0) -> None:
     wait_for(lambda: rig.count["fresh_periods"] >= n, timeout, f"{n} fresh CAN periods")
 
 
-def settle(svc: Service, timeout: float = 60.0, tries: int = 3, clean: int = 20) -> None:
-    """Until the loop runs clean: the emulator answers, no fault latched.
-
-    Under TCG the first periods after start (and a caller thread importing modules over
-    9p, holding the GIL) can go stale or let the valve's setpoint timeout expire: those
-    are real, latched faults of a slow start, so the test resets them once the rig
-    answers again and then requires a clean loop: `clean` fresh periods with no fault
-    (1 s at 20 Hz: with the supervisor's start-up grace no fault latches in the first
-    periods, and 5 had let a test start inside the start's stalls), at most `tries`
-    times (a slow start on a loaded host can stall more than once)."""
+def settle(svc: Service, timeout: float = 60.0, clean: int = 20) -> None:
+    """Until the loop runs clean: the emulator answers, no rig condition, then `clean`
+    fresh periods (1 s at 20 Hz) with no fault. A fault latched meanwhile fails the test
+    with its message: it is never reset and tried again (HARNESS sizes the limits)."""
     wait_fresh(svc, 5, timeout)
     rig = svc.rig
-    for _ in range(tries):
-        wait_for(lambda: not rig.stats()["conditions"], timeout, "rig conditions to clear",
-                 lambda: rig.stats()["conditions"])
-        if fault_code(svc) is not None:
-            svc.call("reset", timeout=30)
-        n = rig.count["fresh_periods"]
-        wait_fresh(svc, n + clean, timeout)
-        if fault_code(svc) is None:
-            return
+    wait_for(lambda: not rig.stats()["conditions"], timeout, "rig conditions to clear",
+             lambda: rig.stats()["conditions"])
+    assert fault_code(svc) is None, svc.status()["fault"]
+    n = rig.count["fresh_periods"]
+    wait_fresh(svc, n + clean, timeout)
     assert fault_code(svc) is None, svc.status()["fault"]
 
 
