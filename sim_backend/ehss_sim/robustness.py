@@ -288,7 +288,7 @@ def run_feasibility(case: RunCase, cfg: Any, t: np.ndarray, e: np.ndarray) -> di
         "feasible": not bad,
         "capacity_use_max": float(d.use.max()) if len(d.use) else 0.0,
         "infeasible_frac": n_bad / len(d.use) if len(d.use) else 0.0,
-        "recovery_mm": max(post) if post else math.nan,  # nan: no stretch measurable
+        "recovery_mm": max(post) if post else None,  # None: no stretch measurable (JSON null)
     }
 
 
@@ -383,7 +383,7 @@ def summarise(
         stats["infeasible"] = _stats(infeas)
         # recovery: each infeasible run's post-stretch error against the feasible median
         thr = RECOVERY_FACTOR * stats["feasible"]["Me_mm"]["median"]
-        rec = [r["recovery_mm"] for r in infeas if math.isfinite(r.get("recovery_mm", math.nan))]
+        rec = [r["recovery_mm"] for r in infeas if r.get("recovery_mm") is not None]
         stats["recovery"] = {
             "threshold_mm": thr, "measured_runs": len(rec),
             "recovered_frac": sum(x < thr for x in rec) / len(rec) if rec else math.nan,

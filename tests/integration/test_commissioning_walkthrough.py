@@ -98,7 +98,7 @@ def test_walkthrough_on_the_can_rig_emulator(tmp_path: Path) -> None:
     if reason is not None:
         pytest.skip(f"no private network namespace for udp_multicast: {reason}")
     options = {"interface": "udp_multicast", "channel": UDP_MULTICAST_GROUP,
-               "u_full_scale": 10.0, "stale_limit": 100, "reject_limit": 50,
+               "u_full_scale": 10.0, "reject_limit": 50,
                "late_window": 64, "heartbeat_timeout_s": 5.0,
                "emulator": {"time": "lockstep", "rx_timeout_s": 2.0}}  # fmt: skip
     data = _template("can", options, {"rate_hz": 200.0, "max_consecutive_overruns": 1000})

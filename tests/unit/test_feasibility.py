@@ -83,6 +83,6 @@ def test_study_run_reports_feasibility_and_recovery() -> None:
     weak = run_task(Task(0, {"plant": {"Ksv": 2.5e-7}}, "uncertain", ref, "proposed"))
     assert not weak["feasible"] and weak["capacity_use_max"] > 1.0
     assert 0.0 < weak["infeasible_frac"] < 1.0
-    assert math.isfinite(weak["recovery_mm"])
+    assert weak["recovery_mm"] is not None and math.isfinite(weak["recovery_mm"])
     ok = run_task(Task(0, {}, "uncertain", ref, "proposed"))
-    assert ok["feasible"] and ok["capacity_use_max"] < 1.0 and math.isnan(ok["recovery_mm"])
+    assert ok["feasible"] and ok["capacity_use_max"] < 1.0 and ok["recovery_mm"] is None

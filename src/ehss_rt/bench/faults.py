@@ -42,6 +42,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ehss_rt.controllers.gains import numeric_gains
 from ehss_rt.procs import EHSS_HOST as HOST
 from ehss_rt.procs import EHSS_RT
 from ehss_rt.telemetry import CONTROLLER_INDEX, FAULT, FAULT_CODES, STATE_NAMES
@@ -230,7 +231,7 @@ def sil_trial(r: Rig, kind: str) -> dict[str, Any]:
         sup.cfg.velocity_trip = RUNAWAY_TRIP
     f = None
     if fk == "set_gains":  # the real seam of a client's set_gains
-        gains0 = {k: float(v) for k, v in r.svc.core.slot.ctrl.gains.model_dump().items()}
+        gains0 = numeric_gains(r.svc.core.slot.ctrl.gains)
         k_inj = r.svc.k
         r.svc.call("set_gains", {"controller": "proposed",
                                  "gains": {f"gamma{i}": value for i in (1, 2, 3)}})

@@ -35,6 +35,8 @@ from typing import Any
 
 import numpy as np
 
+from ehss_rt.controllers.gains import numeric_gains
+
 TEMPLATES: list[dict[str, Any]] = [
     {"type": "status"}, {"type": "health"}, {"type": "hello", "client": "fuzz"},
     {"type": "config"}, {"type": "heartbeat"}, {"type": "claim"},
@@ -302,8 +304,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _gains(svc: Any) -> dict[str, float]:
-    """The running controller's own gains (a set_gains of them changes nothing)."""
-    return {k: float(v) for k, v in svc.core.slot.ctrl.gains.model_dump().items()}
+    """The running controller's own numeric gains (a set_gains of them changes nothing;
+    the host link sets numbers only: the NN laws' `leakage` choice is the config's)."""
+    return numeric_gains(svc.core.slot.ctrl.gains)
 
 
 def _snapshot(svc: Any) -> dict[str, Any]:

@@ -230,3 +230,9 @@ def load_tuned_gains(key: str) -> tuple[dict[str, Any] | None, str]:
         return None, f"paper ({TUNED_GAINS_FILE} unusable: {exc})"
     cmd = data.get("search", {}).get(key, {}).get("command") or data.get("command", "?")
     return gains, f"tuned ({TUNED_GAINS_FILE}, made by: {cmd})"
+
+
+def numeric_gains(gains: BaseModel) -> dict[str, float]:
+    """A gains model's numeric fields (bools as 0/1) as floats: what a host-link
+    `set_gains` can carry (a choice such as `leakage` is the config's)."""
+    return {k: float(v) for k, v in gains.model_dump().items() if isinstance(v, int | float)}
