@@ -15,16 +15,20 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from ehss_drivers.options import BusOptions, validate_options
 
 ROLES = ("valve", "position", "pressure")
+ALL_ROLES = (*ROLES, "pressure2")
 _SHIPPED = {
     "valve": "valve-cia408.eds",
     "position": "position-cia406.eds",
     "pressure": "pressure-cia404.eds",
+    "pressure2": "pressure-cia404-1ch.eds",
 }
 
 
-def shipped_eds(role: str) -> str:
-    """Path of the EDS shipped for the emulated device of `role` (package data)."""
-    return str(files("ehss_drivers") / "eds" / _SHIPPED[role])
+def shipped_eds(role_or_name: str) -> str:
+    """Path of a shipped EDS (package data): by role (the emulated device of that role)
+    or by file name (``position-cia406-6020.eds``)."""
+    name = _SHIPPED.get(role_or_name, role_or_name)
+    return str(files("ehss_drivers") / "eds" / name)
 
 
 class Identity(BaseModel):
@@ -47,9 +51,13 @@ class Device(BaseModel):
     identity: Identity = Field(default_factory=Identity)
 
     def eds_path(self, role: str, base: Path | None = None) -> str:
+        """The configured file; a bare name of a shipped EDS is the shipped file."""
         if self.eds is None:
             return shipped_eds(role)
         p = Path(self.eds)
+        if p.name == self.eds and not (base or Path()).joinpath(p).exists() \
+                and Path(shipped_eds(self.eds)).exists():
+            return shipped_eds(self.eds)
         return str(p if p.is_absolute() or base is None else base / p)
 
 
@@ -60,13 +68,19 @@ class Devices(BaseModel):
     valve: Device = Field(default_factory=lambda: Device(node_id=2))
     position: Device = Field(default_factory=lambda: Device(node_id=3))
     pressure: Device = Field(default_factory=lambda: Device(node_id=4))
+    pressure2: Device | None = Field(
+        None, description="a second one-channel pressure transmitter: p1 is channel 1 of "
+        "`pressure`, p2 channel 1 of this node; unset: `pressure` has both channels")
 
     @model_validator(mode="after")
     def _distinct(self) -> Devices:
-        ids = [self.controller, self.valve.node_id, self.position.node_id, self.pressure.node_id]
+        ids = [self.controller, *(self.of(r).node_id for r in self.roles())]
         if len(set(ids)) != len(ids):
             raise ValueError(f"node ids must differ, got {ids}")
         return self
+
+    def roles(self) -> tuple[str, ...]:
+        return ALL_ROLES if self.pressure2 is not None else ROLES
 
     def of(self, role: str) -> Device:
         dev: Device = getattr(self, role)
@@ -75,13 +89,35 @@ class Devices(BaseModel):
 
 class CanopenRigOptions(BusOptions):
     nodes: Devices = Field(default_factory=Devices)
-    pressure_objects: Literal["integer", "real"] = Field(
-        "integer", description="CiA 404 process value mapped: 0x9130 INTEGER32 with 0x6132 "
-        "decimal digits, or 0x6130 REAL32"
+    pressure_objects: Literal["integer", "real", "integer16"] | None = Field(
+        None, description="CiA 404 process value: 0x9130 INTEGER32 or 0x7130 INTEGER16 with "
+        "0x6132 decimal digits, or 0x6130 REAL32; default: the one the device maps, else "
+        "the first of 0x9130, 0x7130, 0x6130 its EDS has"
     )
-    pressure_unit_pa: float = Field(1e5, gt=0, description="[Pa] per process-value unit (bar)")
+    pressure_unit_pa: float | None = Field(
+        None, gt=0, description="[Pa] per process-value unit; default: from the unit code "
+        "in 0x6131 (CiA 303-2: bar, Pa with prefix), bar when the device has no 0x6131"
+    )
+    position_object: Literal["0x6004", "0x6020"] | None = Field(
+        None, description="CiA 406 position value: 0x6004 or 0x6020:01 (per channel); "
+        "default: the one the device maps, else the first its EDS has"
+    )
     position_step_nm: float | None = Field(
         None, gt=0, description="CiA 406 measuring step [nm]; default: read 0x6005:01"
+    )
+    control_mode: int = Field(
+        2, ge=1, le=127, description="valve 0x6043 written and read back: 2 = spool position "
+        "closed loop (the spool setpoint 0x6300 this axis sends); a valve in p/Q mode would "
+        "take 0x6300 differently"
+    )
+    rpdo_transmission: Literal["sync", "async"] = Field(
+        "sync", description="valve RPDO: sync = transmission type 1 (applied at the next "
+        "SYNC), async = 255 (applied on receipt)"
+    )
+    start_fault_clear: Literal["never", "communication", "any"] = Field(
+        "communication", description="a valve found in a fault state at start: never "
+        "cleared, cleared when its newest error (0x1003:01) is a communication error "
+        "(0x81xx/0x82xx: RPDO timeout, heartbeat: what a stopped master leaves), or always"
     )
     fault_reaction: Literal["hold", "disabled"] = Field(
         "hold", description="valve state on a fault: HOLD (its hold setpoint 0x6314) or "

@@ -11,19 +11,35 @@ runs on the bus directly, with no SDO and no per-frame allocation of ours:
    position value, pressure process values), unpacked by structs compiled from the maps
    the devices hold.
 2. ``write()`` packs control word + spool setpoint into the pre-built RPDO; the valve
-   applies it at the next SYNC (transmission type 1).
+   applies it at the next SYNC (transmission type 1) or on receipt (255,
+   ``rpdo_transmission = "async"``).
 
-Lifecycle: ``on_activate`` walks the valve's device state machine up DISABLED -> HOLD ->
-DEVICE MODE ACTIVE, one step per confirmed status word; ``on_deactivate`` and
-``safe_output`` go down at once (to HOLD or DISABLED, ``fault_reaction``); ``on_reset``
-acknowledges a valve fault (rising edge of control word bit 3) and restarts nodes that
-left NMT operational. The setpoint is effective only in ACTIVE: the valve itself ignores
-it elsewhere.
+Sample times: a synchronous TPDO is sampled at the SYNC (CiA 301), so the Measurement's
+``t`` is the SYNC's send time, the nominal sampling instant; each TPDO's arrival after it
+is measured (``tpdo_arrival_us`` in stats) and never reaches the velocity estimate. A
+TPDO carries no SYNC counter: after a period in which a device's answer did not come,
+its next frame may still be that late answer, so that period is not fresh
+(``ambiguous_periods``) rather than stamped with the wrong SYNC.
+
+Lifecycle: ``open`` brings the devices from any state to DISABLED (canopen_bringup);
+``on_activate`` walks the valve's device state machine up DISABLED -> HOLD -> DEVICE
+MODE ACTIVE, one step per confirmed status word; ``on_deactivate`` and ``safe_output``
+go down at once (to HOLD or DISABLED, ``fault_reaction``); ``on_reset`` acknowledges a
+valve fault by its state's own reset transition (cia.reset_pattern) and restarts nodes
+that left NMT operational. The setpoint is effective only in ACTIVE: the valve itself
+ignores it elsewhere. ``close`` (a clean stop) applies the final control word DISABLED
+and waits for the status word to confirm it (RPDO, then a SYNC when the RPDO is
+synchronous), then canopen_stop turns the RPDO deadline off, puts the nodes in NMT
+pre-operational and reads the valve's final state (``stats()["stop"]``). A crash of the
+service leaves the valve to its own RPDO deadline: FAULT_DISABLED or FAULT_HOLD with EMCY
+0x8250, which the next start reports and clears (``start_fault_clear``).
 
 Faults (``RigError`` once at onset, the loop latches them; the condition also keeps the
 sample not fresh while it lasts): stale periods, rejected frames, a valve fault state in
-the status word, an EMCY with a non-zero code, a heartbeat missing or not
-"operational", a node's boot-up (it was reset), a state walk that does not complete.
+the status word, an EMCY error (error register not 0: latched until the device sends
+0x0000; an EMCY with error register 0 is a warning, shown in stats, never latched), a
+heartbeat missing or not "operational", a node's boot-up (it was reset), a state walk
+that does not complete.
 """
 
 from __future__ import annotations
@@ -39,7 +55,8 @@ import can
 from ehss_drivers import cia
 from ehss_drivers.bus import open_bus
 from ehss_drivers.canopen_bringup import Axis, bring_up
-from ehss_drivers.canopen_options import ROLES, CanopenRigOptions, parse_canopen_options
+from ehss_drivers.canopen_options import CanopenRigOptions, parse_canopen_options
+from ehss_drivers.canopen_stop import shut_down
 from ehss_drivers.conditions import Conditions
 from ehss_rt.errors import ServiceError
 from ehss_rt.loop import Histogram
@@ -55,8 +72,7 @@ ST_HEARTBEAT = 0x1000
 ST_EMCY = 0x2000
 ST_NMT = 0x4000
 
-_BIT = {"valve": 1, "position": 2, "pressure": 4}
-_NEED = 7
+_BIT = {"valve": 1, "position": 2, "pressure": 4, "pressure2": 8}
 # the DSM ladder: control word sent -> status word (RMHD) that confirms it
 _LADDER = (cia.CW_DISABLED, cia.CW_HOLD, cia.CW_ACTIVE)
 _CONFIRM = (cia.SW_DISABLED, cia.SW_HOLD, cia.SW_ACTIVE)
@@ -80,6 +96,10 @@ class CanopenRig(Rig):
         self.axis: Axis | None = None
         self._meas = Measurement(fresh=False)
         self.rtt_us = Histogram(max_us=20_000.0, bin_us=2.0)
+        self.arrival_us = Histogram(max_us=20_000.0, bin_us=2.0)  # TPDO after its SYNC
+        self.roles = opts.nodes.roles()
+        self._need = sum(_BIT[r] for r in self.roles)
+        self.stop_report: dict[str, Any] = {}
         self._reset_state()
 
     @classmethod
@@ -92,33 +112,38 @@ class CanopenRig(Rig):
         self._got = 0
         self._suspect = False
         self._x = self._p1 = self._p2 = 0.0
-        self._x_t = 0.0
         self.status_word = 0
         self.spool_actual = 0
         self._level = DISABLED  # control word step now sent
         self._target = DISABLED
         self._walk_t0 = 0.0
-        self._reset_edge = 0  # periods left with the fault-reset bit set
+        self._reset_edge = 0  # periods left of the reset pattern
+        self._reset_cw = cia.reset_pattern(cia.SW_FAULT_DISABLED)
         self._reset_until = 0.0  # on_reset's grace ends (perf_counter), 0 = none
         self._have_sw = False  # a valve status word has arrived since open
         self._consecutive_stale = 0
         self._fresh_run = 0  # fresh periods in a row
         self._settled = False  # SETTLED_PERIODS fresh in a row seen (supervisor.py)
         self._rejects: deque[int] = deque(maxlen=self.opts.reject_limit)
+        self._outstanding = 0  # roles whose answer to the last SYNC has not come
+        self._ambiguous = 0  # roles whose frame this period may answer the last SYNC
+        self._t_sync = 0.0
+        self.warnings: dict[str, str] = {}  # EMCY warnings (error register 0) per role
         self.cond = Conditions()
         self._active = self.cond.active
         self._emcy: dict[str, int] = {}
         self._nmt: dict[str, int] = {}
         now = time.perf_counter()
         self._t0 = now
-        self._last_hb = dict.fromkeys(ROLES, now)
+        self._last_hb = dict.fromkeys(self.roles, now)
         self._next_own_hb = now
         self.last_bus_error = ""
         self.count: dict[str, int] = dict.fromkeys((
             "syncs", "setpoints_tx", "frames_tx", "frames_rx", "fresh_periods",
             "stale_periods", "frames_missing", "late", "own_echo", "unknown_ids",
             "rejected_length", "rejected_repeated", "tx_errors", "error_frames",
-            "heartbeats_rx", "emcy_rx", "faults", "dsm_steps"), 0)
+            "heartbeats_rx", "emcy_rx", "emcy_warnings", "faults", "dsm_steps",
+            "ambiguous_periods", "timer_frames", "final_syncs"), 0)
 
     # ------------------------------------------------------------------ lifecycle
     def _open_io(self) -> None:
@@ -135,7 +160,9 @@ class CanopenRig(Rig):
         self._build_frames(self.axis)
         self._drain()
         now = time.perf_counter()
-        self._last_hb = dict.fromkeys(ROLES, now)  # grace: one timeout from start
+        self._last_hb = dict.fromkeys(self.roles, now)  # grace: one timeout from start
+        if self.axis.valve_fault:  # found at start, not cleared by option: said at once
+            self.cond.raise_once("valve_fault", self.axis.valve_fault)
 
     def _build_frames(self, ax: Axis) -> None:
         """Every frame the period sends, built once; write() packs into their data."""
@@ -150,7 +177,7 @@ class CanopenRig(Rig):
         t = ax.tpdo
         # arbitration id -> (kind, role, unpack_from, expected size)
         self._route: dict[int, tuple[int, str, Any, int]] = {}
-        for role in ROLES:
+        for role in self.roles:
             lay = t[role]
             self._route[lay.cob_id] = (0, role, lay.codec.unpack_from, lay.size)
             self._route[cia.COB_HEARTBEAT + ids[role]] = (1, role, None, 1)
@@ -158,24 +185,55 @@ class CanopenRig(Rig):
         self._own = {cia.COB_SYNC, ax.rpdo.cob_id, self._hb.arbitration_id}
         v = t["valve"]
         self._sw_i, self._act_i = v.slot(cia.OD_STATUS_WORD), v.slot(cia.OD_SPOOL_ACTUAL, 1)
-        self._pos_i = t["position"].slot(cia.OD_POSITION_VALUE)
-        pv = cia.OD_AI_PV_INT if self.opts.pressure_objects == "integer" else cia.OD_AI_PV_REAL
-        self._p_i = (t["pressure"].slot(pv, 1), t["pressure"].slot(pv, 2))
+        self._pos_i = t["position"].slot(*ax.position_key)
+        (r1, k1), (r2, k2) = ax.pressure_keys
+        self._p_i = (t[r1].slot(*k1), t[r2].slot(*k2))
+        self._p_bit = (_BIT[r1], _BIT[r2])
+        self._timer_bits = sum(_BIT[r] for r in ax.timer_roles)
         self._step = ax.position_step_m
         self._pscale = ax.pressure_scale
         self._ref = ax.spool_reference
         self._inc_per_volt = ax.spool_reference / self.opts.u_full_scale
 
     def _close_io(self) -> None:
-        """After the base's safe output: the valve DISABLED, then the bus released."""
+        """A clean stop: the final control word DISABLED applied and confirmed, then the
+        SDO/NMT part (canopen_stop), then the bus released. Never raises."""
         bus = self.bus
         if bus is None:
             return
         self._target = self._level = DISABLED
+        self._reset_edge = 0
         if self.axis is not None:
-            self._send_rpdo(0)
-        with contextlib.suppress(Exception):  # closing must not raise
+            try:
+                self._final_control_word()
+                self.stop_report = shut_down(bus, self.opts, self.axis)
+            except Exception as exc:  # closing must not raise
+                self.stop_report = {"error": f"{type(exc).__name__}: {exc}",
+                                    "valve_state": self.valve_state}
+        with contextlib.suppress(Exception):
             bus.shutdown()
+
+    def _final_control_word(self) -> None:
+        """RPDO DISABLED (and a SYNC after it when the RPDO is synchronous: a CiA 301
+        device applies it only then) until the status word says DISABLED, a fault state
+        (the valve's own), or dsm_timeout_s."""
+        assert self.axis is not None and self.bus is not None
+        deadline = time.perf_counter() + self.opts.dsm_timeout_s
+        while time.perf_counter() < deadline:
+            self._send_rpdo(0)
+            if self.axis.rpdo_sync:
+                self._t_sync = time.perf_counter()
+                self._send(self._sync)
+                self.count["final_syncs"] += 1
+            self._got = 0
+            end = time.perf_counter() + max(self._timeout, 2 * self.period)
+            while not self._got & 1 and (left := end - time.perf_counter()) > 0:
+                msg = self.bus.recv(left)
+                if msg is not None:
+                    self._handle(msg, True)
+            sw = self.status_word & cia.STATE_MASK
+            if self._got & 1 and (sw == cia.SW_DISABLED or cia.valve_faulted(sw)):
+                return
 
     def _safe_output(self) -> None:
         """The fault reaction: valve to HOLD (its hold setpoint) or DISABLED (fail-safe
@@ -209,6 +267,7 @@ class CanopenRig(Rig):
         that left NMT operational; driver conditions clear when the devices say so."""
         self._target = self._level = DISABLED
         if cia.valve_faulted(self.status_word):
+            self._reset_cw = cia.reset_pattern(self.status_word)
             self._reset_edge = 2
         if self._emcy or self._nmt or cia.valve_faulted(self.status_word):
             self._reset_until = time.perf_counter() + self._reset_grace
@@ -228,14 +287,16 @@ class CanopenRig(Rig):
         self._got = 0
         self._suspect = False
         t_sync = time.perf_counter()
+        need = self._need
         try:
             self._drain()  # frames of earlier periods: late TPDOs, heartbeats, EMCY
-            t_sync = time.perf_counter()
+            self._ambiguous = self._outstanding  # still not come: may come in this window
+            t_sync = self._t_sync = time.perf_counter()
             self._send(self._sync)
             self.count["syncs"] += 1
             deadline = t_sync + self._timeout
             recv = self.bus.recv
-            while self._got != _NEED:
+            while self._got != need:
                 remaining = deadline - time.perf_counter()
                 if remaining <= 0.0:
                     break
@@ -283,9 +344,9 @@ class CanopenRig(Rig):
 
     def _send_rpdo(self, setpoint: int) -> None:
         cw = _LADDER[self._level]
-        if self._reset_edge:
+        if self._reset_edge:  # the fault state's pattern, then with R: its own transition
             self._reset_edge -= 1
-            cw = cia.CW_DISABLED | (cia.CW_RESET_FAULT if self._reset_edge else 0)
+            cw = self._reset_cw[1 - self._reset_edge]
         if self._cw_slot == 0:
             self._rpdo_pack(self._rpdo.data, 0, cw, setpoint)
         else:
@@ -329,7 +390,12 @@ class CanopenRig(Rig):
             if len(data) != size:
                 self._reject("length")
             elif not this_period:
-                self.count["late"] += 1  # answer to an earlier SYNC
+                bit = _BIT[role]
+                if bit & self._timer_bits:
+                    self.count["timer_frames"] += 1  # sent on its timer between SYNCs
+                else:
+                    self.count["late"] += 1  # answer to an earlier SYNC
+                self._outstanding &= ~bit
             else:
                 self._tpdo(role, unpack(data))
         elif kind == 1:
@@ -340,9 +406,13 @@ class CanopenRig(Rig):
     def _tpdo(self, role: str, v: tuple[Any, ...]) -> None:
         bit = _BIT[role]
         if self._got & bit:
-            self._reject("repeated")  # two answers to one SYNC: which one is true?
-            self._suspect = True
-            return
+            if bit & self._timer_bits:  # a timer frame as well: the newest is kept
+                self.count["timer_frames"] += 1
+            else:
+                self._reject("repeated")  # two answers to one SYNC: which one is true?
+                self._suspect = True
+                return
+        self.arrival_us.add((time.perf_counter() - self._t_sync) * 1e6)
         if bit == 1:
             sw = v[self._sw_i]
             if not cia.valve_faulted(sw):
@@ -361,11 +431,12 @@ class CanopenRig(Rig):
             self.spool_actual = v[self._act_i]
         elif bit == 2:
             self._x = v[self._pos_i] * self._step
-            self._x_t = time.perf_counter()  # arrival: the sample's time, see _fill
         else:
-            s1, s2 = self._pscale
-            self._p1 = v[self._p_i[0]] * s1
-            self._p2 = v[self._p_i[1]] * s2
+            b1, b2 = self._p_bit
+            if bit == b1:
+                self._p1 = v[self._p_i[0]] * self._pscale[0]
+            if bit == b2:
+                self._p2 = v[self._p_i[1]] * self._pscale[1]
         self._got |= bit
 
     def _heartbeat(self, role: str, state: int) -> None:
@@ -382,16 +453,24 @@ class CanopenRig(Rig):
         self._nmt[role] = state
 
     def _emergency(self, role: str, data: bytes | bytearray) -> None:
+        """CiA 301 7.2.7: EMCY 0x0000 = error reset; otherwise the error register says
+        what it is: 0 = no error active (a warning: shown, not latched), else latched."""
         self.count["emcy_rx"] += 1
         code = int.from_bytes(data[0:2], "little") if len(data) >= 2 else -1
+        reg = data[2] if len(data) > 2 else 0xFF
         if code == cia.EMCY_NO_ERROR:
             self._emcy.pop(role, None)  # the device reset its error
+            self.warnings.pop(role, None)
+            return
+        text = (f"{role} node {self.axis.node_ids[role]} emergency "  # type: ignore[union-attr]
+                f"{cia.emcy_text(code & 0xFFFF)} (error register 0x{reg:02X}, "
+                f"data {bytes(data[3:8]).hex()})")
+        if reg == 0:
+            self.count["emcy_warnings"] += 1
+            self.warnings[role] = text
             return
         if role not in self._emcy:
-            reg = data[2] if len(data) > 2 else 0
-            self._queue(f"emcy_{role}", f"{role} node {self.axis.node_ids[role]} emergency "  # type: ignore[union-attr]
-                        f"0x{code & 0xFFFF:04X} (error register 0x{reg:02X}, "
-                        f"data {bytes(data[3:8]).hex()})")
+            self._queue(f"emcy_{role}", text)
         self._emcy[role] = code
 
     def _reject(self, reason: str) -> None:
@@ -402,16 +481,16 @@ class CanopenRig(Rig):
     def _fill(self, t_sync: float, t_done: float) -> None:
         m = self._meas
         m.t = t_sync - self._t0
-        complete = self._got == _NEED and not self._suspect
+        need = self._need
+        ambiguous = self._got & self._ambiguous
+        self._outstanding = need & ~self._got
+        if ambiguous and self._got == need:
+            self.count["ambiguous_periods"] += 1
+        complete = self._got == need and not self._suspect and not ambiguous
         if complete:
             m.seq = self.periods
             m.x, m.p1, m.p2 = self._x, self._p1, self._p2
-            # A TPDO carries no SYNC counter (the DBC frames do): an answer to the previous
-            # SYNC that comes in this period's window cannot be told from this one's. So
-            # the sample is stamped with its arrival, which follows its sampling by the
-            # device's answer time whichever SYNC it answered; a velocity taken over these
-            # stamps stays right across such a period.
-            m.t = self._x_t - self._t0
+            # the devices sampled at the SYNC (m.t above): the arrival is jitter only
             self.rtt_us.add((t_done - t_sync) * 1e6)
             self.count["fresh_periods"] += 1
             self._consecutive_stale = 0
@@ -419,7 +498,7 @@ class CanopenRig(Rig):
             self._settled = self._settled or self._fresh_run >= SETTLED_PERIODS
         else:
             self.count["stale_periods"] += 1
-            missing = _NEED & ~self._got
+            missing = need & ~self._got
             self.count["frames_missing"] += bin(missing).count("1")
             # until the sensors have settled the supervisor's startup_grace_s owns the wait
             self._fresh_run = 0
@@ -500,8 +579,15 @@ class CanopenRig(Rig):
         d["status_word"] = self.status_word
         d["control_word"] = _LADDER[self._level]
         d["spool_actual_pct"] = 100.0 * self.spool_actual / self._ref if self.axis else 0.0
+        d["tpdo_arrival_us"] = self.arrival_us.summary((50.0, 99.0))
         d["bus"] = f"{self.opts.interface}:{self.opts.channel}"
         d["last_bus_error"] = self.last_bus_error
+        d["warnings"] = sorted(self.warnings.values())
         if self.axis is not None:
             d["identity"] = self.axis.identity
+            d["device_names"] = self.axis.device_names
+            d["bringup"] = self.axis.found
+            d["rpdo_sync"] = self.axis.rpdo_sync
+        if self.stop_report:
+            d["stop"] = self.stop_report
         return d

@@ -11,14 +11,23 @@ module plays what a device's firmware does around it:
 - heartbeats per node at its producer time 0x1017, with its NMT state;
 - on SYNC (synchronous TPDOs, transmission type 1): integrate the plant up to now, sample,
   send each operational node's TPDO1 packed by the map the master configured, then apply
-  the valve's newest RPDO (control word + spool setpoint take effect at SYNC);
+  the valve's RPDO received before it if that RPDO is synchronous (transmission type
+  1..240, CiA 301 7.2.2.3); an asynchronous RPDO (254/255) is applied on receipt;
 - the valve's device state machine (control word RMHD -> INIT / DISABLED / HOLD /
   ACTIVE, the setpoint effective only in ACTIVE, the hold setpoint 0x6314 in HOLD, the
-  fail-safe input in DISABLED), its fault states (RPDO deadline 0x1400:05 exceeded: EMCY
-  0x8250 and FAULT_DISABLED; an injected device fault: EMCY 0xFF00), fault reset by the
-  rising edge of control word bit 3 (then EMCY 0x0000);
+  fail-safe input in DISABLED), written by RPDO or by SDO (0x6040), its fault states (RPDO
+  deadline 0x1400:05 exceeded while operational: EMCY 0x8250; an injected device fault:
+  EMCY 0xFF00) ending in FAULT_DISABLED or FAULT_HOLD (the personality's fault reaction,
+  Moog ACV TR8/TR9), the newest error in 0x1003:01, a fault left only by the transition
+  of its own state (TR10 0001 -> 1001, TR11 0011 -> 1011, TR14 0000 -> 1000: the rising
+  edge of R on that state's pattern), then EMCY 0x0000;
+- NMT reset communication stops the PDOs and resets 0x1000-0x1FFF but keeps the device
+  state machine (Moog ACV 2.9.6); reset node restarts the application (INIT, 2.9.5);
 - the existing fault injection (drop, delay, freeze, stopped heartbeats, death) plus
   ``wrong_identity``, ``refuse_mapping`` and ``valve_fault_after_s``.
+
+Vendor behaviours (fixed mappings, TPDOs on a timer as well as on SYNC, no RTR, other
+scalings, FAULT_HOLD) come from a ``Personality`` (ehss_sim.canopen_personality).
 
 The run loop, plant integration and frame dropping are CanEmulator's (subclassed).
 """
@@ -28,6 +37,7 @@ from __future__ import annotations
 import math
 import struct
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any, Literal
 
@@ -38,15 +48,20 @@ from ehss_drivers import cia
 from pydantic import Field
 
 from ehss_sim.can_emulator import CanEmulator, EmulatorOptions
+from ehss_sim.canopen_personality import Personality, personality
 from ehss_sim.plant import Plant
 
-Role = Literal["valve", "position", "pressure"]
+Role = Literal["valve", "position", "pressure", "pressure2"]
 ROLES: tuple[Role, ...] = ("valve", "position", "pressure")
 ABORT_NOT_MAPPABLE = 0x06040041
+ABORT_READ_ONLY = 0x06010002
+ABORT_VALUE_RANGE = 0x06090030
+_PRESSURE_PV = (cia.OD_AI_PV_INT, cia.OD_AI_PV_INT16, cia.OD_AI_PV_REAL)
 _PARAMS = {
     "valve": [(cia.OD_SPOOL_HOLD_SETPOINT, 1)],
     "position": [(cia.OD_POSITION_STEP, 1)],
     "pressure": [(cia.OD_AI_DECIMALS, 1), (cia.OD_AI_DECIMALS, 2)],
+    "pressure2": [(cia.OD_AI_DECIMALS, 1)],
 }
 
 
@@ -61,6 +76,16 @@ class CanopenEmulatorOptions(EmulatorOptions):
     )
     valve_fault_after_s: float | None = Field(
         None, ge=0.0, description="the valve detects a device fault after this long [s]"
+    )
+    reboot_on_sdo: dict[str, int] = Field(
+        default_factory=dict, description="role -> the node reboots (boot-up, OD back to the "
+        "EDS) at this SDO request of the first bring-up (a brown-out mid-bring-up)"
+    )
+    personality: str = Field("reference", description="vendor behaviours, comma-separated "
+                             "(ehss_sim.canopen_personality)")
+    initial_valve_state: Literal["INIT", "FAULT_DISABLED", "FAULT_HOLD", "ACTIVE"] = Field(
+        "INIT", description="the valve's state at power on (a valve left so by a previous "
+        "master), with EMCY code 0x8250 in 0x1003:01 for the fault states"
     )
 
 
@@ -80,16 +105,43 @@ class _NoTask:
 class Device:
     """One emulated node: the library's LocalNode plus NMT state and its TPDO layout."""
 
-    def __init__(self, role: str, node: canopen.LocalNode) -> None:
-        self.role, self.node = role, node
+    def __init__(self, role: str, node: canopen.LocalNode, persona: Personality) -> None:
+        self.role, self.node, self.persona = role, node, persona
         self.id: int = int(node.id or 0)
         self.nmt = cia.HB_PRE_OPERATIONAL
         self.tpdo: cia.PdoLayout | None = None
         self.rpdo: cia.PdoLayout | None = None
+        self.rpdo_sync = True  # the valve's RPDO1 transmission type is synchronous
+        self.timer_s = 0.0  # TPDO1 event timer the device also sends on (personality)
+        self.next_timer = math.inf
         self.order: list[tuple[int, int]] = []  # TPDO1 fields in packing order
         self.rpdo_slots = (0, 1)  # valve RPDO1: control word, spool setpoint
-        self.hb_ms = int(self.od(cia.OD_HEARTBEAT_PRODUCER))  # 0x1017, kept by the writer
         self.params: dict[tuple[int, int], int] = {}  # parameters the SYNC path reads
+        self.preset()
+        self.hb_ms = int(self.od(cia.OD_HEARTBEAT_PRODUCER))  # 0x1017, kept by the writer
+
+    def preset(self) -> None:
+        """What this vendor's device holds where the EDS says otherwise (power on, reset)."""
+        p, store = self.persona, self.node.data_store
+        od: Any = self.node.object_dictionary
+
+        def put(index: int, sub: int, value: int) -> None:
+            if index in od and (sub == 0 or sub in od[index]):
+                var = od[index] if sub == 0 else od[index][sub]
+                store.setdefault(index, {})[sub] = var.encode_raw(value)
+
+        if self.role == "position" and p.position_step_nm:
+            put(cia.OD_POSITION_STEP, 1, p.position_step_nm)
+        if self.role.startswith("pressure") and p.pressure_decimals is not None:
+            for ch in (1, 2):
+                put(cia.OD_AI_DECIMALS, ch, p.pressure_decimals)
+        if self.role in p.timer_ms:
+            put(0x1800, 5, p.timer_ms[self.role])
+        if p.no_rtr:
+            for com in (0x1400, 0x1800):
+                if com in od:
+                    cob = int(self.od(com, 1))
+                    put(com, 1, cob | cia.PDO_NO_RTR)
 
     def od(self, index: int, sub: int = 0) -> Any:
         obj: Any = self.node.sdo[index]
@@ -101,9 +153,13 @@ class Device:
         self.tpdo = cia.layout_of(self.node.tpdo[1]) if self.node.tpdo[1].enabled else None
         self.order = sorted(self.tpdo.fields, key=self.tpdo.fields.__getitem__) \
             if self.tpdo else []
+        timer_ms = int(self.od(0x1800, 5)) if self.role in self.persona.timer_ms else 0
+        self.timer_s = timer_ms / 1000.0
+        self.next_timer = time.perf_counter() + self.timer_s if timer_ms else math.inf
         if self.role == "valve":
             self.node.rpdo.read()
             self.rpdo = cia.layout_of(self.node.rpdo[1]) if self.node.rpdo[1].enabled else None
+            self.rpdo_sync = int(self.od(0x1400, 2)) <= cia.TRANS_SYNC_MAX
             if self.rpdo is not None:
                 try:  # a map without control word and setpoint: the valve cannot run it
                     self.rpdo_slots = (self.rpdo.slot(cia.OD_CONTROL_WORD),
@@ -112,16 +168,26 @@ class Device:
                     self.rpdo = None
         # what the master configured before NMT start, read once (an SDO-server read per
         # SYNC would cost more than the rest of the SYNC answer)
-        for key in _PARAMS[self.role]:
-            self.params[key] = int(self.od(*key))
+        self.read_params()
         self.nmt = cia.HB_OPERATIONAL
+
+    def read_params(self) -> None:
+        for key in _PARAMS[self.role]:
+            if self.has(*key):
+                self.params[key] = int(self.od(*key))
+
+    def has(self, index: int, sub: int = 0) -> bool:
+        od: Any = self.node.object_dictionary
+        return index in od and (sub == 0 or sub in od[index])
 
     def reset(self, communication_only: bool) -> None:
         store = self.node.data_store
         for index in list(store):
             if index < 0x2000 or not communication_only:
                 del store[index]
+        self.preset()
         self.tpdo = self.rpdo = None
+        self.next_timer = math.inf
         self.hb_ms = int(self.od(cia.OD_HEARTBEAT_PRODUCER))  # back to the EDS default
         self.nmt = cia.HB_PRE_OPERATIONAL
 
@@ -140,49 +206,101 @@ class CanopenEmulator(CanEmulator):
     ) -> None:
         super().__init__(bus, None, plant, options, period, False, u_full_scale, clock)  # type: ignore[arg-type]
         self.copts = options
+        self.persona = personality(options.personality)
         self.u_full_scale = u_full_scale
         self.network = _Net(bus)  # no notifier: run() feeds the library what it must see
         self.dev: dict[str, Device] = {}
-        for role in ROLES:
+        for role in eds:
             node = canopen.LocalNode(node_ids[role], canopen.import_od(eds[role], node_ids[role]))
             self.network.add_node(node)
-            self.dev[role] = Device(role, node)
+            self.dev[role] = Device(role, node, self.persona)
             node.add_read_callback(self._make_reader(role))
             node.add_write_callback(self._make_writer(role))
         self._sdo_ids = {cia.COB_SDO_RX + d.id: d for d in self.dev.values()}
+        self._sdo_seen: dict[str, int] = dict.fromkeys(self.dev, 0)
         self.valve = self.dev["valve"]
         self.sw = cia.SW_INIT  # valve status word (RMHD)
         self.cw = 0
-        self.sp = 0  # newest spool setpoint [increments], applied at SYNC
+        self.sp = 0  # newest spool setpoint [increments]
         self.cw_pending: int | None = None
+        self.sp_pending = 0
         self.fault_code = 0
+        self.error_field: deque[int] = deque(maxlen=8)  # 0x1003, newest first
         self.heartbeat_period = 0.1
         self.rx_timeout = math.inf
         self._last_hb = 0.0
         self._x_last = 0.0
-        self.count.update({"nmt": 0, "sdo": 0, "emcy_tx": 0, "valve_faults": 0})
+        self.count.update({"nmt": 0, "sdo": 0, "emcy_tx": 0, "valve_faults": 0,
+                           "timer_tpdos": 0, "rpdo_applied_at_receipt": 0})
+        self.emcy_log: list[str] = []  # every EMCY the valve sent, "0x8250@1.234"
+        self.state_log: list[str] = [cia.valve_state(self.sw)]  # every state it entered
         self._fault_injected = False
+        self._initial_state(options.initial_valve_state)
+
+    def _initial_state(self, name: str) -> None:
+        if name == "INIT":
+            return
+        sw = {"FAULT_DISABLED": cia.SW_FAULT_DISABLED, "FAULT_HOLD": cia.SW_FAULT_HOLD,
+              "ACTIVE": cia.SW_ACTIVE}[name]
+        self._set_state(sw)
+        self.cw = sw & 0x07
+        if cia.valve_faulted(sw):
+            self.failsafe = True
+            self.fault_code = cia.EMCY_RPDO_TIMEOUT
+            self.error_field.appendleft(cia.EMCY_RPDO_TIMEOUT)
+        else:  # left ACTIVE with a setpoint, its RPDOs stopped (no deadline)
+            self.sp = cia.SPOOL_FULL_SCALE // 20
+        self.u_applied = self._valve_input()
+
+    def _set_state(self, sw: int) -> None:
+        if sw != self.sw:
+            self.sw = sw
+            self.state_log.append(cia.valve_state(sw))
+            if len(self.state_log) > 64:
+                del self.state_log[1:2]
 
     # ------------------------------------------------------------------ OD callbacks
     def _make_reader(self, role: str) -> Callable[..., Any]:
         def read(index: int, subindex: int, od: Any) -> Any:
             if role in self.copts.wrong_identity and (index, subindex) == (cia.OD_IDENTITY, 2):
                 return (int(od.default) + 1) & 0xFFFFFFFF
-            if role == "valve" and index == cia.OD_STATUS_WORD:
-                return self.sw
-            if role == "position" and index == cia.OD_POSITION_VALUE:
+            if role == "valve":
+                if index == cia.OD_STATUS_WORD:
+                    return self.sw
+                if index == cia.OD_CONTROL_WORD:
+                    return self.cw
+                if index == cia.OD_ERROR_FIELD:
+                    return len(self.error_field) if subindex == 0 else (
+                        self.error_field[subindex - 1] if subindex <= len(self.error_field)
+                        else 0)
+                if index == cia.OD_ERROR_REGISTER:
+                    return 0x11 if cia.valve_faulted(self.sw) else 0
+            if role == "position" and index in (cia.OD_POSITION_VALUE, cia.OD_POSITION_CH):
                 return self._position_raw(self._x_last)
             return None
 
         return read
 
     def _make_writer(self, role: str) -> Callable[..., None]:
+        p = self.persona
+
         def write(index: int, subindex: int, od: Any, data: bytes) -> None:
             if role in self.copts.refuse_mapping and index in (0x1600, 0x1A00) and subindex:
                 raise SdoAbortedError(ABORT_NOT_MAPPABLE)
+            if role in p.fixed_mapping and index in (0x1600, 0x1A00):
+                raise SdoAbortedError(ABORT_READ_ONLY)  # fixed mapping (read only)
+            if p.timer_fixed and role in p.timer_ms and (index, subindex) == (0x1800, 5):
+                raise SdoAbortedError(ABORT_READ_ONLY)
+            if p.no_rtr and index in (0x1400, 0x1800) and subindex == 1 and not (
+                    int.from_bytes(data[:4], "little") & cia.PDO_NO_RTR):
+                raise SdoAbortedError(ABORT_VALUE_RANGE)  # RTR is not supported
             if index == cia.OD_HEARTBEAT_PRODUCER:  # cached: read every heartbeat
                 self.dev[role].hb_ms = int.from_bytes(data[:2], "little")
                 self._update_heartbeat_period()
+            if role == "valve" and index == cia.OD_CONTROL_WORD:  # by SDO: at once
+                self._advance(self.clock())
+                self._apply_control_word(int.from_bytes(data[:2], "little"), self.clock())
+                self.u_applied = self._valve_input()
 
         return write
 
@@ -201,7 +319,20 @@ class CanopenEmulator(CanEmulator):
             self._on_nmt(msg.data[0], msg.data[1], now)
         elif aid in self._sdo_ids:
             self.count["sdo"] += 1
+            d = self._sdo_ids[aid]
+            self._sdo_seen[d.role] += 1
+            if self._sdo_seen[d.role] == self.copts.reboot_on_sdo.get(d.role):
+                self._reboot(d, now)  # this request is lost with the node's power
+                return
             self.network.notify(aid, msg.data, msg.timestamp)  # the library's SDO server
+
+    def _reboot(self, d: Device, now: float) -> None:
+        d.reset(communication_only=False)
+        if d is self.valve:
+            self._valve_reset()
+        self._send(can.Message(arbitration_id=cia.COB_HEARTBEAT + d.id,
+                               data=bytes([cia.HB_BOOTUP]), is_extended_id=False),
+                   now - self.t_start)
 
     def _on_nmt(self, cmd: int, target: int, now: float) -> None:
         self.count["nmt"] += 1
@@ -216,26 +347,33 @@ class CanopenEmulator(CanEmulator):
                 if d is self.valve:
                     ms = int(d.od(0x1400, 5))  # RPDO1 event timer = deadline monitoring
                     self.rx_timeout = ms / 1000.0 if ms else math.inf
+                    self.armed = False  # the deadline runs from the first RPDO
             elif cmd in (cia.NMT_STOP, cia.NMT_PRE_OPERATIONAL):
+                # PDOs stop, and with them the RPDO deadline; the device state machine
+                # is the application's and stays as it is (CiA 301 leaves it alone)
                 d.nmt = cia.HB_STOPPED if cmd == cia.NMT_STOP else cia.HB_PRE_OPERATIONAL
-                if d is self.valve and not cia.valve_faulted(self.sw):
-                    # no PDOs any more: the spool to its fail-safe position, no deadline
-                    # (what a valve does here is its 0x1029 error behaviour: vendor's)
-                    self.sw, self.armed, self.cw_pending = cia.SW_DISABLED, False, None
-                    self.u_applied = self.opts.failsafe_u
+                d.next_timer = math.inf
+                if d is self.valve:
+                    self.armed, self.cw_pending = False, None
             elif cmd in (cia.NMT_RESET_NODE, cia.NMT_RESET_COMMUNICATION):
                 d.reset(cmd == cia.NMT_RESET_COMMUNICATION)
                 if d is self.valve:
-                    self._valve_reset()
+                    self.armed, self.cw_pending = False, None
+                    self.rx_timeout = math.inf
+                    if cmd == cia.NMT_RESET_NODE:  # the application restarts (Moog 2.9.5)
+                        self._valve_reset()
                 self._send(can.Message(arbitration_id=cia.COB_HEARTBEAT + d.id,
                                        data=bytes([cia.HB_BOOTUP]), is_extended_id=False),
                            now - self.t_start)
         self._update_heartbeat_period()
 
     def _valve_reset(self) -> None:
-        self.sw, self.cw, self.sp, self.cw_pending = cia.SW_INIT, 0, 0, None
+        self._set_state(cia.SW_INIT)
+        self.cw, self.sp, self.cw_pending = 0, 0, None
         self.armed = self.failsafe = False
         self.fault_code = 0
+        self.rx_timeout = math.inf
+        self.u_applied = self.opts.failsafe_u
 
     def _update_heartbeat_period(self) -> None:
         on = [d.hb_ms for d in self.dev.values() if d.hb_ms > 0]
@@ -270,48 +408,74 @@ class CanopenEmulator(CanEmulator):
         self.last_setpoint_t = now
         self.armed = self.rx_timeout < math.inf
         cw_i, sp_i = self.valve.rpdo_slots
-        self.cw_pending = v[cw_i]
+        if self.valve.rpdo_sync:
+            self.cw_pending, self.sp_pending = v[cw_i], v[sp_i]
+            return
+        self.count["rpdo_applied_at_receipt"] += 1  # asynchronous RPDO (254/255)
+        self._advance(now)
         self.sp = v[sp_i]
+        self._apply_control_word(v[cw_i], now)
+        self.u_applied = self._valve_input()
 
     def _apply_control_word(self, cw: int, now: float) -> None:
-        """CiA 408 device state machine, the control word's RMHD (Moog ACV TR2-TR7,
-        TR10/TR11: a fault is acknowledged by the rising edge of R)."""
+        """CiA 408 device state machine, the control word's RMHD (Moog ACV TR2-TR7; a fault
+        state is left only by its own transition, TR10/TR11/TR14: the rising edge of R
+        on that state's MHD pattern; in FAULT_HOLD, H cleared goes to FAULT_DISABLED)."""
         prev, self.cw = self.cw, cw
-        if cia.valve_faulted(self.sw):
-            if cw & cia.BIT_R and not prev & cia.BIT_R:
+        s = self.sw & cia.STATE_MASK
+        if cia.valve_faulted(s):
+            mhd = s & (cia.BIT_D | cia.BIT_H | cia.BIT_M)
+            edge = cw & cia.BIT_R and not prev & cia.BIT_R
+            if edge and cw & 0x07 == mhd & 0x07:
                 self.failsafe = False
                 self.fault_code = 0
-                self.sw = cia.SW_DISABLED if cw & cia.BIT_D else cia.SW_INIT
+                self._set_state(mhd | cia.BIT_R)  # FAULT_x -> x
                 self._emcy(cia.EMCY_NO_ERROR, 0, now)
+            elif s == cia.SW_FAULT_HOLD and not cw & cia.BIT_H:
+                self._set_state(cia.SW_FAULT_DISABLED)  # TR15
             return
         if not cw & cia.BIT_D:
-            self.sw = cia.SW_INIT
+            self._set_state(cia.SW_INIT)
         elif not cw & cia.BIT_H:
-            self.sw = cia.SW_DISABLED
+            self._set_state(cia.SW_DISABLED)
         elif not cw & cia.BIT_M:
-            self.sw = cia.SW_HOLD
+            self._set_state(cia.SW_HOLD)
         else:
-            self.sw = cia.SW_ACTIVE
+            self._set_state(cia.SW_ACTIVE)
 
     def _valve_fault(self, code: int, register: int, now: float) -> None:
+        """TR8 -> FAULT_REACTION -> the personality's fault state (from DISABLED or INIT
+        always FAULT_DISABLED / FAULT_INIT, Moog ACV TR8)."""
         self._advance(now)
-        self.sw = cia.SW_FAULT_DISABLED  # the fault reaction: hydraulic fail-safe position
+        s = self.sw & cia.STATE_MASK
+        if s in (cia.SW_HOLD, cia.SW_ACTIVE) and self.persona.fault_state == "hold":
+            self._set_state(cia.SW_FAULT_HOLD)
+        elif s == cia.SW_INIT:
+            self._set_state(0)  # FAULT_INIT
+        else:
+            self._set_state(cia.SW_FAULT_DISABLED)
         self.failsafe = True
         self.fault_code = code
-        self.u_applied = self.opts.failsafe_u
+        self.error_field.appendleft(code)
+        self.u_applied = self._valve_input()
         self.count["failsafe_events"] += 1
         self.count["valve_faults"] += 1
         self._emcy(code, register, now)
 
     def _emcy(self, code: int, register: int, now: float) -> None:
         self.count["emcy_tx"] += 1
+        self.emcy_log.append(f"0x{code:04X}@{now - self.t_start:.3f}")
         self._send(can.Message(arbitration_id=cia.COB_EMCY + self.valve.id,
                                data=struct.pack("<HB5x", code, register), is_extended_id=False),
                    now - self.t_start)
 
     def _check_rx_timeout(self, now: float) -> None:
-        """RPDO deadline monitoring (0x1400:05 event timer): no setpoint in time."""
-        if not self.armed or self.failsafe or cia.valve_faulted(self.sw):
+        """RPDO deadline monitoring (0x1400:05 event timer), while operational; the run
+        loop calls it on every SYNC and when idle, so the TPDO timers run here too."""
+        if self.persona.timer_ms:
+            self._timer_tpdos(now)
+        if (not self.armed or self.failsafe or cia.valve_faulted(self.sw)
+                or self.valve.nmt != cia.HB_OPERATIONAL):
             return
         if now - self.last_setpoint_t > self.rx_timeout:
             self.armed = False
@@ -333,10 +497,8 @@ class CanopenEmulator(CanEmulator):
         step_nm = self.dev["position"].params.get((cia.OD_POSITION_STEP, 1)) or 1000
         return round(x * 1e9 / step_nm)
 
-    def _on_sync(self, msg: can.Message, now: float) -> None:
-        self.count["syncs"] += 1
-        self.last_sync_counter = self.count["syncs"] & 0xFF
-        self._advance(now)
+    def _values(self, now: float) -> dict[Any, float | int]:
+        """Every mappable process value of the three devices, sampled now."""
         m = self.meas
         self.plant.measure(m)
         elapsed = now - self.t_start
@@ -346,36 +508,73 @@ class CanopenEmulator(CanEmulator):
         p1 = float(inj.freeze("p1", m.p1, elapsed)) * 1e-5  # [bar], the unit 0x6131 names
         p2 = float(inj.freeze("p2", m.p2, elapsed)) * 1e-5
         self._x_last = x
-        values: dict[tuple[int, int], float | int] = {
+        raw_x = self._position_raw(x)
+        values: dict[Any, float | int] = {  # (index, sub) or (index, sub, role)
             (cia.OD_STATUS_WORD, 0): self.sw,
             (cia.OD_SPOOL_ACTUAL, 1): round(self.u_applied / self.u_full_scale
                                             * cia.SPOOL_FULL_SCALE),
-            (cia.OD_POSITION_VALUE, 0): self._position_raw(x),
+            (cia.OD_POSITION_VALUE, 0): raw_x,
+            (cia.OD_POSITION_CH, 1): raw_x,
             (cia.OD_AI_PV_REAL, 1): p1,
             (cia.OD_AI_PV_REAL, 2): p2,
         }
-        digits = self.dev["pressure"].params
-        for ch, p in ((1, p1), (2, p2)):
-            scale = 10 ** digits.get((cia.OD_AI_DECIMALS, ch), 3)
-            values[(cia.OD_AI_PV_INT, ch)] = round(p * scale)
-        delay = inj.delay(elapsed)
+        for role, chans in (("pressure", ((1, p1), (2, p2))), ("pressure2", ((1, p2),))):
+            d = self.dev.get(role)
+            if d is None:
+                continue
+            for ch, p in chans:
+                scale = 10 ** d.params.get((cia.OD_AI_DECIMALS, ch), 3)
+                values[(cia.OD_AI_PV_INT, ch, role)] = round(p * scale)
+                values[(cia.OD_AI_PV_INT16, ch, role)] = max(-32768, min(32767, round(p * scale)))
+                values[(cia.OD_AI_PV_REAL, ch, role)] = p
+        return values
+
+    def _pack(self, d: Device, values: dict[Any, float | int]) -> bytes:
+        assert d.tpdo is not None
+        return d.tpdo.codec.pack(*[values.get((*key, d.role), values.get(key, 0))
+                                   for key in d.order])
+
+    def _on_sync(self, msg: can.Message, now: float) -> None:
+        self.count["syncs"] += 1
+        self.last_sync_counter = self.count["syncs"] & 0xFF
+        self._advance(now)
+        values = self._values(now)
+        elapsed = now - self.t_start
+        delay = self.inject.delay(elapsed)
         if delay:
             time.sleep(delay)
         for d in self.dev.values():
             lay = d.tpdo
             if lay is None or d.nmt != cia.HB_OPERATIONAL:
                 continue
-            data = lay.codec.pack(*[values.get(key, 0) for key in d.order])
-            self._send(can.Message(arbitration_id=lay.cob_id, data=data, is_extended_id=False),
-                       elapsed)
-        # synchronous RPDO: the newest control word and setpoint act from this SYNC on
+            self._send(can.Message(arbitration_id=lay.cob_id, data=self._pack(d, values),
+                                   is_extended_id=False), elapsed)
+        # synchronous RPDO: the control word and setpoint received before this SYNC act
+        # from it on (CiA 301: "actuated at the next SYNC")
         if self.cw_pending is not None:
+            self.sp = self.sp_pending
             self._apply_control_word(self.cw_pending, now)
             self.cw_pending = None
         self.u_applied = self._valve_input()
+
+    def _timer_tpdos(self, now: float) -> None:
+        """A device that sends its TPDO on its event timer as well as on SYNC."""
+        for d in self.dev.values():
+            if now < d.next_timer or d.tpdo is None or d.nmt != cia.HB_OPERATIONAL:
+                continue
+            d.next_timer = now + d.timer_s
+            self._advance(now)
+            self.count["timer_tpdos"] += 1
+            self._send(can.Message(arbitration_id=d.tpdo.cob_id,
+                                   data=self._pack(d, self._values(now)),
+                                   is_extended_id=False), now - self.t_start)
 
     def stats(self) -> dict[str, Any]:
         d = super().stats()
         d["valve_state"] = cia.valve_state(self.sw)
         d["nmt"] = {r: cia.HB_NAMES.get(dv.nmt, hex(dv.nmt)) for r, dv in self.dev.items()}
+        d["personality"] = list(self.persona.names)
+        d["emcy_log"] = self.emcy_log[-32:]
+        d["state_log"] = self.state_log
+        d["rpdo_sync"] = self.valve.rpdo_sync
         return d

@@ -52,7 +52,8 @@ def test_serve_tracks_through_the_canopen_emulator(netns: PrivateNetns, tmp_path
     assert h["faults"] == 0, (h["fault_counts"], final["status"]["fault"])
     assert "profile canopen" in emu_err
     rig = h["rig"]
-    assert rig["valve_state"] == "ACTIVE" and rig["dsm_steps"] == 2
+    assert rig["dsm_steps"] == 2  # walked up to ACTIVE; the clean stop took it down:
+    assert rig["valve_state"] == "DISABLED" and rig["stop"]["valve_state"] == "DISABLED"
     assert rig["identity"]["valve"]["product_code"] == 0x408
     # most periods fresh; how many exactly is the host's load (measured by bench can, not
     # asserted here); a run of 20 stale periods would have been a fault above

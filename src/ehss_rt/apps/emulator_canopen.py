@@ -8,8 +8,9 @@ from typing import Any
 
 import can
 from ehss_drivers.bus import open_bus
-from ehss_drivers.canopen_options import ROLES, parse_canopen_options
+from ehss_drivers.canopen_options import parse_canopen_options
 from ehss_sim.canopen_emulator import CanopenEmulator, CanopenEmulatorOptions
+from ehss_sim.canopen_personality import personality
 from ehss_sim.plant import Plant
 from pydantic import ValidationError
 
@@ -29,10 +30,14 @@ def canopen_emulator_options(
             data.setdefault("faults", {})
             data["faults"] = {**data["faults"], key: value}
     try:
-        return CanopenEmulatorOptions.model_validate(data)
+        eopts = CanopenEmulatorOptions.model_validate(data)
+        personality(eopts.personality)
     except ValidationError as exc:
         key, msg = first_error(exc, "rig.options.emulator")
         raise ConfigError(f"{key}: {msg}") from None
+    except ValueError as exc:
+        raise ConfigError(f"rig.options.emulator.personality: {exc}") from None
+    return eopts
 
 
 def make_canopen_emulator(
@@ -45,8 +50,8 @@ def make_canopen_emulator(
     eopts = canopen_emulator_options(config, overrides)
     plant = Plant(config.plant, config.disturbance, config.sensor, seed=eopts.seed)
     nodes = opts.nodes
-    eds = {role: nodes.of(role).eds_path(role) for role in ROLES}
-    ids = {role: nodes.of(role).node_id for role in ROLES}
+    eds = {role: nodes.of(role).eds_path(role) for role in nodes.roles()}
+    ids = {role: nodes.of(role).node_id for role in nodes.roles()}
     if bus is None:
         bus = open_bus(opts)
     return CanopenEmulator(bus, eds, ids, plant, eopts, period=config.loop.period,
@@ -57,5 +62,6 @@ def where(config: Config) -> str:
     """The bus and node ids, for the emulator's ready line."""
     co = parse_canopen_options(config.rig.options)
     n = co.nodes
+    p2 = f", pressure2 node {n.pressure2.node_id}" if n.pressure2 is not None else ""
     return (f"{co.interface}:{co.channel} (profile canopen: valve node {n.valve.node_id}, "
-            f"position node {n.position.node_id}, pressure node {n.pressure.node_id}")
+            f"position node {n.position.node_id}, pressure node {n.pressure.node_id}{p2}")

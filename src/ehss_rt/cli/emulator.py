@@ -39,4 +39,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="canopen: this node aborts PDO mapping writes (0x06040041)")
     g.add_argument("--valve-fault-after-s", type=float,
                    help="canopen: the valve detects a device fault (EMCY 0xFF00) after [s]")
+    g.add_argument("--initial-valve-state", choices=["INIT", "FAULT_DISABLED", "FAULT_HOLD",
+                                                     "ACTIVE"],
+                   help="canopen: the valve's state at power on (as a previous master left it)")
+    p.add_argument("--personality", default=None,
+                   help="canopen: vendor behaviours, comma-separated: reference, fault-hold, "
+                   "fixed-mapping, timer-sync, timer-fixed, position-2um, pressure-2dec, "
+                   "no-rtr (docs/canopen.md)")
     p.set_defaults(func=run)

@@ -1,0 +1,217 @@
+"""The CANopen axis' lifecycle both ways, looking at the emulated valve after each step:
+a clean stop, a fault reaction and a crash leave it in a defined state (never a fault of
+our own making), and a start brings it from any state to DISABLED, clearing a fault only
+where ``start_fault_clear`` allows and saying what it found. Driver and emulator share a
+python-can ``virtual`` bus in one process (the emulator on a thread, as
+test_canopen_bringup.py); the emulator applies RPDOs per their transmission type and
+keeps the valve's state machine across NMT reset communication, as real valves do."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import can
+import pytest
+from canopen_pair import Pair, pairs
+from ehss_drivers.canopen_rig import CanopenRig
+
+from ehss_rt.rig import RigError
+
+DEADLINE_MS = 150  # the valve's RPDO deadline in these tests
+
+
+@pytest.fixture
+def pair_factory() -> Iterator[Any]:
+    yield from pairs()
+
+
+def opened(pair_factory: Any, options: dict | None = None, **emulator: Any) -> Pair:
+    p: Pair = pair_factory(options={"rpdo_timeout_ms": DEADLINE_MS, **(options or {})},
+                           **emulator)
+    p.rig.open()
+    return p
+
+
+def active(p: Pair) -> None:
+    assert not p.periods(5)
+    p.rig.on_activate()
+    assert not p.periods(10, u=1.0, enable=True)
+    assert p.emu.stats()["valve_state"] == "ACTIVE"
+
+
+def past_deadline(p: Pair) -> None:
+    """Longer than the RPDO deadline with no RPDO: a valve still monitoring would fault."""
+    time.sleep(3 * DEADLINE_MS / 1000)
+
+
+def assert_never_faulted(p: Pair) -> None:
+    st = p.emu.stats()
+    assert st["valve_faults"] == 0 and st["emcy_log"] == [], st
+    assert not any(s.startswith("FAULT") for s in st["state_log"]), st["state_log"]
+
+
+def test_clean_stop_from_active_leaves_the_valve_disabled(pair_factory):
+    p = opened(pair_factory)
+    active(p)
+    p.rig.close()
+    past_deadline(p)
+    st = p.emu.stats()
+    assert st["valve_state"] == "DISABLED", st["state_log"]
+    assert st["nmt"] == dict.fromkeys(("valve", "position", "pressure"), "pre-operational")
+    assert_never_faulted(p)
+    report = p.rig.stats()["stop"]
+    assert report["valve_state"] == "DISABLED", report
+    assert "valve RPDO deadline off" in report["steps"]
+    assert p.rig.count["final_syncs"] >= 1  # the final RPDO is synchronous: a SYNC after
+
+
+def test_fault_reaction_holds_then_stop_disables(pair_factory):
+    p = opened(pair_factory, personality="fault-hold")
+    active(p)
+    p.rig.safe_output()  # the supervisor's fault reaction (fault_reaction = hold)
+    assert not p.periods(5, u=1.0, enable=True)
+    assert p.emu.stats()["valve_state"] == "HOLD" and p.emu.sp == 0
+    p.rig.close()
+    past_deadline(p)
+    assert p.emu.stats()["valve_state"] == "DISABLED"
+    assert_never_faulted(p)
+
+
+def test_async_rpdo_is_applied_on_receipt_and_stop_needs_no_sync(pair_factory):
+    p = opened(pair_factory, options={"rpdo_transmission": "async"})
+    active(p)
+    assert p.emu.count["rpdo_applied_at_receipt"] > 0 and not p.emu.valve.rpdo_sync
+    p.rig.close()
+    past_deadline(p)
+    assert p.emu.stats()["valve_state"] == "DISABLED"
+    assert p.rig.count["final_syncs"] == 0
+    assert_never_faulted(p)
+
+
+def crash(p: Pair) -> None:
+    """The service dies: no final control word, no NMT, the bus just goes away."""
+    assert p.rig.bus is not None
+    p.rig.bus.shutdown()
+    p.rig.is_open = False
+    p.rig.bus = None
+
+
+def test_crash_leaves_the_valve_to_its_deadline_and_a_restart_clears_it(pair_factory):
+    p = opened(pair_factory)
+    active(p)
+    crash(p)
+    past_deadline(p)
+    st = p.emu.stats()
+    assert st["valve_state"] == "FAULT_DISABLED" and st["emcy_log"][0].startswith("0x8250")
+    # restart: the valve kept FAULT_DISABLED across NMT reset communication; its newest
+    # error is a communication error, cleared by default (start_fault_clear)
+    p.rig = CanopenRig.from_config(p.cfg)
+    p.rig.open()
+    found = "; ".join(p.rig.axis.found)
+    assert "found in FAULT_DISABLED" in found and "0x8250 RPDO timeout" in found, found
+    assert "cleared (start_fault_clear = communication)" in found
+    assert not p.periods(10)
+    assert p.rig.stats()["conditions"] == []
+    active(p)
+
+
+@pytest.mark.parametrize("state", ["ACTIVE", "FAULT_DISABLED", "FAULT_HOLD"])
+def test_start_from_a_state_left_by_a_previous_master(pair_factory, state):
+    p = opened(pair_factory, initial_valve_state=state)
+    found = "; ".join(p.rig.axis.found)
+    assert f"found in {state}" in found, found
+    assert p.emu.stats()["valve_state"] == "DISABLED"  # by SDO, before any PDO
+    assert not p.periods(10)
+    assert p.rig.stats()["conditions"] == []
+    active(p)
+
+
+def test_a_device_fault_found_at_start_is_reported_not_cleared(pair_factory):
+    p = opened(pair_factory, initial_valve_state="FAULT_DISABLED",
+               options={"start_fault_clear": "never"})
+    assert p.emu.stats()["valve_state"] == "FAULT_DISABLED"
+    errors = p.periods(3)
+    assert errors and errors[0].code == "valve_fault", errors
+    assert "not cleared (start_fault_clear = never)" in errors[0].message
+    assert "0x8250 RPDO timeout" in errors[0].message
+    p.rig.on_reset()  # the operator's reset: the state's own transition (TR10)
+    assert p.until_clear() == []
+    assert p.emu.stats()["valve_state"] == "DISABLED"
+
+
+def test_reset_from_fault_hold_takes_its_own_transition(pair_factory):
+    p = opened(pair_factory, personality="fault-hold", valve_fault_after_s=1.0)
+    active(p)
+    deadline = time.monotonic() + 10.0
+    while "FAULT" not in p.emu.stats()["valve_state"] and time.monotonic() < deadline:
+        p.periods(5, u=1.0, enable=True)
+    assert p.emu.stats()["valve_state"] == "FAULT_HOLD"
+    p.periods(5)
+    p.rig.on_reset()
+    assert p.until_clear() == []
+    log = p.emu.stats()["state_log"]
+    assert log[-3:] == ["FAULT_HOLD", "HOLD", "DISABLED"], log  # TR11, then TR6
+
+
+def test_a_node_that_reboots_mid_bringup_is_configured_again(pair_factory):
+    p = opened(pair_factory, reboot_on_sdo={"position": 6})
+    found = "; ".join(p.rig.axis.found)
+    assert "position node 3: rebooted (boot-up) during bring-up" in found, found
+    assert p.emu.stats()["nmt"]["position"] == "operational"
+    assert not p.periods(10)
+    assert p.rig.stats()["conditions"] == []
+
+
+def test_stop_then_restart_three_times(pair_factory):
+    p = opened(pair_factory)
+    for _ in range(3):
+        active(p)
+        p.rig.close()
+        past_deadline(p)
+        assert p.emu.stats()["valve_state"] == "DISABLED"
+        p.rig = CanopenRig.from_config(p.cfg)
+        p.rig.open()
+    assert_never_faulted(p)
+
+
+def test_sample_time_is_the_sync_not_the_arrival(pair_factory):
+    p = opened(pair_factory, options={"response_timeout_s": 0.05},
+               faults={"delay_s": 0.004})  # every answer 4 ms after its SYNC
+    ts, syncs = [], []
+    for _ in range(10):
+        m = p.rig.read()
+        p.rig.write(p.cmd)
+        if m.fresh:
+            ts.append(m.t)
+            syncs.append(p.rig._t_sync - p.rig._t0)
+    assert len(ts) >= 5
+    assert ts == syncs  # the nominal sampling instant, exactly
+    arrival = p.rig.stats()["tpdo_arrival_us"]
+    assert arrival["p50"] >= 4000.0, arrival  # the arrival jitter, measured and reported
+
+
+def test_emcy_warning_is_shown_an_error_latched(pair_factory):
+    p = opened(pair_factory)
+    assert not p.periods(5)
+    other = can.Bus(interface="virtual", channel=p.channel)
+    try:  # position node 3: a warning (error register 0), then an error (register 0x09)
+        other.send(can.Message(arbitration_id=0x83, data=bytes([0x10, 0x42, 0, 0, 0, 0, 0, 0]),
+                               is_extended_id=False))
+        assert not p.periods(5)
+        assert "0x4210 temperature" in p.rig.stats()["warnings"][0]
+        other.send(can.Message(arbitration_id=0x83, data=bytes([0x10, 0x42, 9, 0, 0, 0, 0, 0]),
+                               is_extended_id=False))
+        errors: list[RigError] = p.periods(5)
+    finally:
+        other.shutdown()
+    assert errors and errors[0].code == "emcy_position", errors
+    assert "emcy_position" in p.rig.stats()["conditions"]
+
+
+def test_segmented_sdo_reads_the_device_names(pair_factory):
+    p = opened(pair_factory)
+    names = p.rig.stats()["device_names"]
+    assert names["valve"] == "ehss emulated servo valve (CiA 408)"  # > 4 bytes: segmented
+    assert set(names) == {"valve", "position", "pressure"}
