@@ -137,6 +137,7 @@ class CanopenRig(Rig):
         self._t0 = now
         self._last_hb = dict.fromkeys(self.roles, now)
         self._next_own_hb = now
+        self._hb_grace_until = 0.0
         self.last_bus_error = ""
         self.count: dict[str, int] = dict.fromkeys((
             "syncs", "setpoints_tx", "frames_tx", "frames_rx", "fresh_periods",
@@ -158,6 +159,9 @@ class CanopenRig(Rig):
             self.bus = None
             raise
         self._build_frames(self.axis)
+        # a heartbeat sent just before a node took our NMT start still says
+        # pre-operational: not a node that left operational
+        self._hb_grace_until = time.perf_counter() + 2e-3 * self.opts.heartbeat_producer_ms
         self._drain()
         now = time.perf_counter()
         self._last_hb = dict.fromkeys(self.roles, now)  # grace: one timeout from start
@@ -445,6 +449,8 @@ class CanopenRig(Rig):
         if state == cia.HB_OPERATIONAL:
             self._nmt.pop(role, None)
             return
+        if state == cia.HB_PRE_OPERATIONAL and self._last_hb[role] < self._hb_grace_until:
+            return  # sent before our NMT start reached it
         if role not in self._nmt:
             what = "rebooted (boot-up)" if state == cia.HB_BOOTUP else (
                 f"left NMT operational: {cia.HB_NAMES.get(state, hex(state))}")

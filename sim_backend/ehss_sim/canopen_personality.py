@@ -25,6 +25,9 @@ class Personality:
     position_step_nm: int | None = None  # 0x6005:01 the device holds (EDS: 1000)
     pressure_decimals: int | None = None  # 0x6132:n the device holds (EDS: 3)
     no_rtr: bool = False  # a PDO COB-ID with bit 30 clear aborts 0x06090030
+    # shipped EDS the devices are built from instead of the config's (the config must
+    # name the same files: the master reads them too)
+    eds: dict[str, str] = field(default_factory=dict)
 
 
 _VARIANTS: dict[str, dict[str, object]] = {
@@ -36,6 +39,9 @@ _VARIANTS: dict[str, dict[str, object]] = {
     "position-2um": {"position_step_nm": 2000},
     "pressure-2dec": {"pressure_decimals": 2},
     "no-rtr": {"no_rtr": True},
+    "position-6020": {"eds": {"position": "position-cia406-6020.eds"}},
+    "pressure-1ch": {"eds": {"pressure": "pressure-cia404-1ch.eds",
+                             "pressure2": "pressure-cia404-1ch.eds"}},
 }
 PERSONALITIES = tuple(_VARIANTS)
 
@@ -49,5 +55,8 @@ def personality(spec: str | list[str] | None) -> Personality:
     for n in names:
         if n not in _VARIANTS:
             raise ValueError(f"unknown personality {n!r}; known: {', '.join(PERSONALITIES)}")
-        p = replace(p, **_VARIANTS[n])  # type: ignore[arg-type]
+        v = dict(_VARIANTS[n])
+        if "eds" in v:
+            v["eds"] = {**p.eds, **v["eds"]}  # type: ignore[dict-item]
+        p = replace(p, **v)  # type: ignore[arg-type]
     return p

@@ -34,10 +34,11 @@ class Pair:
     def __init__(self, **emulator: Any) -> None:
         self.channel = f"canopen-test-{next(_channels)}"
         opts = emulator.pop("options", {})
-        self.cfg = config(self.channel, emulator=emulator, **opts)
+        both = emulator.pop("both", {})  # options of both ends (the bus layout)
+        self.cfg = config(self.channel, emulator=emulator, **opts, **both)
         # the emulator plays the default node ids whatever the rig's options expect
         emu_cfg = config(self.channel, emulator=emulator,
-                         **{k: v for k, v in opts.items() if k != "nodes"})
+                         **{k: v for k, v in opts.items() if k != "nodes"}, **both)
         self.emu: CanopenEmulator = make_canopen_emulator(
             emu_cfg, bus=can.Bus(interface="virtual", channel=self.channel))
         self.thread = threading.Thread(target=self.emu.run, args=(60.0,), daemon=True)

@@ -19,7 +19,7 @@ from ehss_drivers.canopen_rig import CanopenRig
 
 from ehss_rt.rig import RigError
 
-DEADLINE_MS = 150  # the valve's RPDO deadline in these tests
+DEADLINE_MS = 500  # the RPDO deadline: far above a descheduled test thread (tens of ms)
 
 
 @pytest.fixture
@@ -43,7 +43,7 @@ def active(p: Pair) -> None:
 
 def past_deadline(p: Pair) -> None:
     """Longer than the RPDO deadline with no RPDO: a valve still monitoring would fault."""
-    time.sleep(3 * DEADLINE_MS / 1000)
+    time.sleep(1.5 * DEADLINE_MS / 1000)
 
 
 def assert_never_faulted(p: Pair) -> None:

@@ -8,7 +8,7 @@ from typing import Any
 
 import can
 from ehss_drivers.bus import open_bus
-from ehss_drivers.canopen_options import parse_canopen_options
+from ehss_drivers.canopen_options import parse_canopen_options, shipped_eds
 from ehss_sim.canopen_emulator import CanopenEmulator, CanopenEmulatorOptions
 from ehss_sim.canopen_personality import personality
 from ehss_sim.plant import Plant
@@ -50,7 +50,13 @@ def make_canopen_emulator(
     eopts = canopen_emulator_options(config, overrides)
     plant = Plant(config.plant, config.disturbance, config.sensor, seed=eopts.seed)
     nodes = opts.nodes
-    eds = {role: nodes.of(role).eds_path(role) for role in nodes.roles()}
+    persona = personality(eopts.personality)
+    if "pressure2" in persona.eds and nodes.pressure2 is None:
+        raise ConfigError("personality pressure-1ch: two one-channel pressure nodes need "
+                          "[rig.options.nodes.pressure2] (node_id, eds = "
+                          "\"pressure-cia404-1ch.eds\") in the config both ends read")
+    eds = {role: shipped_eds(persona.eds[role]) if role in persona.eds
+           else nodes.of(role).eds_path(role) for role in nodes.roles()}
     ids = {role: nodes.of(role).node_id for role in nodes.roles()}
     if bus is None:
         bus = open_bus(opts)
