@@ -462,7 +462,8 @@ def _configure_one(n: SdoNode, opts: CanopenRigOptions, found: list[str],
         c.valve_params(result)
         rpdo_entries = [(cia.OD_CONTROL_WORD, 0, 16), (cia.OD_SPOOL_SETPOINT, 1, 16)]
         trans = cia.TRANS_SYNC_EVERY if opts.rpdo_transmission == "sync" else 0xFF
-        result["rpdo"] = c.pdo("rpdo", [rpdo_entries], trans, opts.rpdo_timeout_ms)
+        # the deadline is off while inactive: the cyclic path arms it at activation
+        result["rpdo"] = c.pdo("rpdo", [rpdo_entries], trans, 0)
         choices = [[(cia.OD_STATUS_WORD, 0, 16), (cia.OD_SPOOL_ACTUAL, 1, 16)]]
     elif role == "position":
         choices = _position_choices(opts, n)

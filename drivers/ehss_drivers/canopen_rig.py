@@ -27,12 +27,16 @@ MODE ACTIVE, one step per confirmed status word; ``on_deactivate`` and ``safe_ou
 go down at once (to HOLD or DISABLED, ``fault_reaction``); ``on_reset`` acknowledges a
 valve fault by its state's own reset transition (cia.reset_pattern) and restarts nodes
 that left NMT operational. The setpoint is effective only in ACTIVE: the valve itself
-ignores it elsewhere. ``close`` (a clean stop) applies the final control word DISABLED
-and waits for the status word to confirm it (RPDO, then a SYNC when the RPDO is
-synchronous), then canopen_stop turns the RPDO deadline off, puts the nodes in NMT
-pre-operational and reads the valve's final state (``stats()["stop"]``). A crash of the
-service leaves the valve to its own RPDO deadline: FAULT_DISABLED or FAULT_HOLD with EMCY
-0x8250, which the next start reports and clears (``start_fault_clear``).
+ignores it elsewhere. The valve's RPDO deadline (0x1400:05, ``rpdo_timeout_ms``) runs
+while active only: armed by an SDO download from the cyclic path at ``on_activate``,
+disarmed at ``on_deactivate`` (a DISABLED valve's spool is at its fail-safe position
+already; a deadline there would only latch a fault after a slow start). ``close`` (a
+clean stop) applies the final control word DISABLED and waits for the status word to
+confirm it (RPDO, then a SYNC when the RPDO is synchronous), then canopen_stop turns the
+RPDO deadline off, puts the nodes in NMT pre-operational and reads the valve's final
+state (``stats()["stop"]``). A crash of the service leaves the valve to its own RPDO
+deadline: FAULT_DISABLED or FAULT_HOLD with EMCY 0x8250, which the next start reports
+and clears (``start_fault_clear``).
 
 Faults (``RigError`` once at onset, the loop latches them; the condition also keeps the
 sample not fresh while it lasts): stale periods, rejected frames, a valve fault state in
@@ -56,6 +60,7 @@ from ehss_drivers import cia
 from ehss_drivers.bus import open_bus
 from ehss_drivers.canopen_bringup import Axis, bring_up
 from ehss_drivers.canopen_options import CanopenRigOptions, parse_canopen_options
+from ehss_drivers.canopen_sdo import abort_text
 from ehss_drivers.canopen_stop import shut_down
 from ehss_drivers.conditions import Conditions
 from ehss_rt.errors import ServiceError
@@ -138,6 +143,7 @@ class CanopenRig(Rig):
         self._last_hb = dict.fromkeys(self.roles, now)
         self._next_own_hb = now
         self._hb_grace_until = 0.0
+        self._deadline_ms = 0  # the valve's RPDO deadline as last written
         self.last_bus_error = ""
         self.count: dict[str, int] = dict.fromkeys((
             "syncs", "setpoints_tx", "frames_tx", "frames_rx", "fresh_periods",
@@ -186,7 +192,14 @@ class CanopenRig(Rig):
             self._route[lay.cob_id] = (0, role, lay.codec.unpack_from, lay.size)
             self._route[cia.COB_HEARTBEAT + ids[role]] = (1, role, None, 1)
             self._route[cia.COB_EMCY + ids[role]] = (2, role, None, 8)
-        self._own = {cia.COB_SYNC, ax.rpdo.cob_id, self._hb.arbitration_id}
+        self._sdo_tx = cia.COB_SDO_TX + ids["valve"]
+        self._route[self._sdo_tx] = (3, "valve", None, 8)
+        self._deadline = {ms: can.Message(  # SDO expedited download of 2 bytes, 0x1400:05
+            arbitration_id=cia.COB_SDO_RX + ids["valve"], is_extended_id=False,
+            data=bytes([0x2B, 0x00, 0x14, 0x05, ms & 0xFF, ms >> 8, 0, 0]))
+            for ms in {0, self.opts.rpdo_timeout_ms}}
+        self._own = {cia.COB_SYNC, ax.rpdo.cob_id, self._hb.arbitration_id,
+                     cia.COB_SDO_RX + ids["valve"]}
         v = t["valve"]
         self._sw_i, self._act_i = v.slot(cia.OD_STATUS_WORD), v.slot(cia.OD_SPOOL_ACTUAL, 1)
         self._pos_i = t["position"].slot(*ax.position_key)
@@ -259,12 +272,20 @@ class CanopenRig(Rig):
                else "")
         if why:
             raise ServiceError("valve_not_ready", why)
+        self._arm_deadline(self.opts.rpdo_timeout_ms)
         self._walk(ACTIVE)
+
+    def _arm_deadline(self, ms: int) -> None:
+        if ms == self._deadline_ms or self.bus is None or self.axis is None:
+            return
+        self._deadline_ms = ms
+        self._send(self._deadline[ms])  # its answer (or abort) comes to _handle
 
     def on_deactivate(self) -> None:
         self._target = self._level = DISABLED  # down transitions are taken at once
         if self.bus is not None and self.axis is not None:
             self._send_rpdo(0)
+            self._arm_deadline(0)
 
     def on_reset(self) -> None:
         """Acknowledge a valve fault (bit 3 rising edge, for two periods), restart nodes
@@ -404,8 +425,13 @@ class CanopenRig(Rig):
                 self._tpdo(role, unpack(data))
         elif kind == 1:
             self._heartbeat(role, data[0] & 0x7F if data else -1)
-        else:
+        elif kind == 2:
             self._emergency(role, data)
+        elif len(data) == 8 and data[0] == 0x80 and data[1:4] == b"\x00\x14\x05":
+            code = int.from_bytes(data[4:8], "little")
+            self._queue("rpdo_deadline", f"valve node {self.axis.node_ids['valve']}: "  # type: ignore[union-attr]
+                        f"SDO abort {abort_text(code)} writing 0x1400:05 (RPDO deadline "
+                        f"{self._deadline_ms} ms)")
 
     def _tpdo(self, role: str, v: tuple[Any, ...]) -> None:
         bit = _BIT[role]

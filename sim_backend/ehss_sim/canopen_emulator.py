@@ -235,6 +235,7 @@ class CanopenEmulator(CanEmulator):
         self.emcy_log: list[str] = []  # every EMCY the valve sent, "0x8250@1.234"
         self.state_log: list[str] = [cia.valve_state(self.sw)]  # every state it entered
         self._fault_injected = False
+        self.fault_request = 0  # an EMCY code another thread asks the valve to fault with
         self._initial_state(options.initial_valve_state)
 
     def _initial_state(self, name: str) -> None:
@@ -297,6 +298,10 @@ class CanopenEmulator(CanEmulator):
             if index == cia.OD_HEARTBEAT_PRODUCER:  # cached: read every heartbeat
                 self.dev[role].hb_ms = int.from_bytes(data[:2], "little")
                 self._update_heartbeat_period()
+            if role == "valve" and (index, subindex) == (0x1400, 5):  # the deadline, now
+                ms = int.from_bytes(data[:2], "little")
+                self.rx_timeout = ms / 1000.0 if ms else math.inf
+                self.last_setpoint_t = self.clock()
             if role == "valve" and index == cia.OD_CONTROL_WORD:  # by SDO: at once
                 self._advance(self.clock())
                 self._apply_control_word(int.from_bytes(data[:2], "little"), self.clock())
@@ -535,6 +540,9 @@ class CanopenEmulator(CanEmulator):
                                    for key in d.order])
 
     def _on_sync(self, msg: can.Message, now: float) -> None:
+        if self.fault_request:  # taken at a SYNC, on the emulator's own thread
+            code, self.fault_request = self.fault_request, 0
+            self._valve_fault(code, 0x81, now)
         self.count["syncs"] += 1
         self.last_sync_counter = self.count["syncs"] & 0xFF
         self._advance(now)

@@ -34,7 +34,8 @@ def test_bringup_reads_identity_maps_pdos_and_walks_the_valve_state_machine(pair
     assert ax.rpdo.fields == {(0x6040, 0): 0, (0x6300, 1): 1}  # as the device read back
     assert ax.position_step_m == pytest.approx(1e-6)  # 0x6005:01 = 1000 nm
     # the emulated devices hold what the master wrote by SDO
-    assert int(p.emu.valve.od(0x1017)) == 100 and int(p.emu.valve.od(0x1400, 5)) == 2000
+    assert int(p.emu.valve.od(0x1017)) == 100
+    assert int(p.emu.valve.od(0x1400, 5)) == 0  # the RPDO deadline runs while active only
     assert p.emu.stats()["nmt"] == dict.fromkeys(("valve", "position", "pressure"),
                                                  "operational")
     assert not p.periods(20)
@@ -44,6 +45,7 @@ def test_bringup_reads_identity_maps_pdos_and_walks_the_valve_state_machine(pair
     p.rig.on_activate()
     assert not p.periods(20, u=2.0, enable=True)
     assert p.rig.stats()["valve_state"] == "ACTIVE" and p.rig.count["dsm_steps"] == 2
+    assert int(p.emu.valve.od(0x1400, 5)) == 2000  # armed by SDO at activation
     assert p.emu.sp == round(2.0 / 10.0 * cia.SPOOL_FULL_SCALE)  # 20 % of 16384
     # the pressures and the position are the plant's, through 0x9130 / 0x6004 scaling
     m = p.rig.read()
@@ -127,6 +129,8 @@ def test_rpdo_deadline_and_nmt_stop_fault_the_axis(pair_factory):
     p = pair_factory(options={"rpdo_timeout_ms": 150})
     p.rig.open()
     assert not p.periods(10)
+    p.rig.on_activate()  # the deadline is armed while active
+    assert not p.periods(10, u=0.5, enable=True)
     # the master goes silent (no RPDO) longer than the 0x1400:05 deadline
     time.sleep(0.5)
     for _ in range(30):

@@ -15,6 +15,7 @@ from typing import Any
 import can
 import pytest
 from canopen_pair import Pair, pairs
+from ehss_drivers import cia
 from ehss_drivers.canopen_rig import CanopenRig
 
 from ehss_rt.rig import RigError
@@ -117,6 +118,15 @@ def test_crash_leaves_the_valve_to_its_deadline_and_a_restart_clears_it(pair_fac
     active(p)
 
 
+def test_crash_while_inactive_leaves_the_valve_disabled(pair_factory):
+    p = opened(pair_factory)
+    assert not p.periods(10)
+    crash(p)
+    past_deadline(p)  # no deadline while inactive: nothing to latch
+    assert p.emu.stats()["valve_state"] == "DISABLED"
+    assert_never_faulted(p)
+
+
 @pytest.mark.parametrize("state", ["ACTIVE", "FAULT_DISABLED", "FAULT_HOLD"])
 def test_start_from_a_state_left_by_a_previous_master(pair_factory, state):
     p = opened(pair_factory, initial_valve_state=state)
@@ -142,13 +152,12 @@ def test_a_device_fault_found_at_start_is_reported_not_cleared(pair_factory):
 
 
 def test_reset_from_fault_hold_takes_its_own_transition(pair_factory):
-    p = opened(pair_factory, personality="fault-hold", valve_fault_after_s=1.0)
+    p = opened(pair_factory, personality="fault-hold")
     active(p)
-    deadline = time.monotonic() + 10.0
-    while "FAULT" not in p.emu.stats()["valve_state"] and time.monotonic() < deadline:
-        p.periods(5, u=1.0, enable=True)
-    assert p.emu.stats()["valve_state"] == "FAULT_HOLD"
-    p.periods(5)
+    p.emu.fault_request = cia.EMCY_DEVICE_SPECIFIC  # a device fault while ACTIVE
+    errors = p.periods(5, u=1.0, enable=True)
+    assert p.emu.stats()["valve_state"] == "FAULT_HOLD"  # Moog TR8 -> TR9
+    assert any("0xFF00" in e.message for e in errors + p.periods(5)), errors
     p.rig.on_reset()
     assert p.until_clear() == []
     log = p.emu.stats()["state_log"]

@@ -55,6 +55,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "406/404 sensors brought up by the canopen library (backend canopen)",
     )
     p.add_argument(
+        "--personality",
+        default=None,
+        help="canopen: the emulator's vendor personality (docs/canopen.md); the bus layout "
+        "it needs (one-channel pressure nodes, the 0x6020 position EDS) is set to match",
+    )
+    p.add_argument(
+        "--restarts",
+        type=int,
+        default=0,
+        help="canopen: after the run, stop and restart the service this often against the "
+        "same devices (--restart-seconds each); counts restarts that needed no reset",
+    )
+    p.add_argument("--restart-seconds", type=float, default=1.0, help="canopen: each restart's run")
+    p.add_argument(
         "--sched-fifo",
         type=int,
         default=0,
@@ -140,7 +154,8 @@ def _echo_client(group: str, port: int, seconds: float, rate_hz: float) -> int:
 
 # ---------------------------------------------------------------------- parent
 def _bench_config(
-    path: str | None, group: str, port: int, fifo: int = 0, profile: str = "dbc"
+    path: str | None, group: str, port: int, fifo: int = 0, profile: str = "dbc",
+    personality: str | None = None,
 ) -> dict[str, Any]:
     data: dict[str, Any] = {}
     if path is not None:
@@ -152,6 +167,10 @@ def _bench_config(
     opts["channel"] = group
     opts.setdefault("bus_kwargs", {})["port"] = port
     data.setdefault("channel", {})["enabled"] = False
+    if profile == "canopen" and personality:
+        from ehss_rt.bench.canopen_load import personality_layout
+
+        personality_layout(opts, personality)
     if fifo:
         data.setdefault("loop", {})["sched_fifo"] = fifo
         opts.setdefault("emulator", {})["sched_fifo"] = fifo
@@ -195,7 +214,8 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
     echo_s = args.echo_seconds if args.echo_seconds is not None else min(seconds, 10.0)
     group, port = UDP_MULTICAST_GROUP, args.port
     profile = getattr(args, "profile", "dbc")
-    data = _bench_config(args.config, group, port, args.sched_fifo, profile)
+    data = _bench_config(args.config, group, port, args.sched_fifo, profile,
+                         getattr(args, "personality", None))
     from ehss_rt.config import config_from_dict
 
     cfg = config_from_dict(data, "bench config")  # one clear error before any process
@@ -260,6 +280,17 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
                 env=env,
             )
             final = _wait_json(svc, seconds + 60.0, "ehss-rt serve")
+            restarts: list[dict[str, Any]] = []
+            for _ in range(getattr(args, "restarts", 0) if profile == "canopen" else 0):
+                time.sleep(0.6)  # past the valve's RPDO deadline: a fault would show
+                run_s = str(args.restart_seconds)
+                again = subprocess.Popen(
+                    ns.cmd([*_ehss_rt(), "serve", "--config", str(cpath), "--activate",
+                            "--duration", run_s, "--json", "--no-channel"]),
+                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                )
+                restarts.append(_wait_json(again, args.restart_seconds + 60.0, "restart"))
+            time.sleep(0.6)
         finally:
             emu_stats = _stop(emu, "rig-emulator")
     h = final["health"]
@@ -311,10 +342,11 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
         "sched_fifo": args.sched_fifo,
     }
     if profile == "canopen":
-        from ehss_rt.bench.canopen_load import canopen_bus_load
+        from ehss_rt.bench.canopen_load import canopen_bus_load, canopen_lifecycle
 
         result["profile"] = "canopen"
         result["bus_load"] = canopen_bus_load(data, rate)
+        result.update(canopen_lifecycle(final, restarts, emu_stats))
     ratio = rtt["p50"] / raw["p50"] if raw["p50"] else float("inf")
     result["targets"] = {
         "period_rtt_p50_over_raw_echo_p50": round(ratio, 2),

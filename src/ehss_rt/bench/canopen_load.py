@@ -30,3 +30,43 @@ def canopen_bus_load(config: dict[str, Any], rate_hz: float,
                      "load": round(bps / bitrate, 4),
                      "busy_us_per_period": round(period_bits / bitrate * 1e6, 1)}
     return out
+
+
+def personality_layout(opts: dict[str, Any], personality: str) -> None:
+    """The bus layout a personality needs, in ``[rig.options]`` of both ends: its
+    emulator setting, and the shipped EDS its devices are built from."""
+    from ehss_sim.canopen_personality import personality as parse
+
+    p = parse(personality)
+    opts.setdefault("emulator", {})["personality"] = personality
+    nodes = opts.setdefault("nodes", {})
+    ids = {"position": 3, "pressure": 4, "pressure2": 5}
+    for role, eds in p.eds.items():
+        nodes.setdefault(role, {"node_id": ids[role]})["eds"] = eds
+
+
+def canopen_lifecycle(final: dict[str, Any], restarts: list[dict[str, Any]],
+                      emu: dict[str, Any]) -> dict[str, Any]:
+    """What the valve went through across the run and the restarts (the emulator's own
+    log), and the sample-time figures of the tracking run."""
+    runs = [final, *restarts]
+    clean = [r for r in runs if r["health"]["faults"] == 0
+             and r["health"]["rig"].get("stop", {}).get("valve_state") == "DISABLED"]
+    rig = final["health"]["rig"]
+    return {
+        "personality": emu.get("personality"),
+        "tpdo_arrival_us": rig.get("tpdo_arrival_us"),
+        "ambiguous_periods": rig.get("ambiguous_periods"),
+        "velocity_trips": final["health"].get("fault_counts", {}).get("velocity", 0),
+        "lifecycle": {
+            "runs": len(runs),
+            "clean_stop_and_start": len(clean),  # 0 faults, stopped DISABLED, no reset
+            "faults": [{"counts": r["health"].get("fault_counts", {}),
+                        "first": r["health"].get("first_fault") or r["status"].get("fault")}
+                       for r in runs if r["health"]["faults"]],
+            "valve_faults": emu.get("valve_faults"),
+            "valve_emcy": emu.get("emcy_log"),
+            "valve_final_state": emu.get("valve_state"),
+            "valve_states_seen": sorted(set(emu.get("state_log", []))),
+        },
+    }
