@@ -9,7 +9,8 @@ module plays what a device's firmware does around it:
   message a reset ends with (the library's NMT slave does not send one on a command) and
   the object dictionary back to the EDS defaults;
 - heartbeats per node at its producer time 0x1017, with its NMT state;
-- on SYNC (synchronous TPDOs, transmission type 1): integrate the plant up to now, sample,
+- on SYNC (synchronous TPDOs, transmission type 1): integrate the plant up to the SYNC's
+  receipt (its kernel timestamp: when a device on the wire would sample), sample,
   send each operational node's TPDO1 packed by the map the master configured, then apply
   the valve's RPDO received before it if that RPDO is synchronous (transmission type
   1..240, CiA 301 7.2.2.3); an asynchronous RPDO (254/255) is applied on receipt;
@@ -236,6 +237,7 @@ class CanopenEmulator(CanEmulator):
         self.state_log: list[str] = [cia.valve_state(self.sw)]  # every state it entered
         self._fault_injected = False
         self.fault_request = 0  # an EMCY code another thread asks the valve to fault with
+        self.sync_lag_max = 0.0  # longest SYNC receipt -> processing of this process [s]
         self._initial_state(options.initial_valve_state)
 
     def _initial_state(self, name: str) -> None:
@@ -316,7 +318,7 @@ class CanopenEmulator(CanEmulator):
         aid = msg.arbitration_id
         v = self.valve
         if aid == cia.COB_SYNC:
-            self._check_rx_timeout(now)
+            self._check_rx_timeout(self._on_wire(msg, now))
             self._on_sync(msg, now)
         elif v.rpdo is not None and aid == v.rpdo.cob_id and v.nmt == cia.HB_OPERATIONAL:
             self._on_setpoint(msg, now)
@@ -330,6 +332,13 @@ class CanopenEmulator(CanEmulator):
                 self._reboot(d, now)  # this request is lost with the node's power
                 return
             self.network.notify(aid, msg.data, msg.timestamp)  # the library's SDO server
+
+    @staticmethod
+    def _on_wire(msg: can.Message, now: float) -> float:
+        """When `msg` was received, on this process' clock: its receive timestamp (kernel,
+        wall clock) says how long ago; a device's own timing, not this process' lag."""
+        lag = min(max(time.time() - msg.timestamp, 0.0), 1.0) if msg.timestamp else 0.0
+        return now - lag
 
     def _reboot(self, d: Device, now: float) -> None:
         d.reset(communication_only=False)
@@ -410,7 +419,7 @@ class CanopenEmulator(CanEmulator):
             return
         v = lay.codec.unpack_from(msg.data)
         self.count["setpoints"] += 1
-        self.last_setpoint_t = now
+        self.last_setpoint_t = self._on_wire(msg, now)  # the deadline counts on the wire
         self.armed = self.rx_timeout < math.inf
         cw_i, sp_i = self.valve.rpdo_slots
         if self.valve.rpdo_sync:
@@ -545,8 +554,11 @@ class CanopenEmulator(CanEmulator):
             self._valve_fault(code, 0x81, now)
         self.count["syncs"] += 1
         self.last_sync_counter = self.count["syncs"] & 0xFF
-        self._advance(now)
-        values = self._values(now)
+        # a device samples when the SYNC is on the wire, not when a process gets round to it
+        t_sample = max(self.t_plant, self._on_wire(msg, now))
+        self.sync_lag_max = max(self.sync_lag_max, now - t_sample)
+        self._advance(t_sample)
+        values = self._values(t_sample)
         elapsed = now - self.t_start
         delay = self.inject.delay(elapsed)
         if delay:
@@ -585,4 +597,5 @@ class CanopenEmulator(CanEmulator):
         d["emcy_log"] = self.emcy_log[-32:]
         d["state_log"] = self.state_log
         d["rpdo_sync"] = self.valve.rpdo_sync
+        d["sync_lag_max_ms"] = round(self.sync_lag_max * 1e3, 3)
         return d

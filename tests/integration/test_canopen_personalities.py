@@ -111,9 +111,10 @@ def _position_6020(p: Pair) -> None:
 
 
 def _one_channel(p: Pair) -> None:
-    ax = p.rig.axis
-    assert ax.pressure_keys == (("pressure", (cia.OD_AI_PV_INT16, 1)),
-                                ("pressure2", (cia.OD_AI_PV_INT16, 1)))
+    ax = p.rig.axis  # kept as shipped: 0x9130:01 + status byte 0x6150:01 (DST P92C)
+    assert ax.pressure_keys == (("pressure", (cia.OD_AI_PV_INT, 1)),
+                                ("pressure2", (cia.OD_AI_PV_INT, 1)))
+    assert ax.tpdo["pressure2"].fields == {(cia.OD_AI_PV_INT, 1): 0, (0x6150, 1): 1}
     assert ax.pressure_scale == pytest.approx((1e4, 1e4))  # bar (0x6131) / 10**1 (0x6132)
 
 
@@ -132,3 +133,12 @@ def test_fixed_mapping_without_the_wanted_object_is_one_clear_error(pair_factory
     assert ei.value.code == "mapping_refused", msg
     assert "fixed PDO mapping" in msg and "0x06010002 (Attempt to write a read only" in msg
     assert "0x9130:01" in msg and "0x6130:01" in msg  # what it carries, what is needed
+
+
+def test_one_channel_nodes_remapped_to_integer16(pair_factory):
+    p: Pair = pair_factory(personality="pressure-1ch", both=ONE_CHANNEL,
+                           options={"pressure_objects": "integer16"})
+    p.rig.open()
+    assert p.rig.axis.pressure_keys[1] == ("pressure2", (cia.OD_AI_PV_INT16, 1))
+    assert any("pressure2 node 5: TPDO1 re-mapped" in f for f in p.rig.axis.found)
+    track(p)
