@@ -15,7 +15,8 @@ runs on the bus directly, with no SDO and no per-frame allocation of ours:
    ``rpdo_transmission = "async"``).
 
 Sample times: a synchronous TPDO is sampled at the SYNC (CiA 301), so the Measurement's
-``t`` is the SYNC's send time, the nominal sampling instant; each TPDO's arrival after it
+``t`` is the SYNC's send time, the nominal sampling instant (a stale period repeats the
+last fresh sample with its time, never a new one); each TPDO's arrival after it
 is measured (``tpdo_arrival_us`` in stats) and never reaches the velocity estimate. A
 TPDO carries no SYNC counter: after a period in which a device's answer did not come,
 its next frame may still be that late answer, so that period is not fresh
@@ -512,7 +513,6 @@ class CanopenRig(Rig):
     # ------------------------------------------------------------------ conditions
     def _fill(self, t_sync: float, t_done: float) -> None:
         m = self._meas
-        m.t = t_sync - self._t0
         need = self._need
         ambiguous = self._got & self._ambiguous
         self._outstanding = need & ~self._got
@@ -522,7 +522,10 @@ class CanopenRig(Rig):
         if complete:
             m.seq = self.periods
             m.x, m.p1, m.p2 = self._x, self._p1, self._p2
-            # the devices sampled at the SYNC (m.t above): the arrival is jitter only
+            # the devices sampled at the SYNC: the arrival is jitter only. A sample that
+            # is not fresh keeps the time of the one it repeats, so a velocity taken across
+            # stale periods divides by the time between the real samples
+            m.t = t_sync - self._t0
             self.rtt_us.add((t_done - t_sync) * 1e6)
             self.count["fresh_periods"] += 1
             self._consecutive_stale = 0

@@ -224,3 +224,19 @@ def test_segmented_sdo_reads_the_device_names(pair_factory):
     names = p.rig.stats()["device_names"]
     assert names["valve"] == "ehss emulated servo valve (CiA 408)"  # > 4 bytes: segmented
     assert set(names) == {"valve", "position", "pressure"}
+
+
+def test_a_stale_period_repeats_the_last_sample_with_its_time(pair_factory):
+    """A stale sample the supervisor tolerates is observed: were it stamped anew, the
+    velocity over the next fresh one would divide all the motion since by one period
+    (the velocity trips the netns runs showed after 12 stale periods)."""
+    p = opened(pair_factory)
+    assert not p.periods(5)
+    m = p.rig.read()
+    p.rig.write(p.cmd)
+    assert m.fresh
+    t, x = m.t, m.x
+    p.emu.stop()  # the devices go silent
+    p.thread.join(5)
+    m = p.rig.read()
+    assert not m.fresh and m.t == t and m.x == x
