@@ -73,7 +73,8 @@ class CanopenEmulatorOptions(EmulatorOptions):
         default_factory=list, description="these nodes answer 0x1018:02 with a wrong product code"
     )
     refuse_mapping: list[Role] = Field(
-        default_factory=list, description="these nodes abort (0x06040041) PDO mapping writes"
+        default_factory=list, description="these nodes map nothing at power on and abort "
+        "(0x06040041) PDO mapping writes"
     )
     valve_fault_after_s: float | None = Field(
         None, ge=0.0, description="the valve detects a device fault after this long [s]"
@@ -106,8 +107,10 @@ class _NoTask:
 class Device:
     """One emulated node: the library's LocalNode plus NMT state and its TPDO layout."""
 
-    def __init__(self, role: str, node: canopen.LocalNode, persona: Personality) -> None:
+    def __init__(self, role: str, node: canopen.LocalNode, persona: Personality,
+                 empty_maps: bool = False) -> None:
         self.role, self.node, self.persona = role, node, persona
+        self.empty_maps = empty_maps  # refuse_mapping: nothing mapped, so it must be mapped
         self.id: int = int(node.id or 0)
         self.nmt = cia.HB_PRE_OPERATIONAL
         self.tpdo: cia.PdoLayout | None = None
@@ -127,8 +130,12 @@ class Device:
         od: Any = self.node.object_dictionary
 
         def put(index: int, sub: int, value: int) -> None:
-            if index in od and (sub == 0 or sub in od[index]):
-                var = od[index] if sub == 0 else od[index][sub]
+            obj = od.get(index, None)
+            if obj is not None and hasattr(obj, "subindices"):
+                var = obj.get(sub, None)
+            else:
+                var = obj if sub == 0 else None
+            if var is not None:
                 store.setdefault(index, {})[sub] = var.encode_raw(value)
 
         if self.role == "position" and p.position_step_nm:
@@ -138,6 +145,9 @@ class Device:
                 put(cia.OD_AI_DECIMALS, ch, p.pressure_decimals)
         if self.role in p.timer_ms:
             put(0x1800, 5, p.timer_ms[self.role])
+        if self.empty_maps:
+            for mapi in (0x1600, 0x1A00):
+                put(mapi, 0, 0)
         if p.no_rtr:
             for com in (0x1400, 0x1800):
                 if com in od:
@@ -214,7 +224,7 @@ class CanopenEmulator(CanEmulator):
         for role in eds:
             node = canopen.LocalNode(node_ids[role], canopen.import_od(eds[role], node_ids[role]))
             self.network.add_node(node)
-            self.dev[role] = Device(role, node, self.persona)
+            self.dev[role] = Device(role, node, self.persona, role in options.refuse_mapping)
             node.add_read_callback(self._make_reader(role))
             node.add_write_callback(self._make_writer(role))
         self._sdo_ids = {cia.COB_SDO_RX + d.id: d for d in self.dev.values()}

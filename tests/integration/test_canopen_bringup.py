@@ -72,6 +72,18 @@ def test_wrong_identity_is_one_error_naming_node_object_and_values(pair_factory)
 
 
 def test_sdo_abort_during_mapping_names_the_object_and_abort_code(pair_factory):
+    p = pair_factory(refuse_mapping=["valve"])  # nothing mapped: it must be mapped
+    with pytest.raises(RigError) as ei:
+        p.rig.open()
+    assert ei.value.code == "sdo_abort"
+    msg = ei.value.message
+    assert "valve node 2: SDO abort 0x06040041" in msg
+    assert "Object cannot be mapped to the PDO" in msg
+    assert "writing 0x1600:01 (RPDO1 mapping 1: 0x6040:00)" in msg
+    assert p.emu.stats()["nmt"]["valve"] == "pre-operational" and p.emu.cw == 0
+
+
+def test_a_mapping_that_lacks_the_wanted_object_is_remapped(pair_factory):
     # REAL32 pressures are not in the pressure node's default map: it must be re-mapped
     p = pair_factory(refuse_mapping=["pressure"], options={"pressure_objects": "real"})
     with pytest.raises(RigError) as ei:
@@ -97,16 +109,15 @@ def test_missing_node_and_bad_identity_config(pair_factory):
 
 
 def test_valve_fault_emcy_latches_and_reset_acknowledges_it(pair_factory):
-    p = pair_factory(valve_fault_after_s=0.6)
+    p = pair_factory()
     p.rig.open()
     with pytest.raises(ServiceError, match="no valve status word"):
         p.rig.on_activate()  # refused: nothing known of the valve yet
     p.periods(5)
     p.rig.on_activate()
-    errors: list[RigError] = []
-    deadline = time.monotonic() + 10.0  # the fault comes 0.6 s after the emulator started
-    while not errors and time.monotonic() < deadline:
-        errors = p.periods(10, u=1.0, enable=True)
+    assert not p.periods(5, u=1.0, enable=True)
+    p.emu.fault_request = cia.EMCY_DEVICE_SPECIFIC  # the valve detects a device fault
+    errors = p.periods(5, u=1.0, enable=True)
     assert errors, "the injected valve fault raised nothing"
     errors += p.periods(5)  # the status word follows the EMCY
     text = "; ".join(e.message for e in errors)
