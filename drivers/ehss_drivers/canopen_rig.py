@@ -32,7 +32,7 @@ ignores it elsewhere. The valve's RPDO deadline (0x1400:05, ``rpdo_timeout_ms``)
 while active only: armed by an SDO download from the cyclic path at ``on_activate``,
 disarmed at ``on_deactivate`` (a DISABLED valve's spool is at its fail-safe position
 already; a deadline there would only latch a fault after a slow start). ``close`` (a
-clean stop) applies the final control word DISABLED and waits for the status word to
+clean stop) disarms it, applies the final control word DISABLED and waits for the status word to
 confirm it (RPDO, then a SYNC when the RPDO is synchronous), then canopen_stop turns the
 RPDO deadline off, puts the nodes in NMT pre-operational and reads the valve's final
 state (``stats()["stop"]``). A crash of the service leaves the valve to its own RPDO
@@ -223,6 +223,9 @@ class CanopenRig(Rig):
         self._reset_edge = 0
         if self.axis is not None:
             try:
+                # the deadline off first, while our RPDOs still come: what follows (the
+                # SDO session) may take longer than the deadline on a loaded machine
+                self._arm_deadline(0)
                 self._final_control_word()
                 self.stop_report = shut_down(bus, self.opts, self.axis)
             except Exception as exc:  # closing must not raise

@@ -1,8 +1,8 @@
 """The stop sequence's SDO part (after the cyclic path has had the valve confirm its final
 control word, see CanopenRig._close_io), in this order:
 
-1. the valve's RPDO deadline off (0x1400:05 = 0; the cyclic path disarms it when the
-   axis goes inactive, this makes sure): our RPDOs stop now, deliberately;
+1. the valve's RPDO deadline off (0x1400:05 = 0; the cyclic path disarmed it already,
+   before its final control word, this confirms it): our RPDOs stop now, deliberately;
 2. NMT enter pre-operational, valve first, then the sensors: no PDOs, heartbeats go on;
 3. the valve's status word 0x6041 read by SDO; were it still HOLD or ACTIVE (a final
    RPDO lost), control word DISABLED by SDO (0x6040) and read again.

@@ -8,6 +8,7 @@ keeps the valve's state machine across NMT reset communication, as real valves d
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -65,6 +66,7 @@ def test_clean_stop_from_active_leaves_the_valve_disabled(pair_factory):
     report = p.rig.stats()["stop"]
     assert report["valve_state"] == "DISABLED", report
     assert "valve RPDO deadline off" in report["steps"]
+    assert p.emu.rx_timeout == math.inf  # disarmed before the final control word
     assert p.rig.count["final_syncs"] >= 1  # the final RPDO is synchronous: a SYNC after
 
 
@@ -237,6 +239,8 @@ def test_a_stale_period_repeats_the_last_sample_with_its_time(pair_factory):
     assert m.fresh
     t, x = m.t, m.x
     p.emu.stop()  # the devices go silent
-    p.thread.join(5)
+    p.thread.join(60)
+    assert not p.thread.is_alive()
+    p.rig._drain()  # what they sent before
     m = p.rig.read()
     assert not m.fresh and m.t == t and m.x == x

@@ -20,11 +20,16 @@ def canopen_bus_load(config: dict[str, Any], rate_hz: float,
                      bitrate: int = 1_000_000) -> dict[str, Any]:
     opts = parse_canopen_options(config.get("rig", {}).get("options", {}))
     hb_hz = 1000.0 / opts.heartbeat_producer_ms if opts.heartbeat_producer_ms else 0.0
-    out: dict[str, Any] = {"bitrate": bitrate, "rate_hz": rate_hz, "frames": PERIOD_FRAMES}
+    frames = dict(PERIOD_FRAMES)
+    if opts.nodes.pressure2 is not None:  # two one-channel nodes, as shipped: PV + status
+        del frames["pressure TPDO1"]
+        frames["pressure TPDO1"] = frames["pressure2 TPDO1"] = 5
+    n_nodes = len(opts.nodes.roles())
+    out: dict[str, Any] = {"bitrate": bitrate, "rate_hz": rate_hz, "frames": frames}
     for name, stuffing in (("worst_case", True), ("no_stuffing", False)):
-        period_bits = sum(frame_bits(n, stuffing) for n in PERIOD_FRAMES.values())
-        # 3 device heartbeats at the producer time + ours at own_heartbeat_s, 1 byte each
-        hb_bits = frame_bits(1, stuffing) * (3 * hb_hz + 1.0 / opts.own_heartbeat_s)
+        period_bits = sum(frame_bits(n, stuffing) for n in frames.values())
+        # the devices' heartbeats at the producer time + ours at own_heartbeat_s, 1 byte
+        hb_bits = frame_bits(1, stuffing) * (n_nodes * hb_hz + 1.0 / opts.own_heartbeat_s)
         bps = period_bits * rate_hz + hb_bits
         out[name] = {"bits_per_period": period_bits, "bits_per_second": round(bps),
                      "load": round(bps / bitrate, 4),
