@@ -31,7 +31,8 @@ class SdoNode:
     def __init__(self, role: str, node: canopen.RemoteNode, timeout: float) -> None:
         self.role, self.node = role, node
         node.sdo.RESPONSE_TIMEOUT = timeout
-        node.sdo.MAX_RETRIES = 0
+        # one attempt: the library counts attempts down to 0 from here (0 = for ever)
+        node.sdo.MAX_RETRIES = 1
         self.bootups = 0  # boot-up messages seen since the session opened
 
     def where(self) -> str:
