@@ -6,92 +6,22 @@ tests/vcan/test_canopen_vcan.py and tests/integration/test_canopen_netns.py."""
 
 from __future__ import annotations
 
-import itertools
-import threading
 import time
 from collections.abc import Iterator
 from typing import Any
 
 import can
 import pytest
+from canopen_pair import pairs
 from ehss_drivers import cia
-from ehss_drivers.canopen_rig import CanopenRig
-from ehss_sim.canopen_emulator import CanopenEmulator
 
-from ehss_rt.apps.emulator_canopen import make_canopen_emulator
-from ehss_rt.config import Config, config_from_dict
 from ehss_rt.errors import ServiceError
-from ehss_rt.rig import Command, RigError
-
-_channels = itertools.count()
-
-
-def config(channel: str, **options: Any) -> Config:
-    opts = {"interface": "virtual", "channel": channel, "response_timeout_s": 0.02,
-            "heartbeat_timeout_s": 2.0, "rpdo_timeout_ms": 2000, "bootup_timeout_s": 2.0,
-            "sdo_timeout_s": 1.0, **options}
-    return config_from_dict({"rig": {"backend": "canopen", "options": opts},
-                             "loop": {"rate_hz": 100.0}}, "test")
-
-
-class Pair:
-    """The emulator on a thread, a CanopenRig in the test; both on one virtual channel."""
-
-    def __init__(self, **emulator: Any) -> None:
-        self.channel = f"canopen-test-{next(_channels)}"
-        opts = emulator.pop("options", {})
-        self.cfg = config(self.channel, emulator=emulator, **opts)
-        # the emulator plays the default node ids whatever the rig's options expect
-        emu_cfg = config(self.channel, emulator=emulator,
-                         **{k: v for k, v in opts.items() if k != "nodes"})
-        self.emu: CanopenEmulator = make_canopen_emulator(
-            emu_cfg, bus=can.Bus(interface="virtual", channel=self.channel))
-        self.thread = threading.Thread(target=self.emu.run, args=(60.0,), daemon=True)
-        self.thread.start()
-        time.sleep(0.05)
-        self.rig = CanopenRig.from_config(self.cfg)
-        self.cmd = Command()
-
-    def periods(self, n: int, u: float = 0.0, enable: bool = False) -> list[RigError]:
-        errors = []
-        self.cmd.u, self.cmd.enable = u, enable
-        for _ in range(n):
-            try:
-                self.rig.read()
-                self.rig.write(self.cmd)
-            except RigError as exc:
-                errors.append(exc)
-            time.sleep(0.002)
-        return errors
-
-    def until_clear(self, seconds: float = 3.0) -> list[str]:
-        """Periods until the driver's conditions clear (the emulator's thread answers a
-        reset when it gets the CPU: timing is not under test), at most `seconds`."""
-        deadline = time.monotonic() + seconds
-        self.periods(10)
-        while (cond := self.rig.stats()["conditions"]) and time.monotonic() < deadline:
-            self.periods(5)
-        return cond
-
-    def close(self) -> None:
-        self.rig.close()
-        self.emu.stop()
-        self.thread.join(5)
-        self.emu.bus.shutdown()
+from ehss_rt.rig import RigError
 
 
 @pytest.fixture
 def pair_factory() -> Iterator[Any]:
-    made: list[Pair] = []
-
-    def make(**emulator: Any) -> Pair:
-        p = Pair(**emulator)
-        made.append(p)
-        return p
-
-    yield make
-    for p in made:
-        p.close()
+    yield from pairs()
 
 
 def test_bringup_reads_identity_maps_pdos_and_walks_the_valve_state_machine(pair_factory):
@@ -104,7 +34,8 @@ def test_bringup_reads_identity_maps_pdos_and_walks_the_valve_state_machine(pair
     assert ax.rpdo.fields == {(0x6040, 0): 0, (0x6300, 1): 1}  # as the device read back
     assert ax.position_step_m == pytest.approx(1e-6)  # 0x6005:01 = 1000 nm
     # the emulated devices hold what the master wrote by SDO
-    assert int(p.emu.valve.od(0x1017)) == 100 and int(p.emu.valve.od(0x1400, 5)) == 2000
+    assert int(p.emu.valve.od(0x1017)) == 100
+    assert int(p.emu.valve.od(0x1400, 5)) == 0  # the RPDO deadline runs while active only
     assert p.emu.stats()["nmt"] == dict.fromkeys(("valve", "position", "pressure"),
                                                  "operational")
     assert not p.periods(20)
@@ -114,6 +45,7 @@ def test_bringup_reads_identity_maps_pdos_and_walks_the_valve_state_machine(pair
     p.rig.on_activate()
     assert not p.periods(20, u=2.0, enable=True)
     assert p.rig.stats()["valve_state"] == "ACTIVE" and p.rig.count["dsm_steps"] == 2
+    assert int(p.emu.valve.od(0x1400, 5)) == 2000  # armed by SDO at activation
     assert p.emu.sp == round(2.0 / 10.0 * cia.SPOOL_FULL_SCALE)  # 20 % of 16384
     # the pressures and the position are the plant's, through 0x9130 / 0x6004 scaling
     m = p.rig.read()
@@ -140,7 +72,7 @@ def test_wrong_identity_is_one_error_naming_node_object_and_values(pair_factory)
 
 
 def test_sdo_abort_during_mapping_names_the_object_and_abort_code(pair_factory):
-    p = pair_factory(refuse_mapping=["valve"])
+    p = pair_factory(refuse_mapping=["valve"])  # nothing mapped: it must be mapped
     with pytest.raises(RigError) as ei:
         p.rig.open()
     assert ei.value.code == "sdo_abort"
@@ -148,6 +80,19 @@ def test_sdo_abort_during_mapping_names_the_object_and_abort_code(pair_factory):
     assert "valve node 2: SDO abort 0x06040041" in msg
     assert "Object cannot be mapped to the PDO" in msg
     assert "writing 0x1600:01 (RPDO1 mapping 1: 0x6040:00)" in msg
+    assert p.emu.stats()["nmt"]["valve"] == "pre-operational" and p.emu.cw == 0
+
+
+def test_a_mapping_that_lacks_the_wanted_object_is_remapped(pair_factory):
+    # REAL32 pressures are not in the pressure node's default map: it must be re-mapped
+    p = pair_factory(refuse_mapping=["pressure"], options={"pressure_objects": "real"})
+    with pytest.raises(RigError) as ei:
+        p.rig.open()
+    assert ei.value.code == "sdo_abort"
+    msg = ei.value.message
+    assert "pressure node 4: SDO abort 0x06040041" in msg
+    assert "Object cannot be mapped to the PDO" in msg
+    assert "writing 0x1A00:01 (TPDO1 mapping 1: 0x6130:01)" in msg
     assert p.emu.stats()["nmt"]["valve"] == "pre-operational" and p.emu.cw == 0
 
 
@@ -165,16 +110,15 @@ def test_missing_node_and_bad_identity_config(pair_factory):
 
 
 def test_valve_fault_emcy_latches_and_reset_acknowledges_it(pair_factory):
-    p = pair_factory(valve_fault_after_s=0.6)
+    p = pair_factory()
     p.rig.open()
     with pytest.raises(ServiceError, match="no valve status word"):
         p.rig.on_activate()  # refused: nothing known of the valve yet
     p.periods(5)
     p.rig.on_activate()
-    errors: list[RigError] = []
-    deadline = time.monotonic() + 10.0  # the fault comes 0.6 s after the emulator started
-    while not errors and time.monotonic() < deadline:
-        errors = p.periods(10, u=1.0, enable=True)
+    assert not p.periods(5, u=1.0, enable=True)
+    p.emu.fault_request = cia.EMCY_DEVICE_SPECIFIC  # the valve detects a device fault
+    errors = p.periods(5, u=1.0, enable=True)
     assert errors, "the injected valve fault raised nothing"
     errors += p.periods(5)  # the status word follows the EMCY
     text = "; ".join(e.message for e in errors)
@@ -198,6 +142,8 @@ def test_rpdo_deadline_and_nmt_stop_fault_the_axis(pair_factory):
     p = pair_factory(options={"rpdo_timeout_ms": 150})
     p.rig.open()
     assert not p.periods(10)
+    p.rig.on_activate()  # the deadline is armed while active
+    assert not p.periods(10, u=0.5, enable=True)
     # the master goes silent (no RPDO) longer than the 0x1400:05 deadline
     time.sleep(0.5)
     for _ in range(30):
