@@ -44,7 +44,7 @@ def write_config(tmp_path: Path, personality: str) -> Path:
     # be descheduled for tens of ms, so the freshness limit is 100 ms (20 periods) and the
     # valve's RPDO deadline 500 ms
     opts: dict[str, Any] = {"interface": "udp_multicast", "channel": UDP_MULTICAST_GROUP,
-                            "stale_limit": 20, "rpdo_timeout_ms": 500,
+                            "rpdo_timeout_ms": 500,
                             "heartbeat_timeout_s": 1.0}
     personality_layout(opts, personality)
     data = {
