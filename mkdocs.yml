@@ -51,6 +51,7 @@ nav:
       - The operator console: console.md
       - Recordings and the fault black box: recordings.md
       - Offline studies: studies.md
+      - "Robust control: options, feasibility, capacity": robust-control.md
   - Rigs:
       - CAN: can.md
       - CANopen: canopen.md

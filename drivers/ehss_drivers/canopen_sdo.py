@@ -33,7 +33,7 @@ class SdoNode:
         node.sdo.RESPONSE_TIMEOUT = timeout
         # one attempt: the library counts attempts down to 0 from here (0 = for ever)
         node.sdo.MAX_RETRIES = 1
-        self.bootups = 0  # boot-up messages seen since the session opened
+        self.bootups = 0  # boot-up messages seen since bring-up began
         self.hb_state: int | None = None  # the state in its latest heartbeat
 
     def where(self) -> str:
