@@ -77,10 +77,12 @@ def test_serve_tracks_the_configured_reference(tmp_path: Path) -> None:
     assert st["controller"] == "proposed"
     assert st["reference"]["name"] == "exp-sine"
     assert h["loop"]["mode"] == "realtime"
-    # ~2 s at 1 kHz (fewer if a loaded host stalls), plus the host link's start and stop
-    # (the loop runs while the request front process starts and ends)
-    link_s = final["host_link_s"]["start"] + final["host_link_s"]["stop"]
-    assert 500 < h["loop"]["periods"] <= 2100 + 1000 * link_s
+    # ~2 s at 1 kHz from the activation (fewer if a loaded host stalls), plus the host
+    # link's start and stop and the activation's wait for the loop to keep time (the loop
+    # runs meanwhile)
+    extra_s = (final["host_link_s"]["start"] + final["host_link_s"]["stop"]
+               + final["activation_wait_s"])
+    assert 500 < h["loop"]["periods"] <= 2100 + 1000 * extra_s
     assert h["faults"] == (0 if st["fault"] is None else 1)
     assert h["rig"]["mode"] == "realtime" and h["rig"]["safe_outputs"] >= 1
     tr = final["tracking"]

@@ -99,13 +99,16 @@ def run(args: argparse.Namespace) -> int:
             if channel.insecure:
                 _log(channel.insecure)
             link_s["start"] = round(time.monotonic() - t_link, 3)
-        t_begin = time.monotonic()  # --duration counts from here, the wait below included
+        t_begin = time.monotonic()  # --duration counts from here...
+        wait_s = 0.0  # how long the activation waited for the loop to keep time
         if args.activate:
             # activation at start waits until the loop has kept time for one window
             # ([supervisor] timing_window_s): a cold process's first periods are late
             why = svc.wait_keeping_time(10.0 + svc.sup.timing.window * svc.period)
             if why:
                 _log(f"activate: still waiting for the loop to keep time: {why}")
+            wait_s = round(time.monotonic() - t_begin, 3)
+            t_begin = time.monotonic()  # ...or, with --activate, from the activation
             try:
                 svc.call("activate")
                 spec = cfg.reference.model_dump(exclude_none=True)
@@ -147,6 +150,7 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(s, h)
     final["tracking"] = _tracking(svc)
     final["host_link_s"] = link_s
+    final["activation_wait_s"] = wait_s
     final["signal"] = got[0] if got else None
     h = final["health"]
     lp = h["loop"]

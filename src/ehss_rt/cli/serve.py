@@ -16,7 +16,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "Ctrl-C or SIGTERM stops it with the valve at null and prints the final statistics.",
     )
     p.add_argument("--config", default=None, help="TOML config (default: built-in sim rig)")
-    p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    p.add_argument("--duration", type=float, default=None,
+                   help="stop after S seconds (with --activate: S seconds from the "
+                   "activation, after the loop has kept time for one timing window)")
     p.add_argument("--activate", action="store_true", help="activate and track [reference]")
     p.add_argument("--json", action="store_true", help="print the final statistics as JSON")
     p.add_argument("--no-channel", action="store_true", help="do not start the host link")
