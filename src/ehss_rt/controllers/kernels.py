@@ -128,6 +128,31 @@ def diagonal_phi(
     return acc1, acc2, acc3
 
 
+@njit("float64(float64[::1], int64)")
+def max_abs(W: np.ndarray, n: int) -> float:
+    """max |W[:n]|, inf if one is non-finite."""
+    peak = 0.0
+    for m in range(n):
+        aw = abs(W[m])
+        if not aw <= peak:
+            peak = aw if aw == aw else math.inf
+    return peak
+
+
+@njit("float64(float64[::1], float64[::1], int64, int64, float64, float64, float64)")
+def adapt_weights(W: np.ndarray, P: np.ndarray, lo: int, hi: int, leak: float, q: float,
+                  peak: float) -> float:
+    """W[lo:hi] <- W leak + q Phi (explicit Euler of (20)(30)(40)); returns max(peak,
+    max |W[lo:hi]|), inf if one is non-finite."""
+    for m in range(lo, hi):
+        w = W[m] * leak + q * P[m]
+        W[m] = w
+        aw = abs(w)
+        if not aw <= peak:
+            peak = aw if aw == aw else math.inf
+    return peak
+
+
 @njit("void(float64[::1], int64, int64, float64)")
 def project_ball(W: np.ndarray, lo: int, hi: int, radius: float) -> None:
     """W[lo:hi] <- its Euclidean projection onto the ball ||w|| <= radius (the
@@ -224,34 +249,14 @@ def rbf_backstepping_step(
             l1 = 1.0 - c[C_EM1] * abs(q1)
             l2 = 1.0 - c[C_EM2] * abs(q2)
             l3 = 1.0 - c[C_EM3] * abs(q3)
-        peak = 0.0
-        for m in range(o2):
-            w = W[m] * l1 + q1 * P[m]
-            W[m] = w
-            aw = abs(w)
-            if not aw <= peak:
-                peak = aw if aw == aw else math.inf
-        for m in range(o2, o3):
-            w = W[m] * l2 + q2 * P[m]
-            W[m] = w
-            aw = abs(w)
-            if not aw <= peak:
-                peak = aw if aw == aw else math.inf
-        for m in range(o3, nw):
-            w = W[m] * l3 + q3 * P[m]
-            W[m] = w
-            aw = abs(w)
-            if not aw <= peak:
-                peak = aw if aw == aw else math.inf
+        peak = adapt_weights(W, P, 0, o2, l1, q1, 0.0)
+        peak = adapt_weights(W, P, o2, o3, l2, q2, peak)
+        peak = adapt_weights(W, P, o3, nw, l3, q3, peak)
         if c[C_WM1] > 0.0:  # projection onto ||W_i|| <= M_i, after the step
             project_ball(W, 0, o2, c[C_WM1])
             project_ball(W, o2, o3, c[C_WM2])
             project_ball(W, o3, nw, c[C_WM3])
-            peak = 0.0  # the projection shrank them: max |W_hat| again
-            for m in range(nw):
-                aw = abs(W[m])
-                if not aw <= peak:
-                    peak = aw if aw == aw else math.inf
+            peak = max_abs(W, nw)  # the projection shrank them
         s[S_PEAK] = peak  # W unchanged when not adapting: the last peak stands
 
     dt = c[C_DT]
