@@ -95,6 +95,7 @@ class CanEmulator:
         self.volt_per_pct = u_full_scale / 100.0
         self.clock = clock
         self.inject = FaultInjector(options.faults)
+        self.heartbeats_stopped_on_demand = False  # stop_heartbeats_now()
         self.rx_timeout = (
             options.rx_timeout_s if options.rx_timeout_s is not None else max(0.05, 10 * period)
         )
@@ -123,6 +124,11 @@ class CanEmulator:
     def stop(self) -> None:
         self._running = False
 
+    def stop_heartbeats_now(self) -> None:
+        """Stop sending heartbeats from now on (the rig-emulator's SIGUSR2): a test
+        injects the loss when it is ready for it, not at a time fixed at start."""
+        self.heartbeats_stopped_on_demand = True
+
     def run(self, seconds: float | None = None) -> None:
         """Serve the bus until stop(), `seconds` or an injected death."""
         clock = self.clock
@@ -143,7 +149,8 @@ class CanEmulator:
                 os._exit(17)  # a crash: no null setpoint, no goodbye heartbeat
             if now >= self.next_hb:
                 self.next_hb = now + self.heartbeat_period
-                if not self.inject.heartbeat_stopped(elapsed):
+                if not (self.heartbeats_stopped_on_demand
+                        or self.inject.heartbeat_stopped(elapsed)):
                     self._heartbeats(now, NMT_OPERATIONAL)
             wait = min(self.next_hb - now, 0.01, end - now)
             if self.armed and not self.failsafe:

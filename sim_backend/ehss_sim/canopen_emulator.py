@@ -25,7 +25,8 @@ module plays what a device's firmware does around it:
 - NMT reset communication stops the PDOs and resets 0x1000-0x1FFF but keeps the device
   state machine (Moog ACV 2.9.6); reset node restarts the application (INIT, 2.9.5);
 - the existing fault injection (drop, delay, freeze, stopped heartbeats, death) plus
-  ``wrong_identity``, ``refuse_mapping`` and ``valve_fault_after_s``.
+  ``wrong_identity``, ``refuse_mapping`` and ``valve_fault_after_s`` (or on demand:
+  `device_fault_now`, the rig-emulator's SIGUSR1).
 
 Vendor behaviours (fixed mappings, TPDOs on a timer as well as on SYNC, no RTR, other
 scalings, FAULT_HOLD) come from a ``Personality`` (ehss_sim.canopen_personality).
@@ -420,6 +421,11 @@ class CanopenEmulator(CanEmulator):
         if inj is not None and elapsed >= inj and not self._fault_injected:
             self._fault_injected = True
             self._valve_fault(cia.EMCY_DEVICE_SPECIFIC, 0x81, now)
+
+    def device_fault_now(self) -> None:
+        """The valve detects its device fault at the next SYNC (the rig-emulator's
+        SIGUSR1), as `valve_fault_after_s` does at a time fixed at start."""
+        self.fault_request = cia.EMCY_DEVICE_SPECIFIC
 
     # ------------------------------------------------------------------ the valve
     def _on_setpoint(self, msg: can.Message, now: float) -> None:

@@ -195,6 +195,24 @@ def test_stopped_heartbeats_fault_the_driver(channel: str) -> None:
             rig.close()
 
 
+@pytest.mark.slow
+def test_heartbeats_stopped_on_demand_fault_the_driver(channel: str) -> None:
+    """stop_heartbeats_now (the rig-emulator's SIGUSR2): the loss comes when the test
+    asks for it, after a clean start however long that took."""
+    cfg = can_config(channel)
+    with EmuThread(cfg, channel) as emu:
+        # a whole second of heartbeat timeout: the clean part does not depend on this
+        # process being scheduled within a few heartbeat periods
+        rig = open_rig(channel, heartbeat_timeout_s=1.0)
+        try:
+            assert periods(rig, int(0.5 * RATE)) == []  # clean while the heartbeats come
+            emu.stop_heartbeats_now()
+            codes = periods(rig, int(2.5 * RATE))
+            assert codes and all(c.startswith("heartbeat_lost_") for c in codes), codes
+        finally:
+            rig.close()
+
+
 def test_delayed_sensor_frames_arrive_late_and_leave_periods_stale(channel: str) -> None:
     cfg = can_config(channel)
     # 15 ms late: beyond the 0.6 x 20 ms response window

@@ -117,7 +117,7 @@ def test_valve_fault_emcy_latches_and_reset_acknowledges_it(pair_factory):
     p.periods(5)
     p.rig.on_activate()
     assert not p.periods(5, u=1.0, enable=True)
-    p.emu.fault_request = cia.EMCY_DEVICE_SPECIFIC  # the valve detects a device fault
+    p.emu.device_fault_now()  # the valve detects a device fault (SIGUSR1 of the app)
     errors = p.periods(5, u=1.0, enable=True)
     assert errors, "the injected valve fault raised nothing"
     errors += p.periods(5)  # the status word follows the EMCY

@@ -150,6 +150,12 @@ class Emulator:
                 self._ready.set()
         self._ready.set()  # exited: let the waiter see it
 
+    def inject(self, sig: signal.Signals) -> None:
+        """A fault on demand (rig-emulator: SIGUSR1 device fault, SIGUSR2 heartbeats
+        stop), so that it comes after the test's set-up however long that took."""
+        assert self.proc.poll() is None, "rig-emulator exited"
+        self.proc.send_signal(sig)
+
     def kill(self) -> None:
         if self.proc.poll() is None:
             self.proc.kill()

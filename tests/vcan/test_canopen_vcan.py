@@ -8,6 +8,7 @@ latches where the test does not inject one fails it with its message."""
 from __future__ import annotations
 
 import collections
+import signal
 
 import pytest
 from ehss_drivers import cia
@@ -128,10 +129,13 @@ def test_bringup_tracking_candump_and_cansend_nmt_stop(
 def test_valve_fault_emcy_reset_then_heartbeat_loss(
     vcan_channel: str, can_utils: dict[str, str]
 ) -> None:
-    with emulator("--valve-fault-after-s", "15", "--stop-heartbeat-after-s", "40",
-                  config=TOML), service(cfg()) as svc:
+    # both faults on demand, after the step before them: under TCG on a loaded host the
+    # bring-up alone has taken over 15 s, so faults at times fixed at the emulator's
+    # start came before the loop was clean
+    with emulator(config=TOML) as emu, service(cfg()) as svc:
         clean(svc)
         rig = svc.rig
+        emu.inject(signal.SIGUSR1)
         # the EMCY is the fault that latches (the valve's status word may come with it)
         wait_for(lambda: "emcy_valve" in rig.conditions(), FAULT_TIMEOUT_S, "the valve EMCY")
         wait_for(lambda: fault_code(svc) is not None, 30, "a latched fault")
@@ -147,6 +151,7 @@ def test_valve_fault_emcy_reset_then_heartbeat_loss(
         wait_for(lambda: "emcy_valve" not in rig.conditions(), 60, "EMCY cleared")
         assert fault_code(svc) is None, svc.status()["fault"]  # the reset held
         # the emulator stops its heartbeats: the heartbeat consumer times out
+        emu.inject(signal.SIGUSR2)
         wait_for(lambda: any(k.startswith("heartbeat_lost_") for k in rig.conditions()), 90,
                  "the heartbeat timeout")
         wait_for(lambda: fault_code(svc) is not None, 30, "a latched fault")

@@ -119,8 +119,19 @@ def run(args: argparse.Namespace) -> int:
 
     if emu.opts.sched_fifo:
         _sched_fifo(emu.opts.sched_fifo)
+    def _device_fault(signum: int, frame: object) -> None:
+        fault_now = getattr(emu, "device_fault_now", None)
+        if fault_now is None:
+            print("rig-emulator: SIGUSR1 ignored: the dbc profile has no device fault",
+                  file=sys.stderr)
+        else:
+            fault_now()
+
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    # faults on demand, for tests that inject once they are ready (not at a fixed time)
+    signal.signal(signal.SIGUSR1, _device_fault)
+    signal.signal(signal.SIGUSR2, lambda signum, frame: emu.stop_heartbeats_now())
     print(
         f"rig-emulator: ready on {ready}, time {emu.opts.time})",
         file=sys.stderr,

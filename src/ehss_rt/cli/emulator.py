@@ -13,7 +13,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="simulated plant behind the CAN frames (valve + sensor nodes)",
         description="The simulated plant behind the valve's and the sensor's CAN frames, as "
         "a stand-in for a real axis: point `ehss-rt serve` at the same config to close "
-        "the loop over CAN; faults can be injected to test the service's reactions.",
+        "the loop over CAN; faults can be injected to test the service's reactions. "
+        "On demand, once the test is ready for them: SIGUSR2 stops the heartbeats, "
+        "SIGUSR1 makes the canopen valve detect its device fault.",
     )
     p.add_argument("--config", required=True,
                    help="the service's TOML config ([rig] backend can or canopen)")
