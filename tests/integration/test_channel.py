@@ -98,7 +98,7 @@ def test_silent_commander_loses_claim_and_axis_holds(link: Any) -> None:
         assert wait_for(lambda: svc.status()["reference"]["mode"] == "hold", 2.0)
         st = svc.status()
         assert st["state"] == "active" and st["fault"] is None  # holding, not faulted
-        # counted by the request front, seen here with its next ping
+        # counted by the command thread when it next wakes
         assert wait_for(lambda: srv.counters.claims_lost == lost_before + 1, 1.0)
         with pytest.raises(ChannelError) as info:
             a.request("start")

@@ -299,7 +299,7 @@ def test_a_lost_service_exits_4_and_says_what_the_service_does(tmp_path: Path) -
                        "--approach", "--quiet", "--timeout", "1")
         with watcher(proc) as c:
             wait_for(c, tracking, "tracking")
-        proc.proc.kill()  # the service's process dies (its request front follows it)
+        proc.proc.kill()  # the service's process dies
         out, err = p.communicate(timeout=60)
         proc.stop()
     assert p.returncode == 4, err + out

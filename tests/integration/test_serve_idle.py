@@ -44,7 +44,7 @@ def test_a_stalled_idle_service_counts_overruns_and_latches_nothing(tmp_path: Pa
     client = None
     try:
         deadline = time.monotonic() + 60.0
-        while True:  # until the host link answers (process start: imports, the front)
+        while True:  # until the host link answers (process start: imports)
             client = Client(f"tcp://127.0.0.1:{cmd_port}", timeout=1.0, name="idle-test")
             try:
                 client.status()

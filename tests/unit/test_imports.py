@@ -35,7 +35,6 @@ def _loaded(code: str) -> set[str]:
     "import ehss_rt.config",
     "import ehss_rt.telemetry",
     "import ehss_rt.channel.server",
-    "import ehss_rt.channel.front",
 ])
 def test_light_imports_load_no_law(code: str) -> None:
     assert _loaded(code) == set()

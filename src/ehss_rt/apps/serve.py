@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
             channel = ChannelServer(svc, cfg.channel)
             t_link = time.monotonic()
             try:
-                channel.start()  # the request front, a process of its own, takes ~0.3-0.5 s
+                channel.start()
             except (OSError, ValueError) as exc:
                 _log(f"host link: {exc}")
                 svc.stop()

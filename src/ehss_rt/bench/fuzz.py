@@ -16,9 +16,7 @@ it, as docs/protocol.md says); the axis state, controller, reference and fault, 
 every millisecond by the service process, never change; the loop's lateness p99 under
 the fuzz vs an idle window of the same length in the same run; faults latched; the
 service process's RSS before and after. Targets: 100 % answered as specified;
-lateness ratio <= 1.2; 0 faults; RSS growth < 5 MB. The request front's process
-(channel/front.py, where the requests are decoded and validated) has its RSS reported
-on its own, `front_rss_mb`.
+lateness ratio <= 1.2; 0 faults; RSS growth < 5 MB.
 """
 
 from __future__ import annotations
@@ -173,7 +171,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     add_can_arguments(p)
     p.add_argument("--isolate-loop", action="store_true",
-                   help="the loop on the last CPU, the request front and the fuzzer on the "
+                   help="the loop on the last CPU, the fuzzer on the "
                    "others (a rig's isolated core, deploy/README.md)")
     p.add_argument("--can-frames", type=int, default=0,
                    help="also N frames onto the CAN bus into the driver (bench/fuzz_can.py)")
@@ -217,8 +215,6 @@ def run(args: argparse.Namespace) -> int:
         r = Rig(Path(tmp), args.sched_fifo, supervisor={},  # the default supervisor
                 loop_cpus=loop_cpus)
         svc = r.svc
-        if other and r.srv.front_pid is not None:
-            os.sched_setaffinity(r.srv.front_pid, other)
         try:
             if not r.track():
                 raise SystemExit(f"ehss-rt bench fuzz: the axis does not track: {r.last_error}")
@@ -239,8 +235,6 @@ def run(args: argparse.Namespace) -> int:
             snap0 = _snapshot(svc)
             faults0 = svc.sup.faults
             rss0 = rss_mb()
-            front0 = r.srv.front_pid  # the request front (None: requests in this process)
-            front_rss0 = rss_mb(front0) if front0 is not None else math.nan
             # idle window, the fuzz, an idle window again: lateness from the ring, chunked;
             # the same probe (the rig's snapshot every millisecond, in this process) in
             # all three, so the idle baseline carries the probe's own GIL share too
@@ -255,9 +249,6 @@ def run(args: argparse.Namespace) -> int:
             res = q.get(timeout=30) if not q.empty() else {"error": "fuzzer gave no result"}
             lat_idle = np.concatenate([lat_idle, _collect(svc, 4.0, None, snap0, changed)])
             rss1 = rss_mb()
-            front1 = r.srv.front_pid
-            front_rss1 = rss_mb(front1) if front1 is not None else math.nan
-            front_info = r.srv.channel_health().get("request_front")
             faults = svc.sup.faults - faults0
         finally:
             r.close()
@@ -269,7 +260,7 @@ def run(args: argparse.Namespace) -> int:
         "messages": args.messages, "fuzz": res,
         "answered_as_specified": answered, "answered_fraction": answered / args.messages,
         "rig_changed": changed[:5], "rig_changes": len(changed),
-        "isolate_loop": {"loop_cpus": loop_cpus, "front_and_fuzzer_cpus": other},
+        "isolate_loop": {"loop_cpus": loop_cpus, "fuzzer_cpus": other},
         "lateness_p99_us": {"idle": round(p99i, 1), "fuzz": round(p99f, 1),
                             "ratio": round(p99f / p99i, 3) if p99i > 0 else None},
         "lateness_p99_paired": paired,
@@ -277,11 +268,6 @@ def run(args: argparse.Namespace) -> int:
                             "fuzz": round(float(np.median(lat_fuzz)), 1)},
         "faults": faults, "rss_mb": {"before": round(rss0, 1), "after": round(rss1, 1),
                                      "growth": round(rss1 - rss0, 2)},
-        # the request front's own process ([channel] request_process): reported, no target
-        "front_rss_mb": None if front0 is None else {
-            "before": round(front_rss0, 1), "after": round(front_rss1, 1),
-            "growth": round(front_rss1 - front_rss0, 2), "same_process": front0 == front1,
-            "front": front_info},
         "targets": {"answered_100pct": answered == args.messages and not res.get(
             "bad_replies") and res.get("unanswered", 1) == 0,
             "lateness_ratio_le_1_2": p99f <= 1.2 * p99i,

@@ -1,1 +1,1 @@
-"""The host link: messages, codec, server (in-process or the request front), client."""
+"""The host link: messages, codec, server (a thread pair in the service), client."""

@@ -64,16 +64,6 @@ class ChannelConfig(BaseModel):
     request_timeout_s: float = Field(
         1.0, gt=0.0, le=30.0, description="how long a request may wait for the loop"
     )
-    # Decode and validation of requests hold the GIL for up to hundreds of us; in a
-    # process of their own (channel/front.py) they cannot delay the loop. Measured A/B
-    # on 2 cores under load: the front kept fuzzing out of the loop's lateness, but cost
-    # commands ~0.6 ms (p50) and the CAN path its timing (bus-off safe after 6-52
-    # periods, vs 1); so requests are served by a thread unless asked for
-    request_process: bool = Field(
-        False, description="receive and validate requests in a process of their own "
-        "(the request front: hostile input cannot delay the loop; one more process, "
-        "slower commands); false: a thread in the service process"
-    )
 
     @model_validator(mode="after")
     def _distinct_ports(self) -> ChannelConfig:

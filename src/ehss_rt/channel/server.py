@@ -57,12 +57,7 @@ PROBE = encode({"v": m.PROTOCOL_VERSION, "id": None, "type": "probe"})
 
 
 class _Counters:
-    """Plain ints, written by one thread each; reads under the GIL are consistent enough.
-    With a request front (channel/front.py) the request fields are the front's, loaded
-    from its pings; the telemetry fields are always the service process's own."""
-
-    REQUEST_FIELDS = ("requests", "ok", "disconnects", "auth_failures", "claims",
-                      "claims_lost")
+    """Plain ints, written by one thread each; reads under the GIL are consistent enough."""
 
     def __init__(self) -> None:
         self.requests = 0
@@ -90,24 +85,12 @@ class _Counters:
             "health_messages": self.health_messages,
         }
 
-    def load(self, snapshot: dict[str, Any]) -> None:
-        """Take the request fields of another process's snapshot (the request front's)."""
-        for k in self.REQUEST_FIELDS:
-            setattr(self, k, int(snapshot.get(k, 0)))
-        self.rejected = Counter(snapshot.get("rejected_by_code") or {})
-
 
 class ChannelServer:
     """Host link for one Service. ``start()`` binds (raising on failure) and starts the
-    command and telemetry threads; ``stop()`` joins them and closes the sockets.
+    command and telemetry threads; ``stop()`` joins them and closes the sockets."""
 
-    With ``request_process`` (off by default) the command side runs in the request front, a
-    process of its own (channel/front.py, role "front": this class with `service` a
-    proxy), and this process keeps the telemetry thread and the back link
-    (channel/frontlink.py)."""
-
-    def __init__(self, service: Any, config: ChannelConfig, context: zmq.Context | None = None,
-                 role: str = "service"):
+    def __init__(self, service: Any, config: ChannelConfig, context: zmq.Context | None = None):
         self.service = service
         self.cfg = config
         self.ctx = context or zmq.Context.instance()
@@ -128,10 +111,8 @@ class ChannelServer:
         self.command_endpoint = ""
         self.telemetry_endpoint = ""
         self.last_published_seq = -1
-        self.role = role  # "service": this process holds the loop; "front": requests only
-        self._phase = _loop_phase(service) if role == "service" else None
+        self._phase = _loop_phase(service)
         self.insecure: str | None = None  # the warning of an allowed insecure bind
-        self._front: Any = None  # channel.frontlink.FrontLink when requests run there
 
     # ----------------------------------------------------------------- lifecycle
 
@@ -156,28 +137,23 @@ class ChannelServer:
             self._auth = ThreadAuthenticator(self.ctx, log=logging.getLogger("ehss_rt.auth"))
             self._auth.start()
             self._auth.configure_curve(domain="*", location=str(allow))
-        here = self.role == "front" or not self.cfg.request_process  # requests here
         router = pub = None
         try:
-            if here:
-                router = self.ctx.socket(zmq.ROUTER)
-                router.linger = 0
-                router.setsockopt(zmq.MAXMSGSIZE, self.cfg.max_message_bytes)
-                router.setsockopt(zmq.SNDHWM, 1000)
-                # a send to a peer that is gone raises EHOSTUNREACH: how a closed
-                # commander's connection is told apart from the others' (_probe)
-                router.setsockopt(zmq.ROUTER_MANDATORY, 1)
-                self._secure(router)
-                router.bind(self.cfg.command_endpoint)
-            if self.role == "service":
-                pub = self.ctx.socket(zmq.PUB)
-                pub.linger = 0
-                pub.setsockopt(zmq.SNDHWM, self.cfg.pub_hwm)
-                pub.setsockopt(zmq.MAXMSGSIZE, 4096)  # subscribers only send subscriptions
-                self._secure(pub)
-                pub.bind(self.cfg.telemetry_endpoint)
-                if not here:
-                    self.command_endpoint = self._start_front()  # raises as a bind does
+            router = self.ctx.socket(zmq.ROUTER)
+            router.linger = 0
+            router.setsockopt(zmq.MAXMSGSIZE, self.cfg.max_message_bytes)
+            router.setsockopt(zmq.SNDHWM, 1000)
+            # a send to a peer that is gone raises EHOSTUNREACH: how a closed
+            # commander's connection is told apart from the others' (_probe)
+            router.setsockopt(zmq.ROUTER_MANDATORY, 1)
+            self._secure(router)
+            router.bind(self.cfg.command_endpoint)
+            pub = self.ctx.socket(zmq.PUB)
+            pub.linger = 0
+            pub.setsockopt(zmq.SNDHWM, self.cfg.pub_hwm)
+            pub.setsockopt(zmq.MAXMSGSIZE, 4096)  # subscribers only send subscriptions
+            self._secure(pub)
+            pub.bind(self.cfg.telemetry_endpoint)
         except (zmq.ZMQError, OSError, ValueError) as exc:
             for sock in (router, pub):
                 if sock is not None:
@@ -187,42 +163,22 @@ class ChannelServer:
                 raise
             raise OSError(f"channel: cannot bind {self.cfg.command_endpoint} / "
                           f"{self.cfg.telemetry_endpoint}: {exc}") from None
-        if router is not None:
-            self.command_endpoint = router.getsockopt_string(zmq.LAST_ENDPOINT)
-        if pub is not None:
-            self.telemetry_endpoint = pub.getsockopt_string(zmq.LAST_ENDPOINT)
+        self.command_endpoint = router.getsockopt_string(zmq.LAST_ENDPOINT)
+        self.telemetry_endpoint = pub.getsockopt_string(zmq.LAST_ENDPOINT)
         self._router, self._pub = router, pub
         self._running.set()
-        threads = [(self._command_thread, "ehss-channel-cmd")] if router is not None else []
-        if pub is not None:
-            threads.append((self._telemetry_thread, "ehss-channel-tlm"))
-        for target, name in threads:
+        for target, name in ((self._command_thread, "ehss-channel-cmd"),
+                             (self._telemetry_thread, "ehss-channel-tlm")):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
-        log.info("channel: commands on %s%s, telemetry on %s%s", self.command_endpoint,
-                 f" (request front, pid {self.front_pid})" if self._front else "",
-                 self.telemetry_endpoint or "(the service process)",
-                 " (CURVE)" if self.cfg.curve else "")
-
-    def _start_front(self) -> str:
-        from ehss_rt.channel.frontlink import FrontLink
-
-        front = FrontLink(self.service, self.cfg, self.counters, self._phase,
-                          self._service_channel, self.ctx)
-        endpoint = front.start()  # raises before anything is kept
-        self._front = front
-        return endpoint
+        log.info("channel: commands on %s, telemetry on %s%s", self.command_endpoint,
+                 self.telemetry_endpoint, " (CURVE)" if self.cfg.curve else "")
 
     @property
     def running(self) -> bool:
         """True while started and every thread of this server still runs."""
         return self._running.is_set() and all(t.is_alive() for t in self._threads)
-
-    @property
-    def front_pid(self) -> int | None:
-        """The request front's process id (None: requests run in this process)."""
-        return self._front.pid if self._front is not None else None
 
     def _stop_auth(self) -> None:
         if self._auth is not None:
@@ -235,9 +191,6 @@ class ChannelServer:
         for t in self._threads:
             t.join(timeout=2.0)
         self._threads.clear()
-        if self._front is not None:
-            self._front.stop()
-            self._front = None
         self._stop_auth()
 
     def __enter__(self) -> ChannelServer:
@@ -289,7 +242,7 @@ class ChannelServer:
                 else:
                     wait = 0.05 if phase is None else max(0.0, phase.free_for() - 50e-6)
                     # wake for the commander's heartbeat deadline too: a lost claim holds
-                    # the axis on time, not up to 50 ms late (the front has no phase)
+                    # the axis on time, not up to 50 ms late (lock-step has no phase)
                     select.select([fd], [], [], min(0.05, wait, self._claim_due_in()))
                 if monitor.poll(0):
                     self._on_monitor(monitor)
@@ -579,29 +532,18 @@ class ChannelServer:
             svc = dict(self.service.health())
         except Exception as exc:  # health must never take the channel down
             svc = {"error": f"{type(exc).__name__}: {exc}"}
-        # from a request front's proxy, the service process adds its own part
-        svc["channel"] = {**self.channel_health(), **(svc.get("channel") or {})}
+        svc["channel"] = self.channel_health()
         return svc
 
     def channel_health(self) -> dict[str, Any]:
-        """health's `channel`: the counters, clients and claim (the request side's)."""
-        if self._front is not None:
-            return {**self._front.snapshot, **self.counters.snapshot(),
-                    **self._service_channel()}
+        """health's `channel`: the counters, clients and claim."""
         now = time.monotonic()
         clients = [v for v in self._clients.values() if now - v[0] < CLIENT_TTL_S]
         commander = self._clients.get(self._commander, (0.0, "?"))[1] if self._commander else None
         return {**self.counters.snapshot(), "clients": len(clients),
                 "commander": commander, "last_leave": self.left[-1] if self.left else None,
                 "uptime_s": round(now - self._t0, 3),
-                "insecure_network": self.insecure, "request_front": None}
-
-    def _service_channel(self) -> dict[str, Any]:
-        """What only this (the service) process knows of the channel, with a front."""
-        snap = self.counters.snapshot()
-        own = {k: snap[k] for k in snap if k.startswith(("telemetry_", "health_"))}
-        return {**own, "uptime_s": round(time.monotonic() - self._t0, 3),
-                "request_front": self._front.info() if self._front is not None else None}
+                "insecure_network": self.insecure}
 
     def _telemetry_thread(self) -> None:
         pub = self._pub
@@ -667,8 +609,8 @@ def _loop_phase(service: Any) -> Any:
 
 
 def _loop_limits(cfg: Any) -> dict[str, Any]:
-    """hello's loop rate and axis limits, from the service's config (a real Config, or
-    the request front's attribute view of it); empty when the service has none."""
+    """hello's loop rate and axis limits, from the service's config; empty when the
+    service has none."""
     if cfg is None:
         return {}
     lp, sc = cfg.loop, cfg.supervisor
