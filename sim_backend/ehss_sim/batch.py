@@ -173,7 +173,7 @@ def run_case_compiled(case: RunCase, config: Config | None = None) -> RunResult:
     elif kind == KIND_PID:
         ctrl.I, ctrl.D, ctrl.e_prev = (float(v) for v in cs)  # type: ignore[attr-defined]
     ctrl.nonfinite = ctrl.nonfinite or bool(flags[0])
-    sup.u_last = float(lim[4])
+    sup.took_command(float(lim[4]))
 
     ind = case_indices(case, T, Y, XD, U)
     ind["nonfinite"] = bool(ctrl.nonfinite)

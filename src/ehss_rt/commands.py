@@ -79,7 +79,7 @@ def _activate(svc: Service, a: dict, prep: Any) -> dict:
     if not p.ready:
         raise ServiceError("no_measurement", "no good measurement to start from")
     p.activate(svc.t)  # bumpless from the valve at null
-    sup.hb_last = svc.t
+    sup.heartbeat(svc.t)
     sup.transition("activate")
     return {"state": "active", "hold_x": p.selector.hold_x}
 
@@ -134,7 +134,7 @@ def _load(svc: Service, a: dict, prep: Trajectory) -> dict:
     p = svc.core
     if svc.sup.state == ACTIVE and not prep.approach:
         p.selector.check_start("load_trajectory", prep.x0, p.s.x1)
-    p.selector.loaded = prep
+    p.selector.stage(prep)
     lo, hi, vmax, amax = prep.bounds
     return {
         "name": prep.name,
@@ -225,7 +225,7 @@ def _stream(svc: Service, a: dict, prep: Any) -> dict:
 
 
 def _heartbeat(svc: Service, a: dict, prep: Any) -> dict:
-    svc.sup.hb_last = svc.t
+    svc.sup.heartbeat(svc.t)
     return {"t": svc.t}
 
 
@@ -239,8 +239,7 @@ def _prepare_watchdog(svc: Service, a: dict) -> Any:
 
 
 def _watchdog(svc: Service, a: dict, prep: float | None) -> dict:
-    svc.sup.hb_timeout = 0.0 if prep is None else prep
-    svc.sup.hb_last = svc.t
+    svc.sup.set_host_watchdog(prep, svc.t)
     return {"timeout_s": prep}
 
 

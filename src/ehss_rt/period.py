@@ -107,8 +107,7 @@ class Period:
         """Hold the measured position; the law starts from it with the valve at null."""
         self.selector.hold(self.s.x1)
         self.selector.sample(t, self.r)
-        self.slot.activate(self.s, self.r)
-        self.sup.u_last = 0.0
+        self.slot.activate(self.s, self.r)  # Supervisor.transition("activate") nulls u_last
 
     def start(self, traj: Trajectory, t0: float) -> None:
         """Run `traj` from loop time t0 (the next period samples it at t - t0)."""

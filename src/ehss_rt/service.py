@@ -92,8 +92,6 @@ class Service:
         self.commands_applied = 0
         self.commands_refused = 0
         self.loop_error: str | None = None
-        if config.supervisor.host_heartbeat_timeout_s > 0.0:
-            self.sup.hb_timeout = config.supervisor.host_heartbeat_timeout_s
 
     # ================================================================ lifecycle ====
     def start(self) -> None:
@@ -276,7 +274,7 @@ class Service:
                 self._cmd.enable = False
                 self.rig.write(self._cmd)
             except Exception:
-                self.sup.rig_errors += 1
+                self.sup.rig_error()
         try:
             self._publish(t, lat_us, comp)
             if self._queue:
@@ -345,11 +343,7 @@ class Service:
                 enable = True
         # --- limit and write
         cmd = self._cmd
-        if enable:
-            u = sup.limit(u)
-        else:
-            u = 0.0
-            sup.u_last = 0.0
+        u = sup.limit(u) if enable else sup.null_command()
         cmd.u = u
         cmd.enable = enable
         cmd.seq = k
@@ -357,11 +351,10 @@ class Service:
             rig.write(cmd)
         except Exception as exc:
             if sup.state == FAULT:
-                sup.rig_errors += 1
+                sup.rig_error()
             self._trip(F_RIG_WRITE, f"rig.write raised {type(exc).__name__}: {exc}", k)
-            cmd.u = 0.0
+            cmd.u = sup.null_command()
             cmd.enable = False
-            sup.u_last = 0.0
         comp = (time.perf_counter() - wake) * 1e6
         if self._sim:
             plant_us = rig.plant_s * 1e6

@@ -382,6 +382,8 @@ class Supervisor:
         self.rig_errors = 0  # rig I/O errors once a fault has latched (safe output kept on)
         self.holding = False  # latched fault with reaction hold still holding
         self.x_hold = 0.0
+        # The values below are written only by this class's methods (others read them;
+        # tests/unit/test_single_writer.py checks it).
         self.u_last = 0.0  # last command written (for slew and bumpless switches)
         self.slew_step = cfg.slew_v_per_s * period
         self.u_max = cfg.u_max
@@ -449,6 +451,7 @@ class Supervisor:
                 rig.on_reset()
         if event == "activate":
             self.settled = True  # an active axis gets max_stale_periods, never the grace
+            self.u_last = 0.0  # bumpless: the law starts from the valve at null
         if event == "reset":
             self.fault_code = 0
             self.fault_message = ""
@@ -469,7 +472,7 @@ class Supervisor:
         try:
             self.rig.safe_output()
         except Exception:
-            self.rig_errors += 1
+            self.rig_error()
 
     # --- faults ------------------------------------------------------------------------
     def trip(self, code: int, message: str, k: int, t: float, x_good: float) -> bool:
@@ -637,6 +640,15 @@ class Supervisor:
             "grace_periods": self.grace_periods,
         }
 
+    def heartbeat(self, t: float) -> None:
+        """The host is there at loop time t (a heartbeat, an activation, a new watchdog)."""
+        self.hb_last = t
+
+    def set_host_watchdog(self, timeout_s: float | None, t: float) -> None:
+        """Arm the host watchdog at `timeout_s` from loop time t (None: disarm it)."""
+        self.hb_timeout = 0.0 if timeout_s is None else timeout_s
+        self.hb_last = t
+
     def heartbeat_expired(self, t: float) -> bool:
         return self.hb_timeout > 0.0 and t - self.hb_last > self.hb_timeout
 
@@ -669,6 +681,21 @@ class Supervisor:
             u = last - step
         self.u_last = u
         return u
+
+    def null_command(self) -> float:
+        """No command this period (valve null, or a write that failed): 0.0, and the next
+        command's slew starts from there."""
+        self.u_last = 0.0
+        return 0.0
+
+    def took_command(self, u: float) -> None:
+        """`u` was written by a compiled copy of `limit` (ehss_sim.batch): the next
+        command's slew starts from it."""
+        self.u_last = u
+
+    def rig_error(self) -> None:
+        """A rig I/O error while the safe output is on (counted, never raised)."""
+        self.rig_errors += 1
 
     def hold_u(self, x1: float, x2: float) -> float:
         """The hold law: PD on the last good position (bounded by `limit` afterwards)."""

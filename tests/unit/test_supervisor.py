@@ -159,7 +159,7 @@ def test_heartbeat_reaction_is_its_own() -> None:
     sup = Supervisor(SupervisorConfig(fault_reaction="null", heartbeat_reaction="hold"), 1e-3)
     sup.transition("start")
     sup.transition("activate")
-    sup.hb_timeout, sup.hb_last = 0.5, 1.0
+    sup.set_host_watchdog(0.5, 1.0)
     assert not sup.heartbeat_expired(1.4)
     assert sup.heartbeat_expired(1.6)
     sup.trip(F_HEARTBEAT, "lost", 1600, 1.6, 0.003)

@@ -217,6 +217,10 @@ class ReferenceSelector:
             approach=approach,
         )
 
+    def stage(self, traj: Trajectory) -> None:
+        """`traj` (from `load`, checked) is the loaded trajectory; `start` runs it."""
+        self.loaded = traj
+
     def plan_start(self, approach: Any, x_a: float) -> Trajectory | None:
         """start: the approach move, if asked for (here or at load_trajectory), planned
         from the measured position x_a; the loop re-checks that the axis is still there."""
