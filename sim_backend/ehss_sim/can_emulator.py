@@ -28,7 +28,7 @@ import can
 from pydantic import BaseModel, ConfigDict, Field
 
 from ehss_rt.rig import Measurement
-from ehss_sim.faults import EmulatorFaults, FaultInjector
+from ehss_sim.emulator_faults import EmulatorFaults, FaultInjector
 from ehss_sim.plant import Plant
 
 # Codes shared with the DBC (ehss.dbc comments); the codec carries the layouts.

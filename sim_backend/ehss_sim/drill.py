@@ -4,7 +4,7 @@ sample on demand, so an operator (or a browser test) can rehearse a fault and it
 ``[rig.options] fault_file = "PATH"``: every `check_every` reads the rig looks for PATH
 (one `stat`, about 1 us). When it exists, its first word names the fault, the file is
 removed and the rig arms that fault through its one injection seam,
-`SimRig.inject(kind, value, samples)` (ehss_sim.sim_faults), for the next sample(s) only:
+`SimRig.inject(kind, value, samples)` (ehss_sim.sim_rig_faults), for the next sample(s) only:
 
     word          SimFault (kind, value, samples)   the service trips on
     nan           nan, -, 1: x is NaN               nonfinite_measurement

@@ -30,7 +30,7 @@ from ehss_rt.errors import first_error
 from ehss_rt.rig import Command, Measurement, Rig
 from ehss_sim.drill import FaultDrill
 from ehss_sim.plant import Plant
-from ehss_sim.sim_faults import SimFault
+from ehss_sim.sim_rig_faults import SimFault
 
 if TYPE_CHECKING:
     from ehss_rt.config import Config
@@ -94,7 +94,7 @@ class SimRig(Rig):
         self.gaps_capped = 0
         self.max_gap = 0.0
         self.drill: FaultDrill | None = None
-        self.fault: SimFault | None = None  # injected fault (ehss_sim.sim_faults)
+        self.fault: SimFault | None = None  # injected fault (ehss_sim.sim_rig_faults)
 
     simulates_physics = True  # plant_s is the plant's share of each period
 
@@ -179,7 +179,7 @@ class SimRig(Rig):
             self.plant_s += time.perf_counter() - c
 
     def inject(self, kind: str, value: float = 0.0, samples: int = 0) -> SimFault:
-        """Arm one fault (ehss_sim.sim_faults) from now on, for `samples` reads
+        """Arm one fault (ehss_sim.sim_rig_faults) from now on, for `samples` reads
         (0 = until `clear_faults`); replaces any other."""
         f = SimFault(kind, value, samples)
         self.fault = f

@@ -1,6 +1,6 @@
 """The recording format: telemetry written as it arrives, in MCAP, crash-safe. The
 service's black box writes it and the host app records and reads it, so it lives beside
-the telemetry ring, not in either (host/recording.py adds CSV and NPZ of the same
+the telemetry ring, not in either (host/recorded_run.py adds CSV and NPZ of the same
 columns, `FORMAT` and `UNITS`).
 
 Why MCAP (the `mcap` package, Foxglove's reference library, pure Python + zstd): it is

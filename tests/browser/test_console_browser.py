@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from ehss_rt.host.recording import Recording
+from ehss_rt.host.recorded_run import Recording
 
 pytestmark = pytest.mark.slow
 

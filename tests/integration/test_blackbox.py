@@ -16,7 +16,7 @@ from ehss_sim.sim_rig import SimRig
 
 from ehss_rt.blackbox import BlackBox, list_files
 from ehss_rt.config import config_from_dict
-from ehss_rt.host.recording import Recording
+from ehss_rt.host.recorded_run import Recording
 from ehss_rt.procs import EHSS_HOST as HOST
 from ehss_rt.service import Service
 from ehss_rt.telemetry import FAULT_INDEX

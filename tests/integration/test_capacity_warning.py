@@ -17,7 +17,7 @@ from ehss_sim.feasibility import demand
 
 from ehss_rt.apps.demo import ServeProcess, _python_cmd
 from ehss_rt.capacity import WARN_CAPACITY
-from ehss_rt.host.recording import Recording
+from ehss_rt.host.recorded_run import Recording
 from ehss_rt.scenario import DisturbanceConfig, PlantConfig
 
 pytestmark = pytest.mark.slow

@@ -16,7 +16,7 @@ import pytest
 import tomli_w
 from ehss_sim.commission import draw_plant
 
-from ehss_rt.checks import FAIL, NOT_RUN, PASS, SKIP, Step, run_checks
+from ehss_rt.apps.commission import FAIL, NOT_RUN, PASS, SKIP, Step, run_checks
 from ehss_rt.config import config_from_dict
 
 SEEDS = range(1, 11)

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from ehss_rt.apps.config_check import REQUIRED, check, options_model
 from ehss_rt.config import Config, load_config, read_toml
-from ehss_rt.configcheck import REQUIRED, check, options_model
 from ehss_rt.supervisor import SupervisorConfig
 
 ROOT = Path(__file__).resolve().parents[2]

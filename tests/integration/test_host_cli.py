@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from ehss_rt.apps.demo import ServeProcess, _python_cmd
-from ehss_rt.host.recording import Recording
+from ehss_rt.host.recorded_run import Recording
 
 pytestmark = pytest.mark.slow
 

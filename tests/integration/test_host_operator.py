@@ -24,7 +24,7 @@ import pytest
 
 from ehss_rt.apps.demo import ServeProcess, _python_cmd
 from ehss_rt.channel.client import Client, Telemetry
-from ehss_rt.host.recording import Recording
+from ehss_rt.host.recorded_run import Recording
 
 pytestmark = pytest.mark.slow
 

@@ -15,7 +15,8 @@ from service_doubles import FaultyRig
 
 from ehss_rt.cli import main
 from ehss_rt.config import config_from_dict, load_config
-from ehss_rt.ident.excitation import ExcitationRefused, SysidGains
+from ehss_rt.controllers.excitation import SysidGains
+from ehss_rt.ident.design_check import ExcitationRefused
 from ehss_rt.ident.experiment import Recording, run_experiment
 from ehss_rt.rig import Command
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from channel_harness import running_service
 
-from ehss_rt.host.recording import Recording
+from ehss_rt.host.recorded_run import Recording
 from ehss_rt.procs import EHSS_HOST as HOST
 from ehss_rt.telemetry_mcap import read_mcap
 

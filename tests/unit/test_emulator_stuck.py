@@ -1,11 +1,11 @@
-"""The rig emulator's stuck-spool injection (ehss_sim.faults, `--stuck-u`): before
+"""The rig emulator's stuck-spool injection (ehss_sim.emulator_faults, `--stuck-u`): before
 faults_after_s the commanded input passes, after it the spool applies stuck_u whatever
 is commanded (null and enable off included); the value is range-checked."""
 
 from __future__ import annotations
 
 import pytest
-from ehss_sim.faults import EmulatorFaults, FaultInjector
+from ehss_sim.emulator_faults import EmulatorFaults, FaultInjector
 from pydantic import ValidationError
 
 

@@ -65,3 +65,38 @@ def test_make_controller_is_still_exported() -> None:
     from ehss_rt.controllers.registry import make_controller as direct
 
     assert make_controller is direct
+
+
+def _imported(code: str, prefixes: tuple[str, ...]) -> set[str]:
+    """The modules starting with one of `prefixes` in sys.modules after `code`."""
+    probe = (f"import sys\n{code}\n"
+             f"print(' '.join(m for m in sys.modules if m.startswith({prefixes!r})))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True, env={"PATH": "/usr/bin:/bin", "EHSS_RT_NO_JIT": "1"})
+    return set(out.stdout.split())
+
+
+def test_the_laws_reach_neither_the_service_nor_commissioning() -> None:
+    """The control laws and their gains schemas are maths: importing them loads none of the
+    service's modules nor the identification package (which depends on them, not the
+    reverse). EHSS_RT_NO_JIT: only the import graph is under test, not numba."""
+    service = ("ehss_rt.ident", "ehss_rt.supervisor", "ehss_rt.service", "ehss_rt.commands",
+               "ehss_rt.channel", "ehss_rt.host", "ehss_rt.apps", "ehss_rt.cli")
+    for mod in ("ehss_rt.controllers.sysid", "ehss_rt.controllers.registry",
+                "ehss_rt.controllers.gains"):
+        assert _imported(f"import {mod}", service) == set(), mod
+
+
+@pytest.mark.parametrize("command", ["commission", "config", "gain_bounds", "serve", "demo",
+                                     "identify", "emulator", "study", "robustness"])
+def test_every_subcommand_runs_through_a_runner(command: str) -> None:
+    """One CLI convention: a cli module declares arguments and hands its run to
+    `runner(module in ehss_rt.apps, function)`; none defines a run function itself."""
+    import importlib
+    import inspect
+
+    mod = importlib.import_module(f"ehss_rt.cli.{command}")
+    own = [n for n, f in inspect.getmembers(mod, inspect.isfunction)
+           if f.__module__ == mod.__name__ and n.startswith("run")]
+    assert own == [], own
+    assert "runner(\"ehss_rt.apps." in inspect.getsource(mod)

@@ -9,8 +9,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from ehss_sim.sim_faults import SimFault
 from ehss_sim.sim_rig import SimRig
+from ehss_sim.sim_rig_faults import SimFault
 
 from ehss_rt.config import ConfigError, config_from_dict
 from ehss_rt.rig import Command

@@ -147,7 +147,7 @@ def _late_periods(rec_path: Path) -> tuple[int, int, float]:
     lateness column, and jumps of the loop time (a re-phased overrun skips periods)."""
     import numpy as np
 
-    from ehss_rt.host.recording import Recording
+    from ehss_rt.host.recorded_run import Recording
 
     try:
         rec = Recording.load(rec_path)
@@ -174,7 +174,7 @@ def trace_agreement(rec_path: Path, off_csv: Path, t_start: float) -> dict[str, 
     - quantisation: offline M_e on the measured vs the true position."""
     import numpy as np
 
-    from ehss_rt.host.recording import Recording
+    from ehss_rt.host.recorded_run import Recording
 
     try:
         rec = Recording.load(rec_path)

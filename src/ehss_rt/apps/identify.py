@@ -30,7 +30,7 @@ def _say(msg: str) -> None:
 
 
 def _design(args: argparse.Namespace, base: Any) -> Any:
-    from ehss_rt.ident.excitation import SysidGains
+    from ehss_rt.controllers.excitation import SysidGains
 
     over: dict[str, Any] = {}
     for item in filter(None, (s.strip() for s in args.excitation.split(","))):
@@ -77,7 +77,7 @@ def _clean(x: Any) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ehss_rt.ident.excitation import ExcitationRefused
+    from ehss_rt.ident.design_check import ExcitationRefused
     from ehss_rt.ident.experiment import ExperimentError, Recording, run_experiment
 
     cfg = load_config(args.config)

@@ -5,7 +5,7 @@ tracking exp-sine with the proposed controller, a telemetry subscriber on the li
 counting every sample, and the black box on. Each fault is injected through a real seam
 while the axis tracks:
 
-- the simulated rig's fault injection (ehss_sim.sim_faults): a frozen position with
+- the simulated rig's fault injection (ehss_sim.sim_rig_faults): a frozen position with
   its counter advancing, missing samples, NaN, position and pressure out of range, a
   read that raises, rig status bits, a stuck-open spool, a stalled read (overruns), a
   spool stuck part-open that drives the piston to the stroke limit (the stroke guard);

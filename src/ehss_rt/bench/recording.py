@@ -40,7 +40,7 @@ def _batches(cols: dict[str, list], n_samples: int):
 
 def run(args: argparse.Namespace) -> int:
     from ehss_rt.bench.plausibility import lockstep_run  # noqa: F401  (import cost first)
-    from ehss_rt.host.recording import Recording
+    from ehss_rt.host.recorded_run import Recording
     from ehss_rt.telemetry import TelemetryRing
     from ehss_rt.telemetry_mcap import McapWriter, read_mcap
 

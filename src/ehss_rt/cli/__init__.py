@@ -1,8 +1,11 @@
 """`ehss-rt`: a real-time position controller for electro-hydraulic servo axes.
 
-This package only parses arguments and calls: each subcommand's module registers
-itself with `add_parser(subparsers)` and runs through the function it sets as `func`;
-the work is in the core (ehss_rt.service, ehss_sim.study, ehss_rt.bench, ...).
+This package only declares arguments, one convention for every subcommand: its module
+here defines ``add_parser(subparsers)``, which adds the subcommand and sets ``func`` to
+``runner("ehss_rt.apps.<module>", "<function>")`` (cli/lazy.py), so the subcommand's code
+is imported only when it runs. The work of subcommand X is in ehss_rt/apps/X.py; `bench`
+is the one group: its kinds are ehss_rt/bench/<kind>.py, each with
+``add_arguments(parser)`` and ``run(args)``, imported when that kind is parsed.
 """
 
 from __future__ import annotations
@@ -30,13 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=__version__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=LazyParser)
     for name in COMMAND_MODULES:
-        try:
-            mod = importlib.import_module(f"ehss_rt.cli.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"ehss_rt.cli.{name}":
-                continue  # not written yet
-            raise
-        mod.add_parser(sub)
+        importlib.import_module(f"ehss_rt.cli.{name}").add_parser(sub)
     return parser
 
 

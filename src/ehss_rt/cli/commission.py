@@ -1,14 +1,11 @@
-"""`ehss-rt commission check --config FILE`: its arguments; the procedure is
-ehss_rt.checks."""
+"""`ehss-rt commission check --config FILE`: its arguments; the run is
+ehss_rt.apps.commission.run."""
 
 from __future__ import annotations
 
 import argparse
-import json
-import math
-import sys
-from pathlib import Path
-from typing import Any
+
+from ehss_rt.cli.lazy import runner
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -34,42 +31,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--timing-s", type=float, default=2.0,
                    help="loop timing window [s] (default 2)")
     c.add_argument("--json", action="store_true", help="print one JSON object at the end")
-    c.set_defaults(func=run_check)
-
-
-def _clean(x: Any) -> Any:
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    return x
-
-
-def run_check(args: argparse.Namespace) -> int:
-    from ehss_rt.checks import FAIL, Options, Step, format_step, run_checks
-    from ehss_rt.config import load_config, read_toml
-    from ehss_rt.controllers.tuned import merge_fragment
-
-    path = Path(args.config)
-    cfg = load_config(path)  # ConfigError: exit 2 naming the key (cli.main)
-    user = merge_fragment(read_toml(path), path)
-    opt = Options(travel_m=args.travel_mm * 1e-3, pulse_s=args.pulse_s, timing_s=args.timing_s,
-                  u_pulse_max=args.pulse_max_v)
-
-    def show(s: Step) -> None:
-        print(format_step(s), file=sys.stderr if args.json else sys.stdout, flush=True)
-
-    steps = run_checks(cfg, user, opt, log=show)
-    for s in steps:
-        if s.status == "NOT RUN":
-            show(s)
-    failed = [s for s in steps if s.status == FAIL]
-    verdict = (f"step {failed[0].n} ({failed[0].name}) failed: fix it and run the check again"
-               if failed else "every step passed: the rig may close the loop")  # fmt: skip
-    if args.json:
-        print(json.dumps(_clean({"config": str(path), "passed": not failed,
-                                 "steps": [s.as_dict() for s in steps]})))  # fmt: skip
-    print(f"ehss-rt commission check: {verdict}", file=sys.stderr)
-    return 1 if failed else 0
+    c.set_defaults(func=runner("ehss_rt.apps.commission", "run"))

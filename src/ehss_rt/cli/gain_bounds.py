@@ -1,4 +1,4 @@
-"""`ehss-rt gain-bounds`: the gains' stability bounds, measured (ehss_sim.gain_bounds).
+"""`ehss-rt gain-bounds`: the gains' stability bounds, measured (ehss_rt.apps.gain_bounds).
 
     ehss-rt gain-bounds --jobs 2 --out src/ehss_rt/data/gain_bounds.json   # the package's
     ehss-rt gain-bounds --laws pid --check     # does the package hold what this measures?
@@ -23,4 +23,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--check", action="store_true",
                    help="exit 1 unless the package's data/gain_bounds.json holds these bounds")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    p.set_defaults(func=runner("ehss_rt.apps.gain_bounds", "run_gain_bounds"))
+    p.set_defaults(func=runner("ehss_rt.apps.gain_bounds", "run"))

@@ -1,5 +1,5 @@
 """The gains' measured stability bounds (ehss_rt/data/gain_bounds.json, written by
-`ehss-rt gain-bounds`; how they are measured: ehss_sim.gain_bounds).
+`ehss-rt gain-bounds`; how they are measured: ehss_rt.apps.gain_bounds).
 
 The pydantic gains models hold the schema's limits (a sign, Euler stability of the
 filters, a round upper number); the measured bounds are tighter: beyond them a single

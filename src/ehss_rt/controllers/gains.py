@@ -18,7 +18,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from ehss_rt.ident.excitation import SysidGains
+from ehss_rt.controllers.excitation import SysidGains
 
 TUNED_GAINS_FILE = "tuned_gains.json"
 

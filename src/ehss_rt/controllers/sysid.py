@@ -1,4 +1,4 @@
-"""`sysid`: the identification experiment as a control law (ehss_rt.ident.excitation).
+"""`sysid`: the identification experiment as a control law (ehss_rt.controllers.excitation).
 
     u = kp (x1d - x1) + r(t) e(t)
 
@@ -17,7 +17,7 @@ from pydantic import BaseModel
 
 from ehss_rt.controllers.base import Controller
 from ehss_rt.controllers.common import merge_gains
-from ehss_rt.ident.excitation import SysidGains, excitation
+from ehss_rt.controllers.excitation import SysidGains, excitation
 from ehss_rt.model import HydraulicParams
 from ehss_rt.signals import RefSample, State
 

@@ -4,7 +4,7 @@ Subcommands: status, run and record, watch, stream setpoints, console (web page)
 send. Everything
 here is also usable as a library:
 ehss_rt.channel.client (Client, Telemetry), ehss_rt.host.run (run_trajectory),
-ehss_rt.host.recording (Recording), ehss_rt.host.plot (plot_recording).
+ehss_rt.host.recorded_run (Recording), ehss_rt.host.plot (plot_recording).
 """
 
 from __future__ import annotations
@@ -118,7 +118,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         out["record"] = args.record if streaming else str(rec.save(args.record))
     if args.plot and len(rec):
         from ehss_rt.host.plot import plot_recording
-        from ehss_rt.host.recording import Recording
+        from ehss_rt.host.recorded_run import Recording
 
         title = f"{args.controller} on {spec['name']} (service, recorded telemetry)"
         shown = Recording.load(args.record) if streaming else rec
@@ -188,7 +188,7 @@ def cmd_blackbox(args: argparse.Namespace) -> int:
                   f"  lost {r['lost']}  {r['message']}")
         return 0
     from ehss_rt.host.plot import plot_recording
-    from ehss_rt.host.recording import Recording
+    from ehss_rt.host.recorded_run import Recording
 
     rec = Recording.load(args.target)
     bb = rec.meta.get("blackbox") or {}

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ehss_rt.host.recording import Recording
+from ehss_rt.host.recorded_run import Recording
 
 
 def plot_recording(rec: Recording, path: str | Path, title: str | None = None) -> Path:

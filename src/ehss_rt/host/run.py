@@ -23,7 +23,7 @@ from typing import Any
 from ehss_rt import __version__
 from ehss_rt.channel.client import ChannelError, Client, Telemetry
 from ehss_rt.host import exits
-from ehss_rt.host.recording import Recording
+from ehss_rt.host.recorded_run import Recording
 
 Progress = Callable[[float, Recording], None]
 FAULT_TAIL_S = 0.1  # recorded after a fault: the safe reaction, then the run ends

@@ -22,7 +22,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ehss_rt.config import Config, config_from_dict
-from ehss_rt.ident.excitation import SysidGains, check_design
+from ehss_rt.controllers.excitation import SysidGains
+from ehss_rt.ident.design_check import check_design
 from ehss_rt.telemetry import ACTIVE, CONTROLLER_INDEX, FAULT
 
 if TYPE_CHECKING:

@@ -29,7 +29,7 @@ What the data can tell (x, p1, p2, u measured; geometry A, Vt, rho, Cd, w given)
    s^2 (J'J)^-1 alone would be far too narrow), never below s^2 (J'J)^-1, with Student's
    t on (segments - 1) degrees of freedom.
 4. Validation: the identified model in closed loop with the same `sysid` law and
-   excitation (the one implementation in ehss_rt.ident.excitation), free run from the
+   excitation (the one implementation in ehss_rt.controllers.excitation), free run from the
    measured state at the start of each part: fit part and the held-out last
    `validation_share` of the record; 1 - NRMSE of x and of p1, p2.
 
@@ -56,7 +56,7 @@ from typing import Any
 
 import numpy as np
 
-from ehss_rt.ident.excitation import excitation
+from ehss_rt.controllers.excitation import excitation
 from ehss_rt.ident.experiment import Recording
 from ehss_rt.ident.model_sim import PARAMS, P, simulate
 from ehss_rt.model import HydraulicParams

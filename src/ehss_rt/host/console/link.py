@@ -25,7 +25,7 @@ from ehss_rt.channel.client import ChannelError, Client
 from ehss_rt.host.connect import Endpoints
 from ehss_rt.host.console.decimate import SERIES, minmax_bins
 from ehss_rt.host.console.run_report import RunReport
-from ehss_rt.host.recording import Recording
+from ehss_rt.host.recorded_run import Recording
 
 # display units on the wire: mm, V, MPa
 SCALE = {"ref": 1e3, "x": 1e3, "e": 1e3, "u": 1.0, "p1": 1e-6, "p2": 1e-6}

@@ -1,10 +1,10 @@
-"""`ehss-rt commission check`: the numbered checks a rig passes before its first closed
-loop, each with pass/fail, what was measured and, when it fails, the config line to
-change. It stops at the first failed step (the later ones are "not run"), as a machine
-controller's configuration checks do: a step is only meaningful on a rig that passed
-the ones before it.
+"""`ehss-rt commission check` (arguments in ehss_rt.cli.commission): the numbered checks
+a rig passes before its first closed loop, each with pass/fail, what was measured and,
+when it fails, the config line to change. It stops at the first failed step (the later
+ones are "not run"), as a machine controller's configuration checks do: a step is only
+meaningful on a rig that passed the ones before it.
 
-1. config: valid and complete (ehss_rt.configcheck: no REQUIRED key left at the
+1. config: valid and complete (ehss_rt.apps.config_check: no REQUIRED key left at the
    simulator's default on a real rig).
 2. sensors, valve at null, once they have settled (10 fresh samples in a row within
    supervisor.startup_grace_s of start): every sample read, no stale run longer than
@@ -41,16 +41,20 @@ each step, whatever happened.
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ehss_rt.config import Config, config_from_dict
-from ehss_rt.ident.excitation import FLOW_MARGIN
+from ehss_rt.ident.design_check import FLOW_MARGIN
 from ehss_rt.model import velocity_max
 from ehss_rt.rig import Command, Measurement, Rig, RigError, load_backend
 
@@ -161,8 +165,8 @@ def _realtime(cfg: Config) -> bool:
 def step_config(cfg: Config, user: dict[str, Any] | None) -> tuple[str, dict[str, Any]]:
     from pydantic import ValidationError
 
+    from ehss_rt.apps.config_check import check
     from ehss_rt.config import ConfigError
-    from ehss_rt.configcheck import check
     from ehss_rt.controllers import make_controller
     from ehss_rt.service import check_gain_bounds
 
@@ -588,3 +592,40 @@ def format_step(s: Step) -> str:
     if s.fix:
         lines.append(f"   fix: {s.fix}")
     return "\n".join(lines)
+
+
+def _clean(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_clean(v) for v in x]
+    return x
+
+
+def run(args: argparse.Namespace) -> int:
+    from ehss_rt.config import load_config, read_toml
+    from ehss_rt.controllers.tuned import merge_fragment
+
+    path = Path(args.config)
+    cfg = load_config(path)  # ConfigError: exit 2 naming the key (cli.main)
+    user = merge_fragment(read_toml(path), path)
+    opt = Options(travel_m=args.travel_mm * 1e-3, pulse_s=args.pulse_s, timing_s=args.timing_s,
+                  u_pulse_max=args.pulse_max_v)
+
+    def show(s: Step) -> None:
+        print(format_step(s), file=sys.stderr if args.json else sys.stdout, flush=True)
+
+    steps = run_checks(cfg, user, opt, log=show)
+    for s in steps:
+        if s.status == "NOT RUN":
+            show(s)
+    failed = [s for s in steps if s.status == FAIL]
+    verdict = (f"step {failed[0].n} ({failed[0].name}) failed: fix it and run the check again"
+               if failed else "every step passed: the rig may close the loop")  # fmt: skip
+    if args.json:
+        print(json.dumps(_clean({"config": str(path), "passed": not failed,
+                                 "steps": [s.as_dict() for s in steps]})))  # fmt: skip
+    print(f"ehss-rt commission check: {verdict}", file=sys.stderr)
+    return 1 if failed else 0

@@ -1,5 +1,6 @@
-"""`ehss-rt config check FILE`: validate a config and print the effective one, every key
-with its value, the ones the file does not set marked ``# default``.
+"""`ehss-rt config check FILE` (arguments in ehss_rt.cli.config): validate a config and
+print the effective one, every key with its value, the ones the file does not set marked
+``# default``.
 
 On a real rig (any backend but ``sim``) the keys of REQUIRED describe the machine: the
 defaults are the paper's simulated axis and wrong for any other. Each is marked
@@ -11,8 +12,10 @@ named ``*RigOptions`` in the backend's module).
 
 from __future__ import annotations
 
+import argparse
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import tomli_w
@@ -146,3 +149,22 @@ def _plain(value: Any) -> Any:
     if isinstance(value, list | tuple):
         return [_plain(v) for v in value]
     return value
+
+
+def run(args: argparse.Namespace) -> int:
+    from ehss_rt.config import load_config, read_toml
+    from ehss_rt.controllers.tuned import merge_fragment
+
+    path = Path(args.file)
+    cfg = load_config(path)  # a ConfigError here: exit 2 with the key (cli.main)
+    rep = check(cfg, merge_fragment(read_toml(path), path))
+    if not args.quiet:
+        print(rep.text, end="")
+    n = len(rep.defaults)
+    if rep.missing:
+        print(f"ehss-rt config check: {path}: valid, but {len(rep.missing)} REQUIRED key(s) "
+              f"left at the simulator's defaults: {', '.join(rep.missing)}",
+              file=sys.stderr)  # fmt: skip
+        return 1
+    print(f"ehss-rt config check: {path}: valid; {n} value(s) from defaults", file=sys.stderr)
+    return 0
