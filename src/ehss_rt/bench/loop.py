@@ -13,15 +13,25 @@ per-period lateness and compute time are read from the telemetry ring, exactly.
 supervisor, rig I/O) minus the simulated plant's own integration, which is `plant_us`
 (on a real rig the physics costs the controller nothing).
 Targets: lateness p99 <= 1.5 x floor p99 + 50 us; compute p99 <= 100 us; 0 faults.
+
+`--tail`: what the slowest periods were. Each period's wall time and the loop thread's
+own CPU time over it (CLOCK_THREAD_CPUTIME_ID, around the period body); a period above
+the wall-time p99 whose CPU time is under half its wall time spent the rest off the CPU
+(preempted by another process, or waiting for the GIL), not in our code. Also counted:
+garbage collections on the loop thread, and the gap since the previous period of the
+periods in the CPU-time tail (a period after a preemption runs on cold caches).
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import threading
 import time
 from typing import Any
+
+import numpy as np
 
 from ehss_rt.config import ConfigError, config_from_dict, load_config
 from ehss_rt.loop import FixedRateLoop, Histogram, LoopConfig
@@ -43,6 +53,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="pin the loop thread to this CPU (repeatable)",
     )
+    p.add_argument("--tail", action="store_true",
+                   help="also attribute the slowest periods: off-CPU vs in our code, GC")
 
 
 def _floor(cfg: LoopConfig, seconds: float) -> Histogram:
@@ -101,6 +113,7 @@ def _bench_config(args: argparse.Namespace) -> Any:
 def _service_segment(cfg: Any, seconds: float, acc: dict[str, Any]) -> None:
     """One service window: fresh service, activate, track, warm up, measure `seconds`."""
     svc = Service(cfg)
+    probe = _TailProbe(svc) if acc.get("tail") is not None else None
     svc.start()
     ring = svc.telemetry
     try:
@@ -112,6 +125,8 @@ def _service_segment(cfg: Any, seconds: float, acc: dict[str, Any]) -> None:
         over0, faults0 = lp.overruns, svc.sup.faults
         plant0 = list(svc.plant_us.bins)
         nxt = ring.head
+        if probe is not None:
+            probe.k0 = nxt
         t_end = time.monotonic() + seconds
         lat, comp = acc["lat"], acc["comp"]
         while True:
@@ -127,6 +142,8 @@ def _service_segment(cfg: Any, seconds: float, acc: dict[str, Any]) -> None:
             if done:
                 break
             time.sleep(min(0.5, max(0.0, t_end - time.monotonic())))
+        if probe is not None:
+            probe.k1 = ring.head
         acc["overruns"] += lp.overruns - over0
         acc["faults_in_window"] += svc.sup.faults - faults0
         plant = acc["plant"]
@@ -140,10 +157,81 @@ def _service_segment(cfg: Any, seconds: float, acc: dict[str, Any]) -> None:
         acc["rss_mb"] = max(acc["rss_mb"], _rss_mb())
     finally:
         final = svc.stop()
+        if probe is not None:
+            probe.close(acc["tail"])
     acc["faults"] += final["health"]["faults"]  # warm-up included
     for code, n in final["health"]["fault_counts"].items():
         acc["fault_counts"][code] = acc["fault_counts"].get(code, 0) + n
     acc["rig"] = final["health"]["rig"]
+
+
+class _TailProbe:
+    """Per-period wall and thread-CPU time around the loop's body, and the loop thread's
+    garbage collections (module docstring, `--tail`)."""
+
+    N = 1 << 16  # periods kept (65 s at 1 kHz)
+
+    def __init__(self, svc: Service) -> None:
+        self.enter = np.zeros(self.N)
+        self.wall = np.zeros(self.N)
+        self.cpu = np.zeros(self.N)
+        self.gc: list[float] = []
+        self.k0 = self.k1 = 0
+        body, enter, wall, cpu, mask = svc.loop.body, self.enter, self.wall, self.cpu, self.N - 1
+        pc, tt = time.perf_counter, time.thread_time
+
+        def timed(k: int, t: float, lat_us: float) -> float:
+            w0, c0 = pc(), tt()
+            r = body(k, t, lat_us)
+            i = k & mask
+            cpu[i], wall[i], enter[i] = tt() - c0, pc() - w0, w0
+            return r
+
+        svc.loop.body = timed
+        gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase: str, info: dict[str, Any]) -> None:
+        if phase == "start" and threading.current_thread().name == "ehss-rt-loop":
+            self.gc.append(time.perf_counter())
+
+    def close(self, out: dict[str, Any]) -> None:
+        gc.callbacks.remove(self._on_gc)
+        k = np.arange(self.k0, self.k1) & (self.N - 1)
+        if len(k) < 100:
+            return
+        wall, cpu, enter = self.wall[k] * 1e6, self.cpu[k] * 1e6, self.enter[k]
+        slow = wall > np.percentile(wall, 99)
+        hot = cpu > np.percentile(cpu, 99)
+        gap = np.diff(enter, prepend=enter[0]) * 1e6
+        gcs = np.asarray([t for t in self.gc if enter[0] <= t <= enter[-1] + 0.01])
+        with_gc = np.zeros(len(k), bool)
+        if gcs.size:
+            i = np.searchsorted(enter, gcs, side="right") - 1
+            with_gc[i[i >= 0]] = True
+        for key, v in (("periods", len(k)), ("wall_tail", int(slow.sum())),
+                       ("wall_tail_off_cpu", int((slow & (cpu < 0.5 * wall)).sum())),
+                       ("wall_tail_with_gc", int((slow & with_gc).sum())),
+                       ("gc_on_loop_thread", int(gcs.size)),
+                       ("cpu_tail", int(hot.sum()))):
+            out[key] = out.get(key, 0) + v
+        out.setdefault("_wall", []).append(wall)
+        out.setdefault("_cpu", []).append(cpu)
+        out.setdefault("_hot_gap", []).append(gap[hot])
+        out.setdefault("_gap", []).append(gap[1:])
+
+
+def _tail_summary(t: dict[str, Any]) -> dict[str, Any]:
+    def pct(parts: list[np.ndarray], q: tuple[float, ...] = (50.0, 99.0, 100.0)) -> list[float]:
+        a = np.concatenate(parts) if parts else np.zeros(1)
+        return [round(float(np.percentile(a, x)), 1) for x in q]
+
+    out = {k: v for k, v in t.items() if not k.startswith("_")}
+    out["period_wall_us_p50_p99_max"] = pct(t.get("_wall", []))  # plant included
+    out["period_cpu_us_p50_p99_max"] = pct(t.get("_cpu", []))
+    out["cpu_tail_gap_since_previous_us_p10_p50_p90"] = pct(t.get("_hot_gap", []),
+                                                            (10.0, 50.0, 90.0))
+    out["gap_since_previous_us_p50"] = pct(t.get("_gap", []), (50.0,))[0]
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -166,6 +254,7 @@ def run(args: argparse.Namespace) -> int:
         "rss_mb": 0.0,
         "rt": {},
         "rig": {},
+        "tail": {} if getattr(args, "tail", False) else None,
     }
     floor = Histogram()
     for _ in range(n_cycles):
@@ -212,6 +301,8 @@ def run(args: argparse.Namespace) -> int:
         "wall_s": round(time.monotonic() - t_wall, 1),
         "known_fault_codes": list(FAULT_CODES[1:]),
     }
+    if acc["tail"] is not None:
+        out["tail"] = _tail_summary(acc["tail"])
     if args.json:
         print(json.dumps(out))
     else:
