@@ -13,8 +13,12 @@ suite's summary prints the total ("retries: N"), so a run that needed them says 
 from __future__ import annotations
 
 import collections
+import subprocess
+from collections.abc import Iterator
 
 import pytest
+from ehss_drivers.netns import PrivateNetns
+from netns_helpers import require_netns
 
 
 class Retries:
@@ -38,6 +42,17 @@ _RETRIES = Retries()
 def retries(request: pytest.FixtureRequest) -> Retries:
     _RETRIES.test = request.node.nodeid
     return _RETRIES
+
+
+@pytest.fixture
+def netns() -> Iterator[PrivateNetns]:
+    """A private network namespace with only `lo` (multicast routed to it), deleted after
+    the test; its name is unique (pid + random), so tests in parallel never share one."""
+    require_netns()
+    with PrivateNetns("ehss-test") as ns:
+        yield ns
+    r = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True)
+    assert ns.name not in r.stdout  # deleted
 
 
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:

@@ -7,16 +7,13 @@ import json
 import subprocess
 from typing import Any
 
-import pytest
-from ehss_drivers.netns import netns_unavailable_reason
+from netns_helpers import require_netns
 
 from ehss_rt.procs import EHSS_RT
 
 
 def run_bench(args: list[str], timeout: float) -> Any:
-    reason = netns_unavailable_reason()
-    if reason is not None:
-        pytest.skip(f"no private network namespace for udp_multicast: {reason}")
+    require_netns()
     r = subprocess.run([*EHSS_RT, "bench", *args, "--json"], capture_output=True, text=True,
                        timeout=timeout)
     assert r.returncode == 0, r.stderr[-2000:]

@@ -41,6 +41,10 @@ def test_quick_fault_matrix_structure_and_reset() -> None:
     for k in ("position_frozen", "position_nan", "controller_diverged"):
         assert rows[k]["latched_every_time"] and rows[k]["blackbox_files"] == 1
     assert rows["host_app_killed"]["window"] == "heartbeat_timeout_s"
+    # one start per try, after bounded waits for the loop keeping time and the axis at
+    # rest (bench/faults.py); a wait in vain is reported, the start then refused or not
+    assert set(out["waits"]) == {"keeping_time", "at_rest"}
+    assert out["waits"]["at_rest"]["n"] >= len(rows) and out["waits"]["at_rest"]["in_vain"] == 0
     assert set(out["targets"]) == {"safe_within_3_after_window", "reset_every_time",
                                    "samples_lost", "config_refused"}
 

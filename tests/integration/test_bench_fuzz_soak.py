@@ -9,7 +9,7 @@ import json
 import subprocess
 
 import pytest
-from ehss_drivers.netns import netns_unavailable_reason
+from netns_helpers import require_netns
 
 from ehss_rt.procs import EHSS_RT
 
@@ -38,9 +38,7 @@ def test_fuzz_small_n_answers_everything_and_changes_nothing() -> None:
 
 @pytest.mark.netns
 def test_soak_short_run_structure() -> None:
-    why = netns_unavailable_reason()
-    if why is not None:
-        pytest.skip(f"no private network namespace for the soak's CAN bus: {why}")
+    require_netns("the soak's CAN bus")
     r = subprocess.run([*EHSS_RT, "bench", "soak", "--minutes", "0.2", "--json"],
                        capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-2000:]

@@ -8,13 +8,12 @@ from __future__ import annotations
 import json
 import subprocess
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 import tomli_w
-from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
+from ehss_drivers.netns import PrivateNetns
 from ehss_drivers.options import UDP_MULTICAST_GROUP
 
 from ehss_rt.procs import EHSS_RT
@@ -22,17 +21,6 @@ from ehss_rt.procs import EHSS_RT
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
 
 RATE = 200.0
-
-
-@pytest.fixture
-def netns() -> Iterator[PrivateNetns]:
-    reason = netns_unavailable_reason()
-    if reason is not None:
-        pytest.skip(f"no private network namespace for udp_multicast: {reason}")
-    with PrivateNetns("ehss-test") as ns:
-        yield ns
-    r = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True)
-    assert ns.name not in r.stdout  # deleted
 
 
 # Limits sized for this harness: two processes on a shared, loaded 2-core host, where

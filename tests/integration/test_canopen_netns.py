@@ -5,26 +5,16 @@ service walks the valve to ACTIVE and tracks)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 import tomli_w
-from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
+from ehss_drivers.netns import PrivateNetns
 from ehss_drivers.options import UDP_MULTICAST_GROUP
 from test_can_netns import RATE, run_pair
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
-
-
-@pytest.fixture(name="netns")
-def _netns() -> Iterator[PrivateNetns]:
-    reason = netns_unavailable_reason()
-    if reason is not None:
-        pytest.skip(f"no private network namespace for udp_multicast: {reason}")
-    with PrivateNetns("ehss-test") as ns:
-        yield ns
 
 
 def write_config(tmp_path: Path, **emulator: Any) -> Path:

@@ -9,13 +9,12 @@ from __future__ import annotations
 import json
 import subprocess
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 import tomli_w
-from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
+from ehss_drivers.netns import PrivateNetns
 from ehss_drivers.options import UDP_MULTICAST_GROUP
 
 from ehss_rt.bench.canopen_load import personality_layout
@@ -28,15 +27,6 @@ RATE = 200.0
 SCHEDULER_FAULTS = ("stale", "overruns", "heartbeat_lost_")
 NAMES = ["reference", "fault-hold", "fixed-mapping", "timer-sync", "timer-fixed",
          "position-2um", "pressure-2dec", "no-rtr", "position-6020", "pressure-1ch"]
-
-
-@pytest.fixture(name="netns")
-def _netns() -> Iterator[PrivateNetns]:
-    reason = netns_unavailable_reason()
-    if reason is not None:
-        pytest.skip(f"no private network namespace for udp_multicast: {reason}")
-    with PrivateNetns("ehss-test") as ns:
-        yield ns
 
 
 def write_config(tmp_path: Path, personality: str) -> Path:

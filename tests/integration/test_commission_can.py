@@ -14,28 +14,18 @@ import json
 import select
 import subprocess
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 import tomli_w
-from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
+from ehss_drivers.netns import PrivateNetns
 from ehss_drivers.options import UDP_MULTICAST_GROUP
 from ehss_sim.commission import draw_plant
 
 from ehss_rt.procs import EHSS_RT
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
-
-
-@pytest.fixture
-def netns() -> Iterator[PrivateNetns]:
-    reason = netns_unavailable_reason()
-    if reason is not None:
-        pytest.skip(f"no private network namespace for udp_multicast: {reason}")
-    with PrivateNetns("ehss-commis") as ns:
-        yield ns
 
 
 def can_config(seed: int, rig: dict[str, Any] | None = None,

@@ -90,13 +90,12 @@ def test_walkthrough_on_the_simulated_rig(tmp_path: Path) -> None:
 
 @pytest.mark.netns
 def test_walkthrough_on_the_can_rig_emulator(tmp_path: Path) -> None:
-    from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
+    from ehss_drivers.netns import PrivateNetns
     from ehss_drivers.options import UDP_MULTICAST_GROUP
+    from netns_helpers import require_netns
     from test_commission_can import _wait_ready
 
-    reason = netns_unavailable_reason()
-    if reason is not None:
-        pytest.skip(f"no private network namespace for udp_multicast: {reason}")
+    require_netns()
     options = {"interface": "udp_multicast", "channel": UDP_MULTICAST_GROUP,
                "u_full_scale": 10.0, "reject_limit": 50,
                "late_window": 64, "heartbeat_timeout_s": 5.0,

@@ -14,11 +14,10 @@ from __future__ import annotations
 
 import json
 import subprocess
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
+from ehss_drivers.netns import PrivateNetns
 from ehss_drivers.options import UDP_MULTICAST_GROUP
 from test_can_netns import _read_until
 
@@ -29,15 +28,6 @@ pytest.importorskip("scipy")
 tomli_w = pytest.importorskip("tomli_w")
 
 TRUTH = {"beta_e": 5.0e8, "B": 2000.0, "Ctl": 1.2e-12, "m": 650.0, "Fc": 200.0, "tau_v": 0.002}
-
-
-@pytest.fixture
-def netns() -> Iterator[PrivateNetns]:
-    reason = netns_unavailable_reason()
-    if reason is not None:
-        pytest.skip(f"no private network namespace for udp_multicast: {reason}")
-    with PrivateNetns("ehss-ident") as ns:
-        yield ns
 
 
 def test_identify_over_the_can_rig_emulator(netns: PrivateNetns, tmp_path: Path) -> None:

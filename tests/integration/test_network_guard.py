@@ -10,12 +10,11 @@ import json
 import subprocess
 import sys
 import textwrap
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import zmq
-from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
+from ehss_drivers.netns import PrivateNetns
 
 from ehss_rt.channel.client import Client
 from ehss_rt.channel.guard import ExposureError, check_secret_key, is_loopback
@@ -76,15 +75,6 @@ def test_client_refuses_its_own_secret_readable_by_others(tmp_path: Path) -> Non
     Path(keys["client_secret"]).chmod(0o600)
     check_secret_key(keys["client_secret"])  # accepted, no exception
     assert zmq.has("curve")
-
-
-@pytest.fixture
-def netns() -> Iterator[PrivateNetns]:
-    reason = netns_unavailable_reason()
-    if reason is not None:
-        pytest.skip(f"no private network namespace for the wildcard bind: {reason}")
-    with PrivateNetns("ehss-guard") as ns:
-        yield ns
 
 
 _PROBE = textwrap.dedent("""

@@ -82,6 +82,8 @@ CONFIG_SECTIONS = {  # one invalid key per section, and the key the message must
 # between the two catches a runaway before the stroke end (set for that kind only: a
 # late period on a loaded machine makes real velocity spikes of the simulated plant)
 FAULTS_SUPERVISOR = {"velocity_max": 0.04}
+REST_S = 0.05  # [s] the axis at rest: moved < start_tolerance_m / 10 over this
+WAIT_S = {"keeping_time": 5.0, "at_rest": 2.0}  # [s] track()'s longest waits
 RUNAWAY_TRIP = 0.07  # [m/s] velocity_trip during the valve_stuck_open trials
 QUICK = ("position_frozen", "position_nan", "controller_diverged", "host_app_killed")
 
@@ -164,6 +166,8 @@ class Rig:
         self.sub.start()
         self.dt = self.svc.period
         self.last_error = ""
+        # track()'s bounded waits [s] for the loop keeping time and the axis at rest
+        self.waits: dict[str, list[float]] = {"keeping_time": [], "at_rest": []}
         self.work = workdir
 
     def close(self) -> None:
@@ -174,32 +178,40 @@ class Rig:
         self.box.stop()
 
     def track(self) -> bool:
-        """reset (if faulted) -> activate -> exp-sine -> tracking 0.5 s; True if it works."""
+        """reset (if faulted) -> activate -> exp-sine -> tracking 1 s; True if it works.
+        Nothing is retried: a refusal is the sequence failing (last_error)."""
         from ehss_rt.service import ServiceError
 
         svc = self.svc
         try:
-            if STATE_NAMES[svc.sup.state] == "fault":
-                svc.call("reset")
             x = svc.status()["x"]
             sc = self.cfg.supervisor
             if not sc.stroke_min <= x <= sc.stroke_max:
                 # a runaway left the piston at an end stop: the operator moves it back
-                # (here: the simulated plant is put back at 0), as on a rig before arming
+                # (here: the simulated plant is put back at 0) before the reset, as on a
+                # rig (reset there would latch out_of_range again at once)
                 self.rig.plant.reset(0.0)
-                time.sleep(0.05)
+                svc.wait_periods(50)
+            if STATE_NAMES[svc.sup.state] == "fault":
+                svc.call("reset")
             if STATE_NAMES[svc.sup.state] != "active":
+                # activation is refused while the loop is not keeping time (docs/testing.md
+                # "the activation gate"); on a loaded machine a stall can have just ended a
+                # run of overruns: wait, bounded and reported, for a window kept
+                t0 = time.monotonic()
+                svc.wait_keeping_time(WAIT_S["keeping_time"])
+                self.waits["keeping_time"].append(time.monotonic() - t0)
                 svc.call("activate")
+            elif svc.status()["reference"]["mode"] != "hold":
+                svc.call("stop")  # the previous try's trajectory: hold where it is
             svc.call("load_trajectory", {"spec": {"name": "exp-sine"}, "duration": 600.0,
                                          "approach": True})
-            for _ in range(20):
-                try:
-                    svc.call("start", {"approach": True})
-                    break
-                except ServiceError as exc:
-                    if exc.code != "trajectory_start":
-                        raise
-                    time.sleep(0.05)
+            # an approach is planned from the axis at rest (reference/approach.py); just
+            # after activation or a stop the piston still moves (measured: 0.9 mm between
+            # the plan and the loop's check), so start waits, bounded and reported, for
+            # the axis at rest
+            self.waits["at_rest"].append(self.wait_at_rest())
+            svc.call("start", {"approach": True})
         except ServiceError as exc:
             self.last_error = str(exc)
             return False
@@ -208,6 +220,19 @@ class Rig:
         last = svc.telemetry.last() or {}
         return (st["state"] == "active" and st["reference"]["mode"] == "trajectory"
                 and abs(last.get("e", 1.0)) < 2e-3)
+
+    def wait_at_rest(self, timeout: float = WAIT_S["at_rest"]) -> float:
+        """Until the measured position has moved less than a tenth of start_tolerance_m
+        over the last REST_S; the time waited [s] (timeout: waited in vain)."""
+        svc, t0 = self.svc, time.monotonic()
+        n = max(2, round(REST_S / self.dt))
+        tol = 0.1 * self.cfg.supervisor.start_tolerance_m
+        while time.monotonic() - t0 < timeout:
+            xs = self.ring(svc.telemetry.head - n, svc.telemetry.head)["x"]
+            if len(xs) >= n and max(xs) - min(xs) < tol:
+                break
+            time.sleep(0.01)
+        return time.monotonic() - t0
 
     def ring(self, lo: int, hi: int) -> dict[str, list]:
         cols, _ = self.svc.telemetry.read(lo, hi - lo)
@@ -393,6 +418,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
     config_rows: list[dict[str, Any]] = []
+    waits: dict[str, list[float]] = {}
     with tempfile.TemporaryDirectory(prefix="ehss-faults-") as tmp:
         work = Path(tmp)
         need = any(k in SIL or k in PROCESS for k in kinds)
@@ -413,6 +439,7 @@ def run(args: argparse.Namespace) -> int:
                 rows.append(summarise(kind, tries, window))
         finally:
             if r is not None:
+                waits = r.waits
                 r.close()
         can_kinds = [k for k in kinds if k in CAN]
         can_skipped = None
@@ -433,6 +460,9 @@ def run(args: argparse.Namespace) -> int:
             "samples_lost": sum(x["samples_lost"] for x in rows),
             "config_refused": all(c["refused"] for c in config_rows),
         },
+        # track()'s bounded waits before activate and start: n, longest [s], in vain
+        "waits": {k: {"n": len(v), "max_s": round(max(v, default=0.0), 3),
+                      "in_vain": sum(w >= WAIT_S[k] for w in v)} for k, v in waits.items()},
         "cpu_count": os.cpu_count(), "wall_s": round(time.perf_counter() - t0, 1),
     }
     if can_skipped is not None:
