@@ -73,11 +73,9 @@ def detection(code: str, message: str) -> str:
 
 
 # detections the loaded machine's timing makes at 1 kHz: sensor frames missing or late
-# (stale), a late period (velocity spike of the real-time plant, overruns), setpoints late
-# at the valve (its own setpoint timeout, EMCY 0x8250); the CAN fuzz attributes its
-# faults with these (bench/fuzz_can.py)
+# (stale), a late period (velocity spike of the real-time plant, overruns); the CAN fuzz
+# attributes its faults with these (bench/fuzz_can.py)
 TIMING = ("stale", "velocity", "overruns")
-SETPOINT_TIMEOUT = "rig.read raised RigError: emcy_valve: valve node emergency 0x8250"
 
 
 def window_periods(label: str | None, cfg: Any) -> int:
@@ -107,6 +105,37 @@ def config(sched_fifo: int, rate_hz: float = 1000.0) -> dict[str, Any]:
     data["rig"]["options"]["reject_window"] = max(1, round(rate_hz))
     data["supervisor"] = {"velocity_max": 0.04}  # as the SIL kinds (faults.py)
     data.setdefault("loop", {})["rate_hz"] = rate_hz
+    return data
+
+
+# --lockstep (bench fuzz): the service's loop (loop time = k periods) and the emulator's
+# plant (one period per SYNC) in lock-step, as the vcan suite runs (docs/testing.md,
+# "Limits sized for the harness"), so that a stall of this machine moves neither the
+# reference nor the piston: a period waits up to 1 s for its answers, a stale period is
+# 1 s without one; overruns and the measured velocity are not judged (in lock-step a
+# period's real length says nothing, and the wall-clock sample stamps inflate the
+# velocity); the valve's setpoint timeout and the heartbeats 10 s. The claim's backup
+# watchdog counts loop time (2 x the host link's heartbeat_timeout_s), which in lock-step
+# runs up to ~3x the wall clock at 1 kHz (a bus round trip per period, >= 0.3 ms): with
+# 30 s the client's heartbeats (every 7.5 s of wall time) stay ahead of it at any speed
+# below 8x. No fault is then the machine's timing: every one is the frames'.
+LOCKSTEP: dict[str, dict[str, Any]] = {
+    "channel": {"heartbeat_timeout_s": 30.0},
+    "loop": {"mode": "lockstep", "max_consecutive_overruns": 100000},
+    "supervisor": {"max_stale_periods": 5, "velocity_trip": 100.0},
+    "options": {"response_timeout_s": 1.0, "heartbeat_timeout_s": 10.0},
+    "emulator": {"time": "lockstep", "rx_timeout_s": 10.0},
+}
+
+
+def lockstep(data: dict[str, Any]) -> dict[str, Any]:
+    """`data` (a bench config) with the LOCKSTEP limits."""
+    data["channel"].update(LOCKSTEP["channel"])
+    data["loop"].update(LOCKSTEP["loop"])
+    data["supervisor"].update(LOCKSTEP["supervisor"])
+    opts = data["rig"]["options"]
+    opts.update(LOCKSTEP["options"])
+    opts.setdefault("emulator", {}).update(LOCKSTEP["emulator"])
     return data
 
 
@@ -535,6 +564,8 @@ def write_config(spec: dict[str, Any], name: str) -> tuple[Path, Any, dict[str, 
     from ehss_rt.config import config_from_dict
 
     data = config(spec["sched_fifo"], float(spec.get("rate_hz", 1000.0)))
+    if spec.get("lockstep"):
+        data = lockstep(data)
     cfg = config_from_dict(data, f"bench {name} config")
     cfg_path = Path(spec["work"]) / f"{name}.toml"
     cfg_path.write_text(tomli_w.dumps(data))

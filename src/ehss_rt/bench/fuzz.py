@@ -177,6 +177,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "others (a rig's isolated core, deploy/README.md)")
     p.add_argument("--can-frames", type=int, default=0,
                    help="also N frames onto the CAN bus into the driver (bench/fuzz_can.py)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="CAN side: the loop and the emulator in lock-step with limits for a "
+                   "slow harness, so no fault is the machine's timing (what the tests run)")
 
 
 def _lateness(svc: Any, lo: int, hi: int) -> np.ndarray:
@@ -198,7 +201,7 @@ def run(args: argparse.Namespace) -> int:
 
         with tempfile.TemporaryDirectory(prefix="ehss-fuzz-can-") as tmp:
             can_out = run_can_fuzz(args.can_frames, args.seed, args.sched_fifo, Path(tmp),
-                                   args.arm_s, args.rate_hz)
+                                   args.arm_s, args.rate_hz, args.lockstep)
         print(json.dumps({"can": can_out}) if args.json else json.dumps({"can": can_out},
                                                                         indent=1))
         return 0
@@ -296,7 +299,7 @@ def run(args: argparse.Namespace) -> int:
         with tempfile.TemporaryDirectory(prefix="ehss-fuzz-can-") as tmp:
             try:  # a CAN side that cannot run keeps the host link's figures
                 out["can"] = run_can_fuzz(args.can_frames, args.seed, args.sched_fifo,
-                                          Path(tmp), args.arm_s, args.rate_hz)
+                                          Path(tmp), args.arm_s, args.rate_hz, args.lockstep)
             except RuntimeError as exc:
                 out["can"] = {"error": str(exc)[-2000:]}
     print(json.dumps(out) if args.json else json.dumps(out, indent=1))

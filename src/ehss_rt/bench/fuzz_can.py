@@ -24,18 +24,23 @@ Attribution (the 1 kHz loop on a loaded machine makes faults of its own, frames 
 came late). The fuzz frames are sent in chunks (500 frames, or one slow reject); the
 fault state and the driver's counters are read after each. A fault latched in a chunk
 of a must-not class counts as TIMING-MADE, apart from the target, only when both hold:
-(a) its detection is one of TIMING (`stale`: sensor frames missing
-or late; `velocity` / `overruns`: a late period; the valve's own setpoint timeout EMCY
-0x8250: setpoints late), and (b) the driver took none of that chunk's frames for a
-sensor frame: no reject or repeated-frame count beyond what the chunk's frames are
-documented to make (0 in the ignore class; one by its reason per slow reject) and what
-the emulator's own frames explain (its answers more than late_window SYNCs late, seen
-by the observer node on the bus: rejected by counter), so no fuzz frame can have made
-a period stale. Every other fault is FRAME-CAUSED (the target
+(a) its detection is one of TIMING (`stale`: sensor frames missing or late; `velocity` /
+`overruns`: a late period), or the valve's own setpoint timeout (setpoints late: its
+EMCY 0x8250 seen on the bus by the observer), and (b) the driver took none of that
+chunk's frames for a sensor frame: no reject or repeated-frame count beyond what the
+chunk's frames are documented to make (0 in the ignore class; one by its reason per
+slow reject) and what the emulator's own frames explain (its answers more than
+late_window SYNCs late, seen by the observer node on the bus: rejected by counter), so
+no fuzz frame can have made a period stale. Every other fault is FRAME-CAUSED (the target
 is 0). A fault already latched before a class's first frame is not the class's: the
 axis is re-armed first (Trial.arm, counted in load_faults_before). A must-fault frame
-counts as detected only by its own detection (e.g. `rig_read (emcy_valve)`); a timing
-fault that latched first is listed, the axis re-armed and the frame sent again (3 tries).
+is sent once and counts as detected only by its own detection (e.g. `rig_read
+(emcy_valve)`); a timing fault that latched first is that class' result, named.
+
+`--lockstep` (faults_can.LOCKSTEP, what the tests run): the loop and the emulator's
+plant in lock-step with limits sized for a slow harness, so the machine's timing makes
+no fault: every must-fault frame faults with its own detection at the first send, and
+a fault in a must-not class is the frames'.
 """
 
 from __future__ import annotations
@@ -51,14 +56,16 @@ from typing import Any
 TAKEN = ("rejected_length", "rejected_range", "rejected_counter", "rejected_repeated")
 # COB-ID function ranges of the axis (CiA 301 layout, deploy/README.md)
 RANGES = (0x080, 0x180, 0x200, 0x280, 0x380, 0x700)
+EMCY_SETPOINT_TIMEOUT = 0x8250  # the valve's own fail-safe: no setpoint within rx_timeout_s
 
 
 def run_can_fuzz(frames: int, seed: int, sched_fifo: int, work: Path,
-                 arm_s: float = 1.0, rate_hz: float = 1000.0) -> dict[str, Any]:
+                 arm_s: float = 1.0, rate_hz: float = 1000.0,
+                 lockstep: bool = False) -> dict[str, Any]:
     from ehss_rt.bench.faults_can import run_child
 
     spec = {"frames": frames, "seed": seed, "sched_fifo": sched_fifo, "work": str(work),
-            "arm_s": arm_s, "rate_hz": rate_hz}
+            "arm_s": arm_s, "rate_hz": rate_hz, "lockstep": lockstep}
     out: dict[str, Any] = run_child("ehss_rt.bench.fuzz_can", spec, "fuzz (CAN frames)",
                                     300 + frames / 200)
     return out
@@ -135,7 +142,6 @@ def child(spec: dict[str, Any]) -> int:
     from ehss_rt.bench.faults_can import (
         CAN_ERR_BUSOFF,
         CAN_ERR_RESTARTED,
-        SETPOINT_TIMEOUT,
         TIMING,
         Trial,
         detection,
@@ -176,6 +182,12 @@ def child(spec: dict[str, Any]) -> int:
             return {k: r1.get(k, 0) - r0.get(k, 0) for k in keys
                     if r1.get(k, 0) != r0.get(k, 0)}
 
+        def valve_timed_out(t0: float) -> bool:
+            """The valve's own setpoint timeout (EMCY 0x8250) on the bus since t0."""
+            return any(t >= t0 and kind == F.EMCY and role == "valve"
+                       and int(v["ErrorCode"]) == EMCY_SETPOINT_TIMEOUT
+                       for t, kind, role, v in list(tr.obs.log))
+
         def fault_now() -> tuple[str, str] | None:
             f = tr.client.status()["fault"]
             if f is None:
@@ -186,7 +198,8 @@ def child(spec: dict[str, Any]) -> int:
                       allowed: dict[str, int], t0: float) -> None:
             """The attribution rule (module doc): timing-made or frame-caused."""
             label, message = fault
-            timing = label in TIMING or message.startswith(SETPOINT_TIMEOUT)
+            timing = label in TIMING or (label == "rig_read (emcy_valve)"
+                                         and valve_timed_out(t0))
             allowed = dict(allowed)
             allowed["rejected_counter"] = allowed.get("rejected_counter", 0) + late_beyond(
                 list(tr.obs.log), t0, time.monotonic(), opts.late_window)
@@ -283,29 +296,28 @@ def child(spec: dict[str, Any]) -> int:
             got: str | None = None
             timing_first: list[str] = []
             r0 = rig()
-            for _ in range(3):
-                if fault_now() is not None:  # a timing fault meanwhile: not this frame's
-                    tr.wait_clear(2.0)
-                    tr.arm()
-                if callable(bad):
-                    bad()
-                else:
-                    tr.obs.bus.send(bad)
-                code = tr.fault_code(2.0)
-                got = None if code is None else detection(code, tr.message)
-                # the valve's own setpoint timeout is an emcy_valve too: timing, not it
-                late = code is not None and tr.message.startswith(SETPOINT_TIMEOUT)
-                if not late and (got == want or got not in TIMING):
-                    break
-                timing_first.append(f"{got}: {tr.message}")  # latched before it: again
-                if fix is not None:
-                    tr.obs.bus.send(fix)
-                tr.wait_clear(3.0)
+            before = fault_now()
+            if before is not None:  # a fault meanwhile: not this frame's (named)
+                tr.wait_clear(2.0)
+                tr.arm()
+            t_sent = time.monotonic()
+            if callable(bad):
+                bad()
+            else:
+                tr.obs.bus.send(bad)
+            code = tr.fault_code(2.0)
+            got = None if code is None else detection(code, tr.message)
+            # the valve's own setpoint timeout is an emcy_valve too: timing, not the frame
+            late = got == "rig_read (emcy_valve)" and valve_timed_out(t_sent)
+            if code is not None and (late or got in TIMING):
+                timing_first = [f"{got}: {tr.message}"]
             cls(name, {name: 1}, r0, rig(), f"a fault at once: {want}",
                 None if got is None else f"{got}: {tr.message}")
             out["classes"][name]["detected_as_expected"] = got == want and not late
             if timing_first:
                 out["classes"][name]["timing_faults_first"] = timing_first
+            if before is not None:
+                out["classes"][name]["fault_before_sending"] = f"{before[0]}: {before[1]}"
             if fix is not None:
                 tr.obs.bus.send(fix)
             tr.wait_clear(3.0)
