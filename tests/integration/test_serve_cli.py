@@ -26,40 +26,39 @@ def _exe() -> list[str]:
     return [exe] if exe else [sys.executable, "-m", "ehss_rt.cli"]
 
 
-def _port_free(port: int) -> bool:
-    with socket.socket() as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
-def _config(tmp_path: Path) -> Path:
-    """deploy/sim.toml itself when the host link's default ports are free; otherwise
-    (another run holds them) the same file plus free ports for the host link."""
-    if _port_free(7410) and _port_free(7411):
-        return SIM_TOML
+def _config(tmp_path: Path, **loop: float) -> Path:
+    """deploy/sim.toml as shipped, with free ports for the host link (the tests run in
+    parallel, and beside other runs that hold its default ports), plus `loop` keys."""
     import tomllib
 
     import tomli_w
 
     data = tomllib.loads(SIM_TOML.read_text())  # it writes [channel] out: change the ports
     data["channel"].update(command_port=_free_port(), telemetry_port=_free_port())
+    data.setdefault("loop", {}).update(loop)
     p = tmp_path / "sim-ports.toml"
     p.write_text(tomli_w.dumps(data))
     return p
 
 
+# The tracking test runs the shipped config in real time: a stall of this shared machine
+# (50-100 ms seen with the host suite beside; ~1 s in the vcan VM at load ~5,
+# docs/testing.md) would be the configured `overruns` fault (10 late periods), which says
+# nothing about tracking. So the test sizes that limit for the harness: 500 periods
+# (0.5 s), the timing window 1 s (two runs long, as the activation gate needs), and
+# asserts no fault at all.
+HARNESS_LOOP = {"max_consecutive_overruns": 500}
+
+
 @pytest.mark.slow
 def test_serve_tracks_the_configured_reference(tmp_path: Path) -> None:
-    cfg = _config(tmp_path)
+    cfg = _config(tmp_path, **HARNESS_LOOP)
     out = subprocess.run(
         [*_exe(), "serve", "--config", str(cfg), "--duration", "2", "--activate", "--json"],
         capture_output=True,
@@ -71,9 +70,7 @@ def test_serve_tracks_the_configured_reference(tmp_path: Path) -> None:
     final = json.loads(out.stdout)
     st, h = final["status"], final["health"]
     assert st["state"] == "shutdown"
-    # on a saturated shared machine the loop may miss 10 deadlines in a row: that is the
-    # configured overrun fault, not a tracking failure; anything else is a failure
-    assert st["fault"] is None or st["fault"]["code"] == "overruns", st["fault"]
+    assert st["fault"] is None, (st["fault"], final["health"]["timing"])
     assert st["controller"] == "proposed"
     assert st["reference"]["name"] == "exp-sine"
     assert h["loop"]["mode"] == "realtime"
@@ -83,7 +80,7 @@ def test_serve_tracks_the_configured_reference(tmp_path: Path) -> None:
     extra_s = (final["host_link_s"]["start"] + final["host_link_s"]["stop"]
                + final["activation_wait_s"])
     assert 500 < h["loop"]["periods"] <= 2100 + 1000 * extra_s
-    assert h["faults"] == (0 if st["fault"] is None else 1)
+    assert h["faults"] == 0
     assert h["rig"]["mode"] == "realtime" and h["rig"]["safe_outputs"] >= 1
     tr = final["tracking"]
     assert tr["samples"] > 300
