@@ -14,23 +14,27 @@ from netns_helpers import require_netns
 from ehss_rt.procs import EHSS_RT
 
 pytestmark = pytest.mark.slow
+# the fuzz must outlast its first 0.5 s window (bench/fuzz.py PAIR_S) for a pair: 400
+# messages took 1.3 s here with the child's start (spawn) but could end inside the window
+# on a fast machine; 2000 take a 0.3 ms round trip each at the least (> 0.6 s)
+MESSAGES = 2000
 
 
 def test_fuzz_small_n_answers_everything_and_changes_nothing() -> None:
-    r = subprocess.run([*EHSS_RT, "bench", "fuzz", "--messages", "400", "--warmup", "50",
-                        "--json"], capture_output=True, text=True, timeout=240)
+    r = subprocess.run([*EHSS_RT, "bench", "fuzz", "--messages", str(MESSAGES), "--warmup",
+                        "50", "--json"], capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout)
     f = out["fuzz"]
-    assert f["sent"] == 400 and f["unanswered"] == 0 and f["bad_replies"] == []
-    assert f["ok"] + f["error"] + f["dropped_oversize"] == 400
+    assert f["sent"] == MESSAGES and f["unanswered"] == 0 and f["bad_replies"] == []
+    assert f["ok"] + f["error"] + f["dropped_oversize"] == MESSAGES
     assert out["answered_fraction"] == 1.0 and out["rig_changes"] == 0
     assert out["faults"] == 0
     assert set(out["lateness_p99_us"]) == {"idle", "fuzz", "ratio"}
-    # the paired windows (fuzzer paused every second 0.5 s): a run this short may end
-    # inside its first window; any pair it has carries its ratio (the value: measured)
+    # the paired windows (fuzzer paused every second 0.5 s): the run is longer than the
+    # first fuzz window, so it has a pair, and each pair its ratio (the value: measured)
     paired = out["lateness_p99_paired"]
-    assert paired["pairs"] == 0 or paired["ratio_median"] > 0, paired
+    assert paired["pairs"] >= 1 and paired["ratio_median"] > 0, paired
     assert set(out["targets"]) == {"answered_100pct", "lateness_ratio_le_1_2",
                                    "lateness_paired_ratio_le_1_2", "faults_0",
                                    "rss_growth_lt_5mb", "rig_unchanged"}

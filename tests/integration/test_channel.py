@@ -226,20 +226,25 @@ def test_a_req_socket_client_works_too(link: Any) -> None:
 
 
 @pytest.mark.slow
-def test_commander_without_explicit_heartbeats_keeps_the_loop_watchdog_fed(link: Any) -> None:
-    svc, srv = link
-    with Client(srv.command_endpoint) as a:
+def test_commander_without_explicit_heartbeats_keeps_the_loop_watchdog_fed() -> None:
+    """The server feeds the loop's backup watchdog (2 x heartbeat_timeout_s of loop time)
+    while its commander sends only status requests. Its own service: with the module's
+    0.4 s (watchdog 0.8 s) a stall of the whole process at load ~8 (loop and server thread
+    together) tripped it once, correctly: after the stall the loop runs first and sees the
+    gap, as if the server thread had died. 1 s (watchdog 2 s) is sized for this machine;
+    the run lasts 1.5 watchdogs."""
+    with running_service({"heartbeat_timeout_s": 1.0}) as (svc, srv), \
+            Client(srv.command_endpoint) as a:
         a.claim(heartbeat=False)
         a.request("select_controller", name="pid")
         a.request("activate")
         try:
-            # only status requests for 3 x the loop watchdog (2 x heartbeat_timeout_s)
-            end = time.monotonic() + 2.6
+            end = time.monotonic() + 3.0
             while time.monotonic() < end:
                 a.status()
                 time.sleep(0.1)
             st = svc.status()
-            assert st["state"] == "active" and st["fault"] is None
+            assert st["state"] == "active" and st["fault"] is None, svc.health()["last_fault"]
         finally:
             a.request("deactivate")
             a.release()
