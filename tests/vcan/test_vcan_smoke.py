@@ -8,7 +8,6 @@ Timeouts are generous: under QEMU/TCG one python-can frame costs about 1 ms.
 
 from __future__ import annotations
 
-import contextlib
 import multiprocessing as mp
 import re
 import subprocess
@@ -17,6 +16,7 @@ from pathlib import Path
 
 import can
 import pytest
+from helpers_can import can_receivers, wait_bound
 
 pytestmark = pytest.mark.vcan
 
@@ -34,13 +34,13 @@ def _recv_matching(bus: can.BusABC, arbitration_id: int, timeout_s: float) -> ca
     return None
 
 
-def _capture_one(channel: str, send_once, retries, timeout_s: float = 20.0) -> str:
-    """Start `candump -L -n 1`, repeat send_once() until it has logged one frame.
+def _capture_one(channel: str, send_once, timeout_s: float = 20.0) -> str:
+    """Start `candump -L -n 1`, wait until its socket is bound, send_once(), its line.
 
-    candump gives no "ready" signal, so the sender repeats (every 0.2 s, within
-    timeout_s) until candump's socket was bound in time to log a frame and exit; each
-    repeat is counted in the suite's retry summary (`retries`).
-    """
+    candump prints no "ready"; the kernel shows it: its raw socket appears in
+    /proc/net/can/rcvlist_all for the device when it binds, and from then on every
+    frame on the device is queued to it. One send, no repeat."""
+    before = can_receivers(channel)
     dump = subprocess.Popen(
         ["candump", "-L", "-n", "1", channel],
         stdout=subprocess.PIPE,
@@ -48,17 +48,12 @@ def _capture_one(channel: str, send_once, retries, timeout_s: float = 20.0) -> s
         text=True,
     )
     try:
-        deadline = time.monotonic() + timeout_s
-        sends = 0
-        while dump.poll() is None and time.monotonic() < deadline:
-            send_once()
-            sends += 1
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                dump.wait(timeout=0.2)
-        retries.count("send until candump has bound its socket (no ready signal)", sends - 1)
-        if dump.poll() is None:
-            pytest.fail(f"candump logged no frame on {channel} within {timeout_s} s")
-        out, err = dump.communicate(timeout=5)
+        wait_bound(dump, channel, before, timeout_s)
+        send_once()
+        try:
+            out, err = dump.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"candump, bound, logged no frame on {channel} within {timeout_s} s")
         assert dump.returncode == 0, f"candump exit {dump.returncode}: {err}"
         return out.strip()
     finally:
@@ -102,7 +97,7 @@ def test_smoke_python_can_socketcan_send_receive(vcan_channel: str) -> None:
 
 
 def test_smoke_candump_captures_cansend_and_python_can_sees_it(
-    vcan_channel: str, can_utils: dict[str, str], retries
+    vcan_channel: str, can_utils: dict[str, str]
 ) -> None:
     with can.Bus(interface="socketcan", channel=vcan_channel) as bus:
 
@@ -111,7 +106,7 @@ def test_smoke_candump_captures_cansend_and_python_can_sees_it(
                 [can_utils["cansend"], vcan_channel, "123#DEADBEEF"], check=True, timeout=10
             )
 
-        line = _capture_one(vcan_channel, cansend, retries)
+        line = _capture_one(vcan_channel, cansend)
         m = _LOG_LINE.match(line)
         assert m is not None, f"unexpected candump -L line: {line!r}"
         assert (m.group(2), m.group(3), m.group(4)) == (vcan_channel, "123", "DEADBEEF")
@@ -124,13 +119,13 @@ def test_smoke_candump_captures_cansend_and_python_can_sees_it(
 
 
 def test_smoke_candump_reads_python_can_frames(
-    vcan_channel: str, can_utils: dict[str, str], retries
+    vcan_channel: str, can_utils: dict[str, str]
 ) -> None:
     with can.Bus(interface="socketcan", channel=vcan_channel) as bus:
         frame = can.Message(
             arbitration_id=0x1ABCDE0F, data=bytes.fromhex("0011223344556677"), is_extended_id=True
         )
-        line = _capture_one(vcan_channel, lambda: bus.send(frame, timeout=1.0), retries)
+        line = _capture_one(vcan_channel, lambda: bus.send(frame, timeout=1.0))
     m = _LOG_LINE.match(line)
     assert m is not None, f"unexpected candump -L line: {line!r}"
     assert (m.group(3), m.group(4)) == ("1ABCDE0F", "0011223344556677")
