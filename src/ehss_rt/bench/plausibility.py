@@ -51,17 +51,17 @@ def _moving_after(reference: str, t: float) -> float:
 
 
 def _start(svc: Service) -> dict[str, Any]:
-    """start with an approach move; in lock-step the axis may move on between planning
-    (caller's thread) and applying (loop), so a refusal is retried a few times."""
-    from ehss_rt.service import ServiceError
-
-    for _ in range(20):
-        try:
-            return svc.call("start", {"approach": True})
-        except ServiceError as exc:
-            if exc.code != "trajectory_start":
-                raise
-            svc.wait_periods(50, timeout=60.0)
+    """start with an approach move, once the axis is at rest: an approach is planned from
+    rest (reference/approach.py) in the caller's thread and checked by the loop against
+    start_tolerance_m; in lock-step a sagging axis moves on meanwhile. Rest: moved less
+    than a tenth of the tolerance over 50 periods, waited for up to 20,000 periods (20 s
+    of loop time at 1 kHz; in vain the start is refused, a finding)."""
+    tol = 0.1 * svc.config.supervisor.start_tolerance_m
+    for _ in range(400):
+        svc.wait_periods(50, timeout=60.0)
+        cols, _ = svc.telemetry.read(svc.telemetry.head - 50, 50)
+        if len(cols["x"]) == 50 and max(cols["x"]) - min(cols["x"]) < tol:
+            break
     return svc.call("start", {"approach": True})
 
 
@@ -80,8 +80,7 @@ def lockstep_run(scenario: str, controller: str, reference: str, duration: float
     try:
         svc.call("load_trajectory", {"spec": {"name": reference}, "duration": duration})
         svc.call("activate")
-        svc.wait_periods(300, timeout=60.0)  # the hold settles (the load sags the axis)
-        st = _start(svc)
+        st = _start(svc)  # once the hold has settled (the load sags the axis)
         k0 = round((st["t0"] + float(st.get("approach_s") or 0.0)) / svc.period)
         k_end = k0 + round(duration / svc.period)
         freeze = None
