@@ -139,13 +139,15 @@ def cycle(rig: CanRig, n: int, u: float = 1.0) -> list[tuple[bool, int, str | No
 
 
 def test_good_periods_are_fresh_and_scaled(node: Node, channel: str) -> None:
-    rig = make_rig(channel)
+    # the node thread answers when it gets the CPU: at the default wait (0.6 periods)
+    # 11 of 40 periods went stale at load ~12. The test is about function, so the driver
+    # waits up to 1 s for each answer (response_timeout_s, as in the lock-step harness):
+    # every period that got its answer is fresh, none fails
+    rig = make_rig(channel, response_timeout_s=1.0)
     rig.open()
     try:
         res = cycle(rig, 40)
-        # the node thread answers when it gets the CPU: on a loaded machine a few periods
-        # go stale (timing is the benchmarks' job); none may fail otherwise
-        assert sum(f for f, _, _ in res) >= 30 and all(c is None for _, _, c in res), res
+        assert [f for f, _, _ in res] == [True] * 40 and all(c is None for _, _, c in res), res
         m = rig.read()
         assert m.x == pytest.approx(0.01, abs=1e-6)
         assert m.p1 == pytest.approx(11e6, abs=1e3) and m.p2 == pytest.approx(10e6, abs=1e3)

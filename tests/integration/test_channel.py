@@ -17,9 +17,16 @@ from ehss_rt.channel.client import ChannelError, Client, Telemetry
 from ehss_rt.channel.codec import encode
 
 
+HEARTBEAT_S = 2.0
+
+
 @pytest.fixture(scope="module")
 def link() -> Any:
-    with running_service({"max_message_bytes": 65536, "heartbeat_timeout_s": 0.4}) as pair:
+    # heartbeat_timeout_s 2 s: at 0.4 s a commander's heartbeat thread (every 0.1 s) lost
+    # its claim at load ~12 in the middle of a malformed-input case (not_claimed); the
+    # claim's loss itself is tested with this timeout
+    with running_service({"max_message_bytes": 65536,
+                          "heartbeat_timeout_s": HEARTBEAT_S}) as pair:
         yield pair
 
 
@@ -94,8 +101,9 @@ def test_silent_commander_loses_claim_and_axis_holds(link: Any) -> None:
         a.request("activate")
         a.request("start")
         assert svc.status()["reference"]["mode"] == "trajectory"
-        # silence for longer than heartbeat_timeout_s (0.4 s)
-        assert wait_for(lambda: svc.status()["reference"]["mode"] == "hold", 2.0)
+        # silence for longer than heartbeat_timeout_s
+        assert wait_for(lambda: svc.status()["reference"]["mode"] == "hold",
+                        3 * HEARTBEAT_S)
         st = svc.status()
         assert st["state"] == "active" and st["fault"] is None  # holding, not faulted
         # counted by the request front, seen here with its next ping
@@ -114,7 +122,7 @@ def test_heartbeating_commander_keeps_the_claim(link: Any) -> None:
     _, srv = link
     with Client(srv.command_endpoint) as a:
         a.claim()  # heartbeat thread at timeout / 4
-        time.sleep(1.2)  # three timeouts
+        time.sleep(1.5 * HEARTBEAT_S)  # longer than a timeout
         assert not a.claim_lost
         assert a.status()["channel"]["you_hold_claim"]
         a.release()
