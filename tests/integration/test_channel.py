@@ -16,7 +16,6 @@ from channel_harness import drain_telemetry, raw_request, req, running_service, 
 from ehss_rt.channel.client import ChannelError, Client, Telemetry
 from ehss_rt.channel.codec import encode
 
-
 HEARTBEAT_S = 2.0
 
 
@@ -91,6 +90,7 @@ def test_single_commander_claim(link: Any) -> None:
         b.release()
 
 
+@pytest.mark.slow
 def test_silent_commander_loses_claim_and_axis_holds(link: Any) -> None:
     svc, srv = link
     lost_before = srv.counters.claims_lost

@@ -86,6 +86,7 @@ def _cli(cfg: Path) -> subprocess.CompletedProcess[str]:
                           capture_output=True, text=True, timeout=300)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_cli_exit_status_and_report(tmp_path: Path) -> None:
     good = tmp_path / "good.toml"
     good.write_text(tomli_w.dumps(_config(3)))

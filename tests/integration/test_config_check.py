@@ -39,6 +39,7 @@ def _lines_by_key(path: Path) -> dict[str, str]:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", DEPLOY, ids=lambda p: p.name)
 def test_every_example_config_is_valid_and_complete(path: Path) -> None:
     p = _check(path)
@@ -71,6 +72,7 @@ def test_rig_templates_mark_every_required_key_and_default_to_pid(path: Path) ->
     assert load_config(path).controller.name == "pid"
 
 
+@pytest.mark.slow
 def test_a_real_rig_file_without_the_machine_keys_fails_naming_them(tmp_path: Path) -> None:
     p = tmp_path / "rig.toml"
     p.write_text('[rig]\nbackend = "can"\n[supervisor]\nstroke_min = -0.05\n')
@@ -84,6 +86,7 @@ def test_a_real_rig_file_without_the_machine_keys_fails_naming_them(tmp_path: Pa
     assert "u_full_scale = 10.0  # default, REQUIRED" in out  # the backend's own options
 
 
+@pytest.mark.slow
 def test_an_invalid_file_is_exit_2_naming_the_key(tmp_path: Path) -> None:
     p = tmp_path / "bad.toml"
     p.write_text("[supervisor]\nvelocity_trip = -1.0\n")
@@ -91,6 +94,7 @@ def test_an_invalid_file_is_exit_2_naming_the_key(tmp_path: Path) -> None:
     assert res.returncode == 2 and "supervisor.velocity_trip" in res.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", DEPLOY, ids=lambda p: p.name)
 def test_the_effective_config_printed_loads_to_the_same_config(path: Path,
                                                               tmp_path: Path) -> None:  # fmt: skip

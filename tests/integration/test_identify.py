@@ -195,6 +195,7 @@ seed = 3
 """
 
 
+@pytest.mark.slow
 def test_fast_valve_tight_cylinder_is_identified_with_the_unresolved_fixed(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

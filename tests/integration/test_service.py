@@ -347,6 +347,7 @@ def test_lockstep_runs_are_deterministic() -> None:
     assert a["state"][11:] == [ACTIVE] * (len(a["state"]) - 11)
 
 
+@pytest.mark.slow
 def test_no_allocation_per_period_once_the_ring_has_wrapped() -> None:
     """Drive the real per-period code on this thread (no loop thread) and count the
     interpreter's live memory blocks: after the telemetry ring has wrapped, 5,000

@@ -88,6 +88,7 @@ def test_a_fragment_with_other_sections_is_refused_naming_it(tmp_path: Path) -> 
         load_config(rig)
 
 
+@pytest.mark.slow
 def test_tune_refuses_to_write_the_package_data(tmp_path: Path) -> None:
     p = _ehss_rt("tune", "--out", str(tuned_gains_path()), "--n-init", "1", "--rounds", "0",
                  "--quiet", cwd=tmp_path)  # fmt: skip

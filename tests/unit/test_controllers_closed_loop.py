@@ -168,6 +168,7 @@ def test_proposed_with_observer_and_quantised_position() -> None:
     assert peak(e, 4.0, 6.0) < 0.08e-3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("layout", ["diagonal", "lattice"])
 def test_nn_parts_learn_the_uncertainty(layout: str) -> None:
     """Model mismatch (beta_e -30 %, B x2, Ctl x3, K x1.5, Cd -10 %), Coulomb-like friction

@@ -80,7 +80,10 @@ def _drive(k: int) -> tuple[float, float, float, float, float]:
             3e4 * math.sin(1.3 * t), 0.02 * math.sin(2.1 * t + 0.3), 0.04 * math.cos(2.1 * t))
 
 
-@pytest.mark.parametrize("layout", rbf.LAYOUTS)
+# the lattice (more centres) takes ~10 s a case on a loaded machine: `slow`, the
+# diagonal layout keeps the same code paths in the inner loop
+@pytest.mark.parametrize("layout", [pytest.param(n, marks=pytest.mark.slow) if n == "lattice"
+                                    else n for n in rbf.LAYOUTS])
 @pytest.mark.parametrize("cls", [Proposed, NNBackstepping])
 @pytest.mark.parametrize("run", ["compiled", "python"])
 def test_kernel_equals_the_allocating_one(cls: type, layout: str, run: str) -> None:

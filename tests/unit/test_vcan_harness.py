@@ -193,6 +193,7 @@ def test_extract_vmlinux_finds_the_pvh_elf_after_junk(codec: str) -> None:
     assert harness.extract_vmlinux(b"MZ setup" + decoy) is None
 
 
+@pytest.mark.slow
 def test_boot_image_of_this_machines_kernel(tmp_path: Path) -> None:
     images = sorted(Path("/boot").glob("vmlinuz-*"))
     if not images:
