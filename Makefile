@@ -29,8 +29,13 @@ typecheck: $(STAMP)
 # The inner loop, under a minute: unit tests and the quick integration tests. Deselected
 # (docs/testing.md): `slow` (real processes, real-time runs, the browser), `netns`
 # (private network namespaces), `vcan` (the QEMU VM). `make test` runs them all.
+# PYTEST_JOBS: pytest-xdist workers (each test is independent: its own netns, ports from
+# the OS, tmp dirs); PYTEST_JOBS=0 runs in this process, one test after the other.
+PYTEST_JOBS ?= 2
+XDIST := -n $(PYTEST_JOBS)
+
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow and not netns and not vcan" tests
+	$(BIN)/python -m pytest -q $(XDIST) -m "not slow and not netns and not vcan" tests
 
 # Debian's chromium for the browser tests, installed as the vcan suite installs QEMU
 # (root + apt-get); otherwise the tests skip naming the command, or fail under CI=true.
@@ -38,7 +43,7 @@ chromium:
 	@bash tests/browser/install-chromium.sh
 
 test-host: $(STAMP) chromium
-	$(BIN)/python -m pytest -m "not vcan" tests
+	$(BIN)/python -m pytest $(XDIST) -m "not vcan" tests
 
 # vcan suite: on a host with vcan0 it runs directly; otherwise inside a throwaway QEMU VM.
 test-vcan: $(STAMP)

@@ -4,10 +4,14 @@ A test that cannot run here must say exactly why: use `pytest.skip(reason)` with
 missing piece named (e.g. "no vcan0: AF_CAN not supported by this kernel"). The CI
 script prints the skip summary (-ra) and never counts a skip as a pass.
 
-Retries: a test never reruns on a fault code. Where repeating is the documented model
-of a part (a tool with no ready signal, such as candump binding its socket), the test
-takes the `retries` fixture and counts each repeat with `retries.count(what)`; the
-suite's summary prints the total ("retries: N"), so a run that needed them says so.
+Retries: a test never reruns on a fault code; it waits, bounded, for a part's readiness
+condition (candump bound: tests/vcan/helpers_can.wait_bound). Where repeating is truly
+the documented model of a part, the test takes the `retries` fixture and counts each
+repeat with `retries.count(what)`; the suite's summary prints the total ("retries: N"),
+so a run that needed them says so. No test needs one today.
+
+Parallel runs (pytest-xdist, `make test-fast`/`test-host`): every test is independent:
+its own network namespace (`netns`), ports from the OS, tmp dirs.
 """
 
 from __future__ import annotations
@@ -22,26 +26,35 @@ from netns_helpers import require_netns
 
 
 class Retries:
-    """Counts the bounded, documented repeats of a test session, by what was repeated."""
+    """The bounded, documented repeats of one test, by what was repeated. They travel
+    with the test's reports (user_properties), so the summary adds them up in the
+    process that prints it, also with pytest-xdist workers."""
 
-    def __init__(self) -> None:
-        self.by_what: collections.Counter[str] = collections.Counter()
-        self.by_test: collections.Counter[str] = collections.Counter()
-        self.test = ""
+    def __init__(self, node: pytest.Item) -> None:
+        self.node = node
 
     def count(self, what: str, n: int = 1) -> None:
         if n > 0:
-            self.by_what[what] += n
-            self.by_test[self.test] += n
+            self.node.user_properties.append(("retries", (what, n)))
 
 
-_RETRIES = Retries()
+_BY_WHAT: collections.Counter[str] = collections.Counter()
+_BY_TEST: collections.Counter[str] = collections.Counter()
 
 
 @pytest.fixture
 def retries(request: pytest.FixtureRequest) -> Retries:
-    _RETRIES.test = request.node.nodeid
-    return _RETRIES
+    return Retries(request.node)
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    if report.when != "teardown":  # the last report of a test carries all its counts
+        return
+    for key, value in report.user_properties:
+        if key == "retries":
+            what, n = value
+            _BY_WHAT[what] += n
+            _BY_TEST[report.nodeid] += n
 
 
 @pytest.fixture
@@ -56,10 +69,11 @@ def netns() -> Iterator[PrivateNetns]:
 
 
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
-    total = sum(_RETRIES.by_what.values())
+    if hasattr(terminalreporter.config, "workerinput"):  # an xdist worker: the controller
+        return
     tr = terminalreporter
-    tr.write_sep("-", f"retries: {total}")
-    for what, n in sorted(_RETRIES.by_what.items()):
+    tr.write_sep("-", f"retries: {sum(_BY_WHAT.values())}")
+    for what, n in sorted(_BY_WHAT.items()):
         tr.write_line(f"  {n} x {what}")
-    for test, n in sorted(_RETRIES.by_test.items()):
+    for test, n in sorted(_BY_TEST.items()):
         tr.write_line(f"  {n} in {test}")
