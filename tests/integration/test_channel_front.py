@@ -23,7 +23,9 @@ from ehss_rt.procs import EHSS_RT
 
 @pytest.fixture(scope="module")
 def link() -> Any:
-    with running_service({"heartbeat_timeout_s": 0.4, "request_process": True}) as pair:
+    # heartbeat_timeout_s 2 s, not 0.4 s: the commander sends no heartbeats (its requests
+    # keep the claim), and at load ~10 a gap of 0.4 s between two of them happens
+    with running_service({"heartbeat_timeout_s": 2.0, "request_process": True}) as pair:
         yield pair
 
 
@@ -80,7 +82,7 @@ def test_killed_front_is_a_lost_commander_and_comes_back(link: Any) -> None:
 
 @pytest.mark.slow
 def test_hung_front_is_killed_and_replaced(link: Any) -> None:
-    _front_lost_while_tracking(*link, signal.SIGSTOP)  # silent longer than 0.4 s
+    _front_lost_while_tracking(*link, signal.SIGSTOP)  # silent longer than 2 s
 
 
 @pytest.mark.parametrize("request_process", [True, False])
@@ -125,7 +127,9 @@ def test_a_killed_service_takes_its_front_along(tmp_path: Path) -> None:
             front = c.health()["channel"]["request_front"]["pid"]
         p.kill()
         p.wait(10)
-        assert wait_for(lambda: _gone(front), 5.0)  # it noticed its parent is gone
+        # it notices its parent is gone (checked every 50 ms) and exits: the front runs at
+        # nice 5, and at load ~16 it took longer than 5 s to get there; 30 s as the restart
+        assert wait_for(lambda: _gone(front), 30.0)
         free = zmq.Context.instance().socket(zmq.ROUTER)  # and the port is free again
         free.linger = 0
         try:
