@@ -22,7 +22,14 @@ from collections.abc import Iterator
 
 import pytest
 from ehss_drivers.netns import PrivateNetns
+from hypothesis import settings
 from netns_helpers import require_netns
+
+# Hypothesis' per-example deadline (200 ms) is a timed assert: at load ~16 one example of
+# a codec round trip took 1.3 s and failed as DeadlineExceeded/Flaky. The property tests
+# assert function; their speed is not under test.
+settings.register_profile("ehss", deadline=None)
+settings.load_profile("ehss")
 
 
 class Retries:

@@ -85,9 +85,11 @@ def test_isolated_overrun_is_counted_and_rephased_without_burst() -> None:
         on_overruns=lambda k, n: reported.append((k, n)),
     )
     lp.run(max_periods=20, apply_settings=False)
-    # the stall is one overrun (a noisy host may add an isolated one of its own)
+    # the stall is one overrun (a noisy host may add overruns of its own)
     assert lp.overruns >= 1
-    assert reported == []  # isolated: no fault
+    # isolated: it is in no reported run of max_consecutive_overruns (a run is reported
+    # as (its last period, its length); at load ~16 the host made one, periods 15-17)
+    assert all(not k - n < 5 <= k for k, n in reported), reported
     # re-phased: the period after the stall waited a full period after it ended, instead
     # of running the six missed periods back to back
     assert calls[6] - ends[5] >= period * 0.999
