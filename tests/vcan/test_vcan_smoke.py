@@ -16,7 +16,7 @@ from pathlib import Path
 
 import can
 import pytest
-from helpers_can import can_receivers, wait_bound
+from can_ready import can_receivers, wait_bound
 
 pytestmark = pytest.mark.vcan
 
