@@ -18,6 +18,7 @@ import json
 import time
 from typing import Any
 
+from ehss_sim.drill import FaultDrill
 from ehss_sim.sim_rig import SimRig
 from ehss_sim.study import CONTROLLERS, SUITES
 
@@ -48,6 +49,23 @@ def _moving_after(reference: str, t: float) -> float:
         v.append(abs(r.xd1))
     top = max(v)
     return next((ti for ti, vi in zip(ts, v, strict=True) if ti >= t and vi >= 0.5 * top), t)
+
+
+class _FreezeAt(FaultDrill):
+    """Arms a frozen position sensor in the rig's read of period `k` (SimRig polls its
+    drill once per read, before the sample is taken); first_read: that period."""
+
+    def __init__(self, rig: SimRig, k: int) -> None:
+        super().__init__("", check_every=1)
+        self.rig, self.k = rig, k
+        self.first_read = -1
+
+    def poll(self) -> tuple[str, float, int] | None:
+        n = self.rig.reads  # the period being read
+        if self.first_read >= 0 or n < self.k:
+            return None
+        self.first_read = n
+        return ("freeze", 0.0, 0)  # until cleared, as SimRig.inject("freeze")
 
 
 def _start(svc: Service) -> dict[str, Any]:
@@ -83,13 +101,14 @@ def lockstep_run(scenario: str, controller: str, reference: str, duration: float
         st = _start(svc)  # once the hold has settled (the load sags the axis)
         k0 = round((st["t0"] + float(st.get("approach_s") or 0.0)) / svc.period)
         k_end = k0 + round(duration / svc.period)
-        freeze = None
+        freeze: _FreezeAt | None = None
         if freeze_at is not None:
             out_t = _moving_after(reference, freeze_at)
-            k_target = k0 + round(out_t / svc.period)
-            while svc.k < k_target and svc.running:
-                time.sleep(0.0002)
-            freeze = rig.inject("freeze")  # counted from the period that first reads it
+            # armed by the rig's own read of period k_target (the loop's thread): this
+            # thread polling svc.k injected it late when descheduled (a lock-step loop
+            # runs on), where the valve was closing: 62 periods to trip, measured
+            freeze = _FreezeAt(rig, k0 + round(out_t / svc.period))
+            rig.drill = freeze
         while svc.k < k_end and svc.sup.fault_code == 0 and svc.running:
             time.sleep(0.002)
         sup = svc.sup
