@@ -11,7 +11,7 @@ import pytest
 import zmq
 from channel_harness import req, running_service, wait_for
 
-from ehss_rt.channel.client import Client, Telemetry
+from ehss_rt.channel.client import ChannelError, Client, Telemetry
 from ehss_rt.host.keys import keygen
 
 if not zmq.has("curve"):
@@ -61,8 +61,13 @@ def test_unknown_key_is_refused_and_counted(secure: Any, keys: dict[str, str]) -
     before = srv.counters.auth_failures
     with Client(srv.command_endpoint, server_key=keys["server_public"],
                 client_secret=keys["stranger_secret"], timeout=0.7) as c:
-        c.send_raw(req("status"))
-        assert c.recv_reply(0.7) is None  # ZAP refused the handshake: no session at all
+        try:  # ZAP refused the handshake: no session at all (a send once the refusal
+            c.send_raw(req("status"))  # dropped the connection finds no peer: timeout)
+            reply = c.recv_reply(0.7)
+        except ChannelError as exc:
+            assert exc.code == "timeout", exc
+            reply = None
+        assert reply is None
     assert wait_for(lambda: srv.counters.auth_failures > before, 3.0)
     assert svc.status()["state"] == "inactive"
 
@@ -70,8 +75,13 @@ def test_unknown_key_is_refused_and_counted(secure: Any, keys: dict[str, str]) -
 def test_plain_text_client_gets_nothing(secure: Any) -> None:
     _, srv = secure
     with Client(srv.command_endpoint, timeout=0.5) as c:
-        c.send_raw(req("status"))
-        assert c.recv_reply(0.5) is None
+        try:  # the handshake fails: the send finds no peer (timeout) or gets no reply
+            c.send_raw(req("status"))
+            reply = c.recv_reply(0.5)
+        except ChannelError as exc:
+            assert exc.code == "timeout", exc
+            reply = None
+        assert reply is None
 
 
 def test_plain_subscriber_gets_no_telemetry(secure: Any) -> None:

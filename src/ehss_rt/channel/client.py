@@ -76,9 +76,17 @@ class Client:
 
     # ----------------------------------------------------------------- raw
 
+    def _writable(self, what: str, timeout: float) -> None:
+        """A DEALER with no connection (e.g. its CURVE handshake refused) blocks a send
+        forever: wait for room, bounded, else ChannelError timeout."""
+        if not self.sock.poll(max(1, int(timeout * 1000)), zmq.POLLOUT):
+            raise ChannelError("timeout", f"cannot send {what} to {self.endpoint}: no "
+                               "connection within the timeout (refused or not listening)")
+
     def send_raw(self, payload: bytes | list[bytes]) -> None:
         """Send bytes as they are (tests and tools); pair with recv_reply()."""
         with self._lock:
+            self._writable("raw bytes", self.timeout)
             if isinstance(payload, list):
                 self.sock.send_multipart(payload)
             else:
@@ -102,6 +110,7 @@ class Client:
         msg = {"v": PROTOCOL_VERSION, **msg, "id": req_id}
         deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
         with self._lock:
+            self._writable(repr(msg.get("type")), max(0.001, deadline - time.monotonic()))
             self.sock.send(encode(msg))
             while True:
                 left = deadline - time.monotonic()
