@@ -16,10 +16,16 @@ from channel_harness import drain_telemetry, raw_request, req, running_service, 
 from ehss_rt.channel.client import ChannelError, Client, Telemetry
 from ehss_rt.channel.codec import encode
 
+HEARTBEAT_S = 2.0
+
 
 @pytest.fixture(scope="module")
 def link() -> Any:
-    with running_service({"max_message_bytes": 65536, "heartbeat_timeout_s": 0.4}) as pair:
+    # heartbeat_timeout_s 2 s: at 0.4 s a commander's heartbeat thread (every 0.1 s) lost
+    # its claim at load ~12 in the middle of a malformed-input case (not_claimed); the
+    # claim's loss itself is tested with this timeout
+    with running_service({"max_message_bytes": 65536,
+                          "heartbeat_timeout_s": HEARTBEAT_S}) as pair:
         yield pair
 
 
@@ -84,6 +90,7 @@ def test_single_commander_claim(link: Any) -> None:
         b.release()
 
 
+@pytest.mark.slow
 def test_silent_commander_loses_claim_and_axis_holds(link: Any) -> None:
     svc, srv = link
     lost_before = srv.counters.claims_lost
@@ -94,8 +101,9 @@ def test_silent_commander_loses_claim_and_axis_holds(link: Any) -> None:
         a.request("activate")
         a.request("start")
         assert svc.status()["reference"]["mode"] == "trajectory"
-        # silence for longer than heartbeat_timeout_s (0.4 s)
-        assert wait_for(lambda: svc.status()["reference"]["mode"] == "hold", 2.0)
+        # silence for longer than heartbeat_timeout_s
+        assert wait_for(lambda: svc.status()["reference"]["mode"] == "hold",
+                        3 * HEARTBEAT_S)
         st = svc.status()
         assert st["state"] == "active" and st["fault"] is None  # holding, not faulted
         # counted by the command thread when it next wakes
@@ -114,7 +122,7 @@ def test_heartbeating_commander_keeps_the_claim(link: Any) -> None:
     _, srv = link
     with Client(srv.command_endpoint) as a:
         a.claim()  # heartbeat thread at timeout / 4
-        time.sleep(1.2)  # three timeouts
+        time.sleep(1.5 * HEARTBEAT_S)  # longer than a timeout
         assert not a.claim_lost
         assert a.status()["channel"]["you_hold_claim"]
         a.release()
@@ -226,20 +234,25 @@ def test_a_req_socket_client_works_too(link: Any) -> None:
 
 
 @pytest.mark.slow
-def test_commander_without_explicit_heartbeats_keeps_the_loop_watchdog_fed(link: Any) -> None:
-    svc, srv = link
-    with Client(srv.command_endpoint) as a:
+def test_commander_without_explicit_heartbeats_keeps_the_loop_watchdog_fed() -> None:
+    """The server feeds the loop's backup watchdog (2 x heartbeat_timeout_s of loop time)
+    while its commander sends only status requests. Its own service: with the module's
+    0.4 s (watchdog 0.8 s) a stall of the whole process at load ~8 (loop and server thread
+    together) tripped it once, correctly: after the stall the loop runs first and sees the
+    gap, as if the server thread had died. 1 s (watchdog 2 s) is sized for this machine;
+    the run lasts 1.5 watchdogs."""
+    with running_service({"heartbeat_timeout_s": 1.0}) as (svc, srv), \
+            Client(srv.command_endpoint) as a:
         a.claim(heartbeat=False)
         a.request("select_controller", name="pid")
         a.request("activate")
         try:
-            # only status requests for 3 x the loop watchdog (2 x heartbeat_timeout_s)
-            end = time.monotonic() + 2.6
+            end = time.monotonic() + 3.0
             while time.monotonic() < end:
                 a.status()
                 time.sleep(0.1)
             st = svc.status()
-            assert st["state"] == "active" and st["fault"] is None
+            assert st["state"] == "active" and st["fault"] is None, svc.health()["last_fault"]
         finally:
             a.request("deactivate")
             a.release()

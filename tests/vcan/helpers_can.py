@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from can_ready import can_receivers, wait_bound
 from ehss_drivers import frames as F
 
 from ehss_rt.config import Config, load_config
@@ -235,9 +236,10 @@ class Candump:
         # to a file, not a pipe: a pipe read only at stop() fills at 64 KiB, candump then
         # blocks and the kernel drops what it cannot queue (the CANopen run lost ~50 SYNCs)
         self._log = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (closed in stop())
+        before = can_receivers(channel)
         self.proc = subprocess.Popen(["candump", "-L", channel], stdout=self._log,
                                      stderr=subprocess.DEVNULL, text=True)
-        time.sleep(1.0)  # candump gives no ready signal: let it bind before traffic starts
+        wait_bound(self.proc, channel, before)  # before traffic starts
         self.out = ""
 
     def stop(self) -> None:

@@ -18,6 +18,7 @@ import json
 import time
 from typing import Any
 
+from ehss_sim.drill import FaultDrill
 from ehss_sim.sim_rig import SimRig
 from ehss_sim.study import CONTROLLERS, SUITES
 
@@ -50,18 +51,35 @@ def _moving_after(reference: str, t: float) -> float:
     return next((ti for ti, vi in zip(ts, v, strict=True) if ti >= t and vi >= 0.5 * top), t)
 
 
-def _start(svc: Service) -> dict[str, Any]:
-    """start with an approach move; in lock-step the axis may move on between planning
-    (caller's thread) and applying (loop), so a refusal is retried a few times."""
-    from ehss_rt.service import ServiceError
+class _FreezeAt(FaultDrill):
+    """Arms a frozen position sensor in the rig's read of period `k` (SimRig polls its
+    drill once per read, before the sample is taken); first_read: that period."""
 
-    for _ in range(20):
-        try:
-            return svc.call("start", {"approach": True})
-        except ServiceError as exc:
-            if exc.code != "trajectory_start":
-                raise
-            svc.wait_periods(50, timeout=60.0)
+    def __init__(self, rig: SimRig, k: int) -> None:
+        super().__init__("", check_every=1)
+        self.rig, self.k = rig, k
+        self.first_read = -1
+
+    def poll(self) -> tuple[str, float, int] | None:
+        n = self.rig.reads  # the period being read
+        if self.first_read >= 0 or n < self.k:
+            return None
+        self.first_read = n
+        return ("freeze", 0.0, 0)  # until cleared, as SimRig.inject("freeze")
+
+
+def _start(svc: Service) -> dict[str, Any]:
+    """start with an approach move, once the axis is at rest: an approach is planned from
+    rest (reference/approach.py) in the caller's thread and checked by the loop against
+    start_tolerance_m; in lock-step a sagging axis moves on meanwhile. Rest: moved less
+    than a tenth of the tolerance over 50 periods, waited for up to 20,000 periods (20 s
+    of loop time at 1 kHz; in vain the start is refused, a finding)."""
+    tol = 0.1 * svc.config.supervisor.start_tolerance_m
+    for _ in range(400):
+        svc.wait_periods(50, timeout=60.0)
+        cols, _ = svc.telemetry.read(svc.telemetry.head - 50, 50)
+        if len(cols["x"]) == 50 and max(cols["x"]) - min(cols["x"]) < tol:
+            break
     return svc.call("start", {"approach": True})
 
 
@@ -80,17 +98,17 @@ def lockstep_run(scenario: str, controller: str, reference: str, duration: float
     try:
         svc.call("load_trajectory", {"spec": {"name": reference}, "duration": duration})
         svc.call("activate")
-        svc.wait_periods(300, timeout=60.0)  # the hold settles (the load sags the axis)
-        st = _start(svc)
+        st = _start(svc)  # once the hold has settled (the load sags the axis)
         k0 = round((st["t0"] + float(st.get("approach_s") or 0.0)) / svc.period)
         k_end = k0 + round(duration / svc.period)
-        freeze = None
+        freeze: _FreezeAt | None = None
         if freeze_at is not None:
             out_t = _moving_after(reference, freeze_at)
-            k_target = k0 + round(out_t / svc.period)
-            while svc.k < k_target and svc.running:
-                time.sleep(0.0002)
-            freeze = rig.inject("freeze")  # counted from the period that first reads it
+            # armed by the rig's own read of period k_target (the loop's thread): this
+            # thread polling svc.k injected it late when descheduled (a lock-step loop
+            # runs on), where the valve was closing: 62 periods to trip, measured
+            freeze = _FreezeAt(rig, k0 + round(out_t / svc.period))
+            rig.drill = freeze
         while svc.k < k_end and svc.sup.fault_code == 0 and svc.running:
             time.sleep(0.002)
         sup = svc.sup
