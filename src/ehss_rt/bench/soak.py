@@ -129,8 +129,8 @@ def _pct(a: np.ndarray) -> dict[str, float]:
 
 def _wait_host_link(status_cmd: list[str], service: subprocess.Popen[str],
                     limit_s: float = 60.0) -> None:
-    """Until the service answers `status`: its start (imports, the compiled laws, the
-    request front) takes seconds on a loaded machine, and a recorder or commander started
+    """Until the service answers `status`: its start (imports, the compiled laws) takes
+    seconds on a loaded machine, and a recorder or commander started
     before it answers times out."""
     end = time.monotonic() + limit_s
     while time.monotonic() < end and service.poll() is None:
