@@ -105,6 +105,7 @@ class CanEmulator:
         self.enable_pending = False
         self.armed = False  # the receive timeout runs once the SYNC cycle has started
         self.failsafe = False
+        self.syncs_since_setpoint = 0  # lock-step: the receive timeout counts SYNCs
         self._running = False
         self.count: dict[str, int] = {
             "syncs": 0,
@@ -177,6 +178,7 @@ class CanEmulator:
             return  # a remote frame on the SYNC ID has no counter (bench fuzz found it)
         if aid == self.codec.sync_id:
             # frames arrive in order: the setpoints sent before this SYNC are already read
+            self.syncs_since_setpoint += 1
             self._check_rx_timeout(now)
             self._on_sync(msg, now)
         elif aid == self.codec.setpoint_id:
@@ -228,6 +230,7 @@ class CanEmulator:
             self.count["setpoint_counter_mismatch"] += 1
         enable = bool(v["Enable"])
         self.last_setpoint_t = now
+        self.syncs_since_setpoint = 0
         # the timer runs once the synchronous cycle is on (a setpoint after a SYNC): the
         # null setpoint a master writes while it opens the bus does not start it
         self.armed = self.armed or self.last_sync_counter >= 0
@@ -242,13 +245,20 @@ class CanEmulator:
     def _check_rx_timeout(self, now: float) -> None:
         if not self.armed or self.failsafe:
             return
-        if now - self.last_setpoint_t > self.rx_timeout:
-            self._advance(now)
-            self.failsafe = True
-            self.u_applied = self.opts.failsafe_u
-            self.enable_pending = False
-            self.count["failsafe_events"] += 1
-            self._send(self.codec.emcy("valve", EMCY_RPDO_TIMEOUT, 0x11), now - self.t_start)
+        if self.opts.time == "lockstep":
+            # lock-step time is the SYNCs', not the wall clock's: a stall of the master's
+            # process is no missing setpoint, and the plant moves only at a SYNC
+            if self.syncs_since_setpoint * self.period <= self.rx_timeout:
+                return
+        else:
+            if now - self.last_setpoint_t <= self.rx_timeout:
+                return
+            self._advance(now)  # the old input acted up to the timeout
+        self.failsafe = True
+        self.u_applied = self.opts.failsafe_u
+        self.enable_pending = False
+        self.count["failsafe_events"] += 1
+        self._send(self.codec.emcy("valve", EMCY_RPDO_TIMEOUT, 0x11), now - self.t_start)
 
     # ------------------------------------------------------------------ plant
     def _advance(self, now: float) -> None:

@@ -182,6 +182,22 @@ def test_lockstep_emulator_advances_one_period_per_sync(channel: str) -> None:
             rig.close()
 
 
+def test_lockstep_emulator_ignores_a_stall_of_the_master(channel: str) -> None:
+    """Lock-step time is the SYNCs': a master descheduled for longer than the valve's
+    receive timeout (here on purpose) is no missing setpoint, and moves no plant."""
+    cfg = can_config(channel, time="lockstep")
+    with EmuThread(cfg, channel) as emu:
+        rig = open_rig(channel)
+        try:
+            periods(rig, 10)
+            time.sleep(emu.rx_timeout * 4)  # the stall
+            periods(rig, 10)
+            assert emu.count["failsafe_events"] == 0 and not emu.failsafe
+            assert emu.plant.t == pytest.approx(20 / RATE)
+        finally:
+            rig.close()
+
+
 @pytest.mark.slow
 def test_stopped_heartbeats_fault_the_driver(channel: str) -> None:
     cfg = can_config(channel)
