@@ -205,3 +205,18 @@ def test_bench_loop_prints_the_json_object() -> None:
     assert set(d["compute_us"]) == {"p50", "p99", "max"}
     assert set(d["rt"]) >= {"sched", "affinity", "mlock", "gc"}
     assert d["periods"] > 0 and d["floor_periods"] > 0 and d["controller"] == "proposed"
+
+
+@pytest.mark.slow
+def test_serve_activate_tells_a_refused_run_in_its_exit_status(tmp_path: Path) -> None:
+    """`serve --activate` is a command that moves the axis: a reference beyond the
+    stroke is refused, and the exit status says so (3), not 0 with nothing tracked."""
+    cfg = tmp_path / "big.toml"
+    cfg.write_text('[loop]\nmode = "lockstep"\n[channel]\nenabled = false\n'
+                   '[reference]\nname = "exp-sine"\nparams = { amplitude = 0.5 }\n')
+    out = subprocess.run([*_exe(), "serve", "--config", str(cfg), "--activate",
+                          "--duration", "1", "--json"],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)  # fmt: skip
+    assert out.returncode == 3, out.stderr
+    assert "--activate refused: trajectory_limits: stroke" in out.stderr
+    assert json.loads(out.stdout)["tracking"] == {"samples": 0}

@@ -59,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
     link_s: dict[str, float] = {}  # host link start/stop: the loop runs meanwhile
     blackbox = None
     crashed = False
+    refused = False  # --activate: the activation or the start was refused
     try:
         try:
             svc.start()
@@ -110,15 +111,17 @@ def run(args: argparse.Namespace) -> int:
             wait_s = round(time.monotonic() - t_begin, 3)
             t_begin = time.monotonic()  # ...or, with --activate, from the activation
             try:
-                svc.call("activate")
                 spec = cfg.reference.model_dump(exclude_none=True)
                 # approach: a reference that does not start where the axis is gets a
-                # smooth move there first (else refused: trajectory_start)
+                # smooth move there first (else refused: trajectory_start); loaded before
+                # the activation, so that a refused one never arms the valve
                 svc.call("load_trajectory", {"spec": spec, "approach": True})
+                svc.call("activate")
                 svc.call("start")
                 _log(f"active, tracking {cfg.reference.name}")
             except ServiceError as exc:
-                _log(f"activate refused: {exc}")
+                refused = True
+                _log(f"--activate refused: {exc}")
         t_end = None if args.duration is None else t_begin + args.duration
         last = time.monotonic()
         while not stop.is_set():
@@ -164,4 +167,12 @@ def run(args: argparse.Namespace) -> int:
             f"{lp['compute_us']['p99']} us, overruns {h['overruns']}, faults {h['faults']}, "
             f"tracking {final['tracking']}, valve null, rig closed"
         )
-    return 1 if crashed else 0
+    if crashed:
+        return 1
+    fault = final["status"]["fault"]
+    if args.activate and (refused or fault is not None):
+        # a run that was to move the axis and did not, or faulted, is not a success
+        if fault is not None:
+            _log(f"axis faulted: {fault['code']}: {fault['message']}")
+        return 3
+    return 0

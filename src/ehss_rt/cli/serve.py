@@ -14,6 +14,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Run the controller service on the rig the config names (the simulated "
         "rig by default, a CAN valve with [rig] backend = \"can\") with the host link; "
         "Ctrl-C or SIGTERM stops it with the valve at null and prints the final statistics.",
+        epilog="exit status: 0 stopped cleanly; 1 the loop stopped on an error; 3 the "
+        "service could not start, or (with --activate) the activation was refused or the "
+        "axis faulted before the end; 2 bad arguments or config.",
     )
     p.add_argument("--config", default=None, help="TOML config (default: built-in sim rig)")
     p.add_argument("--duration", type=float, default=None,
