@@ -68,6 +68,7 @@ class Axis:
     identity: dict[str, dict[str, int]] = field(default_factory=dict)
     device_names: dict[str, str] = field(default_factory=dict)
     timer_roles: frozenset[str] = frozenset()  # TPDOs sent on a timer as well as on SYNC
+    watch: dict[str, int] = field(default_factory=dict)  # role -> 0x1016 sub watching us
     ods: dict[str, canopen.ObjectDictionary] = field(default_factory=dict)  # for the stop
     found: list[str] = field(default_factory=list)  # what bring-up found and did about it
     valve_fault: str = ""  # a fault found at start and not cleared (option), else ""
@@ -152,20 +153,78 @@ class _Config:
             return ""
         return str(self.n.read(cia.OD_DEVICE_NAME, 0, "device name")).strip("\x00 ")
 
+    # ------------------------------------------------------------------ our heartbeat
+    def watch_master(self) -> int:
+        """Consumer heartbeat 0x1016 on our node id and error behaviour 0x1029:01, written
+        and read back: a device that stops hearing this master (a crash of the service)
+        reacts by itself within consumer_heartbeat_ms, whatever its RPDO deadline.
+        Returns the 0x1016 sub-index used (0: not watched)."""
+        n, opts = self.n, self.opts
+        ms, me = opts.consumer_heartbeat_ms, opts.nodes.controller
+        if not ms:
+            return 0
+        if not n.has(cia.OD_CONSUMER_HEARTBEAT, 1):
+            if n.role in opts.consumer_heartbeat_required:
+                raise RigError("heartbeat_consumer", f"{n.where()}: no consumer heartbeat "
+                               "0x1016 in its EDS (consumer_heartbeat_required); valve "
+                               "left disabled")
+            self.found.append(f"{n.where()}: no consumer heartbeat 0x1016: does not watch "
+                              "this master (its RPDO deadline or nothing covers a crash)")
+            return 0
+        # the entry already watching our node id, else sub 1 (two entries for one node
+        # abort 0x06040043)
+        od: Any = n.node.object_dictionary[cia.OD_CONSUMER_HEARTBEAT]
+        subs = sorted(k for k in od.subindices if k)
+        sub = 1
+        for k in subs:
+            if (int(n.read(cia.OD_CONSUMER_HEARTBEAT, k, f"consumer heartbeat {k}")) >> 16
+                    & 0x7F) == me:
+                sub = k
+                break
+        value = me << 16 | ms
+        what = f"consumer heartbeat {sub} (node {me}, {ms} ms)"
+        n.write(cia.OD_CONSUMER_HEARTBEAT, sub, value, what)
+        got = int(n.read(cia.OD_CONSUMER_HEARTBEAT, sub, what))
+        if got & 0x7FFFFF != value:
+            raise RigError("heartbeat_consumer", f"{n.where()}: 0x1016:{sub:02X} reads "
+                           f"0x{got:08X} after writing 0x{value:08X} ({what}); valve left "
+                           "disabled")
+        behaviour = cia.ERROR_BEHAVIOUR[opts.error_behaviour]
+        if n.has(cia.OD_ERROR_BEHAVIOUR, 1):
+            what = f"error behaviour, communication ({opts.error_behaviour})"
+            n.write(cia.OD_ERROR_BEHAVIOUR, 1, behaviour, what)
+            got = int(n.read(cia.OD_ERROR_BEHAVIOUR, 1, what))
+            if got != behaviour:
+                raise RigError("heartbeat_consumer", f"{n.where()}: 0x1029:01 reads {got} "
+                               f"after writing {behaviour} ({what}); valve left disabled")
+            how = opts.error_behaviour
+        else:
+            how = "its own error behaviour (no 0x1029)"
+        self.found.append(f"{n.where()}: watches this master's heartbeat ({ms} ms, "
+                          f"0x1016:{sub:02X}), then {how}")
+        return sub
+
     # ------------------------------------------------------------------ the valve
     def valve_state(self) -> None:
         """Whatever state the valve is in, to DISABLED or INIT (or a fault left as it is
         where the option does not allow clearing it), by SDO: nothing moves the spool."""
         n = self.n
         sw = int(n.read(cia.OD_STATUS_WORD, 0, "status word"))
+        why = "0x604F not writable"
         if sw & cia.SW_LOCAL and n.writable(cia.OD_LOCAL):
-            n.write(cia.OD_LOCAL, 0, 0, "local mode off (control word from the bus)")
-            self.found.append(f"{n.where()}: was in local mode (0x604F): set to bus")
+            try:
+                n.write(cia.OD_LOCAL, 0, 0, "local mode off (control word from the bus)")
+                self.found.append(f"{n.where()}: was in local mode (0x604F): set to bus")
+            except RigError as exc:  # a local switch on the device holds it (0x08000021)
+                if getattr(exc, "abort_code", None) is None:
+                    raise
+                why = f"writing 0x604F = 0 refused: {abort_text(exc.abort_code)}"  # type: ignore[attr-defined]
             sw = int(n.read(cia.OD_STATUS_WORD, 0, "status word"))
         if sw & cia.SW_LOCAL:
             raise RigError("valve_local", f"{n.where()}: valve in local mode (status word "
-                           f"0x{sw:04X} bit 4, 0x604F not writable): the bus has no "
-                           "control; valve left as it is")
+                           f"0x{sw:04X} bit 4, {why}): the bus has no control; switch the "
+                           "valve to remote (bus) control and start again; valve left as "
+                           "it is")
         state = cia.valve_state(sw)
         if sw & cia.STATE_MASK in (cia.SW_HOLD, cia.SW_ACTIVE):
             self._to_disabled(f"found in {state}")
@@ -434,6 +493,7 @@ def _configure_all(s: Session, opts: CanopenRigOptions) -> Axis:
         pressure_scale=tuple(result["pressure_scale"]),
         identity=result["identity"], device_names=result["device_names"],
         timer_roles=frozenset(result["timer"]), found=found,
+        watch={role: sub for role, sub in result["watch"].items() if sub},
         ods={role: n.node.object_dictionary for role, n in s.nodes.items()},
         valve_fault=result.get("valve_fault", ""),
     )
@@ -474,6 +534,7 @@ def _configure_one(n: SdoNode, opts: CanopenRigOptions, found: list[str],
     if name:
         result["device_names"][role] = name
     n.write(cia.OD_HEARTBEAT_PRODUCER, 0, opts.heartbeat_producer_ms, "producer heartbeat time")
+    result.setdefault("watch", {})[role] = c.watch_master()
     if role == "valve":
         c.valve_params(result)
         rpdo_entries = [(cia.OD_CONTROL_WORD, 0, 16), (cia.OD_SPOOL_SETPOINT, 1, 16)]

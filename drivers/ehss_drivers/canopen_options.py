@@ -133,6 +133,30 @@ class CanopenRigOptions(BusOptions):
     )
     heartbeat_producer_ms: int = Field(100, ge=0, le=65535, description="0x1017 written to all")
     own_heartbeat_s: float = Field(0.1, gt=0, description="this master's heartbeat period [s]")
+    consumer_heartbeat_ms: int = Field(
+        300, ge=0, le=65535, description="0x1016:01 written to every node that has it: the "
+        "device watches this master's heartbeat and, when it stops for this long (a crash "
+        "of the service), takes its error behaviour 0x1029 and, the valve, its fault "
+        "reaction; 0 = not watched. Must exceed own_heartbeat_s"
+    )
+    error_behaviour: Literal["pre-operational", "no-change", "stopped"] = Field(
+        "pre-operational", description="0x1029:01 (communication error, e.g. our heartbeat "
+        "lost) written where the device has it: its NMT state afterwards (CiA 301 values "
+        "0, 1, 2)"
+    )
+    consumer_heartbeat_required: list[Literal["valve", "position", "pressure", "pressure2"]] = \
+        Field(default_factory=list, description="roles that must have 0x1016 (bring-up "
+              "fails otherwise); others without it are said in the bring-up log")
+
+    @model_validator(mode="after")
+    def _consumer_after_producer(self) -> CanopenRigOptions:
+        if self.consumer_heartbeat_ms and self.consumer_heartbeat_ms <= 1000 * self.own_heartbeat_s:
+            raise ValueError(f"consumer_heartbeat_ms = {self.consumer_heartbeat_ms} must "
+                             f"exceed this master's heartbeat period own_heartbeat_s = "
+                             f"{self.own_heartbeat_s} s (3 periods are usual)")
+        if self.consumer_heartbeat_required and not self.consumer_heartbeat_ms:
+            raise ValueError("consumer_heartbeat_required needs consumer_heartbeat_ms > 0")
+        return self
 
 
 def parse_canopen_options(options: dict[str, Any]) -> CanopenRigOptions:

@@ -225,6 +225,7 @@ class CanopenRig(Rig):
                 # SDO session) may take longer than the deadline on a loaded machine
                 self._arm_deadline(0)
                 self._final_control_word()
+                self._send(self._hb)  # the devices watching it stop doing so next
                 self.stop_report = shut_down(bus, self.opts, self.axis)
             except Exception as exc:  # closing must not raise
                 self.stop_report = {"error": f"{type(exc).__name__}: {exc}",
@@ -239,6 +240,7 @@ class CanopenRig(Rig):
         assert self.axis is not None and self.bus is not None
         deadline = time.perf_counter() + self.opts.dsm_timeout_s
         while time.perf_counter() < deadline:
+            self._own_heartbeat(time.perf_counter())  # devices watch it until shut_down
             self._send_rpdo(0)
             if self.axis.rpdo_sync:
                 self._t_sync = time.perf_counter()
@@ -335,13 +337,16 @@ class CanopenRig(Rig):
             self.last_bus_error = f"read: {type(exc).__name__}: {exc}"
             self.count["tx_errors"] += 1
         t_done = time.perf_counter()
-        if t_done >= self._next_own_hb:
-            self._next_own_hb = t_done + self.opts.own_heartbeat_s
-            self._send(self._hb)
+        self._own_heartbeat(t_done)
         self._fill(t_sync, t_done)
         self._check(t_done)
         self._raise_pending()
         return self._meas
+
+    def _own_heartbeat(self, now: float) -> None:
+        if now >= self._next_own_hb:
+            self._next_own_hb = now + self.opts.own_heartbeat_s
+            self._send(self._hb)
 
     def _write(self, command: Command) -> None:
         self._step_dsm()

@@ -1,10 +1,14 @@
 """The stop sequence's SDO part (after the cyclic path has had the valve confirm its final
 control word, see CanopenRig._close_io), in this order:
 
-1. the valve's RPDO deadline off (0x1400:05 = 0; the cyclic path disarmed it already,
+1. every device that watches our heartbeat (0x1016) stops watching it (sub written 0),
+   valve first: our heartbeat ends with this process, deliberately, and a device that
+   still watched it would take that for a crash (its error behaviour, the valve's fault
+   reaction);
+2. the valve's RPDO deadline off (0x1400:05 = 0; the cyclic path disarmed it already,
    before its final control word, this confirms it): our RPDOs stop now, deliberately;
-2. NMT enter pre-operational, valve first, then the sensors: no PDOs, heartbeats go on;
-3. the valve's status word 0x6041 read by SDO; were it still HOLD or ACTIVE (a final
+3. NMT enter pre-operational, valve first, then the sensors: no PDOs, heartbeats go on;
+4. the valve's status word 0x6041 read by SDO; were it still HOLD or ACTIVE (a final
    RPDO lost), control word DISABLED by SDO (0x6040) and read again.
 
 Every step is best effort (a dead bus must not hang or fail a stop); the report says what
@@ -31,6 +35,12 @@ def shut_down(bus: can.BusABC, opts: CanopenRigOptions, axis: Axis) -> dict[str,
         for role, od in axis.ods.items():
             s.add(role, axis.node_ids[role], od, opts.sdo_timeout_s)
         valve = s.nodes["valve"]
+        for role, sub in axis.watch.items():
+            try:
+                s.nodes[role].write(cia.OD_CONSUMER_HEARTBEAT, sub, 0, "consumer heartbeat off")
+                steps.append(f"{role} consumer heartbeat off")
+            except RigError as exc:
+                steps.append(f"{role} consumer heartbeat not disabled: {exc.message}")
         if opts.rpdo_timeout_ms and valve.has(0x1400, 5):
             try:
                 valve.write(0x1400, 5, 0, "RPDO1 deadline off")

@@ -36,6 +36,7 @@ OD_CONSUMER_HEARTBEAT = 0x1016  # :n UNSIGNED32 node id << 16 | time [ms]
 OD_HEARTBEAT_PRODUCER = 0x1017  # UNSIGNED16 [ms]
 OD_IDENTITY = 0x1018  # 1 vendor-id, 2 product code, 3 revision, 4 serial
 OD_ERROR_BEHAVIOUR = 0x1029  # :01 UNSIGNED8 on a communication error: 0 pre-op, 1 none
+ERROR_BEHAVIOUR = {"pre-operational": 0, "no-change": 1, "stopped": 2}  # 0x1029:01 values
 PDO_COB_INVALID = 0x80000000  # bit 31 of a PDO COB-ID: PDO not valid
 PDO_NO_RTR = 0x40000000  # bit 30: no remote transmission request allowed
 TRANS_SYNC_EVERY = 1  # transmission type 1: synchronous, every SYNC

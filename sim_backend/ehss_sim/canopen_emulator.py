@@ -57,6 +57,7 @@ ROLES: tuple[Role, ...] = ("valve", "position", "pressure")
 ABORT_NOT_MAPPABLE = 0x06040041
 ABORT_READ_ONLY = 0x06010002
 ABORT_VALUE_RANGE = 0x06090030
+ABORT_LOCAL_CONTROL = 0x08000021  # "cannot be transferred ... because of local control"
 _PRESSURE_PV = (cia.OD_AI_PV_INT, cia.OD_AI_PV_INT16, cia.OD_AI_PV_REAL)
 _PARAMS = {
     "valve": [(cia.OD_SPOOL_HOLD_SETPOINT, 1)],
@@ -88,6 +89,12 @@ class CanopenEmulatorOptions(EmulatorOptions):
     initial_valve_state: Literal["INIT", "FAULT_DISABLED", "FAULT_HOLD", "ACTIVE"] = Field(
         "INIT", description="the valve's state at power on (a valve left so by a previous "
         "master), with EMCY code 0x8250 in 0x1003:01 for the fault states"
+    )
+    valve_local: Literal["off", "selectable", "fixed"] = Field(
+        "off", description="the valve in local mode at power on (status word bit 4, 0x604F "
+        "= 1: its control word does not come from the bus): `selectable`, writing 0x604F = "
+        "0 gives the bus control; `fixed`, a local switch holds it (the write aborts "
+        "0x08000021)"
     )
 
 
@@ -121,6 +128,11 @@ class Device:
         self.order: list[tuple[int, int]] = []  # TPDO1 fields in packing order
         self.rpdo_slots = (0, 1)  # valve RPDO1: control word, spool setpoint
         self.params: dict[tuple[int, int], int] = {}  # parameters the SYNC path reads
+        # consumer heartbeat 0x1016: sub -> (node id, time [s]) and the watched nodes'
+        # newest heartbeat, from the first one after the entry was written (CiA 301 7.2.8.3.2)
+        self.consumer: dict[int, tuple[int, float]] = {}
+        self.watch_t: dict[int, float] = {}
+        self.behaviour = 0  # 0x1029:01: 0 pre-operational, 1 no change, 2 stopped
         self.preset()
         self.hb_ms = int(self.od(cia.OD_HEARTBEAT_PRODUCER))  # 0x1017, kept by the writer
 
@@ -199,6 +211,7 @@ class Device:
         self.preset()
         self.tpdo = self.rpdo = None
         self.next_timer = math.inf
+        self.consumer, self.watch_t, self.behaviour = {}, {}, 0  # EDS defaults: none
         self.hb_ms = int(self.od(cia.OD_HEARTBEAT_PRODUCER))  # back to the EDS default
         self.nmt = cia.HB_PRE_OPERATIONAL
 
@@ -248,6 +261,9 @@ class CanopenEmulator(CanEmulator):
         self._fault_injected = False
         self.fault_request = 0  # an EMCY code another thread asks the valve to fault with
         self.sync_lag_max = 0.0  # longest SYNC receipt -> processing of this process [s]
+        self.local = options.valve_local != "off"  # 0x604F = 1: not the bus' control word
+        self._watched: set[int] = set()  # heartbeat COB-IDs some device consumes
+        self.heartbeat_lost: list[str] = []  # "valve@12.345 (silent 301 ms)" per event
         self._initial_state(options.initial_valve_state)
 
     def _initial_state(self, name: str) -> None:
@@ -279,7 +295,9 @@ class CanopenEmulator(CanEmulator):
                 return (int(od.default) + 1) & 0xFFFFFFFF
             if role == "valve":
                 if index == cia.OD_STATUS_WORD:
-                    return self.sw
+                    return self.sw | (cia.SW_LOCAL if self.local else 0)
+                if index == cia.OD_LOCAL:
+                    return int(self.local)
                 if index == cia.OD_CONTROL_WORD:
                     return self.cw
                 if index == cia.OD_ERROR_FIELD:
@@ -307,6 +325,14 @@ class CanopenEmulator(CanEmulator):
             if p.no_rtr and index in (0x1400, 0x1800) and subindex == 1 and not (
                     int.from_bytes(data[:4], "little") & cia.PDO_NO_RTR):
                 raise SdoAbortedError(ABORT_VALUE_RANGE)  # RTR is not supported
+            if role == "valve" and index == cia.OD_LOCAL:
+                if self.copts.valve_local == "fixed":
+                    raise SdoAbortedError(ABORT_LOCAL_CONTROL)  # a local switch holds it
+                self.local = bool(int.from_bytes(data[:1], "little", signed=True))
+            if index == cia.OD_CONSUMER_HEARTBEAT and subindex:
+                self._consume(self.dev[role], subindex, int.from_bytes(data[:4], "little"))
+            if (index, subindex) == (cia.OD_ERROR_BEHAVIOUR, 1):
+                self.dev[role].behaviour = data[0]
             if index == cia.OD_HEARTBEAT_PRODUCER:  # cached: read every heartbeat
                 self.dev[role].hb_ms = int.from_bytes(data[:2], "little")
                 self._update_heartbeat_period()
@@ -314,8 +340,8 @@ class CanopenEmulator(CanEmulator):
                 ms = int.from_bytes(data[:2], "little")
                 self.rx_timeout = ms / 1000.0 if ms else math.inf
                 self.last_setpoint_t = self.clock()
-            if role == "valve" and index == cia.OD_CONTROL_WORD:  # by SDO: at once
-                self._advance(self.clock())
+            if role == "valve" and index == cia.OD_CONTROL_WORD and not self.local:
+                self._advance(self.clock())  # by SDO: at once
                 self._apply_control_word(int.from_bytes(data[:2], "little"), self.clock())
                 self.u_applied = self._valve_input()
 
@@ -334,6 +360,8 @@ class CanopenEmulator(CanEmulator):
             self._on_setpoint(msg, now)
         elif aid == cia.COB_NMT and len(msg.data) == 2:
             self._on_nmt(msg.data[0], msg.data[1], now)
+        elif aid in self._watched:
+            self._heartbeat_seen(aid - cia.COB_HEARTBEAT, self._on_wire(msg, now))
         elif aid in self._sdo_ids:
             self.count["sdo"] += 1
             d = self._sdo_ids[aid]
@@ -352,6 +380,7 @@ class CanopenEmulator(CanEmulator):
 
     def _reboot(self, d: Device, now: float) -> None:
         d.reset(communication_only=False)
+        self._consume(d, 0, 0)
         if d is self.valve:
             self._valve_reset()
         self._send(can.Message(arbitration_id=cia.COB_HEARTBEAT + d.id,
@@ -373,14 +402,11 @@ class CanopenEmulator(CanEmulator):
                     self.rx_timeout = ms / 1000.0 if ms else math.inf
                     self.armed = False  # the deadline runs from the first RPDO
             elif cmd in (cia.NMT_STOP, cia.NMT_PRE_OPERATIONAL):
-                # PDOs stop, and with them the RPDO deadline; the device state machine
-                # is the application's and stays as it is (CiA 301 leaves it alone)
-                d.nmt = cia.HB_STOPPED if cmd == cia.NMT_STOP else cia.HB_PRE_OPERATIONAL
-                d.next_timer = math.inf
-                if d is self.valve:
-                    self.armed, self.cw_pending = False, None
+                self._nmt_state(d, cia.HB_STOPPED if cmd == cia.NMT_STOP
+                                else cia.HB_PRE_OPERATIONAL)
             elif cmd in (cia.NMT_RESET_NODE, cia.NMT_RESET_COMMUNICATION):
                 d.reset(cmd == cia.NMT_RESET_COMMUNICATION)
+                self._consume(d, 0, 0)  # 0x1016 back to the EDS default: watches nothing
                 if d is self.valve:
                     self.armed, self.cw_pending = False, None
                     self.rx_timeout = math.inf
@@ -390,6 +416,51 @@ class CanopenEmulator(CanEmulator):
                                        data=bytes([cia.HB_BOOTUP]), is_extended_id=False),
                            now - self.t_start)
         self._update_heartbeat_period()
+
+    # ------------------------------------------------------------------ consumer heartbeat
+    def _consume(self, d: Device, sub: int, value: int) -> None:
+        node, ms = value >> 16 & 0x7F, value & 0xFFFF
+        if ms and node:
+            d.consumer[sub] = (node, ms / 1000.0)
+        else:
+            d.consumer.pop(sub, None)
+        d.watch_t = {n: t for n, t in d.watch_t.items()
+                     if any(n == c[0] for c in d.consumer.values())}
+        self._watched = {cia.COB_HEARTBEAT + c[0] for dv in self.dev.values()
+                         for c in dv.consumer.values()}
+
+    def _heartbeat_seen(self, node: int, t: float) -> None:
+        for d in self.dev.values():
+            if any(node == c[0] for c in d.consumer.values()):
+                d.watch_t[node] = t  # monitoring runs from the first one
+
+    def _check_heartbeats(self, now: float) -> None:
+        """A watched heartbeat silent for its consumer time: a heartbeat event (CiA 301):
+        EMCY 0x8130, the error behaviour 0x1029:01, the valve's fault reaction. Watching
+        resumes at the next heartbeat."""
+        for d in self.dev.values():
+            for node, limit in d.consumer.values():
+                t = d.watch_t.get(node)
+                if t is None or now - t <= limit:
+                    continue
+                del d.watch_t[node]
+                self.heartbeat_lost.append(f"{d.role}@{now - self.t_start:.3f} (node "
+                                           f"{node} silent {1e3 * (now - t):.0f} ms)")
+                if d is self.valve and not cia.valve_faulted(self.sw):
+                    self._valve_fault(cia.EMCY_HEARTBEAT, 0x11, now)
+                elif d is not self.valve:
+                    self._emcy(cia.EMCY_HEARTBEAT, 0x11, now, d)
+                if d.nmt == cia.HB_OPERATIONAL and d.behaviour in (0, 2):
+                    self._nmt_state(d, cia.HB_PRE_OPERATIONAL if d.behaviour == 0
+                                    else cia.HB_STOPPED)
+
+    def _nmt_state(self, d: Device, state: int) -> None:
+        """Pre-operational or stopped: PDOs stop, and with them the RPDO deadline; the
+        device state machine is the application's and stays as it is (CiA 301)."""
+        d.nmt = state
+        d.next_timer = math.inf
+        if d is self.valve:
+            self.armed, self.cw_pending = False, None
 
     def _valve_reset(self) -> None:
         self._set_state(cia.SW_INIT)
@@ -438,7 +509,8 @@ class CanopenEmulator(CanEmulator):
         self.count["rpdo_applied_at_receipt"] += 1  # asynchronous RPDO (254/255)
         self._advance(now)
         self.sp = v[sp_i]
-        self._apply_control_word(v[cw_i], now)
+        if not self.local:
+            self._apply_control_word(v[cw_i], now)
         self.u_applied = self._valve_input()
 
     def _apply_control_word(self, cw: int, now: float) -> None:
@@ -486,10 +558,12 @@ class CanopenEmulator(CanEmulator):
         self.count["valve_faults"] += 1
         self._emcy(code, register, now)
 
-    def _emcy(self, code: int, register: int, now: float) -> None:
+    def _emcy(self, code: int, register: int, now: float, d: Device | None = None) -> None:
+        d = d or self.valve
         self.count["emcy_tx"] += 1
-        self.emcy_log.append(f"0x{code:04X}@{now - self.t_start:.3f}")
-        self._send(can.Message(arbitration_id=cia.COB_EMCY + self.valve.id,
+        if d is self.valve:
+            self.emcy_log.append(f"0x{code:04X}@{now - self.t_start:.3f}")
+        self._send(can.Message(arbitration_id=cia.COB_EMCY + d.id,
                                data=struct.pack("<HB5x", code, register), is_extended_id=False),
                    now - self.t_start)
 
@@ -498,6 +572,8 @@ class CanopenEmulator(CanEmulator):
         loop calls it on every SYNC and when idle, so the TPDO timers run here too."""
         if self.persona.timer_ms:
             self._timer_tpdos(now)
+        if self._watched:
+            self._check_heartbeats(now)
         if (not self.armed or self.failsafe or cia.valve_faulted(self.sw)
                 or self.valve.nmt != cia.HB_OPERATIONAL):
             return
@@ -534,7 +610,7 @@ class CanopenEmulator(CanEmulator):
         self._x_last = x
         raw_x = self._position_raw(x)
         values: dict[Any, float | int] = {  # (index, sub) or (index, sub, role)
-            (cia.OD_STATUS_WORD, 0): self.sw,
+            (cia.OD_STATUS_WORD, 0): self.sw | (cia.SW_LOCAL if self.local else 0),
             (cia.OD_SPOOL_ACTUAL, 1): round(self.u_applied / self.u_full_scale
                                             * cia.SPOOL_FULL_SCALE),
             (cia.OD_POSITION_VALUE, 0): raw_x,
@@ -583,7 +659,8 @@ class CanopenEmulator(CanEmulator):
         # from it on (CiA 301: "actuated at the next SYNC")
         if self.cw_pending is not None:
             self.sp = self.sp_pending
-            self._apply_control_word(self.cw_pending, now)
+            if not self.local:  # in local mode the control word is not the bus'
+                self._apply_control_word(self.cw_pending, now)
             self.cw_pending = None
         self.u_applied = self._valve_input()
 
@@ -608,4 +685,6 @@ class CanopenEmulator(CanEmulator):
         d["state_log"] = self.state_log
         d["rpdo_sync"] = self.valve.rpdo_sync
         d["sync_lag_max_ms"] = round(self.sync_lag_max * 1e3, 3)
+        d["heartbeat_lost"] = self.heartbeat_lost[-32:]
+        d["local"] = self.local
         return d

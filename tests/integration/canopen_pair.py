@@ -23,7 +23,7 @@ _channels = itertools.count()
 def config(channel: str, **options: Any) -> Config:
     opts = {"interface": "virtual", "channel": channel, "response_timeout_s": 0.02,
             "heartbeat_timeout_s": 2.0, "rpdo_timeout_ms": 2000, "bootup_timeout_s": 2.0,
-            "sdo_timeout_s": 1.0, **options}
+            "sdo_timeout_s": 1.0, "consumer_heartbeat_ms": 2000, **options}
     return config_from_dict({"rig": {"backend": "canopen", "options": opts},
                              "loop": {"rate_hz": 100.0}}, "test")
 

@@ -102,7 +102,7 @@ def crash(p: Pair) -> None:
 
 
 def test_crash_leaves_the_valve_to_its_deadline_and_a_restart_clears_it(pair_factory):
-    p = opened(pair_factory)
+    p = opened(pair_factory, {"consumer_heartbeat_ms": 0})  # the deadline alone
     active(p)
     crash(p)
     past_deadline(p)
@@ -121,7 +121,7 @@ def test_crash_leaves_the_valve_to_its_deadline_and_a_restart_clears_it(pair_fac
 
 
 def test_crash_while_inactive_leaves_the_valve_disabled(pair_factory):
-    p = opened(pair_factory)
+    p = opened(pair_factory, {"consumer_heartbeat_ms": 0})  # the valve does not watch us
     assert not p.periods(10)
     crash(p)
     past_deadline(p)  # no deadline while inactive: nothing to latch
@@ -244,3 +244,109 @@ def test_a_stale_period_repeats_the_last_sample_with_its_time(pair_factory):
     p.rig._drain()  # what they sent before
     m = p.rig.read()
     assert not m.fresh and m.t == t and m.x == x
+
+
+# ---------------------------------------------------------------- our heartbeat watched
+WATCH_MS = 500  # consumer heartbeat time: far above a descheduled test thread
+
+
+def until_heartbeat_lost(p: Pair, seconds: float = 10.0) -> dict[str, Any]:
+    """The emulator's stats once a device has taken our heartbeat for lost (its thread
+    checks when it gets the CPU: the time is in the event, not under test here)."""
+    deadline = time.monotonic() + seconds
+    while not (st := p.emu.stats())["heartbeat_lost"] and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return st
+
+
+def silent_ms(event: str) -> float:
+    return float(event.split("silent ")[1].split(" ms")[0])
+
+
+def test_bringup_sets_the_heartbeat_watch_where_devices_have_it(pair_factory):
+    p = opened(pair_factory, {"consumer_heartbeat_ms": WATCH_MS, "error_behaviour": "stopped"})
+    found = "; ".join(p.rig.axis.found)
+    assert f"valve node 2: watches this master's heartbeat ({WATCH_MS} ms, 0x1016:01), " \
+        "then stopped" in found, found
+    # the sensors' EDS have no 0x1016: said, not a failure
+    assert "position node 3: no consumer heartbeat 0x1016" in found, found
+    assert "pressure node 4: no consumer heartbeat 0x1016" in found, found
+    assert p.emu.valve.consumer == {1: (1, WATCH_MS / 1000)}  # what the valve holds
+    assert p.emu.valve.behaviour == cia.ERROR_BEHAVIOUR["stopped"]
+    assert p.rig.axis.watch == {"valve": 1}
+
+
+def test_a_device_without_0x1016_fails_when_the_config_demands_it(pair_factory):
+    p = pair_factory(options={"consumer_heartbeat_required": ["valve", "position"]})
+    with pytest.raises(RigError) as e:
+        p.rig.open()
+    assert e.value.code == "heartbeat_consumer"
+    assert "position node 3: no consumer heartbeat 0x1016" in e.value.message
+
+
+def test_clean_stop_ends_the_watch_and_leaves_the_valve_disabled(pair_factory):
+    p = opened(pair_factory, {"consumer_heartbeat_ms": WATCH_MS})
+    active(p)
+    p.rig.close()
+    time.sleep(2 * WATCH_MS / 1000)  # our heartbeat has ended: a watching valve faults
+    st = p.emu.stats()
+    assert st["heartbeat_lost"] == [] and p.emu.valve.consumer == {}
+    assert "valve consumer heartbeat off" in p.rig.stats()["stop"]["steps"]
+    assert st["valve_state"] == "DISABLED"
+    assert_never_faulted(p)
+
+
+@pytest.mark.parametrize("behaviour", ["pre-operational", "stopped"])
+def test_crash_while_active_the_valve_reacts_to_our_lost_heartbeat(pair_factory, behaviour):
+    """No RPDO deadline: only the heartbeat watch sees the crash."""
+    p = opened(pair_factory, {"rpdo_timeout_ms": 0, "consumer_heartbeat_ms": WATCH_MS,
+                              "error_behaviour": behaviour})
+    active(p)
+    crash(p)
+    st = until_heartbeat_lost(p)
+    assert st["heartbeat_lost"], st
+    assert silent_ms(st["heartbeat_lost"][0]) > WATCH_MS  # its consumer time, not earlier
+    assert st["valve_state"] == "FAULT_DISABLED", st["state_log"]
+    assert st["emcy_log"][0].startswith("0x8130"), st["emcy_log"]  # heartbeat, no 0x8250
+    assert st["nmt"]["valve"] == behaviour  # its error behaviour 0x1029:01
+    assert st["nmt"]["position"] == "operational"  # no 0x1016: nothing to react to
+    # restart: the fault is a communication error, cleared by default, and said
+    p.rig = CanopenRig.from_config(p.cfg)
+    p.rig.open()
+    found = "; ".join(p.rig.axis.found)
+    assert "found in FAULT_DISABLED" in found and "0x8130 heartbeat" in found, found
+    assert not p.periods(10)
+    assert p.rig.stats()["conditions"] == []
+    active(p)
+
+
+def test_crash_while_inactive_the_watching_valve_faults_disabled(pair_factory):
+    p = opened(pair_factory, {"consumer_heartbeat_ms": WATCH_MS})
+    assert not p.periods(10)
+    crash(p)
+    st = until_heartbeat_lost(p)
+    assert st["valve_state"] == "FAULT_DISABLED", st["state_log"]  # spool at fail-safe
+    assert st["emcy_log"] and st["emcy_log"][0].startswith("0x8130"), st
+
+
+# ---------------------------------------------------------------- local mode 0x604F
+def test_a_valve_in_local_mode_is_given_to_the_bus_where_it_allows(pair_factory):
+    p = opened(pair_factory, valve_local="selectable")
+    found = "; ".join(p.rig.axis.found)
+    assert "valve node 2: was in local mode (0x604F): set to bus" in found, found
+    assert p.emu.local is False
+    assert not p.periods(5)
+    active(p)
+
+
+def test_a_valve_held_in_local_mode_is_refused_and_left_alone(pair_factory):
+    p = pair_factory(valve_local="fixed")
+    with pytest.raises(RigError) as e:
+        p.rig.open()
+    assert e.value.code == "valve_local", e.value
+    msg = e.value.message
+    assert "valve node 2: valve in local mode (status word 0x0018 bit 4" in msg, msg
+    assert "0x08000021" in msg and "local control" in msg, msg
+    st = p.emu.stats()
+    assert st["local"] is True and st["valve_state"] == "INIT", st  # nothing sent to it
+    assert set(st["nmt"].values()) == {"pre-operational"}  # never started

@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
             from ehss_rt.apps.emulator_canopen import make_canopen_emulator, where
 
             for flag in ("wrong_identity", "refuse_mapping", "valve_fault_after_s",
-                         "initial_valve_state", "personality"):
+                         "initial_valve_state", "valve_local", "personality"):
                 if getattr(args, flag, None) is not None:
                     overrides[flag] = getattr(args, flag)
             emu: CanEmulator = make_canopen_emulator(config, overrides)

@@ -42,8 +42,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--initial-valve-state", choices=["INIT", "FAULT_DISABLED", "FAULT_HOLD",
                                                      "ACTIVE"],
                    help="canopen: the valve's state at power on (as a previous master left it)")
+    g.add_argument("--valve-local", choices=["off", "selectable", "fixed"],
+                   help="canopen: the valve in local mode at power on (0x604F = 1); "
+                   "selectable: the bus may take control, fixed: a local switch holds it")
     p.add_argument("--personality", default=None,
                    help="canopen: vendor behaviours, comma-separated: reference, fault-hold, "
                    "fixed-mapping, timer-sync, timer-fixed, position-2um, pressure-2dec, "
-                   "no-rtr (docs/canopen.md)")
+                   "no-rtr, position-6020, pressure-1ch (docs/canopen.md)")
     p.set_defaults(func=runner("ehss_rt.apps.emulator", "run"))
