@@ -423,10 +423,13 @@ class CanopenRig(Rig):
                 self._reject("length")
             elif not this_period:
                 bit = _BIT[role]
-                if bit & self._timer_bits:
+                if bit & self._timer_bits and not self._outstanding & bit:
                     self.count["timer_frames"] += 1  # sent on its timer between SYNCs
                 else:
-                    self.count["late"] += 1  # answer to an earlier SYNC
+                    # the answer to an earlier SYNC; from a device that also sends on its
+                    # timer, the first frame after a missed answer (the two look alike:
+                    # either way the frame missing in that period was not lost)
+                    self.count["late"] += 1
                 self._outstanding &= ~bit
             else:
                 self._tpdo(role, unpack(data))

@@ -350,3 +350,23 @@ def test_a_valve_held_in_local_mode_is_refused_and_left_alone(pair_factory):
     st = p.emu.stats()
     assert st["local"] is True and st["valve_state"] == "INIT", st  # nothing sent to it
     assert set(st["nmt"].values()) == {"pre-operational"}  # never started
+
+
+def test_a_late_answer_of_a_timer_device_is_late_not_lost(pair_factory):
+    """Every SYNC answer 30 ms late (after the 5 ms window) while the position
+    transducer also sends on its 10 ms timer: each period's missing frames come later,
+    the timer device's too (the first of its frames after a missed answer), so none
+    counts as lost (frames_missing - late) in the bench. (The emulator delays by
+    sleeping after the SYNC, so no timer frame falls in a window either.)"""
+    p = opened(pair_factory, {"response_timeout_s": 0.005}, personality="timer-fixed",
+               faults={"delay_s": 0.03})
+    assert p.rig.axis.timer_roles == {"position"}
+    for _ in range(16):
+        p.rig.read()  # drains the frames of the period before, then waits 5 ms
+        p.rig.write(p.cmd)
+        time.sleep(0.1)  # the late answers (and timer frames) are in before the next
+    c = p.rig.count
+    assert c["stale_periods"] == 16 and c["frames_missing"] == 3 * 16, c  # all three
+    outstanding = bin(p.rig._outstanding).count("1")  # the last period's, not drained
+    assert c["frames_missing"] - c["late"] == outstanding, c
+    assert c["timer_frames"] > 0, c
