@@ -357,7 +357,8 @@ def test_a_late_answer_of_a_timer_device_is_late_not_lost(pair_factory):
     transducer also sends on its 10 ms timer: each period's missing frames come later,
     the timer device's too (the first of its frames after a missed answer), so none
     counts as lost (frames_missing - late) in the bench. (The emulator delays by
-    sleeping after the SYNC, so no timer frame falls in a window either.)"""
+    sleeping after the SYNC: a timer frame falls in a window only when it was due at
+    the SYNC, so the position's answer is missing in most periods.)"""
     p = opened(pair_factory, {"response_timeout_s": 0.005}, personality="timer-fixed",
                faults={"delay_s": 0.03})
     assert p.rig.axis.timer_roles == {"position"}
@@ -366,7 +367,7 @@ def test_a_late_answer_of_a_timer_device_is_late_not_lost(pair_factory):
         p.rig.write(p.cmd)
         time.sleep(0.1)  # the late answers (and timer frames) are in before the next
     c = p.rig.count
-    assert c["stale_periods"] == 16 and c["frames_missing"] == 3 * 16, c  # all three
+    assert c["stale_periods"] == 16 and c["frames_missing"] > 2 * 16, c  # position too
     outstanding = bin(p.rig._outstanding).count("1")  # the last period's, not drained
     assert c["frames_missing"] - c["late"] == outstanding, c
     assert c["timer_frames"] > 0, c
