@@ -131,6 +131,7 @@ class CanopenRig(Rig):
         self._rejects: deque[int] = deque(maxlen=self.opts.reject_limit)
         self._outstanding = 0  # roles whose answer to the last SYNC has not come
         self._ambiguous = 0  # roles whose frame this period may answer the last SYNC
+        self._closing = 0  # at close: the roles whose answer to the last period is due
         self._t_sync = 0.0
         self.warnings: dict[str, str] = {}  # EMCY warnings (error register 0) per role
         self.cond = Conditions()
@@ -238,6 +239,8 @@ class CanopenRig(Rig):
         device applies it only then) until the status word says DISABLED, a fault state
         (the valve's own), or dsm_timeout_s."""
         assert self.axis is not None and self.bus is not None
+        # the last period's missing answers that come now are late, not lost
+        self._ambiguous = self._closing = self._outstanding
         deadline = time.perf_counter() + self.opts.dsm_timeout_s
         while time.perf_counter() < deadline:
             self._own_heartbeat(time.perf_counter())  # devices watch it until shut_down
@@ -445,6 +448,15 @@ class CanopenRig(Rig):
 
     def _tpdo(self, role: str, v: tuple[Any, ...]) -> None:
         bit = _BIT[role]
+        if bit & (self._timer_bits | self._closing) & self._ambiguous and not self._got & bit:
+            # after a missed answer, from a device that also sends on its timer: this
+            # frame (its late answer or a timer frame) shows it there, and its next SYNC
+            # answer comes in this window too and is kept, so nothing else counts it;
+            # or the last period's answer, come while closing
+            self.count["late"] += 1
+            if self._closing:
+                self._closing &= ~bit
+                self._ambiguous &= ~bit
         if self._got & bit:
             if bit & self._timer_bits:  # a timer frame as well: the newest is kept
                 self.count["timer_frames"] += 1

@@ -50,6 +50,26 @@ def personality_layout(opts: dict[str, Any], personality: str) -> None:
         nodes.setdefault(role, {"node_id": ids[role]})["eds"] = eds
 
 
+def _run_facts(i: int, run: dict[str, Any]) -> dict[str, Any]:
+    """What a run with a latched fault says about its cause: the fault, and how late the
+    loop and the devices' answers were (a scheduler stall shows as both)."""
+    h = run["health"]
+    rig = h["rig"]
+    lp = h.get("loop", {})
+    return {
+        "run": i,  # 0: the tracking run, then the restarts
+        "counts": h.get("fault_counts", {}),
+        "last_fault": h.get("last_fault"),
+        "loop_lateness_max_us": lp.get("lateness_us", {}).get("max"),
+        "overruns": h.get("overruns"),
+        "stale_periods": rig.get("stale_periods"),
+        "frames_missing": rig.get("frames_missing"),
+        "late": rig.get("late"),
+        "tpdo_arrival_max_us": (rig.get("tpdo_arrival_us") or {}).get("max"),
+        "valve_stop_state": rig.get("stop", {}).get("valve_state"),
+    }
+
+
 def canopen_lifecycle(final: dict[str, Any], restarts: list[dict[str, Any]],
                       emu: dict[str, Any]) -> dict[str, Any]:
     """What the valve went through across the run and the restarts (the emulator's own
@@ -58,19 +78,28 @@ def canopen_lifecycle(final: dict[str, Any], restarts: list[dict[str, Any]],
     clean = [r for r in runs if r["health"]["faults"] == 0
              and r["health"]["rig"].get("stop", {}).get("valve_state") == "DISABLED"]
     rig = final["health"]["rig"]
+    # lost = missing at its deadline and never turned up later (per run: each is its own
+    # process)
+    lost = [max(0, r["health"]["rig"]["frames_missing"] - r["health"]["rig"]["late"])
+            for r in runs]
     return {
         "personality": emu.get("personality"),
         "tpdo_arrival_us": rig.get("tpdo_arrival_us"),
         "ambiguous_periods": rig.get("ambiguous_periods"),
+        "timer_frames": rig.get("timer_frames"),
         "velocity_trips": final["health"].get("fault_counts", {}).get("velocity", 0),
         "lifecycle": {
             "runs": len(runs),
             "clean_stop_and_start": len(clean),  # 0 faults, stopped DISABLED, no reset
-            "faults": [{"counts": r["health"].get("fault_counts", {}),
-                        "first": r["health"].get("first_fault") or r["status"].get("fault")}
-                       for r in runs if r["health"]["faults"]],
+            "frames_lost_all_runs": sum(lost),
+            "velocity_trips_all_runs": sum(r["health"].get("fault_counts", {})
+                                           .get("velocity", 0) for r in runs),
+            "unclean": [_run_facts(i, r) for i, r in enumerate(runs)
+                        if r["health"]["faults"] or r not in clean],
             "valve_faults": emu.get("valve_faults"),
             "valve_emcy": emu.get("emcy_log"),
+            "heartbeat_lost": emu.get("heartbeat_lost"),
+            "emulator_sync_lag_max_ms": emu.get("sync_lag_max_ms"),
             "valve_final_state": emu.get("valve_state"),
             "valve_states_seen": sorted(set(emu.get("state_log", []))),
         },
