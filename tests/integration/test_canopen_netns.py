@@ -5,6 +5,11 @@ service walks the valve to ACTIVE and tracks)."""
 
 from __future__ import annotations
 
+import json
+import signal
+import subprocess
+import time
+import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -14,6 +19,8 @@ import tomli_w
 from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
 from ehss_drivers.options import UDP_MULTICAST_GROUP
 from test_can_netns import RATE, run_pair
+
+from ehss_rt.procs import EHSS_RT
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
 
@@ -29,11 +36,12 @@ def _netns() -> Iterator[PrivateNetns]:
 
 def write_config(tmp_path: Path, **emulator: Any) -> Path:
     # function across processes, not timing: on a loaded 2-core host either process can
-    # be descheduled for tens of ms, so the freshness limit is 100 ms (20 periods)
+    # be descheduled for tens of ms, so the freshness limit is 100 ms (20 periods), the
+    # valve's watch on our heartbeat 1 s
     data = {
         "rig": {"backend": "canopen",
                 "options": {"interface": "udp_multicast", "channel": UDP_MULTICAST_GROUP,
-                            "rpdo_timeout_ms": 500,
+                            "rpdo_timeout_ms": 500, "consumer_heartbeat_ms": 1000,
                             "heartbeat_timeout_s": 1.0, "emulator": emulator}},
         "loop": {"rate_hz": RATE},
         "supervisor": {"max_stale_periods": 20},
@@ -74,3 +82,64 @@ def test_valve_fault_and_emcy_fault_the_loop(netns: PrivateNetns, tmp_path: Path
     assert {"emcy_valve", "valve_fault"} <= set(rig["conditions"]), rig["conditions"]
     assert rig["valve_state"] == "FAULT_DISABLED" and rig["emcy_rx"] >= 1
     assert final["status"]["u"] == 0.0
+
+
+WATCH_MS = 500  # the valve's consumer heartbeat time for our heartbeat (0x1016)
+
+
+@pytest.mark.parametrize("personality,fault_state", [("reference", "FAULT_DISABLED"),
+                                                     ("fault-hold", "FAULT_HOLD")])
+def test_a_killed_service_leaves_the_valve_to_its_heartbeat_watch(
+        netns: PrivateNetns, tmp_path: Path, personality: str, fault_state: str) -> None:
+    """SIGKILL of `serve` while ACTIVE: no final control word, no NMT, our heartbeat just
+    stops. The valve's RPDO deadline is 20 s here, so only its heartbeat watch sees the
+    crash: EMCY 0x8130, its fault reaction, NMT pre-operational (0x1029). The next start
+    clears it without a reset (a communication error) and says what it found."""
+    cfg = write_config(tmp_path, personality=personality)
+    data = tomllib.loads(cfg.read_text())
+    data["rig"]["options"].update(rpdo_timeout_ms=20000, consumer_heartbeat_ms=WATCH_MS)
+    cfg.write_text(tomli_w.dumps(data))
+    emu = subprocess.Popen(netns.cmd([*EHSS_RT, "rig-emulator", "--config", str(cfg),
+                                      "--stats"]),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    serve = [*EHSS_RT, "serve", "--config", str(cfg), "--activate", "--json", "--no-channel"]
+    try:
+        time.sleep(0.5)
+        svc = subprocess.Popen(netns.cmd([*serve, "--duration", "60"]),
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert svc.stderr is not None
+        lines = []
+        for line in svc.stderr:  # until the axis is active (or serve ends: then it fails)
+            lines.append(line)
+            if "active, tracking" in line:
+                break
+        assert "active, tracking" in lines[-1], "".join(lines)[-2000:]
+        time.sleep(0.5)  # tracking, the RPDOs and our heartbeat flowing
+        svc.send_signal(signal.SIGKILL)
+        svc.wait(10)
+        # far past the consumer time, far from the 20 s deadline: only the watch reacts
+        time.sleep(5.0)
+        again = subprocess.run(netns.cmd([*serve, "--duration", "2"]), capture_output=True,
+                               text=True, timeout=90)
+        assert again.returncode == 0, again.stderr[-2000:]
+        time.sleep(0.5)
+    finally:
+        if emu.poll() is None:
+            emu.terminate()
+        out, _ = emu.communicate(timeout=10)
+    stats = json.loads(out.strip().splitlines()[-1])
+    lost = stats["heartbeat_lost"]
+    assert len(lost) == 1 and lost[0].startswith("valve@"), stats
+    silent = float(lost[0].split("silent ")[1].split(" ms")[0])
+    assert silent > WATCH_MS, lost  # its consumer time, never earlier
+    assert stats["emcy_log"][0].startswith("0x8130"), stats["emcy_log"]  # not 0x8250
+    assert fault_state in stats["state_log"], stats["state_log"]
+    # the restart: found and cleared the fault, walked to ACTIVE, stopped cleanly
+    final = json.loads(again.stdout.strip().splitlines()[-1])
+    rig = final["health"]["rig"]
+    found = "; ".join(rig["bringup"])
+    assert f"found in {fault_state}" in found and "0x8130 heartbeat" in found, found
+    assert "ACTIVE" in stats["state_log"][stats["state_log"].index(fault_state):]
+    assert rig["stop"]["valve_state"] == "DISABLED", rig["stop"]
+    assert "valve consumer heartbeat off" in rig["stop"]["steps"], rig["stop"]
+    assert stats["valve_state"] == "DISABLED"

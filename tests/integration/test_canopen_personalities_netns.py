@@ -42,9 +42,9 @@ def _netns() -> Iterator[PrivateNetns]:
 def write_config(tmp_path: Path, personality: str) -> Path:
     # function across processes, not timing: on a loaded 2-core host either process can
     # be descheduled for tens of ms, so the freshness limit is 100 ms (20 periods) and the
-    # valve's RPDO deadline 500 ms
+    # valve's RPDO deadline 500 ms, its watch on our heartbeat 1 s
     opts: dict[str, Any] = {"interface": "udp_multicast", "channel": UDP_MULTICAST_GROUP,
-                            "rpdo_timeout_ms": 500,
+                            "rpdo_timeout_ms": 500, "consumer_heartbeat_ms": 1000,
                             "heartbeat_timeout_s": 1.0}
     personality_layout(opts, personality)
     data = {
