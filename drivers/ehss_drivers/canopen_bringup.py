@@ -197,7 +197,7 @@ class _Config:
             if got != behaviour:
                 raise RigError("heartbeat_consumer", f"{n.where()}: 0x1029:01 reads {got} "
                                f"after writing {behaviour} ({what}); valve left disabled")
-            how = opts.error_behaviour
+            how: str = opts.error_behaviour
         else:
             how = "its own error behaviour (no 0x1029)"
         self.found.append(f"{n.where()}: watches this master's heartbeat ({ms} ms, "
