@@ -134,10 +134,11 @@ class CanopenRigOptions(BusOptions):
     heartbeat_producer_ms: int = Field(100, ge=0, le=65535, description="0x1017 written to all")
     own_heartbeat_s: float = Field(0.1, gt=0, description="this master's heartbeat period [s]")
     consumer_heartbeat_ms: int = Field(
-        300, ge=0, le=65535, description="0x1016:01 written to every node that has it: the "
+        500, ge=0, le=65535, description="0x1016:01 written to every node that has it: the "
         "device watches this master's heartbeat and, when it stops for this long (a crash "
         "of the service), takes its error behaviour 0x1029 and, the valve, its fault "
-        "reaction; 0 = not watched. Must exceed own_heartbeat_s"
+        "reaction; 0 = not watched. Must exceed own_heartbeat_s; the default is the "
+        "service's own heartbeat_timeout_s default: the devices judge us as we judge them"
     )
     error_behaviour: Literal["pre-operational", "no-change", "stopped"] = Field(
         "pre-operational", description="0x1029:01 (communication error, e.g. our heartbeat "
