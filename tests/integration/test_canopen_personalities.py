@@ -142,3 +142,19 @@ def test_one_channel_nodes_remapped_to_integer16(pair_factory):
     assert p.rig.axis.pressure_keys[1] == ("pressure2", (cia.OD_AI_PV_INT16, 1))
     assert any("pressure2 node 5: TPDO1 re-mapped" in f for f in p.rig.axis.found)
     track(p)
+
+
+def test_every_personality_is_tested_and_named_by_the_emulators_help():
+    import argparse
+
+    from ehss_sim.canopen_personality import PERSONALITIES
+
+    from ehss_rt.cli import emulator
+
+    assert set(CASES) == set(PERSONALITIES)
+    parser = argparse.ArgumentParser()
+    emulator.add_parser(parser.add_subparsers())
+    sub = parser._subparsers._group_actions[0].choices["rig-emulator"]  # type: ignore[union-attr]
+    text = " ".join(sub.format_help().split())
+    missing = [n for n in PERSONALITIES if n not in text]
+    assert not missing, f"`ehss-rt rig-emulator --help` does not name {missing}"
