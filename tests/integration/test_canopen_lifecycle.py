@@ -371,3 +371,14 @@ def test_a_late_answer_of_a_timer_device_is_late_not_lost(pair_factory):
     outstanding = bin(p.rig._outstanding).count("1")  # the last period's, not drained
     assert c["frames_missing"] - c["late"] == outstanding, c
     assert c["timer_frames"] > 0, c
+
+
+def test_the_watch_must_outlast_our_heartbeat_period():
+    from ehss_drivers.canopen_options import parse_canopen_options
+
+    from ehss_rt.config import ConfigError
+
+    assert parse_canopen_options({}).consumer_heartbeat_ms == 500
+    with pytest.raises(ConfigError) as e:
+        parse_canopen_options({"consumer_heartbeat_ms": 100, "own_heartbeat_s": 0.1})
+    assert "must exceed this master's heartbeat period" in str(e.value)
