@@ -222,25 +222,52 @@ class CanopenRig(Rig):
         self._reset_edge = 0
         if self.axis is not None:
             try:
-                # the deadline off first, while our RPDOs still come: what follows (the
-                # SDO session) may take longer than the deadline on a loaded machine
+                # the last period's missing answers that come now are late, not lost
+                self._ambiguous = self._closing = self._outstanding
+                # the heartbeat watch off first, while our heartbeat is fresh: what
+                # follows (the SDO session) can be descheduled for longer than the watch
+                # on a loaded machine; then the deadline, while our RPDOs still come
+                watch = self._watch_off()
                 self._arm_deadline(0)
                 self._final_control_word()
-                self._send(self._hb)  # the devices watching it stop doing so next
                 self.stop_report = shut_down(bus, self.opts, self.axis)
+                self.stop_report["steps"][:0] = watch
             except Exception as exc:  # closing must not raise
                 self.stop_report = {"error": f"{type(exc).__name__}: {exc}",
                                     "valve_state": self.valve_state}
         with contextlib.suppress(Exception):
             bus.shutdown()
 
+    def _watch_off(self) -> list[str]:
+        """0x1016:n = 0 on each device watching our heartbeat, by SDO from here (one
+        expedited download each, its answer awaited): the first thing a stop does."""
+        assert self.axis is not None and self.bus is not None
+        steps = []
+        for role, sub in self.axis.watch.items():
+            self._own_heartbeat(time.perf_counter())
+            nid = self.axis.node_ids[role]
+            mux = bytes([0x16, 0x10, sub])
+            self._send(can.Message(arbitration_id=cia.COB_SDO_RX + nid, is_extended_id=False,
+                                   data=bytes([0x23, *mux, 0, 0, 0, 0])))
+            answer = "no answer"
+            end = time.perf_counter() + self.opts.sdo_timeout_s
+            while (left := end - time.perf_counter()) > 0:
+                msg = self.bus.recv(left)
+                if msg is None:
+                    continue
+                if msg.arbitration_id == cia.COB_SDO_TX + nid and msg.data[1:4] == mux:
+                    answer = "" if msg.data[0] == 0x60 else "SDO abort " + abort_text(
+                        int.from_bytes(msg.data[4:8], "little"))
+                    break
+                self._handle(msg, True)
+            steps.append(f"{role} consumer heartbeat off" + (f": {answer}" if answer else ""))
+        return steps
+
     def _final_control_word(self) -> None:
         """RPDO DISABLED (and a SYNC after it when the RPDO is synchronous: a CiA 301
         device applies it only then) until the status word says DISABLED, a fault state
         (the valve's own), or dsm_timeout_s."""
         assert self.axis is not None and self.bus is not None
-        # the last period's missing answers that come now are late, not lost
-        self._ambiguous = self._closing = self._outstanding
         deadline = time.perf_counter() + self.opts.dsm_timeout_s
         while time.perf_counter() < deadline:
             self._own_heartbeat(time.perf_counter())  # devices watch it until shut_down

@@ -1,10 +1,10 @@
 """The stop sequence's SDO part (after the cyclic path has had the valve confirm its final
 control word, see CanopenRig._close_io), in this order:
 
-1. every device that watches our heartbeat (0x1016) stops watching it (sub written 0),
-   valve first: our heartbeat ends with this process, deliberately, and a device that
-   still watched it would take that for a crash (its error behaviour, the valve's fault
-   reaction);
+1. every device that watches our heartbeat (0x1016) stops watching it (sub written 0;
+   the cyclic path did so first thing, this confirms it): our heartbeat ends with this
+   process, deliberately, and a device that still watched it would take that for a crash
+   (its error behaviour, the valve's fault reaction);
 2. the valve's RPDO deadline off (0x1400:05 = 0; the cyclic path disarmed it already,
    before its final control word, this confirms it): our RPDOs stop now, deliberately;
 3. NMT enter pre-operational, valve first, then the sensors: no PDOs, heartbeats go on;
@@ -38,7 +38,7 @@ def shut_down(bus: can.BusABC, opts: CanopenRigOptions, axis: Axis) -> dict[str,
         for role, sub in axis.watch.items():
             try:
                 s.nodes[role].write(cia.OD_CONSUMER_HEARTBEAT, sub, 0, "consumer heartbeat off")
-                steps.append(f"{role} consumer heartbeat off")
+                steps.append(f"{role} consumer heartbeat off (confirmed)")
             except RigError as exc:
                 steps.append(f"{role} consumer heartbeat not disabled: {exc.message}")
         if opts.rpdo_timeout_ms and valve.has(0x1400, 5):

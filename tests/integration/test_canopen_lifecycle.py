@@ -291,7 +291,10 @@ def test_clean_stop_ends_the_watch_and_leaves_the_valve_disabled(pair_factory):
     time.sleep(2 * WATCH_MS / 1000)  # our heartbeat has ended: a watching valve faults
     st = p.emu.stats()
     assert st["heartbeat_lost"] == [] and p.emu.valve.consumer == {}
-    assert "valve consumer heartbeat off" in p.rig.stats()["stop"]["steps"]
+    steps = p.rig.stats()["stop"]["steps"]
+    # first thing, from the cyclic path while our heartbeat is fresh; confirmed later
+    assert steps[0] == "valve consumer heartbeat off", steps
+    assert "valve consumer heartbeat off (confirmed)" in steps, steps
     assert st["valve_state"] == "DISABLED"
     assert_never_faulted(p)
 
