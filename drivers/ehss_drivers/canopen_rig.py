@@ -132,6 +132,7 @@ class CanopenRig(Rig):
         self._outstanding = 0  # roles whose answer to the last SYNC has not come
         self._ambiguous = 0  # roles whose frame this period may answer the last SYNC
         self._closing = 0  # at close: the roles whose answer to the last period is due
+        self._owed: dict[int, int] = {}  # timer roles: answers missed and not come since
         self._t_sync = 0.0
         self.warnings: dict[str, str] = {}  # EMCY warnings (error register 0) per role
         self.cond = Conditions()
@@ -453,13 +454,16 @@ class CanopenRig(Rig):
                 self._reject("length")
             elif not this_period:
                 bit = _BIT[role]
-                if bit & self._timer_bits and not self._outstanding & bit:
-                    self.count["timer_frames"] += 1  # sent on its timer between SYNCs
-                else:
-                    # the answer to an earlier SYNC; from a device that also sends on its
-                    # timer, the first frame after a missed answer (the two look alike:
-                    # either way the frame missing in that period was not lost)
+                if not bit & self._timer_bits:
+                    self.count["late"] += 1  # the answer to an earlier SYNC
+                elif self._owed.get(bit):
+                    # from a device that also sends on its timer, a frame while answers
+                    # are owed: one of them, or a timer frame (they look alike: either
+                    # way the frame missing in that period was not lost)
+                    self._owed[bit] -= 1
                     self.count["late"] += 1
+                else:
+                    self.count["timer_frames"] += 1  # sent on its timer between SYNCs
                 self._outstanding &= ~bit
             else:
                 self._tpdo(role, unpack(data))
@@ -475,15 +479,16 @@ class CanopenRig(Rig):
 
     def _tpdo(self, role: str, v: tuple[Any, ...]) -> None:
         bit = _BIT[role]
-        if bit & (self._timer_bits | self._closing) & self._ambiguous and not self._got & bit:
-            # after a missed answer, from a device that also sends on its timer: this
-            # frame (its late answer or a timer frame) shows it there, and its next SYNC
-            # answer comes in this window too and is kept, so nothing else counts it;
-            # or the last period's answer, come while closing
+        if bit & self._timer_bits and self._owed.get(bit) and not self._got & bit:
+            # after missed answers, from a device that also sends on its timer: this
+            # frame (a late answer or a timer frame) is one of them, and its next SYNC
+            # answer comes in this window too and is kept, so nothing else counts it
+            self._owed[bit] -= 1
             self.count["late"] += 1
-            if self._closing:
-                self._closing &= ~bit
-                self._ambiguous &= ~bit
+        elif bit & self._closing & self._ambiguous and not self._got & bit:
+            self.count["late"] += 1  # the last period's answer, come while closing
+            self._closing &= ~bit
+            self._ambiguous &= ~bit
         if self._got & bit:
             if bit & self._timer_bits:  # a timer frame as well: the newest is kept
                 self.count["timer_frames"] += 1
@@ -579,6 +584,10 @@ class CanopenRig(Rig):
         else:
             self.count["stale_periods"] += 1
             self.count["frames_missing"] += bin(need & ~self._got).count("1")
+        if owed := self._timer_bits & ~self._got:  # timer roles' answers now owed
+            for bit in _BIT.values():
+                if bit & owed:
+                    self._owed[bit] = self._owed.get(bit, 0) + 1
         status = 0  # any bit set is a fault for the supervisor: only conditions go here
         blocking = False
         # while a reset is being acknowledged (on_reset until the devices confirm, at most

@@ -385,3 +385,22 @@ def test_the_watch_must_outlast_our_heartbeat_period():
     with pytest.raises(ConfigError) as e:
         parse_canopen_options({"consumer_heartbeat_ms": 100, "own_heartbeat_s": 0.1})
     assert "must exceed this master's heartbeat period" in str(e.value)
+
+
+def test_a_burst_of_late_answers_of_a_timer_device_is_late_not_lost(pair_factory):
+    """Three SYNCs in a row unanswered in their windows (the emulator, 30 ms per answer,
+    falls behind), then their answers in a burst between windows: from the device that
+    also sends on its timer every one of them counts late too, not one."""
+    p = opened(pair_factory, {"response_timeout_s": 0.005}, personality="timer-fixed",
+               faults={"delay_s": 0.03})
+    for _ in range(4):
+        for _ in range(3):
+            p.rig.read()
+            p.rig.write(p.cmd)
+        time.sleep(0.3)  # the three answers of each device (and timer frames) come in
+    p.rig.read()  # drains them
+    p.rig.write(p.cmd)
+    c = p.rig.count
+    outstanding = bin(p.rig._outstanding).count("1")  # the last period's, not drained
+    assert c["frames_missing"] >= 2 * 12, c
+    assert c["frames_missing"] - c["late"] == outstanding, c
