@@ -131,6 +131,8 @@ class CanopenRig(Rig):
         self._rejects: deque[int] = deque(maxlen=self.opts.reject_limit)
         self._outstanding = 0  # roles whose answer to the last SYNC has not come
         self._ambiguous = 0  # roles whose frame this period may answer the last SYNC
+        self._closing = 0  # at close: the roles whose answer to the last period is due
+        self._owed: dict[int, int] = {}  # timer roles: answers missed and not come since
         self._t_sync = 0.0
         self.warnings: dict[str, str] = {}  # EMCY warnings (error register 0) per role
         self.cond = Conditions()
@@ -221,16 +223,46 @@ class CanopenRig(Rig):
         self._reset_edge = 0
         if self.axis is not None:
             try:
-                # the deadline off first, while our RPDOs still come: what follows (the
-                # SDO session) may take longer than the deadline on a loaded machine
+                # the last period's missing answers that come now are late, not lost
+                self._ambiguous = self._closing = self._outstanding
+                # the heartbeat watch off first, while our heartbeat is fresh: what
+                # follows (the SDO session) can be descheduled for longer than the watch
+                # on a loaded machine; then the deadline, while our RPDOs still come
+                watch = self._watch_off()
                 self._arm_deadline(0)
                 self._final_control_word()
                 self.stop_report = shut_down(bus, self.opts, self.axis)
+                self.stop_report["steps"][:0] = watch
             except Exception as exc:  # closing must not raise
                 self.stop_report = {"error": f"{type(exc).__name__}: {exc}",
                                     "valve_state": self.valve_state}
         with contextlib.suppress(Exception):
             bus.shutdown()
+
+    def _watch_off(self) -> list[str]:
+        """0x1016:n = 0 on each device watching our heartbeat, by SDO from here (one
+        expedited download each, its answer awaited): the first thing a stop does."""
+        assert self.axis is not None and self.bus is not None
+        steps = []
+        for role, sub in self.axis.watch.items():
+            self._own_heartbeat(time.perf_counter())
+            nid = self.axis.node_ids[role]
+            mux = bytes([0x16, 0x10, sub])
+            self._send(can.Message(arbitration_id=cia.COB_SDO_RX + nid, is_extended_id=False,
+                                   data=bytes([0x23, *mux, 0, 0, 0, 0])))
+            answer = "no answer"
+            end = time.perf_counter() + self.opts.sdo_timeout_s
+            while (left := end - time.perf_counter()) > 0:
+                msg = self.bus.recv(left)
+                if msg is None:
+                    continue
+                if msg.arbitration_id == cia.COB_SDO_TX + nid and msg.data[1:4] == mux:
+                    answer = "" if msg.data[0] == 0x60 else "SDO abort " + abort_text(
+                        int.from_bytes(msg.data[4:8], "little"))
+                    break
+                self._handle(msg, True)
+            steps.append(f"{role} consumer heartbeat off" + (f": {answer}" if answer else ""))
+        return steps
 
     def _final_control_word(self) -> None:
         """RPDO DISABLED (and a SYNC after it when the RPDO is synchronous: a CiA 301
@@ -239,6 +271,7 @@ class CanopenRig(Rig):
         assert self.axis is not None and self.bus is not None
         deadline = time.perf_counter() + self.opts.dsm_timeout_s
         while time.perf_counter() < deadline:
+            self._own_heartbeat(time.perf_counter())  # devices watch it until shut_down
             self._send_rpdo(0)
             if self.axis.rpdo_sync:
                 self._t_sync = time.perf_counter()
@@ -335,13 +368,16 @@ class CanopenRig(Rig):
             self.last_bus_error = f"read: {type(exc).__name__}: {exc}"
             self.count["tx_errors"] += 1
         t_done = time.perf_counter()
-        if t_done >= self._next_own_hb:
-            self._next_own_hb = t_done + self.opts.own_heartbeat_s
-            self._send(self._hb)
+        self._own_heartbeat(t_done)
         self._fill(t_sync, t_done)
         self._check(t_done)
         self._raise_pending()
         return self._meas
+
+    def _own_heartbeat(self, now: float) -> None:
+        if now >= self._next_own_hb:
+            self._next_own_hb = now + self.opts.own_heartbeat_s
+            self._send(self._hb)
 
     def _write(self, command: Command) -> None:
         self._step_dsm()
@@ -418,10 +454,16 @@ class CanopenRig(Rig):
                 self._reject("length")
             elif not this_period:
                 bit = _BIT[role]
-                if bit & self._timer_bits:
-                    self.count["timer_frames"] += 1  # sent on its timer between SYNCs
+                if not bit & self._timer_bits:
+                    self.count["late"] += 1  # the answer to an earlier SYNC
+                elif self._owed.get(bit):
+                    # from a device that also sends on its timer, a frame while answers
+                    # are owed: one of them, or a timer frame (they look alike: either
+                    # way the frame missing in that period was not lost)
+                    self._owed[bit] -= 1
+                    self.count["late"] += 1
                 else:
-                    self.count["late"] += 1  # answer to an earlier SYNC
+                    self.count["timer_frames"] += 1  # sent on its timer between SYNCs
                 self._outstanding &= ~bit
             else:
                 self._tpdo(role, unpack(data))
@@ -437,6 +479,16 @@ class CanopenRig(Rig):
 
     def _tpdo(self, role: str, v: tuple[Any, ...]) -> None:
         bit = _BIT[role]
+        if bit & self._timer_bits and self._owed.get(bit) and not self._got & bit:
+            # after missed answers, from a device that also sends on its timer: this
+            # frame (a late answer or a timer frame) is one of them, and its next SYNC
+            # answer comes in this window too and is kept, so nothing else counts it
+            self._owed[bit] -= 1
+            self.count["late"] += 1
+        elif bit & self._closing & self._ambiguous and not self._got & bit:
+            self.count["late"] += 1  # the last period's answer, come while closing
+            self._closing &= ~bit
+            self._ambiguous &= ~bit
         if self._got & bit:
             if bit & self._timer_bits:  # a timer frame as well: the newest is kept
                 self.count["timer_frames"] += 1
@@ -532,6 +584,10 @@ class CanopenRig(Rig):
         else:
             self.count["stale_periods"] += 1
             self.count["frames_missing"] += bin(need & ~self._got).count("1")
+        if owed := self._timer_bits & ~self._got:  # timer roles' answers now owed
+            for bit in _BIT.values():
+                if bit & owed:
+                    self._owed[bit] = self._owed.get(bit, 0) + 1
         status = 0  # any bit set is a fault for the supervisor: only conditions go here
         blocking = False
         # while a reset is being acknowledged (on_reset until the devices confirm, at most
