@@ -6,6 +6,7 @@ the multicast group routes to eth0: never used). The real commands run:
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -70,9 +71,11 @@ def _read_until(stream: Any, marker: str, timeout: float = 60.0) -> str:
 
 
 def run_pair(ns: PrivateNetns, cfg: Path, seconds: float, *emu_flags: str,
-             kill_when_active: bool = False) -> tuple[dict, str]:
+             when_active: signal.Signals | None = None) -> tuple[dict, str]:
     """The emulator (with `emu_flags`), then, once it is ready, `serve --activate` for
-    `seconds`; `kill_when_active`: SIGKILL of the emulator once serve is tracking."""
+    `seconds`; `when_active`: this signal to the emulator once serve is tracking (SIGKILL:
+    a crash, no goodbye frames; SIGUSR1: the valve's device fault, on demand). serve's
+    exit status is 0 for a clean run, 3 when the axis faulted (a signal's fault)."""
     emu = subprocess.Popen(
         ns.cmd([*EHSS_RT, "rig-emulator", "--config", str(cfg), "--stats", *emu_flags]),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -89,10 +92,10 @@ def run_pair(ns: PrivateNetns, cfg: Path, seconds: float, *emu_flags: str,
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )
         head = ""
-        if kill_when_active:
+        if when_active is not None:
             head = _read_until(svc.stderr, "active, tracking")
             assert "active, tracking" in head, head[-2000:]
-            emu.kill()  # SIGKILL: no goodbye frames
+            emu.send_signal(when_active)
         out, err = svc.communicate(timeout=seconds + 60)
     finally:
         if svc is not None and svc.poll() is None:
@@ -100,7 +103,7 @@ def run_pair(ns: PrivateNetns, cfg: Path, seconds: float, *emu_flags: str,
         if emu.poll() is None:
             emu.terminate()
         _, emu_err = emu.communicate(timeout=10)
-    assert svc.returncode == 0, (head + err)[-2000:]
+    assert svc.returncode == (0 if when_active is None else 3), (head + err)[-2000:]
     return json.loads(out.strip().splitlines()[-1]), ready + emu_err
 
 
@@ -127,7 +130,7 @@ def test_killing_the_emulator_faults_the_loop(netns: PrivateNetns, tmp_path: Pat
     # TOLERANT's harness limits, with a freshness limit of 100 ms (20 periods): still
     # 20x less than the lost heartbeat's 2 s, so staleness must be what latches
     cfg = write_config(tmp_path, **{**TOLERANT, "max_stale_periods": 20})
-    final, _ = run_pair(netns, cfg, 4.0, kill_when_active=True)
+    final, _ = run_pair(netns, cfg, 4.0, when_active=signal.SIGKILL)
     h = final["health"]
     # one latched fault: the supervisor's freshness limit, at the first period beyond it
     assert h["faults"] == 1, (h["fault_counts"], h["last_fault"])
