@@ -100,16 +100,14 @@ def run(args: argparse.Namespace) -> int:
             if channel.insecure:
                 _log(channel.insecure)
             link_s["start"] = round(time.monotonic() - t_link, 3)
-        t_begin = time.monotonic()  # --duration counts from here...
-        wait_s = 0.0  # how long the activation waited for the loop to keep time
+        t_begin = time.monotonic()  # --duration counts from here, or from the activation
+        wait_s = 0.0  # how long the activation waited
         if args.activate:
             # activation at start waits until the loop has kept time for one window
             # ([supervisor] timing_window_s): a cold process's first periods are late
             why = svc.wait_keeping_time(10.0 + svc.sup.timing.window * svc.period)
             if why:
                 _log(f"activate: still waiting for the loop to keep time: {why}")
-            wait_s = round(time.monotonic() - t_begin, 3)
-            t_begin = time.monotonic()  # ...or, with --activate, from the activation
             try:
                 spec = cfg.reference.model_dump(exclude_none=True)
                 # approach: a reference that does not start where the axis is gets a
@@ -117,6 +115,10 @@ def run(args: argparse.Namespace) -> int:
                 # the activation, so that a refused one never arms the valve
                 svc.call("load_trajectory", {"spec": spec, "approach": True})
                 svc.call("activate")
+                # --duration counts from here; the wait before it (the loop keeping time,
+                # the trajectory's checks) is reported as activation_wait_s
+                wait_s = round(time.monotonic() - t_begin, 3)
+                t_begin = time.monotonic()
                 svc.call("start")
                 _log(f"active, tracking {cfg.reference.name}")
             except ServiceError as exc:
@@ -169,10 +171,11 @@ def run(args: argparse.Namespace) -> int:
         )
     if crashed:
         return 1
-    fault = final["status"]["fault"]
+    fault = h["last_fault"] if h["faults"] else None  # the stop's shutdown clears status
     if args.activate and (refused or fault is not None):
         # a run that was to move the axis and did not, or faulted, is not a success
         if fault is not None:
-            _log(f"axis faulted: {fault['code']}: {fault['message']}")
+            _log(f"axis faulted ({h['faults']} latched), last: {fault['code']}: "
+                 f"{fault['message']}")
         return 3
     return 0
