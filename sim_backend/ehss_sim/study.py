@@ -58,7 +58,7 @@ CONTROLLERS: tuple[str, ...] = (
     "proposed-tuned",
 )
 # run when named (robustness, simulate), not by default (compare's table is the paper's)
-EXTRA_CONTROLLERS: tuple[str, ...] = ("proposed-robust",)
+EXTRA_CONTROLLERS: tuple[str, ...] = ("proposed-robust", "pid-robust", "dsc-robust", "nn-robust")
 
 # The paper's signals per suite: run duration [s] (~2 periods of the slowest component of
 # the fast signals, Fig. 4 shows 0-10 s; 2-4 square periods; half the 40 s joint period

@@ -34,6 +34,10 @@ compiled runner (ehss_sim.batch, equal to run_case to rounding).
 `proposed-robust` (`tune --controllers proposed-robust --robust N`): the proposed law's
 whole gain set with the robust-adaptive options (SEARCH_BOX below), the ringing fraction
 added to J_robust (RING_MM); stored under "proposed-robust" (docs/robust-control.md).
+`pid-robust`, `dsc-robust`, `nn-robust`: the baselines searched with exactly that
+objective (ring term included) on the same plants and budget, so that the family
+comparison gives every law the same tuning effort; nn-robust with the same options on
+and the same searched set as proposed-robust.
 """
 
 from __future__ import annotations
@@ -91,9 +95,23 @@ SEARCH_BOX["proposed-robust"] = {
     "delta3": (0.1, 100.0),
     "w_max": (0.02, 2.0),
 }
+# the baselines, searched like proposed-robust (module docstring): each from its -tuned
+# set, nn-robust over proposed-robust's box with the same options on
+SEARCH_BOX["pid-robust"] = dict(SEARCH_BOX["pid"])
+SEARCH_BOX["dsc-robust"] = dict(SEARCH_BOX["dsc"])
+SEARCH_BOX["nn-robust"] = dict(SEARCH_BOX["proposed-robust"])
 ROBUST_FIXED: dict[str, Any] = {"leakage": "e", "freeze_on_saturation": True}
-TUNE_AS = {"proposed-robust": "proposed"}  # tuned name -> the law (and section) it runs
-RING_MM = 20.0  # [mm] x the ringing fraction, added to J_robust (proposed-robust only)
+# tuned name -> the law (and section) it runs; these get the ring term (RING_MM)
+TUNE_AS = {"proposed-robust": "proposed", "pid-robust": "pid", "dsc-robust": "dsc",
+           "nn-robust": "nn"}  # fmt: skip
+# tuned name -> (tuned_gains.json key its search starts from, fields taken, options fixed)
+START_FROM: dict[str, tuple[str, tuple[str, ...] | None, dict[str, Any]]] = {
+    "proposed-robust": ("dsc", ("k1", "k2", "k3", "alpha2", "alpha3"), ROBUST_FIXED),
+    "nn-robust": ("dsc", ("k1", "k2", "k3", "alpha2", "alpha3"), ROBUST_FIXED),
+    "pid-robust": ("pid", None, {}),
+    "dsc-robust": ("dsc", None, {}),
+}
+RING_MM = 20.0  # [mm] x the ringing fraction, added to J_robust (the TUNE_AS sets)
 
 # reference -> (duration, start of the index window) [s], windows as in compare
 TUNE_REFERENCES: dict[str, tuple[float, float]] = {
@@ -108,7 +126,7 @@ class Candidate:
     """One evaluation: picklable, so it can run in a worker process or on a cluster."""
 
     controller: str
-    gains: dict[str, float]
+    gains: dict[str, Any]
     overlay: dict[str, Any] = field(default_factory=dict)
     source: str = ""
     references: dict[str, tuple[float, float]] = field(
@@ -226,20 +244,24 @@ def tune_controller(
         raise ValueError(f"tune: no search box for {controller!r}; known: {list(SEARCH_BOX)}")
     box = SEARCH_BOX[controller]
     defaults = REGISTRY[controller].Gains().model_dump()
-    if controller in TUNE_AS:  # on the tuned DSC backbone, options on (see SEARCH_BOX)
-        from ehss_rt.controllers import BACKBONE, load_tuned_gains
+    if controller in START_FROM:  # from the -tuned set, options on (see SEARCH_BOX)
+        from ehss_rt.controllers import load_tuned_gains
 
-        dsc, _ = load_tuned_gains("dsc")
-        defaults = {**defaults, **{k: dsc[k] for k in BACKBONE if dsc and k in dsc},
-                    **ROBUST_FIXED}  # fmt: skip
+        key, fields, fixed = START_FROM[controller]
+        tuned, _ = load_tuned_gains(key)
+        tuned = tuned or {}
+        take = fields if fields is not None else tuple(tuned)
+        defaults = {**defaults, **{k: tuned[k] for k in take if k in tuned}, **fixed}
     rng = random.Random(seed)
     lows = [math.log10(lo) for lo, _ in box.values()]
     highs = [math.log10(hi) for _, hi in box.values()]
     t0 = time.perf_counter()
 
-    def cand(g: dict[str, float]) -> Candidate:
-        return Candidate(controller, g, overlay or {}, source, duration_scale=duration_scale,
-                         plants=plants)  # fmt: skip
+    fixed = START_FROM[controller][2] if controller in START_FROM else {}
+
+    def cand(g: dict[str, float]) -> Candidate:  # the fixed options run in every candidate
+        return Candidate(controller, {**fixed, **g}, overlay or {}, source,
+                         duration_scale=duration_scale, plants=plants)  # fmt: skip
 
     start = {k: float(defaults[k]) for k in box}
     pts = [start] + [

@@ -34,7 +34,7 @@ from ehss_rt.supervisor import (
 # Controller names in a fixed order, so the index is stable across versions; names the
 # registry knows beyond these are appended (sorted) at import.
 _BASE_CONTROLLERS = ("pid", "pid-tuned", "dsc", "dsc-tuned", "nn", "proposed", "hold",
-                     "nn-tuned", "proposed-tuned", "sysid")  # fmt: skip
+                     "nn-tuned", "proposed-tuned", "sysid", "proposed-robust")  # fmt: skip
 
 
 def _controller_names() -> tuple[str, ...]:

@@ -108,3 +108,69 @@ def format_summary(out: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+
+
+def run_commissioned(args: argparse.Namespace) -> int:
+    """`ehss-rt commissioned-vs-robust` (ehss_sim.commission_study)."""
+    from ehss_sim.commission_study import run_commission_study
+    from ehss_sim.executor import make_executor
+    from ehss_sim.robustness import REFERENCES, SUITES, load_box
+
+    refs = [r.strip() for r in args.references.split(",")] if args.references else REFERENCES
+    bad = [r for r in refs if r not in SUITES["all"]]
+    if bad:
+        raise SystemExit(f"ehss-rt: --references: unknown {bad}; known: {list(REFERENCES)}")
+    if args.plants < 1:
+        raise SystemExit("ehss-rt: --plants: must be >= 1")
+    budget = None
+    if args.budget:
+        try:
+            n_init, rounds, batch = (int(x) for x in args.budget.split(","))
+        except ValueError:
+            raise SystemExit("ehss-rt: --budget: expected N_INIT,ROUNDS,BATCH") from None
+        budget = (n_init, rounds, batch)
+    box = load_box(args.box)
+    executor = make_executor(args.jobs, None, None) if (args.jobs or 1) > 1 else None
+    try:
+        out = run_commission_study(args.plants, args.seed, box, refs, executor,
+                                   progress=not args.no_progress, ident_s=args.ident_s,
+                                   budget=budget)  # fmt: skip
+    finally:
+        if executor is not None:
+            executor.shutdown()
+    out["command"] = "ehss-rt " + shlex.join(sys.argv[1:]) if sys.argv else ""
+    if args.out:
+        d = Path(args.out)
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "commissioned.json").write_text(json.dumps(_clean(out), indent=1))
+    print(json.dumps(_clean(out)) if args.json else format_commissioned(out))
+    return 0
+
+
+def format_commissioned(out: dict[str, Any]) -> str:
+    """Per plant and reference: M_e of each way, the winner and why (a text table)."""
+    lines = [f"{out['plants']} plants (seed {out['seed']}), law {out['law']}: commissioned "
+             "(identified [nominal] + gains tuned on the identified model) vs family "
+             "(proposed-robust as shipped) vs family-identified (its gains, identified "
+             "[nominal]); M_e [mm]", "",
+             f"{'plant':>5s} {'reference':14s} {'comm':>7s} {'family':>7s} {'fam-id':>7s} "
+             f"{'feas':>4s}  winner        why"]  # fmt: skip
+    for r in out["rows"]:
+        if "runs" not in r:
+            lines.append(f"{r['sample']:5d} {'':14s} chain failed: {r.get('error')}")
+            continue
+        for ref, ways in r["runs"].items():
+            v = r["verdict"][ref]
+            lines.append(
+                f"{r['sample']:5d} {ref:14s} {_f(ways['commissioned']['Me_mm']):>7s} "
+                f"{_f(ways['family']['Me_mm']):>7s} {_f(ways['family-identified']['Me_mm']):>7s} "
+                f"{'yes' if ways['family']['feasible'] else 'no':>4s}  {v['winner']:13s} {v['why']}"
+            )
+    lines += ["", f"{'reference':14s} {'plants':>6s} {'comm med':>8s} {'fam med':>8s} "
+              f"{'fam-id med':>10s} {'comm wins':>9s}"]  # fmt: skip
+    for s in out["summary"]:
+        m = s["median_Me_mm"]
+        lines.append(f"{s['reference']:14s} {s['plants']:6d} {_f(m['commissioned']):>8s} "
+                     f"{_f(m['family']):>8s} {_f(m['family-identified']):>10s} "
+                     f"{s['commissioned_wins']:5d}/{s['plants']}")  # fmt: skip
+    return "\n".join(lines)

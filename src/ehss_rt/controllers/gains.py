@@ -7,7 +7,9 @@ Names: pid, pid-tuned, dsc, dsc-tuned, nn, nn-tuned, proposed, proposed-tuned, a
 sysid (the identification experiment of `ehss-rt identify`, not a tracking law), and
 ``proposed-robust``: the proposed law with its whole gain set, robust-adaptive options
 included, from tuned_gains.json's ``"proposed-robust"`` entry (``ehss-rt tune
---controllers proposed-robust --robust N``).
+--controllers proposed-robust --robust N``); ``pid-robust``, ``dsc-robust``,
+``nn-robust``: the baselines tuned the same way (same objective, plants and budget),
+from their own entries.
 """
 
 from __future__ import annotations
@@ -139,6 +141,9 @@ GAINS: dict[str, type[BaseModel]] = {
     "proposed": ProposedGains,
     "proposed-tuned": ProposedGains,
     "proposed-robust": ProposedGains,
+    "pid-robust": PIDGains,
+    "dsc-robust": DSCGains,
+    "nn-robust": NNGains,
     "sysid": SysidGains,  # the identification experiment (ehss-rt identify), not a tracking law
 }
 NAMES: tuple[str, ...] = tuple(GAINS)  # the registry's names, in this order
@@ -154,6 +159,9 @@ SECTION = {
     "proposed": "proposed",
     "proposed-tuned": "proposed",
     "proposed-robust": "proposed",
+    "pid-robust": "pid",
+    "dsc-robust": "dsc",
+    "nn-robust": "nn",
     "sysid": "sysid",
 }
 BACKBONE = ("k1", "k2", "k3", "alpha2", "alpha3")
@@ -164,6 +172,9 @@ TUNED: dict[str, tuple[str, tuple[str, ...] | None]] = {
     "nn-tuned": ("dsc", BACKBONE),
     "proposed-tuned": ("dsc", BACKBONE),
     "proposed-robust": ("proposed-robust", None),
+    "pid-robust": ("pid-robust", None),
+    "dsc-robust": ("dsc-robust", None),
+    "nn-robust": ("nn-robust", None),
 }
 
 

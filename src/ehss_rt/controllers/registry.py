@@ -71,6 +71,25 @@ class ProposedRobust(Proposed):
     name = "proposed-robust"
 
 
+class PIDRobust(PID):
+    """PID (47) tuned like proposed-robust: same objective, plants and budget."""
+
+    name = "pid-robust"
+
+
+class DSCRobust(DSC):
+    """DSC backstepping (48) tuned like proposed-robust: same objective, plants, budget."""
+
+    name = "dsc-robust"
+
+
+class NNRobust(NNBackstepping):
+    """NN backstepping (49) with the robust-adaptive options, its whole gain set tuned
+    like proposed-robust: same objective, plants and budget."""
+
+    name = "nn-robust"
+
+
 REGISTRY: dict[str, type[Controller]] = {
     "pid": PID,
     "pid-tuned": PIDTuned,
@@ -81,6 +100,9 @@ REGISTRY: dict[str, type[Controller]] = {
     "proposed": Proposed,
     "proposed-tuned": ProposedTuned,
     "proposed-robust": ProposedRobust,
+    "pid-robust": PIDRobust,
+    "dsc-robust": DSCRobust,
+    "nn-robust": NNRobust,
     "sysid": Sysid,  # the identification experiment (ehss-rt identify), not a tracking law
 }
 # gains.NAMES is this registry's key list for importers that must not load the laws
