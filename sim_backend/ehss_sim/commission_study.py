@@ -125,10 +125,11 @@ def commission_plant(t: PlantTask) -> dict[str, Any]:
     # J on the identified model and on the true plant (its own load), both sets; the
     # true plant with the identified [nominal] for the commissioned set, as it runs
     true_comm = {**t.overlay, "nominal": model["nominal"]}
+    base = t.base_scenario
     row["J_mm"] = {
-        "model": {"commissioned": res["objective_mm"], "family": _J(family, model, t.base_scenario)},
-        "true": {"commissioned": _J(tuned, true_comm, t.base_scenario),
-                 "family": _J(family, t.overlay, t.base_scenario)},
+        "model": {"commissioned": res["objective_mm"], "family": _J(family, model, base)},
+        "true": {"commissioned": _J(tuned, true_comm, base),
+                 "family": _J(family, t.overlay, base)},
     }  # fmt: skip
     ways = {
         "commissioned": (deep_merge(true_comm, {"controller": {"proposed": tuned}}), "proposed"),

@@ -390,7 +390,7 @@ def test_paper_gains_are_the_defaults() -> None:
 def test_registry_names_and_make_controller() -> None:
     assert set(REGISTRY) == {
         "pid", "pid-tuned", "dsc", "dsc-tuned", "nn", "nn-tuned", "proposed", "proposed-tuned",
-        "proposed-robust", "sysid",
+        "proposed-robust", "pid-robust", "dsc-robust", "nn-robust", "sysid",
     }
     cfg = Config()
     for name in REGISTRY:
