@@ -114,3 +114,12 @@ def test_commissioned_bad_arguments(args: list[str], msg: str) -> None:
     p = subprocess.run([EXE, "commissioned-vs-robust", *args], capture_output=True, text=True,
                        timeout=60)  # fmt: skip
     assert p.returncode != 0 and msg in p.stderr
+
+
+def test_tune_refuses_a_whole_set_as_a_fragment(tmp_path: Path) -> None:
+    """A -robust set is a whole gain set (tuned_gains.json's form), not the
+    [controller.tuned.pid/dsc] fragment `tune` writes by default: refused before work."""
+    p = subprocess.run([EXE, "tune", "--controllers", "nn-robust", "--robust", "2"],
+                       capture_output=True, text=True, timeout=60, cwd=tmp_path)  # fmt: skip
+    assert p.returncode != 0 and "give --out FILE.json" in p.stderr
+    assert not (tmp_path / "tuned.toml").exists()

@@ -235,9 +235,13 @@ def _robust_plants(args: argparse.Namespace) -> tuple[tuple[dict[str, Any], ...]
                     f"(seed {args.robust_seed}) over {box.base_scenario!r}")  # fmt: skip
 
 
+ROBUST_OBJECTIVE = ("90th percentile of M_e over plants x references [mm] (diverged = "
+                    "100 mm) + 0.2 mm/(V/period) x mean |du| (ehss_sim.tuning.evaluate_robust)")
+
+
 def run_tune(args: argparse.Namespace) -> int:
     from ehss_sim.executor import make_executor
-    from ehss_sim.tuning import SEARCH_BOX, TUNE_REFERENCES, tune_controller
+    from ehss_sim.tuning import RING_MM, SEARCH_BOX, TUNE_AS, TUNE_REFERENCES, tune_controller
 
     overlay, source = _read_overlay(args.config)
     for sc in SCENARIO_NAMES:
@@ -246,11 +250,15 @@ def run_tune(args: argparse.Namespace) -> int:
     bad = [c for c in names if c not in SEARCH_BOX]
     if bad:
         raise SystemExit(f"ehss-rt: --controllers: cannot tune {bad}; tunable: {list(SEARCH_BOX)}")
-    executor = make_executor(args.jobs, args.executor, args.dask)
     log = (lambda msg: print(msg, file=sys.stderr)) if not args.quiet else None
     plants, kind = _robust_plants(args)
     out_path = tune_out_path(args, overlay)
     as_json = out_path.suffix.lower() == ".json"  # the full search record (bench use)
+    whole = [n for n in names if n in TUNE_AS]
+    if whole and not as_json:  # a fragment holds [controller.tuned.pid/dsc] only
+        raise SystemExit(f"ehss-rt: --controllers {','.join(whole)}: a whole gain set, not a "
+                         "[controller.tuned] fragment: give --out FILE.json")  # fmt: skip
+    executor = make_executor(args.jobs, args.executor, args.dask)
     record: dict[str, Any] = {}
     if as_json and out_path.exists():
         try:
@@ -277,6 +285,10 @@ def run_tune(args: argparse.Namespace) -> int:
                 "box": {k: list(v) for k, v in SEARCH_BOX[name].items()},  # searched in log10
                 "kind": kind,
             }
+            if plants and name in TUNE_AS:  # the ringing term (ehss_sim.tuning.RING_MM)
+                record["search"][name]["objective"] = (
+                    f"{ROBUST_OBJECTIVE} + {RING_MM:g} mm x the fraction of ringing runs "
+                    "(ehss_sim.tuning.RING_MM)")  # fmt: skip
     finally:
         if executor is not None and hasattr(executor, "shutdown"):
             executor.shutdown()
@@ -284,8 +296,7 @@ def run_tune(args: argparse.Namespace) -> int:
     record["objective"] = (
         "mean over cases of M_e + mu + sigma [mm] + 0.2 mm/(V/period) x mean |du| "
         "(ehss_sim.tuning)" if not plants else
-        "90th percentile of M_e over plants x references [mm] (diverged = 100 mm) + "
-        "0.2 mm/(V/period) x mean |du| (ehss_sim.tuning.evaluate_robust)"
+        ROBUST_OBJECTIVE
     )  # fmt: skip
     record["cases"] = {
         "scenarios": list(SCENARIO_NAMES) if not plants else [],
