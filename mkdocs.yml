@@ -74,6 +74,7 @@ nav:
       - results/index.md
       - "The paper's tables, re-run": results/compare.md
       - Robustness: results/robustness.md
+      - "Commissioned vs family-robust": results/commissioned.md
       - The 1 kHz loop: results/loop.md
       - CAN: results/can.md
       - CANopen: results/canopen.md

@@ -30,6 +30,10 @@ PAGES: dict[str, tuple[str, str]] = {
                    "Every controller on every reference over plants drawn around the "
                    "paper's, with the controllers keeping the paper's nominal model "
                    "(`ehss-rt robustness`)."),
+    "commissioned": ("Commissioned vs family-robust gains",
+                     "Per plant drawn from the robustness box: identify -> tune on the "
+                     "identified model -> verify on the true plant, against proposed-robust's "
+                     "family gains on the same plant (`ehss-rt commissioned-vs-robust`)."),
     "loop": ("The 1 kHz loop",
              "The proposed controller on the real-time simulated rig, interleaved with the "
              "bare timing floor of the same machine in the same run (`ehss-rt bench loop`)."),
@@ -311,6 +315,20 @@ def robustness_page(env: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
+# ------------------------------------------------------------------ commissioned ----
+def commissioned_page(env: dict[str, Any]) -> str:
+    """ehss_sim.robustness_report's tables of the study's JSON (it owns their layout)."""
+    from ehss_sim.robustness_report import commissioned_tables
+
+    res = env["result"]
+    b = res["budget"]
+    return (f"{res['plants']} plants drawn with seed {res['seed']} from "
+            f"`{Path(res['box']).name}`, law `{res['law']}`, a {res['ident_s']:g} s "
+            f"identification each, tuning budget {b['n_init']} + {b['rounds']} x "
+            f"{b['batch']}; {res['wall_s']:.0f} s wall. M_e in mm.\n\n"
+            + commissioned_tables(res))
+
+
 # ------------------------------------------------------------------ identification --
 def identification_page(env: dict[str, Any]) -> str:
     """bench/identify_box.py's own tables of its JSON (the script owns their layout)."""
@@ -329,6 +347,7 @@ def identification_page(env: dict[str, Any]) -> str:
 # ------------------------------------------------------------------ the pages ---------
 BODIES: dict[str, Callable[[dict[str, Any]], str]] = {"compare": compare_page,
                                                       "robustness": robustness_page,
+                                                      "commissioned": commissioned_page,
                                                       "identification": identification_page}
 
 
