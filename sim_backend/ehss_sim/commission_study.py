@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any
@@ -169,6 +169,18 @@ def verdict(row: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+@dataclass
+class _Reporting:
+    """commission_plant, then on_row(row); picklable when on_row is."""
+
+    on_row: Callable[[dict[str, Any]], None]
+
+    def __call__(self, t: PlantTask) -> dict[str, Any]:
+        row = commission_plant(t)
+        self.on_row(row)
+        return row
+
+
 def run_commission_study(
     plants: int = 20,
     seed: int = SEED,
@@ -178,14 +190,19 @@ def run_commission_study(
     progress: bool = False,
     ident_s: float = IDENT_S,
     budget: tuple[int, int, int] | None = None,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
-    """The study's JSON-able record: per plant rows and a summary per reference."""
+    """The study's JSON-able record: per plant rows and a summary per reference.
+    `on_row(row)` is called with each plant's row when it is done (in the worker)."""
     box = box or load_box()
     b = budget or (BUDGET["n_init"], BUDGET["rounds"], BUDGET["batch"])
     tasks = [PlantTask(s.index, s.overlay, s.base_scenario, tuple(references), ident_s, b)
              for s in draw_samples(box, plants, seed)]  # fmt: skip
     t0 = time.perf_counter()
-    rows = map_tasks(commission_plant, tasks, executor, progress, desc="commission")
+    if on_row is None:
+        rows = map_tasks(commission_plant, tasks, executor, progress, desc="commission")
+    else:  # each plant's row as soon as it is done (a long study's partial result)
+        rows = map_tasks(_Reporting(on_row), tasks, executor, progress, desc="commission")
     return {
         "box": box.source, "seed": seed, "plants": plants, "references": list(references),
         "law": LAW, "ident_s": ident_s,

@@ -110,6 +110,17 @@ def format_summary(out: dict[str, Any]) -> str:
 
 
 
+class RowLog:
+    """Appends each row as one JSON line (picklable: a worker process opens the file)."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def __call__(self, row: dict[str, Any]) -> None:
+        with open(self.path, "a") as f:
+            f.write(json.dumps(_clean(row)) + "\n")
+
+
 def run_commissioned(args: argparse.Namespace) -> int:
     """`ehss-rt commissioned-vs-robust` (ehss_sim.commission_study)."""
     from ehss_sim.commission_study import run_commission_study
@@ -130,11 +141,16 @@ def run_commissioned(args: argparse.Namespace) -> int:
             raise SystemExit("ehss-rt: --budget: expected N_INIT,ROUNDS,BATCH") from None
         budget = (n_init, rounds, batch)
     box = load_box(args.box)
+    on_row = None
+    if args.out:  # rows.jsonl: one line per plant as it is done
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        on_row = RowLog(str(Path(args.out) / "rows.jsonl"))
+        Path(on_row.path).write_text("")
     executor = make_executor(args.jobs, None, None) if (args.jobs or 1) > 1 else None
     try:
         out = run_commission_study(args.plants, args.seed, box, refs, executor,
                                    progress=not args.no_progress, ident_s=args.ident_s,
-                                   budget=budget)  # fmt: skip
+                                   budget=budget, on_row=on_row)  # fmt: skip
     finally:
         if executor is not None:
             executor.shutdown()

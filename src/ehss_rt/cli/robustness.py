@@ -57,6 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="tuning budget per plant (default: proposed-robust's, 95,8,16)")
     c.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1)")
     c.add_argument("--json", action="store_true", help="print one JSON object")
-    c.add_argument("--out", default=None, help="directory: commissioned.json")
+    c.add_argument("--out", default=None,
+                   help="directory: commissioned.json, and rows.jsonl as plants are done")
     c.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     c.set_defaults(func=runner("ehss_rt.apps.robustness", "run_commissioned"))
