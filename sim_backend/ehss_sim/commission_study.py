@@ -163,8 +163,8 @@ def verdict(row: dict[str, Any]) -> dict[str, Any]:
                 why = "the search on the model did not beat the family set there"
             elif jt["commissioned"] >= jt["family"]:
                 why = "better on the identified model, not on the true plant: model mismatch"
-            else:
-                why = "better on the tuning references, not on this one"
+            else:  # J = p90 M_e over short runs + command smoothness + ringing
+                why = "lower J on the true plant, higher M_e: J weighs smoothness and ringing too"
         out[ref] = {"winner": win, "ratio": c / f if f > 0 else math.nan, "why": why}
     return out
 

@@ -90,6 +90,8 @@ def test_commissioned_vs_robust_one_plant(tmp_path: Path) -> None:
     assert p.returncode == 0, p.stderr
     rec = json.loads(p.stdout)
     assert rec == json.loads((out / "commissioned.json").read_text())
+    lines = (out / "rows.jsonl").read_text().splitlines()  # each plant as it was done
+    assert [json.loads(x) for x in lines] == rec["rows"]
     assert rec["seed"] == 3 and rec["law"] == "proposed-robust"
     (row,) = rec["rows"]
     assert "error" not in row, row.get("error")
