@@ -40,7 +40,7 @@ import numpy as np
 
 from ehss_rt.config import config_from_dict
 from ehss_rt.controllers import load_tuned_gains
-from ehss_rt.ident.excitation import SysidGains
+from ehss_rt.controllers.excitation import SysidGains
 from ehss_rt.ident.experiment import run_experiment
 from ehss_rt.ident.fit import FitError, fit
 from ehss_rt.ident.output import nominal_section, plant_section
