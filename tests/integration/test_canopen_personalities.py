@@ -1,7 +1,7 @@
 """Each vendor personality of the CANopen emulator (ehss_sim.canopen_personality) against
 the driver, in one process over python-can ``virtual``: bring-up, tracking, a clean stop
 (the valve DISABLED, never faulted) and a restart with no reset. The same with real
-processes over udp_multicast: test_canopen_personalities_netns.py."""
+processes over udp_multicast (three of them): test_canopen_personalities_netns.py."""
 
 from __future__ import annotations
 

@@ -25,8 +25,11 @@ pytestmark = [pytest.mark.netns, pytest.mark.slow]
 
 RATE = 200.0
 SCHEDULER_FAULTS = ("stale", "overruns", "heartbeat_lost_")
-NAMES = ["reference", "fault-hold", "fixed-mapping", "timer-sync", "timer-fixed",
-         "position-2um", "pressure-2dec", "no-rtr", "position-6020", "pressure-1ch"]
+# Every personality's bring-up, tracking, stop and restart runs in-process in
+# test_canopen_personalities.py; across processes (about 35 s each here), the ones whose
+# lifecycle differs: the reference valve, the FAULT_HOLD reaction, and a fixed-mapping
+# device that also sends on its event timer.
+NAMES = ["reference", "fault-hold", "timer-fixed"]
 
 
 def write_config(tmp_path: Path, personality: str) -> Path:
@@ -57,8 +60,9 @@ def serve(ns: PrivateNetns, cfg: Path, seconds: float) -> dict[str, Any]:
                 str(seconds), "--json", "--no-channel"]),
         capture_output=True, text=True, timeout=seconds + 60,
     )
-    assert r.returncode == 0, r.stderr[-2000:]
     final: dict[str, Any] = json.loads(r.stdout.strip().splitlines()[-1])
+    # 3: the axis faulted (which fault is allowed is the test's business, below)
+    assert r.returncode == (3 if final["health"]["faults"] else 0), r.stderr[-2000:]
     return final
 
 
