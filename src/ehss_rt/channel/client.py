@@ -76,21 +76,28 @@ class Client:
 
     # ----------------------------------------------------------------- raw
 
-    def _writable(self, what: str, timeout: float) -> None:
+    def _send(self, frames: list[bytes], what: str, timeout: float) -> None:
         """A DEALER with no connection (e.g. its CURVE handshake refused) blocks a send
-        forever: wait for room, bounded, else ChannelError timeout."""
-        if not self.sock.poll(max(1, int(timeout * 1000)), zmq.POLLOUT):
-            raise ChannelError("timeout", f"cannot send {what} to {self.endpoint}: no "
-                               "connection within the timeout (refused or not listening)")
+        forever, and POLLOUT can go true for a connection the handshake then drops: send
+        without blocking until the deadline, else ChannelError timeout."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                self.sock.send_multipart(frames, flags=zmq.NOBLOCK)
+                return
+            except zmq.Again:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise ChannelError("timeout", f"cannot send {what} to {self.endpoint}: "
+                                       "no connection within the timeout (refused or not "
+                                       "listening)") from None
+                self.sock.poll(max(1, int(min(left, 0.05) * 1000)), zmq.POLLOUT)
 
     def send_raw(self, payload: bytes | list[bytes]) -> None:
         """Send bytes as they are (tests and tools); pair with recv_reply()."""
         with self._lock:
-            self._writable("raw bytes", self.timeout)
-            if isinstance(payload, list):
-                self.sock.send_multipart(payload)
-            else:
-                self.sock.send(payload)
+            self._send(payload if isinstance(payload, list) else [payload], "raw bytes",
+                       self.timeout)
 
     def recv_reply(self, timeout: float | None = None) -> dict[str, Any] | None:
         """The next reply as a dict, or None after timeout. The service's unasked `probe`
@@ -110,8 +117,8 @@ class Client:
         msg = {"v": PROTOCOL_VERSION, **msg, "id": req_id}
         deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
         with self._lock:
-            self._writable(repr(msg.get("type")), max(0.001, deadline - time.monotonic()))
-            self.sock.send(encode(msg))
+            self._send([encode(msg)], repr(msg.get("type")),
+                       max(0.001, deadline - time.monotonic()))
             while True:
                 left = deadline - time.monotonic()
                 if left <= 0 or not self.sock.poll(max(1, int(left * 1000))):
