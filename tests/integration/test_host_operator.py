@@ -227,6 +227,7 @@ def test_leaving_on_a_signal_never_leaves_the_axis_tracking(serve: ServeProcess,
         dt = time.monotonic() - t
         _, err = p.communicate(timeout=30)
         health = c.health()
+        end = c.status()  # after the host app exited: what it left the axis in
     record_time(tmp_path, f"run_{sig.name}", dt)
     if sig == signal.SIGKILL:  # the service alone: the commander's connection closed
         assert p.returncode == -9
@@ -237,7 +238,8 @@ def test_leaving_on_a_signal_never_leaves_the_axis_tracking(serve: ServeProcess,
         assert p.returncode == 128 + sig, err
         assert f"on exit ({sig.name}, --on-exit deactivate): stopped the motion, " \
             "deactivated the axis (valve null), released the claim" in err
-        assert st["state"] == "inactive"
+        # the first safe state seen (st) may be its stop's hold, before the deactivate
+        assert end["state"] == "inactive", end
 
 
 def test_on_exit_hold_keeps_the_axis_holding(serve: ServeProcess, tmp_path: Path) -> None:
