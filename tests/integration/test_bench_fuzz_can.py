@@ -37,6 +37,11 @@ def test_can_fuzz_faults_only_where_the_protocol_says() -> None:
     got = c["reject_below_limit"]["driver_counts"]
     assert got.get("rejected_length", 0) == sent.get("wrong_length", 0)
     assert got.get("rejected_range", 0) == sent.get("out_of_range", 0)
-    assert got.get("rejected_counter", 0) == sent.get("stale_counter", 0)
+    # a stale counter is never used. Which count it lands in depends on how far the
+    # lock-step loop, which runs unpaced, has moved on since the bench read the counter on
+    # the bus: out of order (rejected_counter), within late_window (late), or, 1 in 256,
+    # the current SYNC's (two answers to one SYNC: rejected_repeated)
+    by_counter = sum(got.get(k, 0) for k in ("rejected_counter", "late", "rejected_repeated"))
+    assert by_counter == sent.get("stale_counter", 0), got
     assert out["resets_after_fatal"] == "4/4" and out["reset_after_burst"]
     assert out["process_exits"] == {}

@@ -104,7 +104,9 @@ def _rejected(rng: random.Random, codec: Any, last_sync: int) -> tuple[str, Any]
     from ehss_drivers import frames as F
 
     k = rng.randrange(3)
-    stale = (last_sync - rng.randrange(60, 190)) % 256  # never sent recently
+    # a counter not sent recently, from the SYNC last seen on the bus (in lock-step the
+    # loop may have moved on by any amount before the driver reads the frame)
+    stale = (last_sync - rng.randrange(60, 190)) % 256
     if k == 0:
         aid = rng.choice([codec.position_id, codec.pressure_id])
         n = rng.choice([0, 1, 2, 3, 4, 5, 7, 8])
