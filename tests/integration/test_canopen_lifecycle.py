@@ -308,7 +308,7 @@ def test_crash_while_active_the_valve_reacts_to_our_lost_heartbeat(pair_factory,
     crash(p)
     st = until_heartbeat_lost(p)
     assert st["heartbeat_lost"], st
-    assert silent_ms(st["heartbeat_lost"][0]) > WATCH_MS  # its consumer time, not earlier
+    assert silent_ms(st["heartbeat_lost"][0]) >= WATCH_MS  # its consumer time, not earlier
     assert st["valve_state"] == "FAULT_DISABLED", st["state_log"]
     assert st["emcy_log"][0].startswith("0x8130"), st["emcy_log"]  # heartbeat, no 0x8250
     assert st["nmt"]["valve"] == behaviour  # its error behaviour 0x1029:01

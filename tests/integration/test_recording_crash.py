@@ -44,12 +44,17 @@ def test_kill_9_leaves_every_sample_up_to_the_last_flush(service, tmp_path: Path
             time.sleep(0.05)
         time.sleep(0.2)
         size = out.stat().st_size  # header, config and schema: flushed at open
-        heads = []
+        heads: list[int] = []
+        t_flush = 0.0
         while time.monotonic() < deadline and len(heads) < 2:
             time.sleep(0.02)
             if out.stat().st_size > size:  # a chunk of samples reached the disk
                 size = out.stat().st_size
-                heads.append(svc.telemetry.head)
+                # one flush (every 1 s) can reach the disk in more than one write: a
+                # growth within half a second of the last is the rest of that flush
+                if time.monotonic() - t_flush > 0.5:
+                    heads.append(svc.telemetry.head)
+                    t_flush = time.monotonic()
         p.send_signal(signal.SIGKILL)  # right after the second chunk
         p.wait(10)
     finally:
