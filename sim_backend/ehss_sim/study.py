@@ -12,8 +12,8 @@ service's start-up (tests/integration/test_parity.py checks the two sample by sa
   service applies `start` at the end of a period; its first trajectory period is one
   period later);
 - one period: plant.measure -> Period.observe -> Period.control (as `Period.steady`:
-  no command comes) -> Supervisor.limit -> plant.step (dt = 1 ms, zero-order hold), as
-  SimRig in lock-step. The supervisor's
+  no command comes) -> Supervisor.limit -> plant.step (dt = the config's loop period,
+  1 ms by default; zero-order hold), as SimRig in lock-step. The supervisor's
   trips are left out: a run that diverges is reported as such (`diverged`), not
   nulled, so the comparison's indices stay what the laws do.
 
@@ -37,6 +37,7 @@ import numpy as np
 
 from ehss_rt.config import Config, config_from_dict
 from ehss_rt.indices import tracking_indices
+from ehss_rt.loop import LoopConfig
 from ehss_rt.period import Period
 from ehss_rt.reference import build_reference, step_height
 from ehss_rt.reference.selector import Trajectory
@@ -46,7 +47,6 @@ from ehss_rt.signals import RefSample
 from ehss_rt.supervisor import Supervisor
 from ehss_sim.plant import Plant
 
-DT = 1e-3  # the service's period [s]
 CONTROLLERS: tuple[str, ...] = (
     "pid",
     "pid-tuned",
@@ -90,7 +90,7 @@ class RunCase:
     duration: float
     overlay: dict[str, Any] = field(default_factory=dict)  # TOML data over the preset
     source: str = ""  # where the overlay came from (for error messages)
-    dt: float = DT
+    dt: float = 0.0  # the loop period [s]; 0: the overlay's [loop] rate_hz (1 kHz default)
     seed: int = 0
     record: bool = True  # keep the time series (False: indices only, for tuning)
     record_extra: bool = False  # also keep measured x, estimated x2 and F_L (for CSV)
@@ -99,6 +99,14 @@ class RunCase:
     # activate needs a measurement) and between `activate` and `start` (>= 0)
     inactive_periods: int = 1
     hold_periods: int = 1
+
+    def __post_init__(self) -> None:
+        # a rig's config tunes and simulates at the rate its loop runs: gains found at
+        # 1 ms are not the gains for a 5 ms loop (a PID tuned at 1 kHz tripped velocity
+        # when served at 200 Hz)
+        if self.dt <= 0.0:
+            rate = self.overlay.get("loop", {}).get("rate_hz", LoopConfig().rate_hz)
+            self.dt = 1.0 / float(rate)
 
     @property
     def reference_spec(self) -> dict[str, Any]:
@@ -332,7 +340,7 @@ def compare(
         # the process waited for a core; with --jobs > 1 the workers' CPU is not in it
         "cpu_s": cpu,
         "realtime_factor_cpu": simulated / cpu if executor is None and cpu > 0 else None,
-        "dt_s": DT,
+        "dt_s": results[0].case.dt if results else 1.0 / LoopConfig().rate_hz,
         "scenarios": list(SCENARIO_NAMES),
         "durations_s": {ref: (duration or d) for ref, (d, _) in SUITES[suite].items()},
     }

@@ -11,7 +11,7 @@ changes nothing for a smooth command (0.02-0.1 V/period) and makes chatter cost 
 as a few tenths of a millimetre of tracking error. A diverged run or gains outside the
 controller's bounds cost 1e6. Tuning cases: both scenarios (nominal, uncertain) x the simulation
 references (sim-multisine 6 s, sim-square 5 s) and exp-sine 3 s; same plant, sensors and
-1 ms loop as `compare`.
+loop period as `compare` (the config's [loop] rate_hz: a 200 Hz rig is tuned at 5 ms).
 
 Search, in log10 space of each gain, bounded by a box:
   1. the start point (the paper's or default gains) and `n_init` log-uniform random

@@ -101,13 +101,21 @@ def test_walkthrough_on_the_can_rig_emulator(tmp_path: Path) -> None:
                "late_window": 64, "heartbeat_timeout_s": 5.0,
                "emulator": {"time": "lockstep", "rx_timeout_s": 2.0}}  # fmt: skip
     data = _template("can", options, {"rate_hz": 200.0, "max_consecutive_overruns": 1000})
-    data["supervisor"]["max_stale_periods"] = 100
-    # Off here: a stale period repeats the last position, and on this loaded 2-core machine
-    # a run of them during the experiment latched frozen_sensor once (measured: "0.024 mm
-    # in 6 periods, flow implies 0.154 mm", 5 s into a 20 s identification); that check
+    sup = data["supervisor"]
+    sup["max_stale_periods"] = 100
+    # The loop runs in real time, the emulator's plant one period per SYNC: a period woken
+    # late on a busy machine is followed by a short one, the plant moves a full period in
+    # it, and the wall-clock SYNC stamps inflate the measured velocity by that ratio
+    # (measured in CI: -0.40 m/s, a velocity trip, tracking the 5 mm exp-sine). Off here as
+    # in the vcan harness (the largest allowed); the trip has its own tests
+    # (tests/integration/test_service_faults.py).
+    sup["velocity_trip"] = 100.0
+    # Off here: with the template's [nominal] (spool tau 3 ms) on this drawn plant (4.5 ms,
+    # B 3.5 kN s/m) the check latched frozen_sensor during the identification with 0 stale
+    # periods ("0.028 mm in 6 periods, flow implies 0.160 mm", the loop in lock-step); it
     # has its own tests (tests/integration/test_frozen_sensor.py), this one is about the
     # commissioning sequence across processes.
-    data["supervisor"]["frozen_window_s"] = 0.0
+    sup["frozen_window_s"] = 0.0
     emu_cfg = tmp_path / "emulator.toml"
     emu_cfg.write_text(tomli_w.dumps(data))
     with PrivateNetns("ehss-walk") as ns:

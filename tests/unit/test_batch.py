@@ -57,3 +57,16 @@ def test_sample_array_equals_sample(name: str) -> None:
         ref.sample(float(t[k]), r)
         assert xd[k] == pytest.approx(r.xd, rel=1e-12, abs=1e-15), k
         assert xd1[k] == pytest.approx(r.xd1, rel=1e-12, abs=1e-14), k
+
+
+def test_a_rig_config_runs_at_its_loop_rate() -> None:
+    """`tune --config` / `simulate --config` on a 200 Hz rig: the runs step at 5 ms, as
+    the rig's loop will (gains found at 1 ms are not the gains for 5 ms)."""
+    over = {"loop": {"rate_hz": 200.0}}
+    case = RunCase("nominal", "exp-sine", "pid", 1.0, over, record_extra=True)
+    assert case.dt == 0.005
+    assert RunCase("nominal", "exp-sine", "pid", 1.0).dt == 0.001  # the default loop
+    a, b = run_case(case), run_case_compiled(case)
+    assert a.steps == b.steps == 200
+    assert list(b.t)[:2] == pytest.approx([0.005, 0.010])
+    assert list(b.u) == pytest.approx(list(a.u), rel=1e-9, abs=1e-9)
