@@ -84,7 +84,7 @@ def identify_case(seed: int, duration: float = 30.0,
     """Draw (or take) a plant and identify it on the lock-step simulated rig through the
     service: the row (estimates against the truth) and the FitResult (None on an error)."""
     truth = truth or draw_plant(seed)
-    cfg = config_from_dict({"loop": {"mode": "lockstep"}, **truth}, f"plant {seed}")
+    cfg = config_from_dict({**truth, "loop": {"mode": "lockstep"}}, f"plant {seed}")
     t0 = time.perf_counter()
     rec = run_experiment(cfg, SysidGains(duration_s=duration))
     t1 = time.perf_counter()

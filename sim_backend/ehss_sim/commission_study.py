@@ -38,15 +38,11 @@ from typing import Any
 
 import numpy as np
 
-from ehss_rt.config import config_from_dict
 from ehss_rt.controllers import load_tuned_gains
-from ehss_rt.controllers.excitation import SysidGains
-from ehss_rt.ident.experiment import run_experiment
-from ehss_rt.ident.fit import FitError, fit
 from ehss_rt.ident.output import nominal_section, plant_section
 from ehss_rt.model import HydraulicParams
 from ehss_rt.scenario import deep_merge, scenario_sections
-from ehss_sim.commission import truth_groups
+from ehss_sim.commission import identify_case
 from ehss_sim.robustness import REFERENCES, Box, Task, draw_samples, load_box, map_tasks, run_task
 from ehss_sim.tuning import Candidate, evaluate_robust, tune_controller
 
@@ -75,28 +71,17 @@ def _identify(t: PlantTask) -> tuple[dict[str, Any], dict[str, Any] | None]:
     """(row, the identified model's overlay or None): the experiment unloaded, the fit."""
     data = deep_merge(scenario_sections(t.base_scenario), t.overlay)
     data["disturbance"] = {}  # commissioned unloaded
-    data["loop"] = {"mode": "lockstep"}
-    cfg = config_from_dict(data, f"plant {t.sample} (commissioning)")
-    t0 = time.perf_counter()
-    rec = run_experiment(cfg, SysidGains(duration_s=t.ident_s))
-    row: dict[str, Any] = {"ident_fault": rec.fault}
-    if rec.fault is not None:
-        row["error"] = f"fault during the identification experiment: {rec.fault}"
+    ident, res = identify_case(t.sample, t.ident_s, data)
+    row: dict[str, Any] = {"ident_fault": ident["fault"]}
+    if res is None:
+        row["error"] = f"identification: {ident['error']}"
         return row, None
-    try:
-        res = fit(rec, cfg.nominal)
-    except FitError as exc:
-        row["error"] = f"identification: {exc}"
-        return row, None
-    row["ident_wall_s"] = time.perf_counter() - t0
-    paper = HydraulicParams()
-    truth = truth_groups(data["plant"])
-    row["ident_rel_error"] = {
-        k: (res.params[k] - truth[k]) / truth[k] if truth[k] else None
-        for k in GROUPS if k in res.params
-    }  # fmt: skip
+    row["ident_wall_s"] = ident["experiment_wall_s"] + ident["fit_wall_s"]
+    row["ident_rel_error"] = {k: ident["params"][k]["rel_error"]
+                              for k in GROUPS if k in ident["params"]}  # fmt: skip
     row["ident_fixed"] = sorted(res.fixed)
     row["ident_validation"] = res.validation
+    paper = HydraulicParams()
     model = {"plant": plant_section(res, paper), "nominal": nominal_section(res, paper),
              "sensor": data["sensor"]}  # fmt: skip
     return row, model

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 import sys
 from pathlib import Path
 from typing import Any
@@ -79,8 +80,7 @@ def commissioned_tables(d: dict[str, Any]) -> str:
     for s in d["summary"]:
         m = s["median_Me_mm"]
         ratios = sorted(r["verdict"][s["reference"]]["ratio"] for r in d["rows"] if "runs" in r)
-        med = ratios[len(ratios) // 2] if len(ratios) % 2 else (
-            0.5 * (ratios[len(ratios) // 2 - 1] + ratios[len(ratios) // 2]) if ratios else math.nan)
+        med = statistics.median(ratios) if ratios else math.nan
         out.append(f"| {s['reference']} | {s['plants']} | {_mm(m['commissioned'])} / "
                    f"{_mm(m['family'])} / {_mm(m['family-identified'])} | "
                    f"{s['commissioned_wins']} of {s['plants']} | {med:.2f} |")  # fmt: skip

@@ -164,29 +164,11 @@ def run_commissioned(args: argparse.Namespace) -> int:
 
 
 def format_commissioned(out: dict[str, Any]) -> str:
-    """Per plant and reference: M_e of each way, the winner and why (a text table)."""
-    lines = [f"{out['plants']} plants (seed {out['seed']}), law {out['law']}: commissioned "
-             "(identified [nominal] + gains tuned on the identified model) vs family "
-             "(proposed-robust as shipped) vs family-identified (its gains, identified "
-             "[nominal]); M_e [mm]", "",
-             f"{'plant':>5s} {'reference':14s} {'comm':>7s} {'family':>7s} {'fam-id':>7s} "
-             f"{'feas':>4s}  winner        why"]  # fmt: skip
-    for r in out["rows"]:
-        if "runs" not in r:
-            lines.append(f"{r['sample']:5d} {'':14s} chain failed: {r.get('error')}")
-            continue
-        for ref, ways in r["runs"].items():
-            v = r["verdict"][ref]
-            lines.append(
-                f"{r['sample']:5d} {ref:14s} {_f(ways['commissioned']['Me_mm']):>7s} "
-                f"{_f(ways['family']['Me_mm']):>7s} {_f(ways['family-identified']['Me_mm']):>7s} "
-                f"{'yes' if ways['family']['feasible'] else 'no':>4s}  {v['winner']:13s} {v['why']}"
-            )
-    lines += ["", f"{'reference':14s} {'plants':>6s} {'comm med':>8s} {'fam med':>8s} "
-              f"{'fam-id med':>10s} {'comm wins':>9s}"]  # fmt: skip
-    for s in out["summary"]:
-        m = s["median_Me_mm"]
-        lines.append(f"{s['reference']:14s} {s['plants']:6d} {_f(m['commissioned']):>8s} "
-                     f"{_f(m['family']):>8s} {_f(m['family-identified']):>10s} "
-                     f"{s['commissioned_wins']:5d}/{s['plants']}")  # fmt: skip
-    return "\n".join(lines)
+    """What the run compared, then the study's tables (the results page's, as Markdown)."""
+    from ehss_sim.robustness_report import commissioned_tables
+
+    head = (f"{out['plants']} plants (seed {out['seed']}), law {out['law']}: commissioned "
+            "(identified [nominal] + gains tuned on the identified model) vs family "
+            "(proposed-robust as shipped) vs family-identified (its gains, identified "
+            "[nominal]); M_e [mm]")  # fmt: skip
+    return f"{head}\n\n{commissioned_tables(out)}"
