@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -99,6 +100,15 @@ def test_stream_setpoints_from_a_file(serve: Any, tmp_path: Path) -> None:
     # setpoint (0.59 mm)
     assert st["reference"]["mode"] == "hold"
     assert st["reference"]["hold_x"] == pytest.approx(59e-5, abs=1e-9)
+    # ... and the axis goes there. Where it is at the moment the stream ends is timing
+    # (CI, loaded: 1.26 mm, still settling from the 3 mm approach), so the test waits
+    # (bounded, in wall time) for the hold to bring it within 0.3 mm, with no fault.
+    deadline = time.monotonic() + 10.0
+    while abs(st["x"] - 59e-5) >= 3e-4 and time.monotonic() < deadline:
+        time.sleep(0.2)
+        st = json.loads(host("status", *conn(serve), "--json").stdout)["status"]
+        assert st["state"] == "active" and st["fault"] is None
+        assert st["reference"]["mode"] == "hold"
     assert abs(st["x"] - 59e-5) < 3e-4
     r = host("send", *conn(serve), "deactivate")
     assert r.returncode == 0, r.stderr
