@@ -56,7 +56,8 @@ class Op:
 class Request:
     """One queued call: built on the caller's thread, answered by the loop."""
 
-    __slots__ = ("args", "cancelled", "done", "error", "event", "op", "prepared", "result")
+    __slots__ = ("args", "cancelled", "done", "error", "event", "op", "prepared", "result",
+                 "t_applied", "t_queued")
 
     def __init__(self, op: Op, args: dict, prepared: Any) -> None:
         self.op = op
@@ -67,6 +68,10 @@ class Request:
         self.event = threading.Event()
         self.cancelled = False
         self.done = False
+        # perf_counter times: put on the queue (caller), applied (loop); a host link's
+        # per-stage timing of a round trip (ChannelServer.stages) reads them
+        self.t_queued = 0.0
+        self.t_applied = 0.0
 
 
 # ===================================================================== handlers ========

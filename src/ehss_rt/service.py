@@ -196,8 +196,11 @@ class Service:
             time.sleep(0.02)
 
     # ================================================================ commands =====
-    def call(self, op: str, args: dict | None = None, timeout: float = 1.0) -> dict:
-        """Thread-safe; validation and builds here, the swap on the loop thread."""
+    def call(self, op: str, args: dict | None = None, timeout: float = 1.0,
+             stamps: dict[str, float] | None = None) -> dict:
+        """Thread-safe; validation and builds here, the swap on the loop thread.
+        `stamps`, if given, gets the perf_counter times the request was queued and
+        applied (`queued`, `applied`; ops answered here have neither)."""
         entry = OPS.get(op)
         if entry is None:
             raise ServiceError("unknown_op", f"unknown operation {op!r}; known: {list(OPS)}")
@@ -212,8 +215,12 @@ class Service:
         with self._lock:
             prepared = None if entry.prepare is None else entry.prepare(self, args)
             req = Request(entry, args, prepared)
+            req.t_queued = time.perf_counter()
             self._queue.append(req)
-        if not req.event.wait(timeout):
+        waited = req.event.wait(timeout)
+        if stamps is not None:
+            stamps["queued"], stamps["applied"] = req.t_queued, req.t_applied
+        if not waited:
             req.cancelled = True
             if not req.done:
                 raise ServiceError("timeout", f"{op}: the loop did not answer within {timeout} s")
@@ -231,6 +238,7 @@ class Service:
                 continue
             apply = req.op.apply
             assert apply is not None  # only ops with an apply are queued
+            req.t_applied = time.perf_counter()
             try:
                 req.result = apply(self, req.args, req.prepared)
                 self.commands_applied += 1

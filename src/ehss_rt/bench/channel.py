@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import multiprocessing as mp
 import os
 import random
@@ -35,6 +36,8 @@ from typing import Any
 import numpy as np
 
 PH_WAIT, PH_TRAFFIC, PH_FLOOD, PH_DONE = 0, 1, 2, 3
+# the commander's requests: read-outs, the claim's heartbeat, one the loop applies
+OPS = ("status", "heartbeat", "set_gains")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,6 +45,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--flood-hz", type=float, default=5000.0,
                    help="malformed messages per second offered (0 = as fast as answered)")
     p.add_argument("--controller", default="proposed", help="controller the loop runs")
+    p.add_argument("--ops", default="status,heartbeat",
+                   help="the commander's requests, in turn (of: " + ", ".join(OPS) + ")")
     p.add_argument("--sched-fifo", type=int, default=None,
                    help="SCHED_FIFO priority for the loop thread (default: the config's)")
 
@@ -60,7 +65,7 @@ def _pcts(a: Any, qs: tuple[float, ...] = (50, 99, 99.9)) -> dict[str, float]:
 
 
 def _traffic_worker(cmd_ep: str, tlm_ep: str, phase: Any, target: Any, hz: float,
-                    out: Any) -> None:
+                    ops: list[str], out: Any) -> None:
     """A full-rate subscriber (thread) and a commander timing its round trips, active in
     the traffic and flood phases, silent (unsubscribed, claim released) in idle ones."""
     import threading
@@ -116,7 +121,13 @@ def _traffic_worker(cmd_ep: str, tlm_ep: str, phase: Any, target: Any, hz: float
     th.start()
     c = Client(cmd_ep, name="bench-commander", timeout=1.0)
     c.hello()
+    pid = c.request("config")["controller"]["pid"]
+    bodies = {"status": {}, "heartbeat": {},
+              # a command the loop applies at a period boundary, changing nothing in
+              # effect: the idle PID law's own gain, sent back
+              "set_gains": {"controller": "pid", "gains": {"kp": pid["kp"]}}}
     rtt: dict[int, list[float]] = {PH_TRAFFIC: [], PH_FLOOD: []}
+    trips: list[tuple[int, str, int, float, float]] = []  # phase, op, id, sent, replied
     errors: dict[str, int] = {}
     claimed = False
     period = 1.0 / hz
@@ -137,12 +148,18 @@ def _traffic_worker(cmd_ep: str, tlm_ep: str, phase: Any, target: Any, hz: float
         if not claimed:
             c.claim(heartbeat=False)  # the commands below keep the claim alive
             claimed = True
-        op = "heartbeat" if i % 2 else "status"
+        op = ops[i % len(ops)]
         i += 1
         t0 = time.perf_counter()
         try:
-            c.request(op)
-            rtt[ph].append((time.perf_counter() - t0) * 1e3)
+            reply = c.call({"type": op, **bodies[op]})
+            t1 = time.perf_counter()
+            if reply.get("type") == "ok":
+                rtt[ph].append((t1 - t0) * 1e3)
+                trips.append((ph, op, int(reply["id"]), t0, t1))
+            else:
+                code = str(reply.get("code"))
+                errors[code] = errors.get(code, 0) + 1
         except ChannelError as exc:
             errors[exc.code] = errors.get(exc.code, 0) + 1
         nxt += period
@@ -152,7 +169,8 @@ def _traffic_worker(cmd_ep: str, tlm_ep: str, phase: Any, target: Any, hz: float
         else:
             nxt = time.perf_counter()
     th.join(5.0)
-    out.put({"rtt_ms": {str(k): v for k, v in rtt.items()}, "errors": errors, **acc})
+    out.put({"rtt_ms": {str(k): v for k, v in rtt.items()}, "trips": trips, "errors": errors,
+             **acc})
     c.close()
     tlm.close()
 
@@ -228,6 +246,12 @@ def run(args: argparse.Namespace) -> int:
     from ehss_rt.controllers import REGISTRY
     from ehss_rt.service import Service
 
+    ops = [o.strip() for o in args.ops.split(",") if o.strip()]
+    bad = [o for o in ops if o not in OPS]
+    if bad or not ops:
+        print(f"bench channel: --ops {args.ops!r}: each of {', '.join(OPS)}",
+              file=sys.stderr)
+        return 2
     base = load_config(args.config)
     ctrl = args.controller if args.controller in REGISTRY else base.controller.name
     cfg = base.model_copy(update={
@@ -240,6 +264,7 @@ def run(args: argparse.Namespace) -> int:
     svc = Service(cfg)
     svc.start()
     srv = ChannelServer(svc, cfg.channel)
+    srv.trace_stages()
     srv.start()
     svc.call("activate")
     svc.call("load_trajectory", {"spec": {"name": "sim-multisine", "params": {}}})
@@ -261,7 +286,8 @@ def run(args: argparse.Namespace) -> int:
         marks[name].append((a, ring.head))
 
     wt = mpx.Process(target=_traffic_worker, args=(srv.command_endpoint, srv.telemetry_endpoint,
-                                                   phase, target, args.command_hz, q_t),
+                                                   phase, target, args.command_hz,
+                                                   ops, q_t),
                      daemon=True)
     wf = mpx.Process(target=_flood_worker, args=(srv.command_endpoint, phase, args.flood_hz,
                                                  q_f), daemon=True)
@@ -290,6 +316,7 @@ def run(args: argparse.Namespace) -> int:
     srv.stop()
     svc.stop()
 
+    by_op, stages = _stage_breakdown(res_t["trips"], list(srv.stages or ()), cfg.loop.period)
     lat: dict[str, Any] = {}
     for name, spans in marks.items():
         vals: list[float] = []
@@ -314,6 +341,8 @@ def run(args: argparse.Namespace) -> int:
         "lateness_us": lat,
         "lateness_p99_ratio": {"traffic": round(ratio_traffic, 3), "flood": round(ratio_flood, 3)},
         "command_rtt_ms": {"traffic": _pcts(rtt_t, (50, 99)), "flood": _pcts(rtt_f, (50, 99))},
+        "command_rtt_by_op_ms": by_op,
+        "command_stages_ms": stages,
         "command_errors": res_t["errors"],
         "telemetry": {"sent": res_t["expected"], "received": res_t["received"],
                       "lost": res_t["lost"], "subscribed_segments": res_t["segments"],
@@ -336,3 +365,52 @@ def run(args: argparse.Namespace) -> int:
     }
     print(json.dumps(out) if args.json else json.dumps(out, indent=2))
     return 0
+
+
+# ------------------------------------------------------------------ where a round trip goes
+
+# consecutive stamps of one round trip and the stage between each pair; a read-out is
+# answered on the server's thread (no queued/applied)
+_STAGES = (("sent_c", "recv", "to_server"), ("recv", "parsed", "validate"),
+           ("parsed", "queued", "to_queue"), ("queued", "applied", "wait_period"),
+           ("applied", "answered", "back_from_loop"), ("parsed", "answered", "handle"),
+           ("answered", "sent", "encode_send"), ("sent", "replied_c", "to_client"))
+
+
+def _stage_breakdown(trips: list[Any], stages: list[dict[str, Any]], period: float
+                     ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Per op: the round trip's percentiles, and for all of them and for the slowest 1 %
+    the median of each stage [ms] and where in the loop's period it was sent (phase
+    [us] after the deadline the server saw at receipt)."""
+    server = {(st["id"]): st for st in stages if st.get("client") == "bench-commander"}
+    rows: dict[str, list[dict[str, float]]] = {}
+    for _ph, op, rid, t0, t1 in trips:
+        st = server.get(rid)
+        if st is None or st.get("type") != op:
+            continue
+        row = {"sent_c": t0, "replied_c": t1, **{k: v for k, v in st.items()
+                                                  if isinstance(v, float)}}
+        rows.setdefault(op, []).append(row)
+    by_op: dict[str, Any] = {}
+    out: dict[str, Any] = {}
+    for op, rs in rows.items():
+        rt = np.array([(r["replied_c"] - r["sent_c"]) * 1e3 for r in rs])
+        by_op[op] = _pcts(rt, (50, 99))
+        cut = float(np.percentile(rt, 99))
+        part: dict[str, Any] = {}
+        for name, sel in (("all", rt >= 0.0), ("slowest_1pct", rt >= cut)):
+            pick = [r for r, keep in zip(rs, sel, strict=True) if keep]
+            med: dict[str, float] = {"n": len(pick)}
+            for a, b, stage in _STAGES:
+                vals = [(r[b] - r[a]) * 1e3 for r in pick if r.get(a, 0.0) and r.get(b, 0.0)]
+                if vals and not (stage == "handle" and "queued" in pick[0]):
+                    med[stage] = round(float(np.median(vals)), 3)
+            ph = [((r["sent_c"] - r["deadline"]) % period) * 1e6 for r in pick
+                  if r.get("deadline", math.nan) == r.get("deadline", math.nan)]
+            if ph:
+                med["send_phase_us_p50"] = round(float(np.median(ph)), 1)
+                med["send_phase_us_min"] = round(float(np.min(ph)), 1)
+                med["send_phase_us_max"] = round(float(np.max(ph)), 1)
+            part[name] = med
+        out[op] = part
+    return by_op, out

@@ -13,6 +13,7 @@ bad request changes nothing on the rig.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
 import select
@@ -113,6 +114,17 @@ class ChannelServer:
         self.last_published_seq = -1
         self._phase = _loop_phase(service)
         self.insecure: str | None = None  # the warning of an allowed insecure bind
+        # Per-request stage times (perf_counter, one clock for every process on the
+        # machine), kept only when asked for (trace_stages): where a round trip goes.
+        self.stages: collections.deque[dict[str, Any]] | None = None
+        self._st: dict[str, Any] | None = None  # the request being handled, traced
+
+    def trace_stages(self, keep: int = 100_000) -> None:
+        """Keep the stage times of the last `keep` requests in `stages`: received (off
+        the socket), parsed (decoded and validated), queued and applied (by the loop, ops
+        it applies), answered (back on this thread) and sent, with the request's id,
+        type, client name and the loop's deadline at receipt."""
+        self.stages = collections.deque(maxlen=keep)
 
     # ----------------------------------------------------------------- lifecycle
 
@@ -300,6 +312,8 @@ class ChannelServer:
     def _on_frames(self, router: zmq.Socket, frames: list[bytes]) -> None:
         ident = frames[0]
         self.counters.requests += 1
+        if self.stages is not None:
+            self._st = {"recv": time.perf_counter(), "deadline": self._deadline()}
         # A REQ client puts an empty delimiter frame before the message; answer in kind.
         head = [ident, b""] if len(frames) == 3 and frames[1] == b"" else [ident]
         try:
@@ -316,9 +330,21 @@ class ChannelServer:
             log.exception("channel: internal error")
             self.counters.rejected["internal"] += 1
             reply = m.error_reply(None, None, "internal", f"{type(exc).__name__}: {exc}")
+        st = self._st
+        if st is not None:
+            st["answered"] = time.perf_counter()
         # Peer gone or its queue full: it times out on its side; we never wedge.
         with contextlib.suppress(zmq.ZMQError):
             router.send_multipart([*head, encode(reply)], zmq.NOBLOCK)
+        if st is not None and self.stages is not None and "id" in st:
+            st["sent"] = time.perf_counter()
+            st["client"] = self._clients.get(ident, (0.0, ""))[1]
+            self.stages.append(st)
+        self._st = None
+
+    def _deadline(self) -> float:
+        loop = getattr(self.service, "loop", None)
+        return float(getattr(loop, "deadline", float("nan")))
 
     def _handle(self, ident: bytes, payload: bytes) -> dict[str, Any]:
         try:
@@ -326,6 +352,8 @@ class ChannelServer:
         except CodecError as exc:
             raise m.MessageError("bad_msgpack", str(exc)) from None
         req = m.parse_request(obj)
+        if self._st is not None:
+            self._st.update(parsed=time.perf_counter(), id=req.id, type=req.type)
         now = time.monotonic()
         self._touch_client(ident, now, getattr(req, "client", None))
         if ident == self._commander:
@@ -500,7 +528,11 @@ class ChannelServer:
 
     def _service(self, op: str, args: dict[str, Any] | None) -> dict[str, Any]:
         try:
-            data = self.service.call(op, args, timeout=self.cfg.request_timeout_s)
+            if self._st is not None:
+                data = self.service.call(op, args, timeout=self.cfg.request_timeout_s,
+                                         stamps=self._st)
+            else:
+                data = self.service.call(op, args, timeout=self.cfg.request_timeout_s)
         except ServiceError as exc:
             raise m.MessageError(exc.code, exc.message) from None
         except TimeoutError:
