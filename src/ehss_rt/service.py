@@ -228,6 +228,22 @@ class Service:
             raise req.error
         return req.result or {}
 
+    def post(self, op: str, args: dict | None = None) -> None:
+        """Queue an op the loop applies, without waiting for its answer (a refusal is
+        counted in commands_refused): for a caller that must not block a period long,
+        e.g. the host link feeding the loop's backup watchdog."""
+        entry = OPS.get(op)
+        if entry is None or entry.apply is None:
+            raise ServiceError("unknown_op", f"post: {op!r} is no op the loop applies")
+        if not self.running:
+            raise ServiceError("not_running", "the service loop is not running")
+        args = {} if args is None else args
+        with self._lock:
+            prepared = None if entry.prepare is None else entry.prepare(self, args)
+            req = Request(entry, args, prepared)
+            req.t_queued = time.perf_counter()
+            self._queue.append(req)
+
     def _drain(self) -> None:
         q = self._queue
         for _ in range(COMMANDS_PER_PERIOD):

@@ -391,8 +391,10 @@ class ChannelServer:
             self._require_claim(ident)
             return {"released": True, "left": self._lose_claim("release")}
         if t == "heartbeat":
+            # Answered here, no period waited for: the claim is this server's (kept by
+            # any message from the commander, _handle), and the loop's backup watchdog
+            # is fed by this thread while the claim is valid (_check_claim).
             self._require_claim(ident)
-            self._service("heartbeat", None)
             return {"claimed": True, "heartbeat_timeout_s": self.cfg.heartbeat_timeout_s}
         if t in SERVICE_OPS:
             self._require_claim(ident)
@@ -482,9 +484,11 @@ class ChannelServer:
         elif now - self._watchdog_fed > self.cfg.heartbeat_timeout_s / 4.0:
             # Feed the loop's backup watchdog while the claim is valid: it then trips only
             # if this thread stops (the claim itself is kept by any commander message).
+            # Posted, not waited for: a request arriving meanwhile is not held up to a
+            # period behind it.
             self._watchdog_fed = now
             with contextlib.suppress(Exception):
-                self.service.call("heartbeat", None, timeout=self.cfg.request_timeout_s)
+                self.service.post("heartbeat")
 
     # ----------------------------------------------------------------- helpers
 
