@@ -20,6 +20,7 @@ Builds (`build`, `merged_gains`) run on the caller's thread; `select`, `store_ga
 from __future__ import annotations
 
 import math
+import time
 
 from pydantic import BaseModel, ValidationError
 
@@ -28,6 +29,7 @@ from ehss_rt.controllers import gains_model, make_controller
 from ehss_rt.controllers.base import Controller
 from ehss_rt.controllers.bounds import out_of_bounds
 from ehss_rt.errors import ServiceError, first_error
+from ehss_rt.loop import Histogram
 from ehss_rt.signals import RefSample, State
 from ehss_rt.telemetry import CONTROLLER_INDEX
 
@@ -56,6 +58,9 @@ class ControllerSlot:
         self.arm = False  # reset the running law in the period it first steps
         tau = config.supervisor.bumpless_tau_s
         self.decay = math.exp(-dt / tau) if tau > 0.0 else 0.0
+        # when set (a bench), each period's call of the running law's step is timed into
+        # it [us]: the kernel as the period makes it, apart from the rest of the period
+        self.step_us: Histogram | None = None
 
     # --- caller's thread ---------------------------------------------------------------
     def build(self, name: object) -> tuple[str, Controller]:
@@ -126,7 +131,13 @@ class ControllerSlot:
             self.arm = False
             ctrl.reset(s, r, u_applied)
             self.fade = 1.0 if self.old is not None else 0.0
-        u = ctrl.step(s, r)
+        h = self.step_us
+        if h is None:
+            u = ctrl.step(s, r)
+        else:
+            t0 = time.perf_counter()
+            u = ctrl.step(s, r)
+            h.add((time.perf_counter() - t0) * 1e6)
         old = self.old
         if old is not None:
             uo = old.step(s, r)

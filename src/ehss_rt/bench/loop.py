@@ -11,8 +11,11 @@ per-period lateness and compute time are read from the telemetry ring, exactly.
 
 `compute_us`: wake-up to the end of rig.write (estimator, reference, controller,
 supervisor, rig I/O) minus the simulated plant's own integration, which is `plant_us`
-(on a real rig the physics costs the controller nothing).
-Targets: lateness p99 <= 1.5 x floor p99 + 50 us; compute p99 <= 100 us; 0 faults.
+(on a real rig the physics costs the controller nothing). `step_us`: the law's step
+alone, as the period calls it (ControllerSlot.step_us; part of compute_us, its timing
+adds two clock reads a period).
+Targets: lateness p99 <= 1.5 x floor p99 + 50 us; compute p99 <= 100 us; step p99 <=
+10 us; 0 faults.
 
 `--tail`: what the slowest periods were. Each period's wall time and the loop thread's
 own CPU time over it (CLOCK_THREAD_CPUTIME_ID, around the period body); a period above
@@ -84,7 +87,7 @@ def _rss_mb() -> float:
 
 
 def _merge(a: Histogram, b: Histogram) -> Histogram:
-    h = Histogram()
+    h = Histogram(a.n_bins * a.bin_us, a.bin_us)
     h.bins = [x + y for x, y in zip(a.bins, b.bins, strict=True)]
     h.count = a.count + b.count
     h.max = max(a.max, b.max)
@@ -125,6 +128,8 @@ def _service_segment(cfg: Any, seconds: float, acc: dict[str, Any]) -> None:
         over0, faults0 = lp.overruns, svc.sup.faults
         plant0 = list(svc.plant_us.bins)
         nxt = ring.head
+        step = Histogram(max_us=2000.0, bin_us=0.1)
+        svc.core.slot.step_us = step  # the law's step, timed by the loop from now on
         if probe is not None:
             probe.k0 = nxt
         t_end = time.monotonic() + seconds
@@ -142,6 +147,8 @@ def _service_segment(cfg: Any, seconds: float, acc: dict[str, Any]) -> None:
             if done:
                 break
             time.sleep(min(0.5, max(0.0, t_end - time.monotonic())))
+        svc.core.slot.step_us = None
+        acc["step"] = _merge(acc["step"], step)
         if probe is not None:
             probe.k1 = ring.head
         acc["overruns"] += lp.overruns - over0
@@ -245,6 +252,7 @@ def run(args: argparse.Namespace) -> int:
         "lat": Histogram(),
         "comp": Histogram(),
         "plant": Histogram(),
+        "step": Histogram(max_us=2000.0, bin_us=0.1),
         "lost": 0,
         "overruns": 0,
         "faults": 0,
@@ -275,6 +283,7 @@ def run(args: argparse.Namespace) -> int:
         "floor_lateness_us": floor_s,
         "compute_us": comp_s,
         "plant_us": plant.summary((50.0, 99.0)),
+        "step_us": acc["step"].summary((50.0, 99.0)),
         "late_over_1ms": lat.count_above(1000.0),
         "floor_late_over_1ms": floor.count_above(1000.0),
         "overruns": over,
@@ -296,6 +305,8 @@ def run(args: argparse.Namespace) -> int:
             "lateness_p99_ok": lat_s["p99"] <= lat_limit,
             "compute_p99_limit_us": 100.0,
             "compute_p99_ok": comp_s["p99"] <= 100.0,
+            "step_p99_limit_us": 10.0,
+            "step_p99_ok": acc["step"].summary((99.0,))["p99"] <= 10.0,
             "faults_ok": faults == 0,
         },
         "wall_s": round(time.monotonic() - t_wall, 1),
@@ -315,6 +326,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {name:<9} {s['p50']:>8} {s['p99']:>8} {s['p999']:>9} {s['max']:>8} us")
         print(f"  compute   {comp_s['p50']:>8} {comp_s['p99']:>8} {'':>9} {comp_s['max']:>8} us")
         print(f"  plant     {out['plant_us']['p50']:>8} {out['plant_us']['p99']:>8}")
+        st = out["step_us"]
+        print(f"  step      {st['p50']:>8} {st['p99']:>8} {'':>9} {st['max']:>8} us")
         print(
             f"  late > 1 ms: {out['late_over_1ms']} (floor {out['floor_late_over_1ms']}), "
             f"overruns {over}, faults {faults}, rss {rss} MB"
