@@ -114,6 +114,9 @@ class CanRig(Rig):
         self.periods = 0
         self._got = 0
         self._prev_got = 0
+        self._deadline_wall = 0.0  # this period's response deadline on time.time()
+        self._cut_wall = math.inf  # answers received after this are late (time.time())
+        self._prev_deadline_wall = 0.0
         self._suspect = False
         self._x = self._p1 = self._p2 = 0.0
         self._force = math.nan
@@ -140,6 +143,7 @@ class CanRig(Rig):
             "stale_periods": 0,
             "frames_missing": 0,
             "late": 0,
+            "late_read": 0,
             "own_echo": 0,
             "unknown_ids": 0,
             "rejected_length": 0,
@@ -183,6 +187,7 @@ class CanRig(Rig):
     def _read(self) -> Measurement:
         assert self.bus is not None  # open (Rig.read guards)
         self._prev_got = self._got if not self._suspect else 0
+        self._prev_deadline_wall = self._deadline_wall
         self.counter = (self.counter + 1) % F.COUNTER_MODULO
         self.periods += 1
         t_sync = time.perf_counter()
@@ -197,10 +202,12 @@ class CanRig(Rig):
             self._send(sync)
             self.count["syncs"] += 1
             deadline = t_sync + self._timeout
+            self._deadline_wall = time.time() + self._timeout  # receive stamps' clock
             recv = self.bus.recv
             while self._got != self._need:
                 remaining = deadline - time.perf_counter()
                 if remaining <= 0.0:
+                    self._received_in_time(recv)
                     break
                 msg = recv(remaining)
                 if msg is not None:
@@ -214,6 +221,20 @@ class CanRig(Rig):
         self._check_conditions(t_done)
         self._raise_pending()
         return self._meas
+
+    def _received_in_time(self, recv: Any) -> None:
+        """Past the response deadline (this process was late getting here): answers
+        already waiting in the socket that were received in time, by their receive
+        stamps, still count; the rest stays for the next period (late)."""
+        self._cut_wall = self._deadline_wall
+        try:
+            while self._got != self._need:
+                msg = recv(0.0)
+                if msg is None:
+                    return
+                self._handle(msg)
+        finally:
+            self._cut_wall = math.inf
 
     def _raise_pending(self) -> None:
         """One RigError for everything that started this period (the first code leads)."""
@@ -370,8 +391,15 @@ class CanRig(Rig):
                 self._reject("repeated")  # a second answer to the SYNC already served
             elif 0 < age <= self.opts.late_window:
                 self.count["late"] += 1  # answer to an earlier SYNC: this period stays stale
+                if age == 1 and 0.0 < msg.timestamp <= self._prev_deadline_wall:
+                    # received within its period's response window, read even after the
+                    # last in-time check: this process was late, not the device
+                    self.count["late_read"] += 1
             else:
                 self._reject("counter")  # a counter we never sent recently: out of order
+            return
+        if not msg.timestamp <= self._cut_wall:  # received after the response window
+            self.count["late"] += 1
             return
         if self._got & bit:
             self._reject("repeated")  # two answers to one SYNC: which one is true?

@@ -118,6 +118,10 @@ class CanEmulator:
             "failsafe_events": 0,
         }
         self.last_sync_counter = -1
+        # SYNC receipt (kernel timestamp) -> this process reading it: how long the
+        # emulator itself was away (descheduled, busy); a device has no such lag
+        self.sync_lag_max = 0.0  # [s]
+        self.syncs_lagged = 0  # read a period or more after receipt
         self.heartbeat_period = options.heartbeat_period_s  # a subclass may follow its OD
         plant.reset(options.y0)
 
@@ -177,6 +181,7 @@ class CanEmulator:
         if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
             return  # a remote frame on the SYNC ID has no counter (bench fuzz found it)
         if aid == self.codec.sync_id:
+            self._note_sync_lag(msg, now)
             # frames arrive in order: the setpoints sent before this SYNC are already read
             self.syncs_since_setpoint += 1
             self._check_rx_timeout(now)
@@ -184,6 +189,20 @@ class CanEmulator:
         elif aid == self.codec.setpoint_id:
             self._on_setpoint(msg, now)
         # everything else (our own frames echoed, heartbeats) is not the valve's business
+
+    @staticmethod
+    def _on_wire(msg: can.Message, now: float) -> float:
+        """When `msg` was received, on this process' clock: its receive timestamp (kernel,
+        wall clock) says how long ago; a device's own timing, not this process' lag."""
+        lag = min(max(time.time() - msg.timestamp, 0.0), 1.0) if msg.timestamp else 0.0
+        return now - lag
+
+    def _note_sync_lag(self, msg: can.Message, now: float) -> None:
+        lag = now - self._on_wire(msg, now)
+        if lag > self.sync_lag_max:
+            self.sync_lag_max = lag
+        if lag >= self.period:
+            self.syncs_lagged += 1
 
     def _on_sync(self, msg: can.Message, now: float) -> None:
         try:
@@ -292,5 +311,7 @@ class CanEmulator:
     def stats(self) -> dict[str, Any]:
         d: dict[str, Any] = dict(self.count)
         d["failsafe"] = self.failsafe
+        d["sync_lag_max_ms"] = round(self.sync_lag_max * 1e3, 3)
+        d["syncs_lagged_a_period"] = self.syncs_lagged
         d["plant"] = {"t": self.plant.t, "y": self.plant.y, "u": self.u_applied}
         return d

@@ -261,7 +261,6 @@ class CanopenEmulator(CanEmulator):
         self.state_log: list[str] = [cia.valve_state(self.sw)]  # every state it entered
         self._fault_injected = False
         self.fault_request = 0  # an EMCY code another thread asks the valve to fault with
-        self.sync_lag_max = 0.0  # longest SYNC receipt -> processing of this process [s]
         self.local = options.valve_local != "off"  # 0x604F = 1: not the bus' control word
         self._watched: set[int] = set()  # heartbeat COB-IDs some device consumes
         self.heartbeat_lost: list[str] = []  # "valve@12.345 (silent 301 ms)" per event
@@ -355,6 +354,7 @@ class CanopenEmulator(CanEmulator):
         aid = msg.arbitration_id
         v = self.valve
         if aid == cia.COB_SYNC:
+            self._note_sync_lag(msg, now)
             self._check_rx_timeout(self._on_wire(msg, now))
             self._on_sync(msg, now)
         elif v.rpdo is not None and aid == v.rpdo.cob_id and v.nmt == cia.HB_OPERATIONAL:
@@ -371,13 +371,6 @@ class CanopenEmulator(CanEmulator):
                 self._reboot(d, now)  # this request is lost with the node's power
                 return
             self.network.notify(aid, msg.data, msg.timestamp)  # the library's SDO server
-
-    @staticmethod
-    def _on_wire(msg: can.Message, now: float) -> float:
-        """When `msg` was received, on this process' clock: its receive timestamp (kernel,
-        wall clock) says how long ago; a device's own timing, not this process' lag."""
-        lag = min(max(time.time() - msg.timestamp, 0.0), 1.0) if msg.timestamp else 0.0
-        return now - lag
 
     def _reboot(self, d: Device, now: float) -> None:
         d.reset(communication_only=False)
@@ -648,7 +641,6 @@ class CanopenEmulator(CanEmulator):
         self.last_sync_counter = self.count["syncs"] & 0xFF
         # a device samples when the SYNC is on the wire, not when a process gets round to it
         t_sample = max(self.t_plant, self._on_wire(msg, now))
-        self.sync_lag_max = max(self.sync_lag_max, now - t_sample)
         self._advance(t_sample)
         values = self._values(t_sample)
         elapsed = now - self.t_start
@@ -690,7 +682,6 @@ class CanopenEmulator(CanEmulator):
         d["emcy_log"] = self.emcy_log[-32:]
         d["state_log"] = self.state_log
         d["rpdo_sync"] = self.valve.rpdo_sync
-        d["sync_lag_max_ms"] = round(self.sync_lag_max * 1e3, 3)
         d["heartbeat_lost"] = self.heartbeat_lost[-32:]
         d["local"] = self.local
         return d

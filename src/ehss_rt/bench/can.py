@@ -209,6 +209,31 @@ def _stop(proc: subprocess.Popen[str], what: str) -> dict[str, Any]:
     return _wait_json(proc, 10.0, what)
 
 
+def _stale_cause(h: dict[str, Any], rig: dict[str, Any], emu: dict[str, Any],
+                 lp: dict[str, Any], rate: float, n: int) -> str:
+    """Whose was a `stale` fault, from both ends' records: the emulator reads each SYNC
+    its receive stamp says how late (sync_lag_max_ms: it was off the CPU that long); the
+    driver counts answers received in their window but read after it (late_read: the
+    service's process was late); the loop's own lateness."""
+    if not h.get("fault_counts", {}).get("stale"):
+        return ""
+    run_ms = (n + 1) * 1e3 / rate  # a fault needs this many stale periods in a row
+    lag = emu.get("sync_lag_max_ms") or 0.0
+    late = lp.get("lateness_us", {}).get("max", 0.0) / 1e3
+    why = []
+    if lag >= run_ms - 1e3 / rate:
+        why.append(f"the emulator process read a SYNC {lag:.1f} ms after it arrived "
+                   f"(off the CPU; {emu.get('syncs_lagged_a_period')} SYNCs read a period "
+                   "or more late)")
+    if late >= run_ms - 1e3 / rate:
+        why.append(f"the service loop woke up to {late:.1f} ms late")
+    if rig.get("late_read"):
+        why.append(f"{rig['late_read']} sensor frames arrived in their window but were "
+                   "read after it (the service process late)")
+    return "; ".join(why) or (f"neither end was away {run_ms:.0f} ms: sensor frames "
+                              "missing or late on the bus")
+
+
 def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
     seconds = float(args.seconds)
     echo_s = args.echo_seconds if args.echo_seconds is not None else min(seconds, 10.0)
@@ -328,14 +353,18 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
                 "fresh_periods",
                 "stale_periods",
                 "late",
+                "late_read",
                 "frames_missing",
                 "unknown_ids",
                 "tx_errors",
             )
         },
         "emulator": {
-            k: emu_stats[k] for k in ("syncs", "setpoints", "frames_tx", "failsafe_events")
+            k: emu_stats.get(k) for k in ("syncs", "setpoints", "frames_tx", "failsafe_events",
+                                          "sync_lag_max_ms", "syncs_lagged_a_period")
         },
+        "stale_cause": _stale_cause(h, rig, emu_stats, lp, rate,
+                                    cfg.supervisor.max_stale_periods),
         "overruns": h["overruns"],
         "tracking": final.get("tracking"),
         "transport": f"udp_multicast {group}:{port} in a private netns",

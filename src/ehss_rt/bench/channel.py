@@ -7,7 +7,8 @@ of a noisy machine hits all three alike:
   idle     no request and no subscription (the telemetry thread still batches and
            publishes every 10 ms, as it always does)
   traffic  another process subscribes to full-rate telemetry and, holding the claim,
-           sends commands (status and heartbeat alternately) at --command-hz, timing each
+           sends requests (--ops in turn: status and heartbeat by default; set_gains is
+           one the loop applies at a period boundary) at --command-hz, timing each
            round trip
   flood    the same, plus a third process throwing malformed messages (bad msgpack,
            unknown types, wrong version, NaN, missing fields, commands without the claim)
@@ -16,8 +17,16 @@ of a noisy machine hits all three alike:
 Clients live in other processes, as a host PC would. Lateness per window comes from the
 telemetry ring's `lateness_us` column (exact, per period). Telemetry loss is counted per
 subscribed segment from the sequence numbers, up to the last sample the server published.
-Targets: 0 samples lost, command round trip p99 <= 2 ms, lateness p99 under traffic and
-under the flood <= 1.2 x idle.
+Where a round trip goes: the server keeps each request's stage times (received, parsed,
+queued and applied by the loop, answered, sent; perf_counter, one clock for all processes
+here) and `command_stages_ms` gives per op the median of each stage, over all round trips
+and over the slowest 1 %, with the phase in the loop period the request was sent at. A
+request waits for the host link's thread through the loop's quiet window (channel/phase.py,
+up to spin + guard + post = 450 us), and one the loop applies then waits for the next
+period's end (up to one period): its round trip is bounded by about a period plus the
+quiet window plus two socket hops.
+Targets: 0 samples lost, command round trip p99 <= 1.5 ms, lateness p99 under traffic
+and under the flood <= 1.2 x idle.
 """
 
 from __future__ import annotations
@@ -355,7 +364,7 @@ def run(args: argparse.Namespace) -> int:
                  "late_over_1ms": health["loop"]["late_over_1ms"], "rt": health["loop"]["rt"]},
         "targets": {
             "telemetry_lost_0": res_t["lost"] == 0 and res_t["expected"] > 0,
-            "command_p99_le_2ms": rtt_p99 <= 2.0,
+            "command_p99_le_1.5ms": rtt_p99 <= 1.5,
             "lateness_traffic_le_1.2x_idle": ratio_traffic <= 1.2,
             "lateness_flood_le_1.2x_idle": ratio_flood <= 1.2,
         },
