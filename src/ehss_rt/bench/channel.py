@@ -414,6 +414,10 @@ def _stage_breakdown(trips: list[Any], stages: list[dict[str, Any]], period: flo
                 vals = [(r[b] - r[a]) * 1e3 for r in pick if r.get(a, 0.0) and r.get(b, 0.0)]
                 if vals and not (stage == "handle" and "queued" in pick[0]):
                     med[stage] = round(float(np.median(vals)), 3)
+            # part of to_server: the server's thread sleeping through the quiet window
+            qw = [r.get("quiet_wait", 0.0) * 1e3 for r in pick]
+            med["quiet_wait_mean"] = round(float(np.mean(qw)), 3)
+            med["quiet_wait_share"] = round(float(np.mean([q > 0.0 for q in qw])), 3)
             ph = [((r["sent_c"] - r["deadline"]) % period) * 1e6 for r in pick
                   if r.get("deadline", math.nan) == r.get("deadline", math.nan)]
             if ph:

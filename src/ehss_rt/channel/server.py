@@ -118,12 +118,14 @@ class ChannelServer:
         # machine), kept only when asked for (trace_stages): where a round trip goes.
         self.stages: collections.deque[dict[str, Any]] | None = None
         self._st: dict[str, Any] | None = None  # the request being handled, traced
+        self._quiet_waited = 0.0  # [s] the command thread slept through a quiet window
 
     def trace_stages(self, keep: int = 100_000) -> None:
         """Keep the stage times of the last `keep` requests in `stages`: received (off
         the socket), parsed (decoded and validated), queued and applied (by the loop, ops
         it applies), answered (back on this thread) and sent, with the request's id,
-        type, client name and the loop's deadline at receipt."""
+        type, client name, the loop's deadline at receipt and how long this thread had
+        just slept through the loop's quiet window (`quiet_wait` [s])."""
         self.stages = collections.deque(maxlen=keep)
 
     # ----------------------------------------------------------------- lifecycle
@@ -239,8 +241,10 @@ class ChannelServer:
                     self._sleep((1.0 - tokens) / rate)
                     self._check_claim()
                     continue
+                w0 = time.perf_counter()
                 if phase is not None:
                     phase.wait_free()  # never runnable around the loop's deadline
+                self._quiet_waited = time.perf_counter() - w0
                 if cast(int, router.getsockopt(zmq.EVENTS)) & zmq.POLLIN:
                     for _ in range(min(20, int(tokens))):  # short bursts: the GIL goes back
                         if phase is not None and phase.free_for() < 60e-6:
@@ -251,6 +255,7 @@ class ChannelServer:
                             break
                         tokens -= 1.0
                         self._on_frames(router, frames)
+                        self._quiet_waited = 0.0  # only the burst's first waited
                 else:
                     wait = 0.05 if phase is None else max(0.0, phase.free_for() - 50e-6)
                     # wake for the commander's heartbeat deadline too: a lost claim holds
@@ -313,7 +318,8 @@ class ChannelServer:
         ident = frames[0]
         self.counters.requests += 1
         if self.stages is not None:
-            self._st = {"recv": time.perf_counter(), "deadline": self._deadline()}
+            self._st = {"recv": time.perf_counter(), "deadline": self._deadline(),
+                        "quiet_wait": self._quiet_waited}
         # A REQ client puts an empty delimiter frame before the message; answer in kind.
         head = [ident, b""] if len(frames) == 3 and frames[1] == b"" else [ident]
         try:
