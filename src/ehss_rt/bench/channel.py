@@ -388,13 +388,17 @@ _STAGES = (("sent_c", "recv", "to_server"), ("recv", "parsed", "validate"),
 
 def _stage_breakdown(trips: list[Any], stages: list[dict[str, Any]], period: float
                      ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Per op: the round trip's percentiles, and for all of them and for the slowest 1 %
-    the median of each stage [ms] and where in the loop's period it was sent (phase
-    [us] after the deadline the server saw at receipt)."""
+    """Per op, in the traffic windows: the round trip's percentiles, and for all of them
+    and for the slowest 1 % the median of each stage [ms], the server thread's sleep
+    through a quiet window just before it read the request (mean, and the share of
+    requests that met one), and where in the loop's period they were sent (phase [us]
+    after the deadline the server saw at receipt)."""
     server = {(st["id"]): st for st in stages if st.get("client") == "bench-commander"}
     rows: dict[str, list[dict[str, float]]] = {}
-    for _ph, op, rid, t0, t1 in trips:
+    for ph, op, rid, t0, t1 in trips:
         st = server.get(rid)
+        if ph != PH_TRAFFIC:  # the windows the headline command_rtt_ms.traffic is of
+            continue
         if st is None or st.get("type") != op:
             continue
         row = {"sent_c": t0, "replied_c": t1, **{k: v for k, v in st.items()
@@ -417,7 +421,8 @@ def _stage_breakdown(trips: list[Any], stages: list[dict[str, Any]], period: flo
             # part of to_server: the server's thread sleeping through the quiet window
             qw = [r.get("quiet_wait", 0.0) * 1e3 for r in pick]
             med["quiet_wait_mean"] = round(float(np.mean(qw)), 3)
-            med["quiet_wait_share"] = round(float(np.mean([q > 0.0 for q in qw])), 3)
+            # a call that found no window to sleep through still takes a few us
+            med["quiet_wait_share"] = round(float(np.mean([q > 0.02 for q in qw])), 3)
             ph = [((r["sent_c"] - r["deadline"]) % period) * 1e6 for r in pick
                   if r.get("deadline", math.nan) == r.get("deadline", math.nan)]
             if ph:
