@@ -347,7 +347,7 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
         "seconds": seconds,
         "echo": {"sent": echo["sent"], "lost": echo["lost"], "echoed": echo_srv["echoed"]},
         "driver": {
-            k: rig[k]
+            k: rig.get(k)
             for k in (
                 "syncs",
                 "fresh_periods",
