@@ -383,7 +383,7 @@ def run(args: argparse.Namespace) -> int:
 _STAGES = (("sent_c", "recv", "to_server"), ("recv", "parsed", "validate"),
            ("parsed", "queued", "to_queue"), ("queued", "applied", "wait_period"),
            ("applied", "answered", "back_from_loop"), ("parsed", "answered", "handle"),
-           ("answered", "sent", "encode_send"), ("sent", "replied_c", "to_client"))
+           ("answered", "sent", "encode"), ("sent", "replied_c", "to_client"))
 
 
 def _stage_breakdown(trips: list[Any], stages: list[dict[str, Any]], period: float

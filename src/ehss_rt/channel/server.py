@@ -123,7 +123,8 @@ class ChannelServer:
     def trace_stages(self, keep: int = 100_000) -> None:
         """Keep the stage times of the last `keep` requests in `stages`: received (off
         the socket), parsed (decoded and validated), queued and applied (by the loop, ops
-        it applies), answered (back on this thread) and sent, with the request's id,
+        it applies), answered (back on this thread) and sent (encoded, handed to the
+        socket), with the request's id,
         type, client name, the loop's deadline at receipt and how long this thread had
         just slept through the loop's quiet window (`quiet_wait` [s])."""
         self.stages = collections.deque(maxlen=keep)
@@ -339,11 +340,13 @@ class ChannelServer:
         st = self._st
         if st is not None:
             st["answered"] = time.perf_counter()
+        out = encode(reply)
+        if st is not None:
+            st["sent"] = time.perf_counter()  # before the send: the client may have it first
         # Peer gone or its queue full: it times out on its side; we never wedge.
         with contextlib.suppress(zmq.ZMQError):
-            router.send_multipart([*head, encode(reply)], zmq.NOBLOCK)
+            router.send_multipart([*head, out], zmq.NOBLOCK)
         if st is not None and self.stages is not None and "id" in st:
-            st["sent"] = time.perf_counter()
             st["client"] = self._clients.get(ident, (0.0, ""))[1]
             self.stages.append(st)
         self._st = None
