@@ -1,5 +1,6 @@
-"""bench channel's breakdown of a round trip into stages, from the commander's send and
-reply times and the server's stage times, joined by request id."""
+"""The benches' own breakdowns: bench channel's round trip in stages (the commander's
+send and reply times and the server's stage times, joined by request id), and bench
+can's attribution of a `stale` fault to the end that was away."""
 
 from __future__ import annotations
 
@@ -46,3 +47,21 @@ def test_stages_join_by_id_and_add_up_to_the_round_trip() -> None:
     assert s["handle"] == pytest.approx(0.02) and "wait_period" not in s
     assert s["to_client"] == pytest.approx(0.1)
     assert s["send_phase_us_p50"] == pytest.approx(200.0)
+
+
+def test_a_stale_fault_is_put_on_the_end_that_was_away() -> None:
+    from ehss_rt.bench.can import _stale_cause
+
+    stale = {"fault_counts": {"stale": 1}}
+    quiet_loop = {"lateness_us": {"max": 300.0}}
+    # the emulator read a SYNC 5 ms late: 4 stale periods at 1 kHz need 3 ms away
+    why = _stale_cause(stale, {"late_read": 0}, {"sync_lag_max_ms": 5.0,
+                                                 "syncs_lagged_a_period": 4},
+                       quiet_loop, 1000.0, 3)
+    assert why.startswith("the emulator process read a SYNC 5.0 ms") and "loop" not in why
+    why = _stale_cause(stale, {"late_read": 2}, {"sync_lag_max_ms": 0.2},
+                       {"lateness_us": {"max": 4000.0}}, 1000.0, 3)
+    assert "service loop woke up to 4.0 ms late" in why and "2 sensor frames" in why
+    assert "neither end" in _stale_cause(stale, {}, {"sync_lag_max_ms": 0.2}, quiet_loop,
+                                         1000.0, 3)
+    assert _stale_cause({"fault_counts": {}}, {}, {}, quiet_loop, 1000.0, 3) == ""
