@@ -29,7 +29,7 @@ import threading
 import time
 
 from ehss_rt.capacity import CapacityMonitor
-from ehss_rt.commands import COMMANDS_PER_PERIOD, OPS, Request
+from ehss_rt.commands import COMMANDS_PER_PERIOD, OPS, Op, Request
 from ehss_rt.config import Config, ConfigError
 from ehss_rt.controllers.bounds import out_of_bounds
 from ehss_rt.errors import ServiceError
@@ -212,11 +212,7 @@ class Service:
             return self.status() if op == "status" else self.health()
         if not self.running:
             raise ServiceError("not_running", "the service loop is not running")
-        with self._lock:
-            prepared = None if entry.prepare is None else entry.prepare(self, args)
-            req = Request(entry, args, prepared)
-            req.t_queued = time.perf_counter()
-            self._queue.append(req)
+        req = self._enqueue(entry, args)
         waited = req.event.wait(timeout)
         if stamps is not None:
             stamps["queued"], stamps["applied"] = req.t_queued, req.t_applied
@@ -237,12 +233,17 @@ class Service:
             raise ServiceError("unknown_op", f"post: {op!r} is no op the loop applies")
         if not self.running:
             raise ServiceError("not_running", "the service loop is not running")
-        args = {} if args is None else args
+        self._enqueue(entry, {} if args is None else args)
+
+    def _enqueue(self, entry: Op, args: dict) -> Request:
+        """Prepare on the caller's thread (it may raise: nothing is queued then) and
+        queue for the loop's drain."""
         with self._lock:
             prepared = None if entry.prepare is None else entry.prepare(self, args)
             req = Request(entry, args, prepared)
             req.t_queued = time.perf_counter()
             self._queue.append(req)
+        return req
 
     def _drain(self) -> None:
         q = self._queue

@@ -124,9 +124,9 @@ class ChannelServer:
         """Keep the stage times of the last `keep` requests in `stages`: received (off
         the socket), parsed (decoded and validated), queued and applied (by the loop, ops
         it applies), answered (back on this thread) and sent (encoded, handed to the
-        socket), with the request's id,
-        type, client name, the loop's deadline at receipt and how long this thread had
-        just slept through the loop's quiet window (`quiet_wait` [s])."""
+        socket); with the request's id, type, client name, the loop's deadline at
+        receipt and how long this thread had just slept through the loop's quiet window
+        (`quiet_wait` [s])."""
         self.stages = collections.deque(maxlen=keep)
 
     # ----------------------------------------------------------------- lifecycle
