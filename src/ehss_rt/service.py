@@ -29,7 +29,7 @@ import threading
 import time
 
 from ehss_rt.capacity import CapacityMonitor
-from ehss_rt.commands import COMMANDS_PER_PERIOD, OPS, Request
+from ehss_rt.commands import COMMANDS_PER_PERIOD, OPS, Op, Request
 from ehss_rt.config import Config, ConfigError
 from ehss_rt.controllers.bounds import out_of_bounds
 from ehss_rt.errors import ServiceError
@@ -196,8 +196,11 @@ class Service:
             time.sleep(0.02)
 
     # ================================================================ commands =====
-    def call(self, op: str, args: dict | None = None, timeout: float = 1.0) -> dict:
-        """Thread-safe; validation and builds here, the swap on the loop thread."""
+    def call(self, op: str, args: dict | None = None, timeout: float = 1.0,
+             stamps: dict[str, float] | None = None) -> dict:
+        """Thread-safe; validation and builds here, the swap on the loop thread.
+        `stamps`, if given, gets the perf_counter times the request was queued and
+        applied (`queued`, `applied`; ops answered here have neither)."""
         entry = OPS.get(op)
         if entry is None:
             raise ServiceError("unknown_op", f"unknown operation {op!r}; known: {list(OPS)}")
@@ -209,17 +212,38 @@ class Service:
             return self.status() if op == "status" else self.health()
         if not self.running:
             raise ServiceError("not_running", "the service loop is not running")
-        with self._lock:
-            prepared = None if entry.prepare is None else entry.prepare(self, args)
-            req = Request(entry, args, prepared)
-            self._queue.append(req)
-        if not req.event.wait(timeout):
+        req = self._enqueue(entry, args)
+        waited = req.event.wait(timeout)
+        if stamps is not None:
+            stamps["queued"], stamps["applied"] = req.t_queued, req.t_applied
+        if not waited:
             req.cancelled = True
             if not req.done:
                 raise ServiceError("timeout", f"{op}: the loop did not answer within {timeout} s")
         if req.error is not None:
             raise req.error
         return req.result or {}
+
+    def post(self, op: str, args: dict | None = None) -> None:
+        """Queue an op the loop applies, without waiting for its answer (a refusal is
+        counted in commands_refused): for a caller that must not block a period long,
+        e.g. the host link feeding the loop's backup watchdog."""
+        entry = OPS.get(op)
+        if entry is None or entry.apply is None:
+            raise ServiceError("unknown_op", f"post: {op!r} is no op the loop applies")
+        if not self.running:
+            raise ServiceError("not_running", "the service loop is not running")
+        self._enqueue(entry, {} if args is None else args)
+
+    def _enqueue(self, entry: Op, args: dict) -> Request:
+        """Prepare on the caller's thread (it may raise: nothing is queued then) and
+        queue for the loop's drain."""
+        with self._lock:
+            prepared = None if entry.prepare is None else entry.prepare(self, args)
+            req = Request(entry, args, prepared)
+            req.t_queued = time.perf_counter()
+            self._queue.append(req)
+        return req
 
     def _drain(self) -> None:
         q = self._queue
@@ -231,6 +255,7 @@ class Service:
                 continue
             apply = req.op.apply
             assert apply is not None  # only ops with an apply are queued
+            req.t_applied = time.perf_counter()
             try:
                 req.result = apply(self, req.args, req.prepared)
                 self.commands_applied += 1

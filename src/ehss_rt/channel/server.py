@@ -13,6 +13,7 @@ bad request changes nothing on the rig.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
 import select
@@ -113,6 +114,20 @@ class ChannelServer:
         self.last_published_seq = -1
         self._phase = _loop_phase(service)
         self.insecure: str | None = None  # the warning of an allowed insecure bind
+        # Per-request stage times (perf_counter, one clock for every process on the
+        # machine), kept only when asked for (trace_stages): where a round trip goes.
+        self.stages: collections.deque[dict[str, Any]] | None = None
+        self._st: dict[str, Any] | None = None  # the request being handled, traced
+        self._quiet_waited = 0.0  # [s] the command thread slept through a quiet window
+
+    def trace_stages(self, keep: int = 100_000) -> None:
+        """Keep the stage times of the last `keep` requests in `stages`: received (off
+        the socket), parsed (decoded and validated), queued and applied (by the loop, ops
+        it applies), answered (back on this thread) and sent (encoded, handed to the
+        socket); with the request's id, type, client name, the loop's deadline at
+        receipt and how long this thread had just slept through the loop's quiet window
+        (`quiet_wait` [s])."""
+        self.stages = collections.deque(maxlen=keep)
 
     # ----------------------------------------------------------------- lifecycle
 
@@ -227,8 +242,10 @@ class ChannelServer:
                     self._sleep((1.0 - tokens) / rate)
                     self._check_claim()
                     continue
+                w0 = time.perf_counter()
                 if phase is not None:
                     phase.wait_free()  # never runnable around the loop's deadline
+                self._quiet_waited = time.perf_counter() - w0
                 if cast(int, router.getsockopt(zmq.EVENTS)) & zmq.POLLIN:
                     for _ in range(min(20, int(tokens))):  # short bursts: the GIL goes back
                         if phase is not None and phase.free_for() < 60e-6:
@@ -239,6 +256,7 @@ class ChannelServer:
                             break
                         tokens -= 1.0
                         self._on_frames(router, frames)
+                        self._quiet_waited = 0.0  # only the burst's first waited
                 else:
                     wait = 0.05 if phase is None else max(0.0, phase.free_for() - 50e-6)
                     # wake for the commander's heartbeat deadline too: a lost claim holds
@@ -300,6 +318,9 @@ class ChannelServer:
     def _on_frames(self, router: zmq.Socket, frames: list[bytes]) -> None:
         ident = frames[0]
         self.counters.requests += 1
+        if self.stages is not None:
+            self._st = {"recv": time.perf_counter(), "deadline": self._deadline(),
+                        "quiet_wait": self._quiet_waited}
         # A REQ client puts an empty delimiter frame before the message; answer in kind.
         head = [ident, b""] if len(frames) == 3 and frames[1] == b"" else [ident]
         try:
@@ -316,9 +337,23 @@ class ChannelServer:
             log.exception("channel: internal error")
             self.counters.rejected["internal"] += 1
             reply = m.error_reply(None, None, "internal", f"{type(exc).__name__}: {exc}")
+        st = self._st
+        if st is not None:
+            st["answered"] = time.perf_counter()
+        out = encode(reply)
+        if st is not None:
+            st["sent"] = time.perf_counter()  # before the send: the client may have it first
         # Peer gone or its queue full: it times out on its side; we never wedge.
         with contextlib.suppress(zmq.ZMQError):
-            router.send_multipart([*head, encode(reply)], zmq.NOBLOCK)
+            router.send_multipart([*head, out], zmq.NOBLOCK)
+        if st is not None and self.stages is not None and "id" in st:
+            st["client"] = self._clients.get(ident, (0.0, ""))[1]
+            self.stages.append(st)
+        self._st = None
+
+    def _deadline(self) -> float:
+        loop = getattr(self.service, "loop", None)
+        return float(getattr(loop, "deadline", float("nan")))
 
     def _handle(self, ident: bytes, payload: bytes) -> dict[str, Any]:
         try:
@@ -326,6 +361,8 @@ class ChannelServer:
         except CodecError as exc:
             raise m.MessageError("bad_msgpack", str(exc)) from None
         req = m.parse_request(obj)
+        if self._st is not None:
+            self._st.update(parsed=time.perf_counter(), id=req.id, type=req.type)
         now = time.monotonic()
         self._touch_client(ident, now, getattr(req, "client", None))
         if ident == self._commander:
@@ -363,8 +400,10 @@ class ChannelServer:
             self._require_claim(ident)
             return {"released": True, "left": self._lose_claim("release")}
         if t == "heartbeat":
+            # Answered here, no period waited for: the claim is this server's (kept by
+            # any message from the commander, _handle), and the loop's backup watchdog
+            # is fed by this thread while the claim is valid (_check_claim).
             self._require_claim(ident)
-            self._service("heartbeat", None)
             return {"claimed": True, "heartbeat_timeout_s": self.cfg.heartbeat_timeout_s}
         if t in SERVICE_OPS:
             self._require_claim(ident)
@@ -454,9 +493,11 @@ class ChannelServer:
         elif now - self._watchdog_fed > self.cfg.heartbeat_timeout_s / 4.0:
             # Feed the loop's backup watchdog while the claim is valid: it then trips only
             # if this thread stops (the claim itself is kept by any commander message).
+            # Posted, not waited for: a request arriving meanwhile is not held up to a
+            # period behind it.
             self._watchdog_fed = now
             with contextlib.suppress(Exception):
-                self.service.call("heartbeat", None, timeout=self.cfg.request_timeout_s)
+                self.service.post("heartbeat")
 
     # ----------------------------------------------------------------- helpers
 
@@ -500,7 +541,11 @@ class ChannelServer:
 
     def _service(self, op: str, args: dict[str, Any] | None) -> dict[str, Any]:
         try:
-            data = self.service.call(op, args, timeout=self.cfg.request_timeout_s)
+            if self._st is not None:
+                data = self.service.call(op, args, timeout=self.cfg.request_timeout_s,
+                                         stamps=self._st)
+            else:
+                data = self.service.call(op, args, timeout=self.cfg.request_timeout_s)
         except ServiceError as exc:
             raise m.MessageError(exc.code, exc.message) from None
         except TimeoutError:
