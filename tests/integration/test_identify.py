@@ -19,6 +19,7 @@ from ehss_rt.controllers.excitation import SysidGains
 from ehss_rt.ident.design_check import ExcitationRefused
 from ehss_rt.ident.experiment import Recording, run_experiment
 from ehss_rt.rig import Command
+from ehss_rt.telemetry import RING_CAPACITY
 
 pytest.importorskip("scipy")
 pytest.importorskip("tomli_w")
@@ -234,3 +235,19 @@ def test_out_that_is_neither_a_toml_file_nor_a_directory_is_refused(
     rc = main(["identify", "--config", str(_rig(tmp_path)), "--out", str(tmp_path / "x.txt")])
     assert rc == 2
     assert "--out" in capsys.readouterr().err
+
+
+def test_a_timing_window_longer_than_the_ring_loses_no_sample(tmp_path: Path) -> None:
+    """The experiment waits one timing window before activating; with a lock-step
+    harness's max_consecutive_overruns (here 10,000: a window of 20,000 periods, more than
+    the 16,384 the telemetry ring holds) the ring wraps during that wait. Those periods
+    are not the experiment's: none of them counts as lost, every active one is recorded."""
+    rig = tmp_path / "rig.toml"
+    rig.write_text(RIG.replace('mode = "lockstep"',
+                               'mode = "lockstep"\nmax_consecutive_overruns = 10000'))
+    cfg = load_config(rig)
+    assert 2 * cfg.loop.max_consecutive_overruns > RING_CAPACITY
+    rec = run_experiment(cfg, SysidGains(duration_s=2.0))
+    assert rec.fault is None, rec.fault
+    assert rec.lost == 0
+    assert rec.n == 2000 and rec.complete

@@ -146,10 +146,13 @@ def run_experiment(
             f"{pred['crest_factor']:.2f}"
         )
         ring = svc.telemetry
-        seq = ring.head
         # the loop must have kept time for one window (a cold process's first periods
         # are late): activation is refused until then
         svc.wait_keeping_time(10.0 + svc.sup.timing.window * dt)
+        # read from here: the periods of that wait are not the experiment's, and a window
+        # longer than the ring (e.g. max_consecutive_overruns = 100000, a lock-step
+        # harness's) would otherwise count every one it overwrote as lost
+        seq = ring.head
         try:
             svc.call("activate", timeout=5.0)
         except ServiceError as exc:  # e.g. a fault latched while the valve was at null
