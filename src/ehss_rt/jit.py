@@ -31,7 +31,7 @@ from typing import Any
 
 # Every module that defines a jitted function (tests/unit/test_jit_cache.py checks the list)
 JITTED = ("ehss_rt/jit.py", "ehss_rt/controllers/kernels.py", "ehss_rt/estimator.py",
-          "ehss_sim/plant.py", "ehss_sim/batch.py")
+          "ehss_sim/plant.py", "ehss_sim/batch.py", "ehss_rt/ident/model_sim.py")
 _KEYED = re.compile(r"src-[0-9a-f]{16}")
 
 
