@@ -17,6 +17,7 @@ its own network namespace (`netns`), ports from the OS, tmp dirs.
 from __future__ import annotations
 
 import collections
+import os
 import subprocess
 from collections.abc import Iterator
 
@@ -24,6 +25,12 @@ import pytest
 from ehss_drivers.netns import PrivateNetns
 from hypothesis import settings
 from netns_helpers import require_netns
+
+# As the `ehss-rt` CLI sets it (ehss_rt/cli/__init__.py), for the tests that fit in this
+# process and the xdist workers started after this: OpenBLAS's own threads on a loaded
+# 2-core machine made each SVD of the fit 20x slower.
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 # Hypothesis' per-example deadline (200 ms) is a timed assert: at load ~16 one example of
 # a codec round trip took 1.3 s and failed as DeadlineExceeded/Flaky. The property tests

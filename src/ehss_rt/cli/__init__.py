@@ -12,10 +12,18 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from ehss_rt import __version__
 from ehss_rt.cli.lazy import LazyParser
+
+# One BLAS thread unless the environment says otherwise, set before numpy is imported
+# (nothing above imports it): the fit's SVDs (a 28,539 x 39 Jacobian) took 0.98 s each
+# with OpenBLAS's threads on a loaded 2-core machine, 0.05 s with one; and no BLAS
+# thread should spin beside the loop.
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 DESCRIPTION = (
     "A real-time position controller for electro-hydraulic servo axes (RBF-NN adaptive "
