@@ -43,7 +43,7 @@ chromium:
 	@bash tests/browser/install-chromium.sh
 
 test-host: $(STAMP) chromium
-	$(BIN)/python -m pytest $(XDIST) -m "not vcan" tests
+	$(BIN)/python -m pytest $(XDIST) --durations=25 -m "not vcan" tests
 
 # vcan suite: on a host with vcan0 it runs directly; otherwise inside a throwaway QEMU VM.
 test-vcan: $(STAMP)

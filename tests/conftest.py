@@ -91,3 +91,35 @@ def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
         tr.write_line(f"  {n} x {what}")
     for test, n in sorted(_BY_TEST.items()):
         tr.write_line(f"  {n} in {test}")
+
+
+# The longest tests (wall time, measured with `make test-host`'s --durations), started
+# first: with pytest-xdist's load scheduling the two workers then run them side by side
+# while the short tests fill in the end, and no worker waits idle on one long test that
+# was handed out last. Node-id prefixes, longest first; the other `slow` tests follow,
+# then the rest in collection order.
+LONGEST_FIRST = (
+    "tests/integration/test_commissioning_walkthrough.py::test_walkthrough_on_the_can_rig",
+    "tests/integration/test_gain_bounds_cli.py::test_the_package_holds",
+    "tests/integration/test_study.py::test_compare_json_shape",
+    "tests/integration/test_bench_fuzz_soak.py",
+    "tests/integration/test_canopen_netns.py::test_a_killed_service",
+    "tests/integration/test_commission_can.py",
+    "tests/integration/test_bench_fuzz_can.py",
+    "tests/integration/test_identify_can.py",
+    "tests/integration/test_canopen_personalities_netns.py",
+    "tests/integration/test_robust_tuning.py::test_commissioned_vs_robust",
+    "tests/integration/test_commissioning_walkthrough.py",
+    "tests/integration/test_robustness.py::test_study_json",
+)
+
+
+def _start_rank(item: pytest.Item) -> int:
+    for i, prefix in enumerate(LONGEST_FIRST):
+        if item.nodeid.startswith(prefix):
+            return i
+    return len(LONGEST_FIRST) + (0 if item.get_closest_marker("slow") else 1)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    items.sort(key=_start_rank)  # stable: collection order within a rank
