@@ -2,10 +2,12 @@
 template -> `config check` -> `commission check` -> `identify --out DIR` -> `tune
 --config DIR/identified.toml` -> verify (`serve --activate` on a -tuned law, the
 tracking report), on the lock-step simulated rig and on the CAN rig emulator in its own
-process over udp_multicast in a private network namespace (as test_commission_can.py;
-the emulator's plant advances per SYNC, the freshness limits are generous: function
-across processes, not timing). The true plant is drawn from the robustness box, unlike
-the template's [nominal]."""
+process over udp_multicast in a private network namespace (as test_commission_can.py).
+Both in lock-step: the loop's time is k periods, the emulator's plant advances one
+period per SYNC and the driver waits up to 1 s for each answer, so what the test sees
+does not depend on how this machine schedules the two processes (function across
+processes, not timing). The true plant is drawn from the robustness box, unlike the
+template's [nominal]."""
 
 from __future__ import annotations
 
@@ -97,17 +99,21 @@ def test_walkthrough_on_the_can_rig_emulator(tmp_path: Path) -> None:
 
     require_netns()
     options = {"interface": "udp_multicast", "channel": UDP_MULTICAST_GROUP,
-               "u_full_scale": 10.0, "reject_limit": 50,
+               "u_full_scale": 10.0, "reject_limit": 50, "response_timeout_s": 1.0,
                "late_window": 64, "heartbeat_timeout_s": 5.0,
                "emulator": {"time": "lockstep", "rx_timeout_s": 2.0}}  # fmt: skip
-    data = _template("can", options, {"rate_hz": 200.0, "max_consecutive_overruns": 1000})
+    # lock-step: an overrun is a period whose exchange took longer than 5 ms of wall time;
+    # 1000 in a row (5 s of it) while active would be the `overruns` fault, and the timing
+    # window before activation is 2000 periods (identify and serve wait it out)
+    data = _template("can", options, {"rate_hz": 200.0, "mode": "lockstep",
+                                      "max_consecutive_overruns": 1000})
     sup = data["supervisor"]
     sup["max_stale_periods"] = 100
-    # The loop runs in real time, the emulator's plant one period per SYNC: a period woken
-    # late on a busy machine is followed by a short one, the plant moves a full period in
-    # it, and the wall-clock SYNC stamps inflate the measured velocity by that ratio
-    # (measured in CI: -0.40 m/s, a velocity trip, tracking the 5 mm exp-sine). Off here as
-    # in the vcan harness (the largest allowed); the trip has its own tests
+    # The driver stamps each sample with its SYNC's wall-clock time, the emulator's plant
+    # moves one period per SYNC: a lock-step period lasts a fraction of its length in wall
+    # time, which inflates the measured velocity by that ratio (in real time, a short
+    # period after a late one did the same: -0.40 m/s measured in CI, a velocity trip).
+    # Off here as in the vcan harness (the largest allowed); the trip has its own tests
     # (tests/integration/test_service_faults.py).
     sup["velocity_trip"] = 100.0
     # Off here: with the template's [nominal] (spool tau 3 ms) on this drawn plant (4.5 ms,
