@@ -41,6 +41,8 @@ M_e) with their parameters and the `ehss-rt simulate` command that replays one e
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -262,6 +264,31 @@ def run_task(task: Task) -> dict[str, Any]:
     }
 
 
+# Demands already computed in this process, by their inputs: a study's runs share a few
+# plants and references (gain-bounds: hundreds of gain sets, one plant and reference),
+# and sampling the reference point by point took 83 % of such a study's time.
+_DEMANDS: dict[bytes, feasibility.Demand] = {}
+_DEMANDS_MAX = 32
+
+
+def _demand(cfg: Any, spec: dict[str, Any], t: np.ndarray, offset: float) -> feasibility.Demand:
+    """feasibility.demand for the run's plant, load, reference and window, computed once
+    per process for the same inputs (the result is only read)."""
+    h = hashlib.sha256(json.dumps([cfg.plant.model_dump(), cfg.disturbance.model_dump(), spec,
+                                   cfg.controller.u_max, offset], sort_keys=True,
+                                  default=repr).encode())  # fmt: skip
+    h.update(np.ascontiguousarray(t, dtype=np.float64).tobytes())
+    key = h.digest()
+    d = _DEMANDS.get(key)
+    if d is None:
+        d = feasibility.demand(cfg.plant, cfg.disturbance, spec, t, cfg.controller.u_max,
+                               offset)  # fmt: skip
+        if len(_DEMANDS) >= _DEMANDS_MAX:
+            del _DEMANDS[next(iter(_DEMANDS))]  # the oldest
+        _DEMANDS[key] = d
+    return d
+
+
 def run_feasibility(case: RunCase, cfg: Any, t: np.ndarray, e: np.ndarray) -> dict[str, Any]:
     """Whether the plant can follow the reference in the run's index window
     (ehss_sim.feasibility: capacity use c(t) <= 1 everywhere), and the recovery after each
@@ -272,8 +299,7 @@ def run_feasibility(case: RunCase, cfg: Any, t: np.ndarray, e: np.ndarray) -> di
     win = ts >= case.t_start
     # plant time of sample k is t_plant0 + k dt = T_k + t_plant0 - dt (run_case's F_L)
     offset = (max(1, case.inactive_periods) + max(0, case.hold_periods) - 1) * case.dt
-    d = feasibility.demand(cfg.plant, cfg.disturbance, case.reference_spec, ts[win],
-                           cfg.controller.u_max, offset)  # fmt: skip
+    d = _demand(cfg, case.reference_spec, ts[win], offset)
     bad = feasibility.stretches(ts[win], d.use)
     post = []
     t_end = float(ts[-1]) if len(ts) else 0.0
