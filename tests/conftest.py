@@ -96,8 +96,9 @@ def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
 # The longest tests (wall time, measured with `make test-host`'s --durations), started
 # first: with pytest-xdist's load scheduling the two workers then run them side by side
 # while the short tests fill in the end, and no worker waits idle on one long test that
-# was handed out last. Node-id prefixes, longest first; the other `slow` tests follow,
-# then the rest in collection order.
+# was handed out last. Node-id prefixes, longest first; the other `slow` tests follow
+# (not those of the vcan suite, which runs in one process in its VM), then the rest in
+# collection order.
 LONGEST_FIRST = (
     "tests/integration/test_commissioning_walkthrough.py::test_walkthrough_on_the_can_rig",
     "tests/integration/test_gain_bounds_cli.py::test_the_package_holds",
@@ -118,7 +119,8 @@ def _start_rank(item: pytest.Item) -> int:
     for i, prefix in enumerate(LONGEST_FIRST):
         if item.nodeid.startswith(prefix):
             return i
-    return len(LONGEST_FIRST) + (0 if item.get_closest_marker("slow") else 1)
+    first = item.get_closest_marker("slow") and not item.get_closest_marker("vcan")
+    return len(LONGEST_FIRST) + (0 if first else 1)  # the VM's suite keeps its order
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
