@@ -100,18 +100,20 @@ def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
 # (not those of the vcan suite, which runs in one process in its VM), then the rest in
 # collection order.
 LONGEST_FIRST = (
-    "tests/integration/test_commissioning_walkthrough.py::test_walkthrough_on_the_can_rig",
-    "tests/integration/test_gain_bounds_cli.py::test_the_package_holds",
-    "tests/integration/test_study.py::test_compare_json_shape",
     "tests/integration/test_bench_fuzz_soak.py",
-    "tests/integration/test_canopen_netns.py::test_a_killed_service",
-    "tests/integration/test_commission_can.py",
-    "tests/integration/test_bench_fuzz_can.py",
+    "tests/integration/test_commissioning_walkthrough.py::test_walkthrough_on_the_can_rig",
     "tests/integration/test_identify_can.py",
-    "tests/integration/test_canopen_personalities_netns.py",
-    "tests/integration/test_robust_tuning.py::test_commissioned_vs_robust",
+    "tests/integration/test_bench_fuzz_can.py",
     "tests/integration/test_commissioning_walkthrough.py",
+    "tests/integration/test_canopen_personalities_netns.py",
+    "tests/integration/test_canopen_netns.py::test_a_killed_service",
+    "tests/integration/test_bench_faults_can.py",
+    "tests/integration/test_bench_faults.py::test_quick_fault_matrix",
     "tests/integration/test_robustness.py::test_study_json",
+    "tests/integration/test_robust_tuning.py::test_commissioned_vs_robust",
+    "tests/integration/test_canopen_netns.py",
+    "tests/integration/test_commission_can.py",
+    "tests/integration/test_host_operator.py::test_a_lost_service",
 )
 
 
