@@ -23,7 +23,7 @@ What the data can tell (x, p1, p2, u measured; geometry A, Vt, rho, Cd, w given)
    integrates: a single 30 s open-loop run would drift on any flow-gain error), and the
    residuals are x and P_L against the measurement after a short burn-in, each channel
    scaled by its own spread. The Jacobian is by forward differences, all parameter sets
-   and segments in one vectorised simulation.
+   and segments in one call of the compiled simulation.
 3. Intervals: 95 %, from the Jacobian, cov = (J'J)^-1 (sum_g J_g' r_g r_g' J_g) (J'J)^-1
    with the segments as clusters (output-error residuals are correlated in time, so
    s^2 (J'J)^-1 alone would be far too narrow), never below s^2 (J'J)^-1, with Student's
