@@ -55,7 +55,10 @@ def track(p: Pair, n: int = 30) -> None:
     assert p.rig.count["rejected_repeated"] == 0 and p.rig.count["rejected_length"] == 0
 
 
-@pytest.mark.parametrize("name", list(CASES))
+# ~2.2 s each (bring-up, tracking, stop and restart twice; measured on a quiet 2-core
+# machine): `make test-fast` runs the reference personality, `make test-host` all of them
+@pytest.mark.parametrize("name", [
+    pytest.param(n, marks=() if n == "reference" else pytest.mark.slow) for n in CASES])
 def test_bringup_tracking_stop_restart(pair_factory, name):
     p: Pair = pair_factory(personality=name, both=CASES[name],
                            options={"rpdo_timeout_ms": DEADLINE_MS})

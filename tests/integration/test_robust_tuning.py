@@ -107,6 +107,7 @@ def test_commissioned_vs_robust_one_plant(tmp_path: Path) -> None:
     assert rec["summary"][0]["plants"] == 1
 
 
+@pytest.mark.slow  # a real process each (docs/testing.md)
 @pytest.mark.parametrize(("args", "msg"), [
     (["--plants", "0"], "--plants: must be >= 1"),
     (["--budget", "5,x"], "--budget: expected N_INIT,ROUNDS,BATCH"),
@@ -118,6 +119,7 @@ def test_commissioned_bad_arguments(args: list[str], msg: str) -> None:
     assert p.returncode != 0 and msg in p.stderr
 
 
+@pytest.mark.slow  # a real process
 def test_tune_refuses_a_whole_set_as_a_fragment(tmp_path: Path) -> None:
     """A -robust set is a whole gain set (tuned_gains.json's form), not the
     [controller.tuned.pid/dsc] fragment `tune` writes by default: refused before work."""
