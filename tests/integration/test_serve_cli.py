@@ -92,7 +92,10 @@ def test_serve_tracks_the_configured_reference(tmp_path: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signal_stops_cleanly_with_final_stats(tmp_path: Path, sig: signal.Signals) -> None:
-    cfg = _config(tmp_path)
+    # the harness's overrun limit, as the tracking test (HARNESS_LOOP): a 1 kHz run beside
+    # the host suite latched `overruns` (10 in a row) and exited 3; this test is about the
+    # signal, not timing
+    cfg = _config(tmp_path, **HARNESS_LOOP)
     proc = subprocess.Popen(
         [*_exe(), "serve", "--config", str(cfg), "--activate", "--json"],
         stdout=subprocess.PIPE,
