@@ -17,6 +17,7 @@ its own network namespace (`netns`), ports from the OS, tmp dirs.
 from __future__ import annotations
 
 import collections
+import os
 import subprocess
 from collections.abc import Iterator
 
@@ -24,6 +25,12 @@ import pytest
 from ehss_drivers.netns import PrivateNetns
 from hypothesis import settings
 from netns_helpers import require_netns
+
+# As the `ehss-rt` CLI sets it (ehss_rt/cli/__init__.py), for the tests that fit in this
+# process and the xdist workers started after this: OpenBLAS's own threads on a loaded
+# 2-core machine made each SVD of the fit 20x slower.
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 # Hypothesis' per-example deadline (200 ms) is a timed assert: at load ~16 one example of
 # a codec round trip took 1.3 s and failed as DeadlineExceeded/Flaky. The property tests
@@ -84,3 +91,39 @@ def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
         tr.write_line(f"  {n} x {what}")
     for test, n in sorted(_BY_TEST.items()):
         tr.write_line(f"  {n} in {test}")
+
+
+# The longest tests (wall time, measured with `make test-host`'s --durations), started
+# first: with pytest-xdist's load scheduling the two workers then run them side by side
+# while the short tests fill in the end, and no worker waits idle on one long test that
+# was handed out last. Node-id prefixes, longest first; the other `slow` tests follow
+# (not those of the vcan suite, which runs in one process in its VM), then the rest in
+# collection order.
+LONGEST_FIRST = (
+    "tests/integration/test_bench_fuzz_soak.py",
+    "tests/integration/test_commissioning_walkthrough.py::test_walkthrough_on_the_can_rig",
+    "tests/integration/test_identify_can.py",
+    "tests/integration/test_bench_fuzz_can.py",
+    "tests/integration/test_commissioning_walkthrough.py",
+    "tests/integration/test_canopen_personalities_netns.py",
+    "tests/integration/test_canopen_netns.py::test_a_killed_service",
+    "tests/integration/test_bench_faults_can.py",
+    "tests/integration/test_bench_faults.py::test_quick_fault_matrix",
+    "tests/integration/test_robustness.py::test_study_json",
+    "tests/integration/test_robust_tuning.py::test_commissioned_vs_robust",
+    "tests/integration/test_canopen_netns.py",
+    "tests/integration/test_commission_can.py",
+    "tests/integration/test_host_operator.py::test_a_lost_service",
+)
+
+
+def _start_rank(item: pytest.Item) -> int:
+    for i, prefix in enumerate(LONGEST_FIRST):
+        if item.nodeid.startswith(prefix):
+            return i
+    first = item.get_closest_marker("slow") and not item.get_closest_marker("vcan")
+    return len(LONGEST_FIRST) + (0 if first else 1)  # the VM's suite keeps its order
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    items.sort(key=_start_rank)  # stable: collection order within a rank
