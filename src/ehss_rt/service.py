@@ -52,6 +52,10 @@ from ehss_rt.supervisor import (
 )
 from ehss_rt.telemetry import CONTROLLER_INDEX, TelemetryRing
 
+# how long a lock-step period marked by Service.wait_at waits for its request [s]: the
+# caller's thread may be descheduled on a loaded machine; the loop then goes on
+WAIT_AT_TIMEOUT_S = 30.0
+
 
 class Service:
     """The 1 kHz service (module docstring)."""
@@ -90,6 +94,7 @@ class Service:
         self._sim = rig.simulates_physics
         self.plant_us = Histogram()  # the simulated physics' share, kept out of compute_us
         self.commands_applied = 0
+        self._wait_at = -1  # lock-step: the period that waits for a request (wait_at)
         self.commands_refused = 0
         self.loop_error: str | None = None
 
@@ -178,6 +183,20 @@ class Service:
                 return False
             time.sleep(0.0005)
         return True
+
+    def wait_at(self, k: int) -> None:
+        """Lock-step only, before start: period `k` waits (up to WAIT_AT_TIMEOUT_S of wall
+        time) for a request and applies it there. An experiment that activates then runs
+        on the same periods, so on the same plant noise, whenever its thread gets to
+        call (else the period follows the wall clock and the data differ run to run)."""
+        if self.loop.cfg.mode != "lockstep" or self._started:
+            raise ServiceError("bad_args", "wait_at: a lock-step service, before start")
+        self._wait_at = k
+
+    def _wait_for_request(self) -> None:
+        deadline = time.monotonic() + WAIT_AT_TIMEOUT_S
+        while not self._queue and time.monotonic() < deadline:
+            time.sleep(0.0005)
 
     def wait_keeping_time(self, timeout: float) -> str:
         """Until the loop has kept time over one full timing window since start (an
@@ -302,6 +321,8 @@ class Service:
                 self.sup.rig_error()
         try:
             self._publish(t, lat_us, comp)
+            if k == self._wait_at:
+                self._wait_for_request()
             if self._queue:
                 self._drain()
         except Exception as exc:

@@ -165,9 +165,11 @@ def test_identified_plant_within_intervals_and_tracks_better(seed: int) -> None:
     for k, tol in TOLERANCE.items():
         p = row["params"][k]
         assert abs(p["rel_error"]) <= tol, (k, p)
-    # 95 % intervals. The experiment starts at a wall-clock-dependent period, so each run
-    # sees another noise realisation. Measured over 52 runs of these two plants (sensor seeds
-    # varied): 7 of 312 estimates outside their interval, none beyond 1.63 half-widths; but
+    # 95 % intervals. The lock-step experiment activates at a fixed period (Service.wait_at),
+    # so a plant and seed give one noise realisation. Measured over 52 runs of these two
+    # plants when the activation still followed the wall clock (as good as varied seeds):
+    # 7 of 312 estimates outside their interval, none beyond 1.63 half-widths (once 2.2,
+    # c of plant 2, in CI); but
     # the estimates are correlated (Kq-Ctl r = 0.8-0.9), so they leave together and a count
     # of "outside" is not binomial (3 of 6 outside happened in CI). Checked instead, per
     # estimate: within twice its half-width (a t(15) tail of ~7e-4) and an interval
@@ -251,3 +253,28 @@ def test_a_timing_window_longer_than_the_ring_loses_no_sample(tmp_path: Path) ->
     assert rec.fault is None, rec.fault
     assert rec.lost == 0
     assert rec.n == 2000 and rec.complete
+
+
+def test_a_lock_step_identification_is_repeatable(tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """The lock-step experiment activates at a fixed period after the timing window
+    (Service.wait_at), whenever the experiment's thread gets there: two runs of one
+    config give the same estimates to the last bit (before, the period followed the
+    thread's wall-clock polling and Coulomb friction was once resolved, once fixed)."""
+    rig = tmp_path / "rig.toml"
+    rig.write_text(FAST_TIGHT)
+    runs = []
+    for _ in range(2):
+        rc = main(["identify", "--config", str(rig), "--duration", "6", "--json"])
+        assert rc == 0, capsys.readouterr().err
+        runs.append(json.loads(capsys.readouterr().out))
+    assert runs[0]["params"] == runs[1]["params"] and runs[0]["fixed"] == runs[1]["fixed"]
+
+
+def test_wait_at_is_for_a_lock_step_service_before_start() -> None:
+    from ehss_rt.errors import ServiceError
+    from ehss_rt.service import Service
+
+    svc = Service(config_from_dict({}, "test"))  # real time: the period follows the clock
+    with pytest.raises(ServiceError, match="lock-step"):
+        svc.wait_at(100)

@@ -30,6 +30,7 @@ if TYPE_CHECKING:
     from ehss_rt.rig import Rig
 
 FIELDS = ("t", "x", "p1", "p2", "u", "ref")
+ACTIVATE_AFTER_WINDOW = 10  # lock-step: periods between the timing window and activation
 
 
 @dataclass
@@ -127,6 +128,11 @@ def run_experiment(
     cfg = experiment_config(config, design)
     svc = Service(cfg, rig)
     dt = svc.period
+    if cfg.loop.mode == "lockstep":
+        # the activation at a fixed period, just after the timing window: the same
+        # excitation then meets the same plant noise, and a lock-step experiment is
+        # repeatable (else the period follows this thread's wall-clock waits)
+        svc.wait_at(svc.sup.timing.window + ACTIVATE_AFTER_WINDOW)
     try:
         svc.start()
     except ServiceError as exc:
