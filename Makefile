@@ -31,8 +31,11 @@ typecheck: $(STAMP)
 # (private network namespaces), `vcan` (the QEMU VM). `make test` runs them all.
 # PYTEST_JOBS: pytest-xdist workers (each test is independent: its own netns, ports from
 # the OS, tmp dirs); PYTEST_JOBS=0 runs in this process, one test after the other.
+# worksteal: a worker that runs dry takes tests queued for the other; with xdist's default
+# `load` the first quarter of the tests is dealt out at the start and one worker ran
+# 106 long tests for 418 s while the other finished its 749 at 238 s (docs/testing.md).
 PYTEST_JOBS ?= 2
-XDIST := -n $(PYTEST_JOBS)
+XDIST := -n $(PYTEST_JOBS) --dist worksteal
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q $(XDIST) -m "not slow and not netns and not vcan" tests

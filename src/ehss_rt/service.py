@@ -289,7 +289,9 @@ class Service:
 
     # ================================================================ the period ===
     def _on_overruns(self, k: int, n: int) -> None:
-        if not self.sup.overrun_run(k):  # not active, valve null: counted (health), no fault
+        lp = self.loop
+        # not active, valve null: counted (health), no fault
+        if not self.sup.overrun_run(k, lp.overruns, lp.consecutive_overruns):
             return
         self._trip(
             F_OVERRUNS,

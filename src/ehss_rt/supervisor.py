@@ -295,25 +295,32 @@ class TimeKeeping:
         self.idle_overruns = 0  # overruns while not ACTIVE: counted, never latched
         self.idle_runs = 0  # runs of max_run while not ACTIVE (an active axis faults)
 
-    def observe(self, k: int, total: int, in_a_row: int, active: bool) -> None:
-        """Period k starts; `total`/`in_a_row`: the loop's overrun counters so far."""
+    def _count(self, total: int, in_a_row: int, active: bool) -> None:
         if total != self._last:
             if not active:
                 self.idle_overruns += total - self._last
             self._last = total
+        self.run_now = in_a_row
+
+    def observe(self, k: int, total: int, in_a_row: int, active: bool) -> None:
+        """Period k starts; `total`/`in_a_row`: the loop's overrun counters so far."""
+        self._count(total, in_a_row, active)
         i = k % self.window
         self._oldest = self._ring[i]  # the total `window` periods ago
         self._ring[i] = total
         self.k = k
-        self.run_now = in_a_row
         if in_a_row >= self.max_run:
             self.last_run_k = k - 1  # the run's latest late period
 
-    def run(self, k: int, active: bool) -> None:
-        """A run reached max_run overruns in a row at period k."""
+    def run(self, k: int, total: int, in_a_row: int, active: bool) -> None:
+        """A run reached max_run overruns in a row at period k (`total`/`in_a_row`: the
+        loop's counters then). The overruns are counted here too, not only at the next
+        period's observe: a health read in between (another thread) saw the run with
+        none of its overruns, and "-1 periods ago"."""
+        self._count(total, in_a_row, active)
         self.last_run_k = max(self.last_run_k, k)
         if not active:
-            self.idle_runs += 1
+            self.idle_runs += 1  # after the overruns: a reader that sees it sees them
 
     def in_window(self) -> int:
         """Overruns over the last `window` periods (fewer periods early on)."""
@@ -335,6 +342,7 @@ class TimeKeeping:
                 f"and at most half of them late (health: timing)")
 
     def summary(self) -> dict:
+        runs = self.idle_runs  # read before the overruns (written after them, in run)
         why = self.refusal()
         return {
             "keeping_time": not why,
@@ -343,7 +351,7 @@ class TimeKeeping:
             "overruns_in_window": self.in_window(),
             "overruns_in_a_row": self.run_now,
             "overruns_while_idle": self.idle_overruns,
-            "overrun_runs_while_idle": self.idle_runs,
+            "overrun_runs_while_idle": runs,
         }
 
 
@@ -622,12 +630,13 @@ class Supervisor:
             f"[{self.p_lo:.6g}, {self.p_hi:.6g}]"
         )
 
-    def overrun_run(self, k: int) -> bool:
-        """A run of max_consecutive_overruns late periods ended at period k: True if it
-        is the `overruns` fault (ACTIVE: a late command moves the axis); while not
-        active it is counted (health: timing), never latched."""
+    def overrun_run(self, k: int, total: int, in_a_row: int) -> bool:
+        """A run of max_consecutive_overruns late periods ended at period k (`total`,
+        `in_a_row`: the loop's overrun counters): True if it is the `overruns` fault
+        (ACTIVE: a late command moves the axis); while not active it is counted (health:
+        timing), never latched."""
         active = self.state == ACTIVE
-        self.timing.run(k, active)
+        self.timing.run(k, total, in_a_row, active)
         return active
 
     def freshness(self) -> dict:

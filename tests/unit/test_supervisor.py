@@ -236,7 +236,7 @@ def _feed(sup: Supervisor, k0: int, late: list[bool]) -> int:
             total += 1
             in_a_row += 1
             if in_a_row == tk.max_run:
-                sup.overrun_run(k)
+                sup.overrun_run(k, total, in_a_row)
         else:
             in_a_row = 0
         k += 1
@@ -266,12 +266,27 @@ def test_overrun_runs_while_inactive_are_counted_not_latched() -> None:
     assert sup.state == ACTIVE
 
 
+def test_health_read_between_a_run_and_the_next_period_shows_its_overruns() -> None:
+    """The loop reports a run as its last period ends; health (another thread) may read
+    before the next period's observe: the run's overruns are counted already, and the
+    refusal says "now" (it said "-1 periods ago" with no overrun counted)."""
+    sup = _idle_sup(max_run=1)
+    tk = sup.timing
+    tk.observe(0, 0, 0, False)
+    sup.overrun_run(0, 1, 1)  # period 0 overran: a run of 1, before observe(1)
+    t = tk.summary()
+    assert t["overrun_runs_while_idle"] == 1 and t["overruns_while_idle"] == 1, t
+    assert "1 overruns in a row (max_consecutive_overruns), now" in t["why_not"], t
+    tk.observe(1, 1, 1, False)  # the next period counts nothing twice
+    assert tk.summary()["overruns_while_idle"] == 1
+
+
 def test_an_active_axis_keeps_the_overruns_fault() -> None:
     sup = _idle_sup()
     sup.transition("activate")
     tk = sup.timing
     tk.observe(0, 0, 0, True)
-    assert sup.overrun_run(0) is True  # the service trips F_OVERRUNS on True
+    assert sup.overrun_run(0, 1, 1) is True  # the service trips F_OVERRUNS on True
     assert tk.summary()["overrun_runs_while_idle"] == 0
 
 
