@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import subprocess
@@ -34,6 +35,10 @@ from ehss_drivers.netns import PrivateNetns, netns_unavailable_reason
 from ehss_drivers.options import UDP_MULTICAST_GROUP
 
 from ehss_rt.procs import EHSS_RT
+
+# period round trip p50 over the raw echo's: the DBC cycle is one SYNC and one setpoint
+# out, two sensor frames back; the CANopen one a SYNC out and three nodes' TPDOs back
+RTT_RATIO_LIMIT = {"dbc": 1.5, "canopen": 2.0}
 
 ECHO_TX_ID = 0x7E0
 ECHO_RX_ID = 0x7E8
@@ -73,6 +78,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=0,
         help="SCHED_FIFO priority for the loop thread, the emulator and both echo ends (0 = off)",
+    )
+    p.add_argument(
+        "--placement",
+        choices=["split", "shared"],
+        default="split",
+        help="split (with 2+ CPUs): the loop thread and the echo client on the last CPU, the "
+        "emulator (the devices, other hardware on a real bus) and the echo server on the "
+        "others, as a rig's loop has a core of its own; shared: where the scheduler puts them",
     )
 
 
@@ -155,7 +168,7 @@ def _echo_client(group: str, port: int, seconds: float, rate_hz: float) -> int:
 # ---------------------------------------------------------------------- parent
 def _bench_config(
     path: str | None, group: str, port: int, fifo: int = 0, profile: str = "dbc",
-    personality: str | None = None,
+    personality: str | None = None, loop_cpus: list[int] | None = None,
 ) -> dict[str, Any]:
     data: dict[str, Any] = {}
     if path is not None:
@@ -174,7 +187,24 @@ def _bench_config(
     if fifo:
         data.setdefault("loop", {})["sched_fifo"] = fifo
         opts.setdefault("emulator", {})["sched_fifo"] = fifo
+    if loop_cpus:  # a config's own cpu_affinity is kept
+        data.setdefault("loop", {}).setdefault("cpu_affinity", loop_cpus)
     return data
+
+
+def placement(kind: str) -> tuple[list[int], list[int]]:
+    """(host CPUs, device CPUs) for `--placement kind`; [] = any CPU."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if kind == "shared" or len(cpus) < 2:
+        return [], []
+    return cpus[-1:], cpus[:-1]
+
+
+def _popen(argv: list[str], env: dict[str, str], cpus: list[int]) -> subprocess.Popen[str]:
+    """A child (already wrapped in the namespace) on `cpus` ([] = any), pipes for JSON."""
+    pin = (lambda: os.sched_setaffinity(0, cpus)) if cpus else None
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env, preexec_fn=pin)
 
 
 def _py() -> list[str]:
@@ -209,6 +239,21 @@ def _stop(proc: subprocess.Popen[str], what: str) -> dict[str, Any]:
     return _wait_json(proc, 10.0, what)
 
 
+def _echo(ns: PrivateNetns, env: dict[str, str], group: str, port: int, seconds: float,
+          rate: float, host_cpus: list[int], dev_cpus: list[int],
+          ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """One raw echo measurement: (the client's result, the server's)."""
+    me = "ehss_rt.bench.can"
+    srv = _popen(ns.cmd([*_py(), me, "echo-server", group, str(port)]), env, dev_cpus)
+    try:
+        cli = _popen(ns.cmd([*_py(), me, "echo-client", group, str(port), str(seconds),
+                             str(rate)]), env, host_cpus)
+        echo = _wait_json(cli, seconds + 30.0, "echo client")
+    finally:
+        echo_srv = _stop(srv, "echo server")
+    return echo, echo_srv
+
+
 def _stale_cause(h: dict[str, Any], rig: dict[str, Any], emu: dict[str, Any],
                  lp: dict[str, Any], rate: float, n: int) -> str:
     """Whose was a `stale` fault, from both ends' records: the emulator reads each SYNC
@@ -239,13 +284,13 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
     echo_s = args.echo_seconds if args.echo_seconds is not None else min(seconds, 10.0)
     group, port = UDP_MULTICAST_GROUP, args.port
     profile = getattr(args, "profile", "dbc")
+    host_cpus, dev_cpus = placement(getattr(args, "placement", "split"))
     data = _bench_config(args.config, group, port, args.sched_fifo, profile,
-                         getattr(args, "personality", None))
+                         getattr(args, "personality", None), host_cpus)
     from ehss_rt.config import config_from_dict
 
     cfg = config_from_dict(data, "bench config")  # one clear error before any process
     rate = cfg.loop.rate_hz
-    me = "ehss_rt.bench.can"
     with (
         tempfile.TemporaryDirectory(prefix="ehss-bench-can-") as tmp,
         PrivateNetns("ehss-bench") as ns,
@@ -253,71 +298,33 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
         cpath = Path(tmp) / "bench.toml"
         cpath.write_text(tomli_w.dumps(data))
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "EHSS_BENCH_FIFO": str(args.sched_fifo)}
-        # --- phase 1: raw echo between two processes
-        srv = subprocess.Popen(
-            ns.cmd([*_py(), me, "echo-server", group, str(port)]),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
-        )
-        try:
-            cli = subprocess.Popen(
-                ns.cmd([*_py(), me, "echo-client", group, str(port), str(echo_s), str(rate)]),
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-                env=env,
-            )
-            echo = _wait_json(cli, echo_s + 30.0, "echo client")
-        finally:
-            echo_srv = _stop(srv, "echo server")
+        # --- phase 1: raw echo between two processes (and again after phase 2: the floor
+        # of one sitting moved by almost 2x, so a single measurement is no verdict)
+        echo, echo_srv = _echo(ns, env, group, port, echo_s, rate, host_cpus, dev_cpus)
         # --- phase 2: emulator + service, the real commands
-        emu = subprocess.Popen(
-            ns.cmd([*_ehss_rt(), "rig-emulator", "--config", str(cpath), "--stats"]),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
-        )
+        emu = _popen(ns.cmd([*_ehss_rt(), "rig-emulator", "--config", str(cpath), "--stats"]),
+                     env, dev_cpus)
         try:
             time.sleep(0.5)
             if emu.poll() is not None:
                 err = emu.stderr.read() if emu.stderr is not None else ""
                 raise RuntimeError(f"rig-emulator exited: {err[-2000:]}")
-            svc = subprocess.Popen(
-                ns.cmd(
-                    [
-                        *_ehss_rt(),
-                        "serve",
-                        "--config",
-                        str(cpath),
-                        "--activate",
-                        "--duration",
-                        str(seconds),
-                        "--json",
-                        "--no-channel",
-                    ]
-                ),
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-                env=env,
-            )
+            def serve(run_s: float) -> subprocess.Popen[str]:
+                return _popen(ns.cmd([*_ehss_rt(), "serve", "--config", str(cpath),
+                                      "--activate", "--duration", str(run_s), "--json",
+                                      "--no-channel"]), env, [])  # the loop: cpu_affinity
+
+            svc = serve(seconds)
             final = _wait_json(svc, seconds + 60.0, "ehss-rt serve")
             restarts: list[dict[str, Any]] = []
             for _ in range(getattr(args, "restarts", 0) if profile == "canopen" else 0):
                 time.sleep(0.6)  # past the valve's RPDO deadline: a fault would show
-                run_s = str(args.restart_seconds)
-                again = subprocess.Popen(
-                    ns.cmd([*_ehss_rt(), "serve", "--config", str(cpath), "--activate",
-                            "--duration", run_s, "--json", "--no-channel"]),
-                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                )
+                again = serve(args.restart_seconds)
                 restarts.append(_wait_json(again, args.restart_seconds + 60.0, "restart"))
             time.sleep(0.6)
         finally:
             emu_stats = _stop(emu, "rig-emulator")
+        echo2, echo_srv2 = _echo(ns, env, group, port, echo_s, rate, host_cpus, dev_cpus)
     h = final["health"]
     rig = h["rig"]
     lp = h["loop"]
@@ -330,10 +337,13 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
         + max(0, rig["setpoints_tx"] - emu_stats["setpoints"] - emu_stats["rejected"])
     )
     rtt = rig["period_rtt_us"]
-    raw = echo["rtt_us"]
+    # the verdict against the faster of the two floors (the stricter one)
+    raw = min(echo["rtt_us"], echo2["rtt_us"], key=lambda r: r["p50"] or math.inf)
+    floors = [e["rtt_us"]["p50"] for e in (echo, echo2)]
     result: dict[str, Any] = {
         "period_rtt_us": {"p50": rtt["p50"], "p99": rtt["p99"], "max": rtt["max"]},
         "raw_echo_rtt_us": {"p50": raw["p50"], "p99": raw["p99"], "max": raw["max"]},
+        "raw_echo_p50_before_after_us": floors,
         "lateness_us": lp["lateness_us"],
         "compute_us": lp["compute_us"],
         "frames_sent": rig["frames_tx"] + emu_stats["frames_tx"],
@@ -345,7 +355,8 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
         "periods": lp["periods"],
         "rate_hz": rate,
         "seconds": seconds,
-        "echo": {"sent": echo["sent"], "lost": echo["lost"], "echoed": echo_srv["echoed"]},
+        "echo": {"sent": echo["sent"] + echo2["sent"], "lost": echo["lost"] + echo2["lost"],
+                 "echoed": echo_srv["echoed"] + echo_srv2["echoed"]},
         "driver": {
             k: rig.get(k)
             for k in (
@@ -369,6 +380,10 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
         "tracking": final.get("tracking"),
         "transport": f"udp_multicast {group}:{port} in a private netns",
         "sched_fifo": args.sched_fifo,
+        "placement": {"kind": getattr(args, "placement", "split"),
+                      "loop_and_echo_client_cpus": host_cpus or "any",
+                      "emulator_and_echo_server_cpus": dev_cpus or "any",
+                      "loop_affinity": lp.get("rt", {}).get("affinity")},
     }
     if profile == "canopen":
         from ehss_rt.bench.canopen_load import canopen_bus_load, canopen_lifecycle
@@ -379,7 +394,8 @@ def _run_bench(args: argparse.Namespace) -> dict[str, Any]:
     ratio = rtt["p50"] / raw["p50"] if raw["p50"] else float("inf")
     result["targets"] = {
         "period_rtt_p50_over_raw_echo_p50": round(ratio, 2),
-        "rtt_ratio_ok": ratio <= 2.0,
+        "rtt_ratio_limit": RTT_RATIO_LIMIT[profile],
+        "rtt_ratio_ok": ratio <= RTT_RATIO_LIMIT[profile],
         "zero_lost_ok": lost == 0,
         "zero_faults_ok": h["faults"] == 0,
     }
