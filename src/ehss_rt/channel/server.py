@@ -541,11 +541,8 @@ class ChannelServer:
 
     def _service(self, op: str, args: dict[str, Any] | None) -> dict[str, Any]:
         try:
-            if self._st is not None:
-                data = self.service.call(op, args, timeout=self.cfg.request_timeout_s,
-                                         stamps=self._st)
-            else:
-                data = self.service.call(op, args, timeout=self.cfg.request_timeout_s)
+            data = self.service.call(op, args, timeout=self.cfg.request_timeout_s,
+                                     stamps=self._st)
         except ServiceError as exc:
             raise m.MessageError(exc.code, exc.message) from None
         except TimeoutError:
