@@ -50,7 +50,7 @@ from ehss_rt.supervisor import (
     UNCONFIGURED,
     Supervisor,
 )
-from ehss_rt.telemetry import CONTROLLER_INDEX, TelemetryRing
+from ehss_rt.telemetry import CONTROLLER_INDEX, RING_CAPACITY, TelemetryRing
 
 # how long a lock-step period marked by Service.wait_at waits for its request [s]: the
 # caller's thread may be descheduled on a loaded machine; the loop then goes on
@@ -60,7 +60,8 @@ WAIT_AT_TIMEOUT_S = 30.0
 class Service:
     """The 1 kHz service (module docstring)."""
 
-    def __init__(self, config: Config, rig: Rig | None = None) -> None:
+    def __init__(self, config: Config, rig: Rig | None = None,
+                 telemetry_capacity: int = RING_CAPACITY) -> None:
         self.config = config
         check_gain_bounds(config)
         dt = config.loop.period
@@ -77,7 +78,7 @@ class Service:
                               config.loop.max_consecutive_overruns)
         self.period = dt  # [s]
         self.core = Period(config, dt, self.sup)
-        self.telemetry = TelemetryRing()
+        self.telemetry = TelemetryRing(telemetry_capacity)  # samples, a power of two
         self.capacity = CapacityMonitor(config.supervisor.capacity_warn_s, dt)
         self.loop = FixedRateLoop(config.loop, self._period, self._on_overruns)
         self._queue: collections.deque[Request] = collections.deque()

@@ -18,13 +18,19 @@ pytestmark = pytest.mark.slow
 # messages took 1.3 s here with the child's start (spawn) but could end inside the window
 # on a fast machine; 2000 take a 0.3 ms round trip each at the least (> 0.6 s)
 MESSAGES = 2000
+# the test asserts none of the RSS or idle-window figures: a 2048-sample ring wraps (the
+# RSS baseline's wait) within the start, and 1 s idle windows still give each its p99;
+# the code run is the benchmark's, only sized (the defaults: 16384, 4 s)
+RING, IDLE_S = 2048, 1.0
 
 
 def test_fuzz_small_n_answers_everything_and_changes_nothing() -> None:
     r = subprocess.run([*EHSS_RT, "bench", "fuzz", "--messages", str(MESSAGES), "--warmup",
-                        "50", "--json"], capture_output=True, text=True, timeout=240)
+                        "50", "--ring", str(RING), "--idle-s", str(IDLE_S), "--json"],
+                       capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout)
+    assert out["ring"] == RING and out["idle_s"] == IDLE_S
     f = out["fuzz"]
     assert f["sent"] == MESSAGES and f["unanswered"] == 0 and f["bad_replies"] == []
     assert f["ok"] + f["error"] + f["dropped_oversize"] == MESSAGES

@@ -45,7 +45,13 @@ from typing import Any
 from ehss_rt.controllers.gains import numeric_gains
 from ehss_rt.procs import EHSS_HOST as HOST
 from ehss_rt.procs import EHSS_RT
-from ehss_rt.telemetry import CONTROLLER_INDEX, FAULT, FAULT_CODES, STATE_NAMES
+from ehss_rt.telemetry import (
+    CONTROLLER_INDEX,
+    FAULT,
+    FAULT_CODES,
+    RING_CAPACITY,
+    STATE_NAMES,
+)
 
 # kind -> (SimFault kind, value, expected code, detection window name)
 SIL = {
@@ -137,7 +143,8 @@ class Rig:
     def __init__(self, workdir: Path, sched_fifo: int = 50,
                  supervisor: dict[str, Any] | None = None,
                  measured_gain_bounds: bool = True,
-                 loop_cpus: list[int] | None = None) -> None:
+                 loop_cpus: list[int] | None = None,
+                 ring_capacity: int = RING_CAPACITY) -> None:
         from ehss_sim.sim_rig import SimRig
 
         from ehss_rt.blackbox import BlackBox
@@ -155,7 +162,7 @@ class Rig:
             "blackbox": {"dir": str(workdir / "blackbox"), "max_files": 1000},
         })
         self.rig = SimRig.from_config(self.cfg)
-        self.svc = Service(self.cfg, self.rig)
+        self.svc = Service(self.cfg, self.rig, telemetry_capacity=ring_capacity)
         self.svc.start()
         self.srv = ChannelServer(self.svc, self.cfg.channel)
         self.srv.start()

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from ehss_rt.controllers.gains import numeric_gains
+from ehss_rt.telemetry import RING_CAPACITY
 
 TEMPLATES: list[dict[str, Any]] = [
     {"type": "status"}, {"type": "health"}, {"type": "hello", "client": "fuzz"},
@@ -167,6 +168,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=1, help="fuzz seed")
     p.add_argument("--warmup", type=int, default=1000,
                    help="fuzzed messages before the RSS baseline (first-use allocations)")
+    p.add_argument("--idle-s", type=float, default=4.0,
+                   help="each of the two idle windows (before and after the fuzz) [s]")
+    p.add_argument("--ring", type=int, default=RING_CAPACITY,
+                   help="the service's telemetry ring [samples, a power of two >= 256]; "
+                   "the RSS baseline waits until it has wrapped (16.4 s at 1 kHz for "
+                   f"the default {RING_CAPACITY})")
     from ehss_rt.bench.faults_can import add_can_arguments
 
     add_can_arguments(p)
@@ -205,6 +212,10 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.messages < 1:
         raise SystemExit("ehss-rt bench fuzz: --messages must be >= 1")
+    if not args.idle_s > 0:
+        raise SystemExit("ehss-rt bench fuzz: --idle-s must be > 0")
+    if args.ring < 256 or args.ring & (args.ring - 1):
+        raise SystemExit("ehss-rt bench fuzz: --ring must be a power of two >= 256")
     import tempfile
     from pathlib import Path
 
@@ -216,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
         loop_cpus, other = ([cpus[-1]], cpus[:-1]) if args.isolate_loop and len(cpus) > 1 \
             else (None, None)
         r = Rig(Path(tmp), args.sched_fifo, supervisor={},  # the default supervisor
-                loop_cpus=loop_cpus)
+                loop_cpus=loop_cpus, ring_capacity=args.ring)
         svc = r.svc
         try:
             if not r.track():
@@ -231,8 +242,9 @@ def run(args: argparse.Namespace) -> int:
                 w.join(600)
                 q.get(timeout=30)
             # the telemetry ring holds one float object per field and sample once it has
-            # filled: 5.3 MB over its first 16.4 s, then flat (measured); the baseline is
-            # taken after it has wrapped, so the growth is the fuzz's, not the ring's
+            # filled: 5.3 MB over the first 16.4 s of the default ring, then flat
+            # (measured); the baseline is taken after it has wrapped, so the growth is the
+            # fuzz's, not the ring's
             while svc.telemetry.head < svc.telemetry.capacity + 1000:
                 time.sleep(0.1)
             snap0 = _snapshot(svc)
@@ -242,7 +254,7 @@ def run(args: argparse.Namespace) -> int:
             # the same probe (the rig's snapshot every millisecond, in this process) in
             # all three, so the idle baseline carries the probe's own GIL share too
             changed: list[dict[str, Any]] = []
-            lat_idle = _collect(svc, 4.0, None, snap0, changed)
+            lat_idle = _collect(svc, args.idle_s, None, snap0, changed)
             child = ctx.Process(target=_fuzzer, args=(
                 r.srv.command_endpoint, args.messages, args.seed, _gains(svc),
                 r.cfg.channel.max_message_bytes, q, other))
@@ -250,7 +262,8 @@ def run(args: argparse.Namespace) -> int:
             lat_fuzz, pairs = _interleaved(svc, child, snap0, changed)
             child.join(30)
             res = q.get(timeout=30) if not q.empty() else {"error": "fuzzer gave no result"}
-            lat_idle = np.concatenate([lat_idle, _collect(svc, 4.0, None, snap0, changed)])
+            lat_idle = np.concatenate([lat_idle, _collect(svc, args.idle_s, None, snap0,
+                                                           changed)])
             rss1 = rss_mb()
             faults = svc.sup.faults - faults0
         finally:
@@ -260,7 +273,7 @@ def run(args: argparse.Namespace) -> int:
     answered = res.get("ok", 0) + res.get("error", 0) + res.get("dropped_oversize", 0)
     paired = _paired(pairs)
     out = {
-        "messages": args.messages, "fuzz": res,
+        "messages": args.messages, "idle_s": args.idle_s, "ring": args.ring, "fuzz": res,
         "answered_as_specified": answered, "answered_fraction": answered / args.messages,
         "rig_changed": changed[:5], "rig_changes": len(changed),
         "isolate_loop": {"loop_cpus": loop_cpus, "fuzzer_cpus": other},
@@ -336,6 +349,8 @@ def _collect(svc: Any, seconds: float | None, child: Any, snap0: dict | None = N
     snapshot compared every millisecond when `snap0` is given."""
     out = []
     nxt = svc.telemetry.head
+    # read well before the ring overwrites what has not been read (a small --ring)
+    chunk = min(2000, svc.telemetry.capacity // 4)
     t_end = None if seconds is None else time.monotonic() + seconds
     while True:
         done = (t_end is not None and time.monotonic() >= t_end) or (
@@ -346,7 +361,7 @@ def _collect(svc: Any, seconds: float | None, child: Any, snap0: dict | None = N
                 changed.append(s)
                 snap0 = s
         head = svc.telemetry.head
-        if head - nxt > 2000 or done:
+        if head - nxt > chunk or done:
             out.append(_lateness(svc, nxt, head))
             nxt = head
         if done:

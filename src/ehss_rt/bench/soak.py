@@ -81,7 +81,7 @@ while time.monotonic() < end:
     except ChannelError as exc:  # e.g. the next fault latched between reset and activate
         errors += 1
         print(f"commander: {exc}", file=sys.stderr, flush=True)
-    time.sleep(5.0)
+    time.sleep(max(0.0, min(5.0, end - time.monotonic())))  # not past the end
 try:
     c.request("deactivate")
     c.release()
@@ -140,6 +140,19 @@ def _wait_host_link(status_cmd: list[str], service: subprocess.Popen[str],
     raise SystemExit(f"ehss-rt bench soak: the service did not answer within {limit_s:.0f} s")
 
 
+def _wait_recording(work: Path, recorder: subprocess.Popen[str],
+                    limit_s: float = 60.0) -> None:
+    """Until the recorder has opened its first file (it does at its first telemetry
+    sample): the commander's first commands are then in the recording. A recorder that
+    exited is the soak's main loop's to report."""
+    end = time.monotonic() + limit_s
+    while time.monotonic() < end:
+        if any(work.glob("soak-*.mcap")) or recorder.poll() is not None:
+            return
+        time.sleep(0.05)
+    raise SystemExit(f"ehss-rt bench soak: the recorder wrote nothing within {limit_s:.0f} s")
+
+
 def run(args: argparse.Namespace) -> int:
     if not args.minutes > 0:
         raise SystemExit("ehss-rt bench soak: --minutes must be > 0")
@@ -186,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
                             "--json", "--command", f"tcp://127.0.0.1:{PORTS[0]}",
                             "--telemetry", f"tcp://127.0.0.1:{PORTS[1]}"]),
                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                time.sleep(2.0)
+                _wait_recording(work, procs["recorder"])
                 procs["commander"] = subprocess.Popen(
                     ns.cmd([sys.executable, "-c", _COMMANDER, str(seconds)]),
                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
