@@ -4,11 +4,17 @@ inside a private network namespace the test creates (as tests/integration/
 test_can_netns.py). Short: an 8 s experiment at 200 Hz on a true plant unlike the
 nominal one; the emulator's plant advances one period per SYNC (its lock-step time), so
 a loaded machine does not change the physics, and applies each setpoint at the next
-SYNC: the fit must find that one period of dead time. As in test_can_netns.py, the
-freshness limits are generous (0.5 s stale, 2 s setpoint timeout, 1000
-overruns in a row, 50 late frames per 1000 periods, 5 s heartbeats): on a loaded
-2-core machine either process can be descheduled for tens of ms; this test is about
-function across two processes, not timing."""
+SYNC: the fit must find that one period of dead time.
+
+This test is about function across two processes, not timing: the service's loop runs
+in lock-step too (loop time = k periods, as the vcan suite's harness,
+tests/vcan/helpers_can.py), each period waiting up to 1 s for its sensor frames
+(response_timeout_s), so the 1600 periods take ~2 s of wall time instead of 8 and a
+stall of either process changes nothing. In lock-step the driver stamps samples with
+the wall-clock SYNC time, so a period shorter than its nominal 5 ms inflates the
+measured velocity by that ratio: velocity_trip is 100 m/s (off; the trip is tested in
+tests/integration/test_service_faults.py). The other limits stay generous (100 stale
+periods, 2 s setpoint timeout, 50 late frames per 1000 periods, 5 s heartbeats)."""
 
 from __future__ import annotations
 
@@ -35,11 +41,11 @@ def test_identify_over_the_can_rig_emulator(netns: PrivateNetns, tmp_path: Path)
     cfg.write_text(tomli_w.dumps({
         "rig": {"backend": "can",
                 "options": {"interface": "udp_multicast", "channel": UDP_MULTICAST_GROUP,
-                            "reject_limit": 50,
+                            "reject_limit": 50, "response_timeout_s": 1.0,
                             "late_window": 64, "heartbeat_timeout_s": 5.0,
                             "emulator": {"time": "lockstep", "rx_timeout_s": 2.0}}},
-        "loop": {"rate_hz": 200.0, "max_consecutive_overruns": 1000},
-        "supervisor": {"max_stale_periods": 100},
+        "loop": {"rate_hz": 200.0, "mode": "lockstep", "max_consecutive_overruns": 1000},
+        "supervisor": {"max_stale_periods": 100, "velocity_trip": 100.0},
         "plant": TRUTH,
         "sensor": {"x_quant": 1e-6, "p_quant": 5e3, "p_noise_std": 2e4, "x_noise_std": 2e-6},
         "channel": {"enabled": False},
