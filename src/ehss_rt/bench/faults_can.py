@@ -274,7 +274,8 @@ def _periods(log: list, t0: float, t_inj: float | None, v_trip: float | None = N
 
 class Trial:
     """One try: a fresh emulator + service pair, a client, a subscriber, the observer.
-    `arm_s`: the fault-free tracking that arms a try (and is watched after a reset)."""
+    `arm_s`: the fault-free tracking that arms a try (and is watched after a reset), in
+    loop time (the wall clock's in real time; as fast as a lock-step loop runs)."""
 
     arm_s = 1.0
 
@@ -349,7 +350,7 @@ class Trial:
         if not (st["state"] == "active" and st["reference"]["mode"] == "trajectory"):
             self.error = f"after start: state {st['state']}, fault {st['fault']}"
             return False
-        time.sleep(self.arm_s)
+        self.wait_loop_s(self.arm_s)
         f = c.status()["fault"]
         self.after = None if f is None else f"{f['code']}: {f['message']}"
         return True
@@ -367,6 +368,16 @@ class Trial:
             return True
         self.pre_faults.append(str(self.after or getattr(self, "error", "")))
         return False
+
+    def wait_loop_s(self, seconds: float, timeout: float | None = None) -> None:
+        """Until the service's loop time has advanced by `seconds`, at most `timeout` of
+        wall time (default 10 x seconds + 5 s: a stalled loop ends the wait, and what
+        follows reads its state)."""
+        c = self.client
+        end_t = float(c.status()["t"]) + seconds
+        deadline = time.monotonic() + (10.0 * seconds + 5.0 if timeout is None else timeout)
+        while float(c.status()["t"]) < end_t and time.monotonic() < deadline:
+            time.sleep(0.01)
 
     def wait_answering(self, t: float, timeout: float = 20.0) -> bool:
         """Until the emulator answers SYNCs again (position frames after t)."""
@@ -390,7 +401,7 @@ class Trial:
             if not cond:
                 break
             time.sleep(0.1)
-        time.sleep(0.3)  # the velocity estimate past the step of a restarted plant
+        self.wait_loop_s(0.3)  # the velocity estimate past the step of a restarted plant
         return cond
 
     def fault_code(self, timeout: float = 3.0) -> str | None:

@@ -14,8 +14,9 @@ protocol (deploy/README.md, "The cycle") fixes, and the run checks it:
   but the valve would act on them (deploy/README.md: nothing else may use the axis'
   COB-IDs), so no controller could promise anything about them;
 - reject (below the limit): sensor frames with a wrong length, a value outside its DBC
-  range, a counter never sent recently, one every 0.4 s (`reject_limit` 5 per
-  `reject_window` 1000 periods) -> each counted, 0 faults; then `2 x reject_limit` in
+  range, a counter never sent recently, one every 0.4 s of loop time (`reject_limit` 5
+  per `reject_window` 1 s of periods; in real time the wall clock's, in lock-step as
+  fast as the loop runs) -> each counted, 0 faults; then `2 x reject_limit` in
   a burst -> the loop faults (the limit);
 - fault at once: EMCY from the valve and from the sensor, heartbeat NMT stopped, a
   bus-off error frame -> a fault each, and reset works after the node's "fixed" frame.
@@ -56,6 +57,8 @@ from typing import Any
 TAKEN = ("rejected_length", "rejected_range", "rejected_counter", "rejected_repeated")
 # COB-ID function ranges of the axis (CiA 301 layout, deploy/README.md)
 RANGES = (0x080, 0x180, 0x200, 0x280, 0x380, 0x700)
+# [s] of loop time between the slow rejects: at most 3 within reject_window (1 s)
+SLOW_REJECT_S = 0.4
 EMCY_SETPOINT_TIMEOUT = 0x8250  # the valve's own fail-safe: no setpoint within rx_timeout_s
 
 
@@ -250,7 +253,7 @@ def child(spec: dict[str, Any]) -> int:
         out["classes"]["ignore"]["faults"] = faults_ignore
         out["tracking_after_ignore"] = tr.client.status()["state"] == "active"
 
-        # 2. reject, below the limit: one every 0.4 s, each its own chunk
+        # 2. reject, below the limit: one every 0.4 s of loop time, each its own chunk
         r0 = rig()
         sent = {}
         faults_slow = 0
@@ -261,7 +264,7 @@ def child(spec: dict[str, Any]) -> int:
             kind, msg = _rejected(rng, codec, last_sync())
             sent[kind] = sent.get(kind, 0) + 1
             tr.obs.bus.send(msg)
-            time.sleep(0.4)
+            tr.wait_loop_s(SLOW_REJECT_S)
             f = fault_now()
             if f is not None:
                 faults_slow += 1
