@@ -30,6 +30,9 @@ SCHEDULER_FAULTS = ("stale", "overruns", "heartbeat_lost_")
 # lifecycle differs: the reference valve, the FAULT_HOLD reaction, and a fixed-mapping
 # device that also sends on its event timer.
 NAMES = ["reference", "fault-hold", "timer-fixed"]
+# each serve tracks this long [s] (from its activation): the tracking asserted is more
+# than 1 s of samples (> RATE); 2 s gave 401 (measured), twice what is asserted
+SERVE_S = 2.0
 
 
 def write_config(tmp_path: Path, personality: str) -> Path:
@@ -85,7 +88,7 @@ def test_personality_bringup_tracking_stop_restart(netns: PrivateNetns, tmp_path
     try:
         runs = []
         for _ in range(2):
-            runs.append(serve(netns, cfg, 3.0))
+            runs.append(serve(netns, cfg, SERVE_S))
             time.sleep(0.8)  # past the RPDO deadline: a valve left monitoring would fault
     finally:
         if emu.poll() is None:
