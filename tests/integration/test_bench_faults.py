@@ -18,11 +18,16 @@ KEYS = {"kind", "path", "detected_by", "expected", "window", "window_periods",
         "samples_lost", "blackbox_files", "accepted"}
 
 pytestmark = pytest.mark.slow
+# each try armed, and each reset shown to work, by 0.5 s of fault-free tracking (the
+# bench's default: 1 s): 500 periods on the trajectory, with the approach started and
+# |e| < 2 mm at their end, what "tracking works" asserts here; the detections need no
+# more (the frozen check, the one needing motion, latched at 0.5 s as at 1 s: measured)
+ARM = ["--arm-s", "0.5"]
 
 
 def test_quick_fault_matrix_structure_and_reset() -> None:
     r = subprocess.run([*EHSS_RT, "bench", "faults", "--kinds", "quick", "--repeat", "1",
-                        "--json"], capture_output=True, text=True, timeout=240)
+                        *ARM, "--json"], capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout)
     rows = {row["kind"]: row for row in out["rows"]}

@@ -144,7 +144,7 @@ class Rig:
                  supervisor: dict[str, Any] | None = None,
                  measured_gain_bounds: bool = True,
                  loop_cpus: list[int] | None = None,
-                 ring_capacity: int = RING_CAPACITY) -> None:
+                 ring_capacity: int = RING_CAPACITY, arm_s: float = 1.0) -> None:
         from ehss_sim.sim_rig import SimRig
 
         from ehss_rt.blackbox import BlackBox
@@ -176,6 +176,7 @@ class Rig:
         # track()'s bounded waits [s] for the loop keeping time and the axis at rest
         self.waits: dict[str, list[float]] = {"keeping_time": [], "at_rest": []}
         self.work = workdir
+        self.arm_s = arm_s  # [s] the tracking track() watches
 
     def close(self) -> None:
         self.sub.stop_ev.set()
@@ -185,7 +186,7 @@ class Rig:
         self.box.stop()
 
     def track(self) -> bool:
-        """reset (if faulted) -> activate -> exp-sine -> tracking 1 s; True if it works.
+        """reset (if faulted) -> activate -> exp-sine -> tracking arm_s; True if it works.
         Nothing is retried: a refusal is the sequence failing (last_error)."""
         from ehss_rt.service import ServiceError
 
@@ -222,7 +223,7 @@ class Rig:
         except ServiceError as exc:
             self.last_error = str(exc)
             return False
-        time.sleep(1.0)
+        time.sleep(self.arm_s)
         st = svc.status()
         last = svc.telemetry.last() or {}
         return (st["state"] == "active" and st["reference"]["mode"] == "trajectory"
@@ -431,7 +432,8 @@ def run(args: argparse.Namespace) -> int:
         need = any(k in SIL or k in PROCESS for k in kinds)
         # the measured gain maxima off: they would refuse controller_diverged's set_gains
         # (gamma_i = 1e4 > 160); this bench measures the divergence check behind them
-        r = Rig(work, args.sched_fifo, measured_gain_bounds=False) if need else None
+        r = Rig(work, args.sched_fifo, measured_gain_bounds=False,
+                arm_s=args.arm_s) if need else None
         try:
             for kind in kinds:
                 if kind == "config_invalid":

@@ -145,7 +145,8 @@ def add_can_arguments(p: Any) -> None:
     p.add_argument("--sched-fifo", type=int, default=50,
                    help="SCHED_FIFO priority of the service's loop (0 = off)")
     p.add_argument("--arm-s", type=float, default=1.0,
-                   help="CAN side: fault-free tracking that arms a try [s] (> 0)")
+                   help="fault-free tracking that arms a try (and shows a reset worked), "
+                   "in loop time [s] (> 0)")
     p.add_argument("--rate-hz", type=float, default=1000.0,
                    help="CAN side: the loop rate of the service on the CAN rig [Hz]")
 

@@ -227,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
         loop_cpus, other = ([cpus[-1]], cpus[:-1]) if args.isolate_loop and len(cpus) > 1 \
             else (None, None)
         r = Rig(Path(tmp), args.sched_fifo, supervisor={},  # the default supervisor
-                loop_cpus=loop_cpus, ring_capacity=args.ring)
+                loop_cpus=loop_cpus, ring_capacity=args.ring, arm_s=args.arm_s)
         svc = r.svc
         try:
             if not r.track():
