@@ -63,8 +63,11 @@ def test_serve_tracks_through_the_canopen_emulator(netns: PrivateNetns, tmp_path
 
 def test_valve_fault_and_emcy_fault_the_loop(netns: PrivateNetns, tmp_path: Path) -> None:
     # the valve's fault on demand (SIGUSR1), once serve tracks: a fault at a time fixed at
-    # the emulator's start came before a loaded host had the service up
-    final, _ = run_pair(netns, write_config(tmp_path), 8.0, when_active=signal.SIGUSR1)
+    # the emulator's start came before a loaded host had the service up. serve runs 3 s
+    # from its activation: the fault latches within periods of the EMCY, and the rest
+    # leaves the emulator 2.5 s to act on the signal (descheduled up to 1.25 s, measured
+    # at load 7-9: test_canopen_personalities_netns.py)
+    final, _ = run_pair(netns, write_config(tmp_path), 3.0, when_active=signal.SIGUSR1)
     h = final["health"]
     assert h["faults"] == 1, h["fault_counts"]
     assert set(h["fault_counts"]) <= {"rig_read", "rig_status", "stale"}, h["fault_counts"]
