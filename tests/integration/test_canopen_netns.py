@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
+import sys
 import time
 import tomllib
 from pathlib import Path
@@ -15,6 +16,8 @@ from typing import Any
 
 import pytest
 import tomli_w
+from ehss_drivers.canopen_options import parse_canopen_options
+from ehss_drivers.cia import EMCY_HEARTBEAT
 from ehss_drivers.netns import PrivateNetns
 from ehss_drivers.options import UDP_MULTICAST_GROUP
 from test_can_netns import RATE, run_pair
@@ -77,6 +80,31 @@ def test_valve_fault_and_emcy_fault_the_loop(netns: PrivateNetns, tmp_path: Path
     assert final["status"]["u"] == 0.0
 
 
+# A node on the bus, in the namespace: "ready" once its socket is open, then the first
+# EMCY of node argv[2] with error code argv[3] (or "timeout" after argv[4] s). The
+# valve's heartbeat event (EMCY, fault reaction, NMT state) is one step of the emulator,
+# so once its EMCY is on the bus the valve is in the state the restart must find.
+_WAIT_EMCY = r"""
+import struct, sys, time
+from ehss_drivers.bus import open_bus
+from ehss_drivers.canopen_options import parse_canopen_options
+from ehss_drivers.cia import COB_EMCY
+import tomllib
+opts = parse_canopen_options(tomllib.load(open(sys.argv[1], "rb"))["rig"]["options"])
+node, code, end = int(sys.argv[2]), int(sys.argv[3]), time.monotonic() + float(sys.argv[4])
+bus = open_bus(opts)
+print("ready", flush=True)
+while time.monotonic() < end:
+    m = bus.recv(0.1)
+    if m is not None and m.arbitration_id == COB_EMCY + node and len(m.data) >= 2 \
+            and struct.unpack_from("<H", m.data)[0] == code:
+        print(f"emcy 0x{code:04X}", flush=True)
+        break
+else:
+    print("timeout", flush=True)
+bus.shutdown()
+"""
+
 # the valve's consumer heartbeat time for our heartbeat (0x1016): above the stalls of a
 # serve process measured on the loaded 2-core host (509 ms twice in one run, with a
 # SCHED_FIFO benchmark beside it), so that the crash is the one event
@@ -103,6 +131,13 @@ def test_a_killed_service_leaves_the_valve_to_its_heartbeat_watch(
                                       "--stats"]),
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     serve = [*EHSS_RT, "serve", "--config", str(cfg), "--activate", "--json", "--no-channel"]
+    # the valve's EMCY 0x8130 seen on the bus (bounded: 30 s from here, the crash's
+    # 1.5 s watch far from the 20 s RPDO deadline, so only the watch can react): the
+    # restart then finds its reaction
+    valve = parse_canopen_options(data["rig"]["options"]).nodes.valve.node_id
+    watch = subprocess.Popen(netns.cmd([sys.executable, "-c", _WAIT_EMCY, str(cfg), str(valve),
+                                        str(EMCY_HEARTBEAT), "30"]),
+                             stdout=subprocess.PIPE, text=True)
     try:
         time.sleep(0.5)
         svc = subprocess.Popen(netns.cmd([*serve, "--duration", "60"]),
@@ -114,15 +149,21 @@ def test_a_killed_service_leaves_the_valve_to_its_heartbeat_watch(
             if "active, tracking" in line:
                 break
         assert "active, tracking" in lines[-1], "".join(lines)[-2000:]
+        assert watch.stdout is not None and watch.stdout.readline().strip() == "ready"
         time.sleep(0.5)  # tracking, the RPDOs and our heartbeat flowing
         svc.send_signal(signal.SIGKILL)
         svc.wait(10)
-        # far past the consumer time, far from the 20 s deadline: only the watch reacts
-        time.sleep(3 * WATCH_MS / 1000)
-        again = subprocess.run(netns.cmd([*serve, "--duration", "2"]), capture_output=True,
+        seen = watch.stdout.readline().strip()
+        assert seen == "emcy 0x8130", seen
+        # the restart is asserted on its bring-up, its walk to ACTIVE and its clean stop:
+        # 0.5 s of tracking after the activation (--duration counts from there)
+        again = subprocess.run(netns.cmd([*serve, "--duration", "0.5"]), capture_output=True,
                                text=True, timeout=90)
         time.sleep(0.5)
     finally:
+        if watch.poll() is None:
+            watch.kill()
+        watch.communicate(timeout=10)
         if emu.poll() is None:
             emu.terminate()
         out, _ = emu.communicate(timeout=10)
