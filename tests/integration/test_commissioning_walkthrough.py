@@ -74,7 +74,10 @@ def _walk(tmp_path: Path, data: dict[str, Any], tuned_law: str, tune_laws: str,
     cfg = tomllib.loads(text)
     cfg["controller"]["name"] = tuned_law
     ident.write_text(head + tomli_w.dumps(cfg))
-    p = _run(["serve", "--config", str(ident), "--activate", "--duration", "3", "--json",
+    # 1.5 s of wall time: in lock-step 14 s of loop time on the CAN rig (2823 samples) and
+    # the whole telemetry ring on the simulated one (16383, as with 3 s), measured; far
+    # more than the tracking asserted below (> 100 and > 1000 samples)
+    p = _run(["serve", "--config", str(ident), "--activate", "--duration", "1.5", "--json",
               "--no-channel"], ns)  # fmt: skip
     assert p.returncode == 0, p.stderr[-3000:]
     assert "[controller.tuned." in p.stderr  # the tuned gains came from the fragment
