@@ -64,3 +64,14 @@ def test_soak_short_run_structure() -> None:
                                    "faults_during_soak_0", "rss_growth_lt_5mb",
                                    "p99_drift_le_2x"}
     assert all(v in (0, -15) for v in out["exit"].values()), out["exit"]
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--ring", "1000"], "--ring must be a power of two >= 256"),
+    (["--ring", "128"], "--ring must be a power of two >= 256"),
+    (["--idle-s", "0"], "--idle-s must be > 0"),
+])
+def test_fuzz_refuses_a_bad_size(args: list[str], message: str) -> None:
+    r = subprocess.run([*EHSS_RT, "bench", "fuzz", "--messages", "10", *args],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0 and message in r.stderr, r.stderr[-2000:]
