@@ -101,21 +101,21 @@ def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
 # then the rest in collection order.
 LONGEST_FIRST = (
     "tests/integration/test_bench_fuzz_soak.py::test_soak",
-    "tests/integration/test_bench_faults.py::test_quick_fault_matrix",
     "tests/integration/test_commissioning_walkthrough.py::test_walkthrough_on_the_can_rig",
-    "tests/integration/test_canopen_netns.py::test_a_killed_service",
     "tests/integration/test_bench_fuzz_soak.py",
-    "tests/integration/test_canopen_netns.py::test_valve_fault",
     "tests/integration/test_bench_faults_can.py",
+    "tests/integration/test_bench_faults.py::test_quick_fault_matrix",
     "tests/integration/test_canopen_personalities_netns.py",
-    "tests/integration/test_commissioning_walkthrough.py",
     "tests/integration/test_bench_fuzz_can.py",
-    "tests/integration/test_robustness.py::test_study_json",
-    "tests/integration/test_robust_tuning.py::test_commissioned_vs_robust",
-    "tests/integration/test_canopen_netns.py",
-    "tests/integration/test_identify_can.py",
+    "tests/integration/test_commissioning_walkthrough.py",
+    "tests/integration/test_canopen_netns.py::test_a_killed_service",
     "tests/integration/test_commission_can.py",
     "tests/integration/test_host_operator.py::test_a_lost_service",
+    "tests/integration/test_can_netns.py",
+    "tests/integration/test_canopen_netns.py",
+    "tests/integration/test_robust_tuning.py::test_commissioned_vs_robust",
+    "tests/integration/test_robustness.py::test_study_json",
+    "tests/integration/test_identify_can.py",
 )
 
 
