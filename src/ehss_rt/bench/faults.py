@@ -45,7 +45,13 @@ from typing import Any
 from ehss_rt.controllers.gains import numeric_gains
 from ehss_rt.procs import EHSS_HOST as HOST
 from ehss_rt.procs import EHSS_RT
-from ehss_rt.telemetry import CONTROLLER_INDEX, FAULT, FAULT_CODES, STATE_NAMES
+from ehss_rt.telemetry import (
+    CONTROLLER_INDEX,
+    FAULT,
+    FAULT_CODES,
+    RING_CAPACITY,
+    STATE_NAMES,
+)
 
 # kind -> (SimFault kind, value, expected code, detection window name)
 SIL = {
@@ -137,7 +143,8 @@ class Rig:
     def __init__(self, workdir: Path, sched_fifo: int = 50,
                  supervisor: dict[str, Any] | None = None,
                  measured_gain_bounds: bool = True,
-                 loop_cpus: list[int] | None = None) -> None:
+                 loop_cpus: list[int] | None = None,
+                 ring_capacity: int = RING_CAPACITY, arm_s: float = 1.0) -> None:
         from ehss_sim.sim_rig import SimRig
 
         from ehss_rt.blackbox import BlackBox
@@ -155,7 +162,7 @@ class Rig:
             "blackbox": {"dir": str(workdir / "blackbox"), "max_files": 1000},
         })
         self.rig = SimRig.from_config(self.cfg)
-        self.svc = Service(self.cfg, self.rig)
+        self.svc = Service(self.cfg, self.rig, telemetry_capacity=ring_capacity)
         self.svc.start()
         self.srv = ChannelServer(self.svc, self.cfg.channel)
         self.srv.start()
@@ -169,6 +176,7 @@ class Rig:
         # track()'s bounded waits [s] for the loop keeping time and the axis at rest
         self.waits: dict[str, list[float]] = {"keeping_time": [], "at_rest": []}
         self.work = workdir
+        self.arm_s = arm_s  # [s] the tracking track() watches
 
     def close(self) -> None:
         self.sub.stop_ev.set()
@@ -178,7 +186,7 @@ class Rig:
         self.box.stop()
 
     def track(self) -> bool:
-        """reset (if faulted) -> activate -> exp-sine -> tracking 1 s; True if it works.
+        """reset (if faulted) -> activate -> exp-sine -> tracking arm_s; True if it works.
         Nothing is retried: a refusal is the sequence failing (last_error)."""
         from ehss_rt.service import ServiceError
 
@@ -215,7 +223,7 @@ class Rig:
         except ServiceError as exc:
             self.last_error = str(exc)
             return False
-        time.sleep(1.0)
+        time.sleep(self.arm_s)
         st = svc.status()
         last = svc.telemetry.last() or {}
         return (st["state"] == "active" and st["reference"]["mode"] == "trajectory"
@@ -424,7 +432,8 @@ def run(args: argparse.Namespace) -> int:
         need = any(k in SIL or k in PROCESS for k in kinds)
         # the measured gain maxima off: they would refuse controller_diverged's set_gains
         # (gamma_i = 1e4 > 160); this bench measures the divergence check behind them
-        r = Rig(work, args.sched_fifo, measured_gain_bounds=False) if need else None
+        r = Rig(work, args.sched_fifo, measured_gain_bounds=False,
+                arm_s=args.arm_s) if need else None
         try:
             for kind in kinds:
                 if kind == "config_invalid":
