@@ -1,7 +1,8 @@
 """A DBC message as one compiled `struct`: the per-period frames without cantools' dicts.
 
-cantools encodes from and decodes to a dict of signal values, a few tens of microseconds
-a frame in Python; the 1 kHz period sends two frames and reads two or three. For a
+cantools encodes from and decodes to a dict of signal values: 4 / 2.3 us to encode /
+decode one frame on a quiet machine here, 12 / 8 us on a loaded one, where the struct
+does it in 3.5 / 5.6; the 1 kHz period sends two frames and reads two or three. For a
 message whose signals are byte-aligned little-endian integers of 8, 16 or 32 bits (or a
 flag alone in its byte), as every per-period frame of ``ehss.dbc`` is, the layout is a
 struct format derived from the DBC itself (nothing hand-written): `pack_into` writes a
