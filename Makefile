@@ -31,11 +31,12 @@ typecheck: $(STAMP)
 # (private network namespaces), `vcan` (the QEMU VM). `make test` runs them all.
 # PYTEST_JOBS: pytest-xdist workers (each test is independent: its own netns, ports from
 # the OS, tmp dirs); PYTEST_JOBS=0 runs in this process, one test after the other.
-# worksteal: a worker that runs dry takes tests queued for the other; with xdist's default
-# `load` the first quarter of the tests is dealt out at the start and one worker ran
-# 106 long tests for 418 s while the other finished its 749 at 238 s (docs/testing.md).
+# loadscope: a module's tests go to one worker, in file order (module fixtures: a service,
+# a browser page), and a worker that runs dry is given the next module; with xdist's
+# default `load` the first quarter of the tests is dealt out at the start and one worker
+# ran 106 long tests for 418 s while the other finished its 749 at 238 s (docs/testing.md).
 PYTEST_JOBS ?= 2
-XDIST := -n $(PYTEST_JOBS) --dist worksteal
+XDIST := -n $(PYTEST_JOBS) --dist loadscope --no-loadscope-reorder
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q $(XDIST) -m "not slow and not netns and not vcan" tests

@@ -94,11 +94,11 @@ def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
 
 
 # The longest tests (wall time, measured with `make test-host`'s --durations), started
-# first: with work stealing (the Makefile's --dist worksteal) a worker steals the end of
-# the other's queue, so the last tests left are short ones and no worker waits idle on
-# one long test that was handed out last. Node-id prefixes, longest first; the other
-# `slow` tests follow (not those of the vcan suite, which runs in one process in its VM),
-# then the rest in collection order.
+# first: the Makefile's --dist loadscope hands whole modules to the worker that runs
+# dry, in this order (--no-loadscope-reorder), so the last modules left are short ones
+# and no worker waits idle on one long test that was handed out last. Node-id prefixes,
+# longest first; the other `slow` tests follow (not those of the vcan suite, which runs
+# in one process in its VM), then the rest in collection order.
 LONGEST_FIRST = (
     "tests/integration/test_bench_fuzz_soak.py::test_soak",
     "tests/integration/test_commissioning_walkthrough.py::test_walkthrough_on_the_can_rig",

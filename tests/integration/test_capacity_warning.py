@@ -90,7 +90,11 @@ def test_infeasible_sine_raises_the_warning_not_a_fault(serve: Any, tmp_path: Pa
     assert st["fault"] is None
 
 
-def test_health_counts_the_warnings(serve: Any) -> None:
+def test_health_counts_the_warnings(serve: Any, tmp_path: Path) -> None:
+    # its own infeasible run: the module's service is shared, but with work stealing
+    # between xdist workers this test may run in another worker (its own service) than
+    # the test above, so it cannot count that test's warning
+    _run(serve, 0.012, tmp_path / "beyond.csv")
     r = host("send", "--command", serve.command, "--telemetry", serve.telemetry, "deactivate")
     assert r.returncode == 0, r.stderr
     final = serve.stop()

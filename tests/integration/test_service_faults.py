@@ -257,8 +257,14 @@ def test_deactivate_nulls_the_valve_never_leaves_last_command() -> None:
 def test_overruns_while_inactive_are_counted_in_health_never_latched() -> None:
     """Idle is not a fault: the same 10-period stall that faults an active axis is, on
     an inactive one (valve null), counted in health's `timing` and latches nothing; the
-    activation it refuses names the reason, and works once the loop keeps time."""
-    svc = make_service(FaultyRig, loop={"max_consecutive_overruns": 3},
+    activation it refuses names the reason, and works once the loop keeps time.
+
+    A run is 8 overruns in a row: the injected stall (10 slow periods) makes one, a
+    loaded machine's does not. With 3, a CI run beside two lock-step processes made a
+    run of 3 slow lock-step periods on its own 3.3 s before the second activation, which
+    the 10 s window then refused. The second activation waits (bounded) until health says
+    the loop keeps time, the condition it is about."""
+    svc = make_service(FaultyRig, loop={"max_consecutive_overruns": 8},
                        supervisor={"timing_window_s": 10.0})
     try:
         assert svc.wait_periods(50)
@@ -270,13 +276,14 @@ def test_overruns_while_inactive_are_counted_in_health_never_latched() -> None:
         assert h["faults"] == 0 and h["overruns"] >= 10, h["loop"]
         t = h["timing"]
         assert t["overruns_while_idle"] >= 10 and t["overrun_runs_while_idle"] >= 1, t
-        assert not t["keeping_time"] and "3 overruns in a row" in t["why_not"], t
+        assert not t["keeping_time"] and "8 overruns in a row" in t["why_not"], t
         with pytest.raises(ServiceError) as ei:
             svc.call("activate")
         assert ei.value.code == "not_keeping_time", ei.value
-        assert "3 overruns in a row" in ei.value.message, ei.value
+        assert "8 overruns in a row" in ei.value.message, ei.value
         assert svc.status()["state"] == "inactive"
         assert svc.wait_periods(10_000, timeout=60.0)
+        assert wait_until(lambda: svc.health()["timing"]["keeping_time"], timeout=60.0)
         assert svc.call("activate")["state"] == "active"
         assert svc.health()["faults"] == 0
     finally:
