@@ -314,9 +314,9 @@ class TimeKeeping:
 
     def run(self, k: int, total: int, in_a_row: int, active: bool) -> None:
         """A run reached max_run overruns in a row at period k (`total`/`in_a_row`: the
-        loop's counters then). The overruns are counted here too, not only at the next
-        period's observe: a health read in between (another thread) saw the run with
-        none of its overruns, and "-1 periods ago"."""
+        loop's counters then). Its overruns are counted here as well as at the next
+        period's observe, so that a health read in between (another thread) sees the
+        run with its overruns and "now"."""
         self._count(total, in_a_row, active)
         self.last_run_k = max(self.last_run_k, k)
         if not active:
