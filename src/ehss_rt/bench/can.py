@@ -6,6 +6,9 @@ of process (the floor the CAN cycle is compared with).
 Phase 1: `echo-server` + `echo-client` (1 kHz paced, one frame each way per period).
 Phase 2: `ehss-rt rig-emulator --config C --stats` + `ehss-rt serve --config C --activate
 --duration N --json --no-channel`: the real commands, the loop at [loop] rate_hz.
+Phase 3: the echo again (the floor moves within minutes; the verdict takes the faster).
+`--placement split` (the default) runs the loop thread and the echo client on the last
+CPU, the emulator and the echo server on the others; `shared` leaves them to the scheduler.
 
 JSON: period_rtt_us (SYNC sent -> every sensor frame of that SYNC received, fresh periods),
 raw_echo_rtt_us, lateness_us, compute_us (the service loop), frames_sent (both ends),
