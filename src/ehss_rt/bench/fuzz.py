@@ -223,9 +223,11 @@ def run(args: argparse.Namespace) -> int:
 
     t_wall = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="ehss-fuzz-") as tmp:
-        cpus = sorted(os.sched_getaffinity(0))
-        loop_cpus, other = ([cpus[-1]], cpus[:-1]) if args.isolate_loop and len(cpus) > 1 \
-            else (None, None)
+        from ehss_rt.bench.can import placement
+
+        # the loop on the last CPU, the fuzzer on the others (bench can's split layout)
+        host, dev = placement("split" if args.isolate_loop else "shared")
+        loop_cpus, other = host or None, dev or None
         r = Rig(Path(tmp), args.sched_fifo, supervisor={},  # the default supervisor
                 loop_cpus=loop_cpus, ring_capacity=args.ring, arm_s=args.arm_s)
         svc = r.svc
